@@ -1,0 +1,739 @@
+//! Typed publishers and subscribers. Each topic is an iceoryx2 publish-subscribe service plus an
+//! event service of the same name: a publisher sends, then notifies; a subscriber sleeps on the
+//! event (directly or through a WaitSet) and drains its queue. Nothing sleeps or spins.
+
+use std::mem::MaybeUninit;
+use std::time::{Duration, Instant};
+
+use iceoryx2::node::NodeView;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::{Publisher as IoxPublisher, PublisherCreateError};
+use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+use iceoryx2::sample_mut_uninit::SampleMutUninit;
+use iceoryx2::service::header::publish_subscribe::Header as IoxHeader;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use ms3l_schemas::{Header, ImageEncoding, ImageHeader};
+
+use crate::IpcError;
+use crate::clock::monotonic_ns;
+use crate::config::IpcConfig;
+use crate::topics::{Delivery, Message, TopicSpec};
+
+type Svc = ipc::Service;
+
+/// Image payloads start on a cache line, so a depth map can be read as `&[f32]` in place and SIMD
+/// code gets aligned rows.
+const IMAGE_ALIGNMENT: usize = 64;
+
+/// Attempts to open a service while another process may be creating or cleaning it up
+/// (iceoryx2 pitfall: `ServiceInCorruptedState` / `IsMarkedForDestruction` are transient).
+const OPEN_ATTEMPTS: u32 = 20;
+
+/// One ms3l node: an iceoryx2 node in this process's domain (prefix).
+pub struct Ipc {
+    node: Node<Svc>,
+    config: IpcConfig,
+}
+
+/// What dead-node cleanup found.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CleanupReport {
+    /// Nodes whose process is gone.
+    pub dead: u64,
+    /// Of those, nodes whose resources were removed.
+    pub cleaned: u64,
+    /// Of those, nodes that could not be cleaned (permissions, or another process is at it).
+    pub failed: u64,
+}
+
+impl Ipc {
+    /// A node named `name` in the domain given by `MS3L_IPC_PREFIX`.
+    pub fn new(name: &str) -> Result<Self, IpcError> {
+        Self::with_config(name, IpcConfig::from_env()?)
+    }
+
+    pub fn with_config(name: &str, config: IpcConfig) -> Result<Self, IpcError> {
+        let iox_config = config.iceoryx2()?;
+        let node_name = NodeName::new(name).map_err(|e| IpcError::Node {
+            name: name.into(),
+            detail: format!("bad node name: {e:?}"),
+        })?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .config(&iox_config)
+            // The process owns SIGINT/SIGTERM (launcher, ctrl-c handler); iceoryx2 must not.
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Svc>()
+            .map_err(|e| IpcError::Node {
+                name: name.into(),
+                detail: format!("{e:?}"),
+            })?;
+        Ok(Self { node, config })
+    }
+
+    pub fn config(&self) -> &IpcConfig {
+        &self.config
+    }
+
+    pub fn node(&self) -> &Node<Svc> {
+        &self.node
+    }
+
+    /// A publisher on `M`'s topic.
+    pub fn publisher<M: Message>(&self) -> Result<Publisher<M>, IpcError> {
+        self.publisher_on(M::TOPIC)
+    }
+
+    /// A publisher of `M` on another service (same QoS rules).
+    pub fn publisher_on<M: Message>(&self, spec: TopicSpec) -> Result<Publisher<M>, IpcError> {
+        let service = self.pubsub::<M>(&spec)?;
+        let inner = self.create_publisher(&spec, || {
+            service
+                .publisher_builder()
+                .max_loaned_samples(spec.max_loaned)
+                .create()
+        })?;
+        let notifier = self.notifier(&spec)?;
+        Ok(Publisher {
+            inner,
+            notifier,
+            spec,
+            seq: 0,
+        })
+    }
+
+    pub fn subscriber<M: Message>(&self, delivery: Delivery) -> Result<Subscriber<M>, IpcError> {
+        self.subscriber_on(M::TOPIC, delivery)
+    }
+
+    pub fn subscriber_on<M: Message>(
+        &self,
+        spec: TopicSpec,
+        delivery: Delivery,
+    ) -> Result<Subscriber<M>, IpcError> {
+        let service = self.pubsub::<M>(&spec)?;
+        let inner = service
+            .subscriber_builder()
+            .buffer_size(buffer_size(&spec, delivery)?)
+            .create()
+            .map_err(|e| port_err(&spec, "create subscriber", e))?;
+        let listener = self.listener(&spec)?;
+        Ok(Subscriber {
+            inner,
+            listener,
+            spec,
+            delivery,
+            gaps: SeqGaps::default(),
+        })
+    }
+
+    /// An image publisher whose frames can be up to `max_bytes` (chosen at run time from the
+    /// camera mode).
+    pub fn image_publisher(
+        &self,
+        spec: TopicSpec,
+        max_bytes: usize,
+    ) -> Result<ImagePublisher, IpcError> {
+        let service = self.image_pubsub(&spec)?;
+        let inner = self.create_publisher(&spec, || {
+            service
+                .publisher_builder()
+                .initial_max_slice_len(max_bytes)
+                // Static: a re-allocating publisher can lose a sample when it exits right after
+                // growing (iceoryx2 FAQ); frames have a known maximum anyway.
+                .allocation_strategy(AllocationStrategy::Static)
+                .max_loaned_samples(spec.max_loaned)
+                .create()
+        })?;
+        let notifier = self.notifier(&spec)?;
+        Ok(ImagePublisher {
+            inner,
+            notifier,
+            spec,
+            seq: 0,
+            max_bytes,
+        })
+    }
+
+    pub fn image_subscriber(
+        &self,
+        spec: TopicSpec,
+        delivery: Delivery,
+    ) -> Result<ImageSubscriber, IpcError> {
+        let service = self.image_pubsub(&spec)?;
+        let inner = service
+            .subscriber_builder()
+            .buffer_size(buffer_size(&spec, delivery)?)
+            .create()
+            .map_err(|e| port_err(&spec, "create subscriber", e))?;
+        let listener = self.listener(&spec)?;
+        Ok(ImageSubscriber {
+            inner,
+            listener,
+            spec,
+            delivery,
+            gaps: SeqGaps::default(),
+        })
+    }
+
+    /// A WaitSet for multiplexing several subscribers (attach `subscriber.listener()`).
+    pub fn waitset(&self) -> Result<WaitSet<Svc>, IpcError> {
+        WaitSetBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Svc>()
+            .map_err(|e| IpcError::Node {
+                name: "waitset".into(),
+                detail: format!("{e:?}"),
+            })
+    }
+
+    /// Removes the resources of every dead node in this domain: samples a killed process held go
+    /// back to their publishers, its ports leave the services. The launcher calls this whenever a
+    /// child exits.
+    pub fn cleanup_dead_nodes(&self) -> Result<CleanupReport, IpcError> {
+        let mut report = CleanupReport::default();
+        let mut dead = Vec::new();
+        Node::<Svc>::list(self.node.config(), |state| {
+            if let NodeState::Dead(view) = state {
+                dead.push(view);
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| IpcError::Node {
+            name: "list".into(),
+            detail: format!("{e:?}"),
+        })?;
+        for view in dead {
+            report.dead += 1;
+            let id = *view.id();
+            match view.blocking_remove_stale_resources(Duration::from_millis(100)) {
+                Ok(_) => report.cleaned += 1,
+                Err(e) => {
+                    report.failed += 1;
+                    tracing::warn!(node = ?id, "dead node not cleaned: {e:?}");
+                }
+            }
+        }
+        if report.dead > 0 {
+            tracing::info!(
+                dead = report.dead,
+                cleaned = report.cleaned,
+                "dead-node cleanup"
+            );
+        }
+        Ok(report)
+    }
+
+    /// Names of the live nodes in this domain.
+    pub fn live_nodes(&self) -> Result<Vec<String>, IpcError> {
+        let mut names = Vec::new();
+        Node::<Svc>::list(self.node.config(), |state| {
+            if let NodeState::Alive(view) = state {
+                let name = view
+                    .details()
+                    .as_ref()
+                    .map(|d| d.name().to_string())
+                    .unwrap_or_else(|| "<unnamed>".into());
+                names.push(name);
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| IpcError::Node {
+            name: "list".into(),
+            detail: format!("{e:?}"),
+        })?;
+        Ok(names)
+    }
+
+    fn create_publisher<P>(
+        &self,
+        spec: &TopicSpec,
+        create: impl Fn() -> Result<P, PublisherCreateError>,
+    ) -> Result<P, IpcError> {
+        match create() {
+            Ok(p) => Ok(p),
+            // A crashed predecessor may still hold the only publisher slot: reclaim and retry once.
+            Err(PublisherCreateError::ExceedsMaxSupportedPublishers) => {
+                self.cleanup_dead_nodes()?;
+                create().map_err(|e| port_err(spec, "create publisher", e))
+            }
+            Err(e) => Err(port_err(spec, "create publisher", e)),
+        }
+    }
+
+    fn pubsub<M: Message>(
+        &self,
+        spec: &TopicSpec,
+    ) -> Result<PubSubFactory<Svc, M, Header>, IpcError> {
+        let name = service_name(spec)?;
+        retry_open(spec, || {
+            self.node
+                .service_builder(&name)
+                .publish_subscribe::<M>()
+                .user_header::<Header>()
+                .max_publishers(spec.max_publishers)
+                .max_subscribers(spec.max_subscribers)
+                .subscriber_max_buffer_size(spec.max_buffer)
+                .subscriber_max_borrowed_samples(spec.max_borrowed)
+                .history_size(spec.history)
+                .enable_safe_overflow(true)
+                .open_or_create()
+        })
+    }
+
+    fn image_pubsub(
+        &self,
+        spec: &TopicSpec,
+    ) -> Result<PubSubFactory<Svc, [u8], ImageHeader>, IpcError> {
+        let name = service_name(spec)?;
+        let alignment = Alignment::new(IMAGE_ALIGNMENT).expect("64 is a power of two");
+        retry_open(spec, || {
+            self.node
+                .service_builder(&name)
+                .publish_subscribe::<[u8]>()
+                .user_header::<ImageHeader>()
+                .payload_alignment(alignment)
+                .max_publishers(spec.max_publishers)
+                .max_subscribers(spec.max_subscribers)
+                .subscriber_max_buffer_size(spec.max_buffer)
+                .subscriber_max_borrowed_samples(spec.max_borrowed)
+                .history_size(spec.history)
+                .enable_safe_overflow(true)
+                .open_or_create()
+        })
+    }
+
+    fn event(
+        &self,
+        spec: &TopicSpec,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<Svc>, IpcError> {
+        let name = service_name(spec)?;
+        retry_open(spec, || {
+            self.node
+                .service_builder(&name)
+                .event()
+                // Room for restarts that overlap with cleanup of the dead predecessor.
+                .max_notifiers(spec.max_publishers + 2)
+                .max_listeners(spec.max_subscribers + 2)
+                .open_or_create()
+        })
+    }
+
+    fn notifier(&self, spec: &TopicSpec) -> Result<Notifier<Svc>, IpcError> {
+        self.event(spec)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| port_err(spec, "create notifier", e))
+    }
+
+    fn listener(&self, spec: &TopicSpec) -> Result<Listener<Svc>, IpcError> {
+        self.event(spec)?
+            .listener_builder()
+            .create()
+            .map_err(|e| port_err(spec, "create listener", e))
+    }
+}
+
+fn service_name(spec: &TopicSpec) -> Result<ServiceName, IpcError> {
+    ServiceName::new(spec.name).map_err(|e| port_err(spec, "service name", e))
+}
+
+fn port_err(spec: &TopicSpec, op: &'static str, e: impl std::fmt::Debug) -> IpcError {
+    IpcError::Port {
+        topic: spec.name.to_string(),
+        op,
+        detail: format!("{e:?}"),
+    }
+}
+
+fn retry_open<T, E: std::fmt::Debug>(
+    spec: &TopicSpec,
+    mut open: impl FnMut() -> Result<T, E>,
+) -> Result<T, IpcError> {
+    let mut attempt = 0;
+    loop {
+        match open() {
+            Ok(v) => return Ok(v),
+            Err(e) => {
+                attempt += 1;
+                let detail = format!("{e:?}");
+                // Incompatible QoS or types never heal; only races with creation/cleanup do.
+                let transient = detail.contains("Corrupted")
+                    || detail.contains("MarkedForDestruction")
+                    || detail.contains("InCreation")
+                    || detail.contains("HangsInCreation")
+                    || detail.contains("DoesNotExist");
+                if !transient || attempt >= OPEN_ATTEMPTS {
+                    return Err(IpcError::Port {
+                        topic: spec.name.into(),
+                        op: "open service",
+                        detail,
+                    });
+                }
+                std::thread::sleep(Duration::from_millis(5 * attempt as u64));
+            }
+        }
+    }
+}
+
+fn buffer_size(spec: &TopicSpec, delivery: Delivery) -> Result<usize, IpcError> {
+    match delivery {
+        Delivery::LatestWins => Ok(1),
+        Delivery::Buffered(n) if n >= 1 && n <= spec.max_buffer => Ok(n),
+        Delivery::Buffered(n) => Err(IpcError::Port {
+            topic: spec.name.into(),
+            op: "create subscriber",
+            detail: format!("buffer {n} outside 1..={}", spec.max_buffer),
+        }),
+    }
+}
+
+/// Counts samples a subscriber never saw, from per-publisher sequence gaps. Exact, because every
+/// publisher numbers its samples +1 and iceoryx2 delivers each publisher's samples in order.
+#[derive(Debug, Default)]
+struct SeqGaps {
+    last: Vec<(iceoryx2::identifiers::UniquePublisherId, u64)>,
+    dropped: u64,
+}
+
+impl SeqGaps {
+    fn observe(&mut self, origin: iceoryx2::identifiers::UniquePublisherId, seq: u64) {
+        match self.last.iter_mut().find(|(id, _)| *id == origin) {
+            Some((_, last)) => {
+                if seq > *last + 1 {
+                    self.dropped += seq - *last - 1;
+                }
+                *last = seq.max(*last);
+            }
+            None => self.last.push((origin, seq)),
+        }
+    }
+}
+
+/// Typed publisher of a fixed-size message.
+pub struct Publisher<M: Message> {
+    inner: IoxPublisher<Svc, M, Header>,
+    notifier: Notifier<Svc>,
+    spec: TopicSpec,
+    seq: u64,
+}
+
+impl<M: Message> Publisher<M> {
+    /// Sends `msg` with `header` (its `seq` is assigned here) and wakes the subscribers. Returns
+    /// the header as sent.
+    pub fn publish(&mut self, mut header: Header, msg: &M) -> Result<Header, IpcError> {
+        header.seq = self.seq;
+        let mut sample = self
+            .inner
+            .loan_uninit()
+            .map_err(|e| port_err(&self.spec, "loan", e))?;
+        *sample.user_header_mut() = header;
+        sample
+            .write_payload(*msg)
+            .send()
+            .map_err(|e| port_err(&self.spec, "send", e))?;
+        self.seq += 1;
+        self.notifier
+            .notify()
+            .map_err(|e| port_err(&self.spec, "notify", e))?;
+        Ok(header)
+    }
+
+    /// Publishes with a header stamped now (for data born at the moment of publishing).
+    pub fn publish_now(&mut self, msg: &M) -> Result<Header, IpcError> {
+        self.publish(
+            Header {
+                stamp_ns: monotonic_ns(),
+                ..Header::default()
+            },
+            msg,
+        )
+    }
+
+    /// Connects to subscribers that appeared since the last send (delivers history to them).
+    pub fn update_connections(&self) -> Result<(), IpcError> {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        self.inner
+            .update_connections()
+            .map_err(|e| port_err(&self.spec, "update connections", e))
+    }
+
+    pub fn topic(&self) -> &TopicSpec {
+        &self.spec
+    }
+}
+
+/// Typed subscriber of a fixed-size message. Messages are small, so they are copied out.
+pub struct Subscriber<M: Message> {
+    inner: IoxSubscriber<Svc, M, Header>,
+    listener: Listener<Svc>,
+    spec: TopicSpec,
+    delivery: Delivery,
+    gaps: SeqGaps,
+}
+
+impl<M: Message> Subscriber<M> {
+    /// The next sample (`Buffered`) or the newest one (`LatestWins`), without waiting.
+    pub fn receive(&mut self) -> Result<Option<(Header, M)>, IpcError> {
+        let mut newest = None;
+        while let Some(sample) = self
+            .inner
+            .receive()
+            .map_err(|e| port_err(&self.spec, "receive", e))?
+        {
+            self.gaps
+                .observe(sample.header().publisher_id(), sample.user_header().seq);
+            newest = Some((*sample.user_header(), *sample.payload()));
+            if self.delivery != Delivery::LatestWins {
+                break;
+            }
+        }
+        Ok(newest)
+    }
+
+    /// Waits up to `timeout` for a sample, sleeping on the topic's event.
+    pub fn wait(&mut self, timeout: Duration) -> Result<Option<(Header, M)>, IpcError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(s) = self.receive()? {
+                return Ok(Some(s));
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(None);
+            }
+            self.listener
+                .timed_wait(|_| {}, left)
+                .map_err(|e| port_err(&self.spec, "wait", e))?;
+        }
+    }
+
+    /// Clears pending wake-ups; call from a WaitSet callback before draining with `receive`.
+    pub fn drain_events(&self) -> Result<(), IpcError> {
+        self.listener
+            .try_wait(|_| {})
+            .map(|_| ())
+            .map_err(|e| port_err(&self.spec, "drain", e))
+    }
+
+    /// The event port to attach to a WaitSet.
+    pub fn listener(&self) -> &Listener<Svc> {
+        &self.listener
+    }
+
+    /// Samples published while this subscriber was connected that it never received.
+    pub fn dropped(&self) -> u64 {
+        self.gaps.dropped
+    }
+
+    pub fn topic(&self) -> &TopicSpec {
+        &self.spec
+    }
+}
+
+/// Publisher of images: the producer writes pixels straight into shared memory.
+pub struct ImagePublisher {
+    inner: IoxPublisher<Svc, [u8], ImageHeader>,
+    notifier: Notifier<Svc>,
+    spec: TopicSpec,
+    seq: u64,
+    max_bytes: usize,
+}
+
+impl ImagePublisher {
+    /// Loans a frame of `width`×`height` in `encoding` (tightly packed). Write the pixels into
+    /// `ImageLoan::pixels_mut`, then `send` it.
+    pub fn loan(
+        &mut self,
+        header: Header,
+        width: u32,
+        height: u32,
+        encoding: ImageEncoding,
+    ) -> Result<ImageLoan<'_>, IpcError> {
+        let image = ImageHeader::packed(header, width, height, encoding);
+        let bytes = image.payload_bytes();
+        if bytes > self.max_bytes {
+            return Err(IpcError::Port {
+                topic: self.spec.name.into(),
+                op: "loan",
+                detail: format!(
+                    "{width}×{height} {} frame needs {bytes} B, publisher max is {} B",
+                    encoding.name(),
+                    self.max_bytes
+                ),
+            });
+        }
+        let sample = self
+            .inner
+            .loan_slice_uninit(bytes)
+            .map_err(|e| port_err(&self.spec, "loan", e))?;
+        Ok(ImageLoan {
+            sample,
+            image,
+            publisher: self,
+        })
+    }
+
+    pub fn max_bytes(&self) -> usize {
+        self.max_bytes
+    }
+
+    pub fn topic(&self) -> &TopicSpec {
+        &self.spec
+    }
+}
+
+/// A frame loaned from shared memory, not yet sent.
+pub struct ImageLoan<'a> {
+    sample: SampleMutUninit<Svc, [MaybeUninit<u8>], ImageHeader>,
+    image: ImageHeader,
+    publisher: &'a mut ImagePublisher,
+}
+
+impl ImageLoan<'_> {
+    /// The frame's bytes in shared memory, `stride_bytes` per row.
+    pub fn pixels_mut(&mut self) -> &mut [u8] {
+        let slot = self.sample.payload_mut();
+        // SAFETY: the slice is backed by shared-memory pages that always hold initialised bytes
+        // (zero-filled by the kernel or left by an earlier frame); `u8` has no invalid values.
+        // Exposing it as `&mut [u8]` lets producers write in place instead of through a copy.
+        unsafe { std::slice::from_raw_parts_mut(slot.as_mut_ptr().cast::<u8>(), slot.len()) }
+    }
+
+    /// The frame as f32 (depth maps). Length is `bytes / 4`.
+    pub fn depth_mut(&mut self) -> &mut [f32] {
+        bytemuck::cast_slice_mut(self.pixels_mut())
+    }
+
+    /// The header that will be sent (its `seq` is assigned on `send`).
+    pub fn header_mut(&mut self) -> &mut ImageHeader {
+        &mut self.image
+    }
+
+    /// Stamps the frame's sequence number, sends it and wakes the subscribers.
+    pub fn send(mut self) -> Result<ImageHeader, IpcError> {
+        let publisher = self.publisher;
+        self.image.header.seq = publisher.seq;
+        *self.sample.user_header_mut() = self.image;
+        // SAFETY: see `pixels_mut`; every byte of the slice is initialised memory.
+        let sample = unsafe { self.sample.assume_init() };
+        sample
+            .send()
+            .map_err(|e| port_err(&publisher.spec, "send", e))?;
+        publisher.seq += 1;
+        publisher
+            .notifier
+            .notify()
+            .map_err(|e| port_err(&publisher.spec, "notify", e))?;
+        Ok(self.image)
+    }
+}
+
+/// Subscriber of images; frames are read in place.
+pub struct ImageSubscriber {
+    inner: IoxSubscriber<Svc, [u8], ImageHeader>,
+    listener: Listener<Svc>,
+    spec: TopicSpec,
+    delivery: Delivery,
+    gaps: SeqGaps,
+}
+
+/// A received frame, still in shared memory; dropping it returns the memory to the publisher.
+pub struct ImageSample {
+    sample: Sample<Svc, [u8], ImageHeader>,
+    encoding: ImageEncoding,
+}
+
+impl ImageSample {
+    pub fn header(&self) -> &ImageHeader {
+        self.sample.user_header()
+    }
+
+    pub fn encoding(&self) -> ImageEncoding {
+        self.encoding
+    }
+
+    /// The frame's bytes (`height` rows of `stride_bytes`).
+    pub fn pixels(&self) -> &[u8] {
+        &self.sample.payload()[..self.header().payload_bytes()]
+    }
+
+    /// The depth map in metres (NaN = invalid), if this is a `Depth32F` frame.
+    pub fn depth(&self) -> Option<&[f32]> {
+        (self.encoding == ImageEncoding::Depth32F).then(|| bytemuck::cast_slice(self.pixels()))
+    }
+
+    /// The iceoryx2 header (publisher id, for diagnostics).
+    pub fn transport_header(&self) -> &IoxHeader {
+        self.sample.header()
+    }
+}
+
+impl ImageSubscriber {
+    /// The next frame (`Buffered`) or the newest (`LatestWins`), without waiting. A frame whose
+    /// header does not describe its payload is an error naming the topic and sequence number.
+    pub fn receive(&mut self) -> Result<Option<ImageSample>, IpcError> {
+        let mut newest = None;
+        while let Some(sample) = self
+            .inner
+            .receive()
+            .map_err(|e| port_err(&self.spec, "receive", e))?
+        {
+            self.gaps.observe(
+                sample.header().publisher_id(),
+                sample.user_header().header.seq,
+            );
+            let header = *sample.user_header();
+            let encoding = header
+                .validate(sample.payload().len())
+                .map_err(|e| IpcError::Port {
+                    topic: self.spec.name.into(),
+                    op: "receive",
+                    detail: format!("frame seq {}: {e}", header.header.seq),
+                })?;
+            newest = Some(ImageSample { sample, encoding });
+            if self.delivery != Delivery::LatestWins {
+                break;
+            }
+        }
+        Ok(newest)
+    }
+
+    pub fn wait(&mut self, timeout: Duration) -> Result<Option<ImageSample>, IpcError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Some(s) = self.receive()? {
+                return Ok(Some(s));
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Ok(None);
+            }
+            self.listener
+                .timed_wait(|_| {}, left)
+                .map_err(|e| port_err(&self.spec, "wait", e))?;
+        }
+    }
+
+    pub fn drain_events(&self) -> Result<(), IpcError> {
+        self.listener
+            .try_wait(|_| {})
+            .map(|_| ())
+            .map_err(|e| port_err(&self.spec, "drain", e))
+    }
+
+    pub fn listener(&self) -> &Listener<Svc> {
+        &self.listener
+    }
+
+    pub fn dropped(&self) -> u64 {
+        self.gaps.dropped
+    }
+
+    pub fn topic(&self) -> &TopicSpec {
+        &self.spec
+    }
+}

@@ -1,0 +1,211 @@
+//! The topics of DESIGN.md §3 and their QoS. Every process builds a service from the same spec, so
+//! the creator's QoS always satisfies the openers (iceoryx2 treats an opener's values as minimum
+//! requirements).
+
+use ms3l_schemas::limits::zed;
+use ms3l_schemas::*;
+
+/// How a subscriber wants its samples.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Delivery {
+    /// Only the newest sample matters (inference, latest-value state). Older ones are skipped and
+    /// counted as dropped.
+    LatestWins,
+    /// Every sample in order, up to `n` queued; when the consumer falls behind the publisher
+    /// overwrites the oldest (it never blocks) and the subscriber counts exactly how many it lost.
+    Buffered(usize),
+}
+
+/// Static description of one topic: its service name and the QoS its service is created with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TopicSpec {
+    /// Service name, e.g. `camera/left`.
+    pub name: &'static str,
+    pub max_publishers: usize,
+    pub max_subscribers: usize,
+    /// Deepest queue a subscriber may ask for.
+    pub max_buffer: usize,
+    /// Samples one subscriber may hold at once.
+    pub max_borrowed: usize,
+    /// Samples a late subscriber gets on connecting.
+    pub history: usize,
+    /// Samples a publisher may have loaned and not yet sent.
+    pub max_loaned: usize,
+}
+
+impl TopicSpec {
+    const fn new(name: &'static str) -> Self {
+        Self {
+            name,
+            max_publishers: 1,
+            max_subscribers: 8,
+            max_buffer: 4,
+            max_borrowed: 2,
+            history: 1,
+            max_loaned: 2,
+        }
+    }
+
+    /// Samples each publisher pre-allocates in shared memory (iceoryx2 0.10:
+    /// `required_amount_of_samples_per_data_segment`).
+    pub const fn samples_per_publisher(&self) -> usize {
+        self.max_subscribers * (self.max_buffer + self.max_borrowed)
+            + self.history
+            + self.max_loaned
+    }
+
+    /// The same QoS under another service name (echo services in tests, benchmarks).
+    pub const fn renamed(self, name: &'static str) -> Self {
+        Self { name, ..self }
+    }
+}
+
+/// A fixed-size message type with its topic.
+pub trait Message:
+    bytemuck::Pod + iceoryx2::prelude::ZeroCopySend + std::fmt::Debug + Send + 'static
+{
+    const TOPIC: TopicSpec;
+}
+
+/// `camera/left`: RGB8 frames. Recorder needs a buffer ≥ 4; inference takes the latest.
+pub const CAMERA_LEFT: TopicSpec = TopicSpec {
+    max_subscribers: 4,
+    max_buffer: 4,
+    ..TopicSpec::new("camera/left")
+};
+/// `camera/depth`: f32 metres on the left grid, NaN = invalid.
+pub const CAMERA_DEPTH: TopicSpec = TopicSpec {
+    max_subscribers: 4,
+    max_buffer: 4,
+    ..TopicSpec::new("camera/depth")
+};
+pub const ULTRASONIC_RANGES: TopicSpec = TopicSpec::new("ultrasonic/ranges");
+pub const BASE_STATE: TopicSpec = TopicSpec::new("base/state");
+/// One publisher by design: only the inference process commands the base.
+pub const BASE_CMD: TopicSpec = TopicSpec::new("base/cmd");
+/// The gamepad driver and the simulated expert may both be up.
+pub const TELEOP_CMD: TopicSpec = TopicSpec {
+    max_publishers: 2,
+    ..TopicSpec::new("teleop/cmd")
+};
+/// Per-frame decisions; the recorder keeps every one.
+pub const POLICY_DECISION: TopicSpec = TopicSpec {
+    max_buffer: 16,
+    ..TopicSpec::new("policy/decision")
+};
+pub const POLICY_MODEL: TopicSpec = TopicSpec::new("policy/model");
+pub const TRAINER_STATUS: TopicSpec = TopicSpec::new("trainer/status");
+pub const SIM_TRUTH: TopicSpec = TopicSpec {
+    max_buffer: 16,
+    ..TopicSpec::new("sim/truth")
+};
+
+/// Image topics, in the order the doctor reports them.
+pub const IMAGE_TOPICS: [TopicSpec; 2] = [CAMERA_LEFT, CAMERA_DEPTH];
+
+macro_rules! message_topics {
+    ($($ty:ty => $spec:expr),+ $(,)?) => {
+        $(impl Message for $ty { const TOPIC: TopicSpec = $spec; })+
+        /// Every fixed-size topic with its payload size (bytes).
+        pub const MESSAGE_TOPICS: &[(TopicSpec, usize)] = &[$(($spec, core::mem::size_of::<$ty>())),+];
+    };
+}
+
+message_topics! {
+    UltrasonicRanges => ULTRASONIC_RANGES,
+    BaseState => BASE_STATE,
+    BaseCmd => BASE_CMD,
+    TeleopCmd => TELEOP_CMD,
+    PolicyDecision => POLICY_DECISION,
+    ModelAnnounce => POLICY_MODEL,
+    TrainerStatus => TRAINER_STATUS,
+    SimTruth => SIM_TRUTH,
+}
+
+/// Largest images the camera topics are sized for: the per-eye mode of the camera (or simulator).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ImageLimits {
+    pub width: u32,
+    pub height: u32,
+}
+
+impl ImageLimits {
+    pub const fn for_mode(mode: zed::Mode) -> Self {
+        let (width, height) = mode.size();
+        Self { width, height }
+    }
+
+    /// Largest payload (bytes) of `topic` under these limits.
+    pub fn max_payload_bytes(&self, topic: &TopicSpec) -> usize {
+        let bpp = if topic.name == CAMERA_DEPTH.name {
+            ImageEncoding::Depth32F.bytes_per_pixel()
+        } else {
+            ImageEncoding::Rgb8.bytes_per_pixel()
+        };
+        self.width as usize * self.height as usize * bpp as usize
+    }
+}
+
+impl Default for ImageLimits {
+    /// HD720, the largest mode the pipeline runs at 30 fps.
+    fn default() -> Self {
+        Self::for_mode(zed::Mode::Hd720)
+    }
+}
+
+/// Shared memory one publisher of each topic pre-allocates, per topic, in bytes.
+pub fn shared_memory_plan(limits: ImageLimits) -> Vec<(&'static str, usize)> {
+    // Per-sample bookkeeping (iceoryx2 header + user header + alignment), rounded up generously.
+    const PER_SAMPLE_OVERHEAD: usize = 256;
+    let mut plan: Vec<(&'static str, usize)> = IMAGE_TOPICS
+        .iter()
+        .map(|t| {
+            (
+                t.name,
+                t.samples_per_publisher() * (limits.max_payload_bytes(t) + PER_SAMPLE_OVERHEAD),
+            )
+        })
+        .collect();
+    plan.extend(MESSAGE_TOPICS.iter().map(|(t, size)| {
+        (
+            t.name,
+            t.max_publishers * t.samples_per_publisher() * (size + PER_SAMPLE_OVERHEAD),
+        )
+    }));
+    plan
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sample_budget_follows_iceoryx2_formula() {
+        // 4 subscribers × (4 buffer + 2 borrowed) + 1 history + 2 loaned.
+        assert_eq!(CAMERA_LEFT.samples_per_publisher(), 27);
+    }
+
+    #[test]
+    fn memory_plan_is_dominated_by_images() {
+        let plan = shared_memory_plan(ImageLimits::default());
+        let total: usize = plan.iter().map(|(_, b)| b).sum();
+        let left = plan.iter().find(|(n, _)| *n == "camera/left").unwrap().1;
+        assert!(left >= 27 * 1280 * 720 * 3);
+        assert!(total < 200 << 20, "{total}");
+        let vga: usize = shared_memory_plan(ImageLimits::for_mode(zed::Mode::Vga))
+            .iter()
+            .map(|(_, b)| b)
+            .sum();
+        assert!(vga < total / 2);
+    }
+
+    #[test]
+    fn topic_names_are_unique() {
+        let mut names: Vec<_> = MESSAGE_TOPICS.iter().map(|(t, _)| t.name).collect();
+        names.extend(IMAGE_TOPICS.iter().map(|t| t.name));
+        let n = names.len();
+        names.sort();
+        names.dedup();
+        assert_eq!(names.len(), n);
+    }
+}

@@ -1,0 +1,420 @@
+//! `ms3l doctor`: checks what the pipeline needs from the machine and prints a fix for each problem.
+
+use std::ffi::CString;
+use std::path::{Path, PathBuf};
+
+use ms3l_ipc::topics::{ImageLimits, shared_memory_plan};
+use ms3l_ipc::{Ipc, IpcConfig};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Level {
+    Ok,
+    Warn,
+    Fail,
+}
+
+#[derive(Debug, Clone)]
+pub struct Check {
+    pub name: &'static str,
+    pub level: Level,
+    pub detail: String,
+    /// What to do about it (empty when all is well).
+    pub fix: String,
+}
+
+impl Check {
+    fn ok(name: &'static str, detail: impl Into<String>) -> Self {
+        Self {
+            name,
+            level: Level::Ok,
+            detail: detail.into(),
+            fix: String::new(),
+        }
+    }
+    fn warn(name: &'static str, detail: impl Into<String>, fix: impl Into<String>) -> Self {
+        Self {
+            name,
+            level: Level::Warn,
+            detail: detail.into(),
+            fix: fix.into(),
+        }
+    }
+    fn fail(name: &'static str, detail: impl Into<String>, fix: impl Into<String>) -> Self {
+        Self {
+            name,
+            level: Level::Fail,
+            detail: detail.into(),
+            fix: fix.into(),
+        }
+    }
+}
+
+/// Sizes of a mounted file system, in bytes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FsSpace {
+    pub total: u64,
+    pub available: u64,
+}
+
+pub fn fs_space(path: &Path) -> std::io::Result<FsSpace> {
+    let c = CString::new(path.as_os_str().as_encoded_bytes())
+        .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, e))?;
+    // SAFETY: `c` is a valid NUL-terminated path; `st` is a writable statvfs.
+    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+    if unsafe { libc::statvfs(c.as_ptr(), &mut st) } != 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    Ok(FsSpace {
+        total: st.f_blocks as u64 * st.f_frsize as u64,
+        available: st.f_bavail as u64 * st.f_frsize as u64,
+    })
+}
+
+/// Judges `/dev/shm` against what the topics need. Below the need is a failure (SIGBUS at run time);
+/// less than twice the need is a warning (a restart overlapping with cleanup needs a second set).
+pub fn judge_shm(space: FsSpace, need: u64) -> Check {
+    let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
+    let detail = format!(
+        "/dev/shm {:.0} MiB total, {:.0} MiB free; topics need {:.0} MiB",
+        mib(space.total),
+        mib(space.available),
+        mib(need)
+    );
+    let want_gib = (2 * need).div_ceil(1 << 30).max(1);
+    let fix = format!(
+        "sudo mount -o remount,size={want_gib}G /dev/shm (persist in /etc/fstab); \
+         in Docker: --shm-size={want_gib}g or --ipc=host"
+    );
+    if space.available < need {
+        Check::fail("shared memory", detail, fix)
+    } else if space.available < 2 * need {
+        Check::warn("shared memory", detail, fix)
+    } else {
+        Check::ok("shared memory", detail)
+    }
+}
+
+pub fn check_shm(limits: ImageLimits) -> Check {
+    let need: u64 = shared_memory_plan(limits)
+        .iter()
+        .map(|(_, b)| *b as u64)
+        .sum();
+    match fs_space(Path::new("/dev/shm")) {
+        Ok(space) => judge_shm(space, need),
+        Err(e) => Check::fail(
+            "shared memory",
+            format!("/dev/shm: {e}"),
+            "mount a tmpfs on /dev/shm: sudo mount -t tmpfs -o size=2G tmpfs /dev/shm",
+        ),
+    }
+}
+
+/// A node and a topic in a throw-away domain: shared memory and `/tmp/iceoryx2` are usable.
+pub fn check_iceoryx2() -> Check {
+    let run = || -> Result<(), ms3l_ipc::IpcError> {
+        let config = IpcConfig::unique("ms3l_doctor")?;
+        {
+            let ipc = Ipc::with_config("doctor", config.clone())?;
+            let mut publisher = ipc.publisher::<ms3l_schemas::BaseCmd>()?;
+            let mut subscriber =
+                ipc.subscriber::<ms3l_schemas::BaseCmd>(ms3l_ipc::Delivery::LatestWins)?;
+            publisher.publish_now(&ms3l_schemas::BaseCmd::default())?;
+            subscriber
+                .wait(std::time::Duration::from_secs(1))?
+                .ok_or_else(|| ms3l_ipc::IpcError::Bench("no sample came back".into()))?;
+        }
+        let _ = config.remove_leftover_files();
+        Ok(())
+    };
+    match run() {
+        Ok(()) => Check::ok("iceoryx2", "publish/subscribe through shared memory works"),
+        Err(e) => Check::fail(
+            "iceoryx2",
+            e.to_string(),
+            "check that /dev/shm and /tmp/iceoryx2 are writable by this user, and under systemd set RemoveIPC=no",
+        ),
+    }
+}
+
+/// Library folder `ms3l` was linked against (its RUNPATH).
+pub const LIBTORCH_DIR: Option<&str> = option_env!("MS3L_LIBTORCH_DIR");
+
+pub fn check_libtorch() -> Vec<Check> {
+    let dir = LIBTORCH_DIR.unwrap_or("<unknown>");
+    let result = std::panic::catch_unwind(|| {
+        let t = tch::Tensor::ones([4, 4], (tch::Kind::Float, tch::Device::Cpu));
+        t.matmul(&t).sum(tch::Kind::Float).double_value(&[])
+    });
+    let mut checks = vec![match result {
+        Ok(v) if (v - 64.0).abs() < 1e-6 => Check::ok(
+            "libtorch",
+            format!("loads from {dir}; {} CPU threads", tch::get_num_threads()),
+        ),
+        Ok(v) => Check::fail(
+            "libtorch",
+            format!("4×4 ones matmul summed to {v}, not 64"),
+            "reinstall: rm -rf .venv && make",
+        ),
+        Err(_) => Check::fail(
+            "libtorch",
+            format!("a tensor operation panicked (libtorch from {dir})"),
+            "reinstall: rm -rf .venv && make",
+        ),
+    }];
+    checks.push(check_cuda(dir));
+    checks
+}
+
+/// CUDA support lives in `libtorch_cuda.so`, which is only mapped when asked for, so CPU-only runs
+/// don't pay for loading the CUDA libraries.
+fn check_cuda(dir: &str) -> Check {
+    let path = Path::new(dir).join("libtorch_cuda.so");
+    if !path.exists() {
+        return Check::ok(
+            "cuda",
+            "this libtorch is CPU-only; training and inference run on the CPU",
+        );
+    }
+    match load_library(&path) {
+        Ok(()) if tch::Cuda::is_available() => Check::ok(
+            "cuda",
+            format!(
+                "{} device(s), cuDNN {}",
+                tch::Cuda::device_count(),
+                tch::Cuda::cudnn_is_available()
+            ),
+        ),
+        Ok(()) => Check::ok(
+            "cuda",
+            "no CUDA device visible; training and inference run on the CPU",
+        ),
+        Err(e) => Check::warn(
+            "cuda",
+            format!("libtorch_cuda.so did not load: {e}"),
+            "reinstall: rm -rf .venv && make",
+        ),
+    }
+}
+
+fn load_library(path: &Path) -> Result<(), String> {
+    let c = CString::new(path.as_os_str().as_encoded_bytes()).map_err(|e| e.to_string())?;
+    // SAFETY: dlopen with a valid path; the handle is kept for the life of the process.
+    let handle = unsafe { libc::dlopen(c.as_ptr(), libc::RTLD_NOW | libc::RTLD_GLOBAL) };
+    if handle.is_null() {
+        // SAFETY: dlerror returns a NUL-terminated string or NULL.
+        let msg = unsafe { libc::dlerror() };
+        if msg.is_null() {
+            return Err("unknown dlopen error".into());
+        }
+        return Err(unsafe { std::ffi::CStr::from_ptr(msg) }
+            .to_string_lossy()
+            .into_owned());
+    }
+    Ok(())
+}
+
+pub fn check_opencv() -> Check {
+    match opencv::core::get_version_string() {
+        Ok(v) => {
+            let major: u32 = v
+                .split('.')
+                .next()
+                .and_then(|m| m.parse().ok())
+                .unwrap_or(0);
+            if major >= 4 {
+                Check::ok("opencv", format!("OpenCV {v}"))
+            } else {
+                Check::fail(
+                    "opencv",
+                    format!("OpenCV {v} is older than 4"),
+                    "sudo apt-get install libopencv-dev (4.x)",
+                )
+            }
+        }
+        Err(e) => Check::fail(
+            "opencv",
+            e.to_string(),
+            "sudo apt-get install libopencv-dev",
+        ),
+    }
+}
+
+/// Serial devices a robot would use: the Create 2 cable and the sonar board.
+pub fn serial_candidates() -> Vec<PathBuf> {
+    let mut found = Vec::new();
+    if let Ok(entries) = std::fs::read_dir("/dev") {
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if name.starts_with("ttyUSB") || name.starts_with("ttyACM") {
+                found.push(e.path());
+            }
+        }
+    }
+    found.sort();
+    found
+}
+
+pub fn check_serial_ports(ports: &[PathBuf]) -> Check {
+    if ports.is_empty() {
+        return Check::ok("serial ports", "none attached (fine for simulation)");
+    }
+    let mut denied = Vec::new();
+    for p in ports {
+        let Ok(c) = CString::new(p.as_os_str().as_encoded_bytes()) else {
+            continue;
+        };
+        // SAFETY: access() with a valid path.
+        if unsafe { libc::access(c.as_ptr(), libc::R_OK | libc::W_OK) } != 0 {
+            denied.push(p.display().to_string());
+        }
+    }
+    let list = ports
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect::<Vec<_>>()
+        .join(", ");
+    if denied.is_empty() {
+        Check::ok("serial ports", format!("read/write: {list}"))
+    } else {
+        Check::fail(
+            "serial ports",
+            format!("no read/write access to {}", denied.join(", ")),
+            "sudo usermod -aG dialout $USER, then log in again",
+        )
+    }
+}
+
+/// Tries SCHED_FIFO on a scratch thread, so the caller's scheduling is never changed.
+pub fn check_realtime() -> Check {
+    let granted = std::thread::spawn(|| {
+        let param = libc::sched_param { sched_priority: 1 };
+        // SAFETY: changes only this short-lived thread's policy.
+        unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) == 0 }
+    })
+    .join()
+    .unwrap_or(false);
+    let mut rl = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: getrlimit writes into `rl`.
+    unsafe { libc::getrlimit(libc::RLIMIT_RTPRIO, &mut rl) };
+    if granted {
+        Check::ok(
+            "real-time priority",
+            format!("SCHED_FIFO permitted (RLIMIT_RTPRIO {})", rl.rlim_cur),
+        )
+    } else {
+        Check::warn(
+            "real-time priority",
+            format!(
+                "SCHED_FIFO not permitted (RLIMIT_RTPRIO {}); inference and drivers fall back to normal priority",
+                rl.rlim_cur
+            ),
+            "add '@realtime - rtprio 99' and '@realtime - memlock unlimited' to /etc/security/limits.conf and \
+             join the group (sudo groupadd -f realtime && sudo usermod -aG realtime $USER), or grant CAP_SYS_NICE; \
+             in Docker: --cap-add=sys_nice --ulimit rtprio=99",
+        )
+    }
+}
+
+/// All checks, in the order printed.
+pub fn run_all(limits: ImageLimits) -> Vec<Check> {
+    let mut checks = vec![check_shm(limits), check_iceoryx2()];
+    checks.extend(check_libtorch());
+    checks.push(check_opencv());
+    checks.push(check_serial_ports(&serial_candidates()));
+    checks.push(check_realtime());
+    checks
+}
+
+pub fn render(checks: &[Check]) -> String {
+    let mut out = String::new();
+    for c in checks {
+        let mark = match c.level {
+            Level::Ok => "ok  ",
+            Level::Warn => "WARN",
+            Level::Fail => "FAIL",
+        };
+        out.push_str(&format!("[{mark}] {:<19} {}\n", c.name, c.detail));
+        if !c.fix.is_empty() {
+            out.push_str(&format!("       {:<19} fix: {}\n", "", c.fix));
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MIB: u64 = 1 << 20;
+
+    #[test]
+    fn shm_judgement() {
+        let need = 200 * MIB;
+        assert_eq!(
+            judge_shm(
+                FsSpace {
+                    total: 1024 * MIB,
+                    available: 1000 * MIB
+                },
+                need
+            )
+            .level,
+            Level::Ok
+        );
+        let warn = judge_shm(
+            FsSpace {
+                total: 300 * MIB,
+                available: 300 * MIB,
+            },
+            need,
+        );
+        assert_eq!(warn.level, Level::Warn);
+        let fail = judge_shm(
+            FsSpace {
+                total: 64 * MIB,
+                available: 64 * MIB,
+            },
+            need,
+        );
+        assert_eq!(fail.level, Level::Fail);
+        assert!(fail.fix.contains("size=1G"), "{}", fail.fix);
+        assert!(fail.detail.contains("64 MiB total"), "{}", fail.detail);
+    }
+
+    #[test]
+    fn dev_shm_is_measured() {
+        let s = fs_space(Path::new("/dev/shm")).unwrap();
+        assert!(s.total > 0 && s.available <= s.total);
+        assert!(fs_space(Path::new("/does/not/exist")).is_err());
+    }
+
+    #[test]
+    fn serial_permission_check() {
+        assert_eq!(check_serial_ports(&[]).level, Level::Ok);
+        // A writable file stands in for a device node: access() is all the check looks at.
+        let dir = std::env::temp_dir().join(format!("ms3l-doctor-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let port = dir.join("ttyUSB0");
+        std::fs::write(&port, b"").unwrap();
+        assert_eq!(
+            check_serial_ports(std::slice::from_ref(&port)).level,
+            Level::Ok
+        );
+        let missing = dir.join("ttyUSB9");
+        let c = check_serial_ports(&[missing]);
+        assert_eq!(c.level, Level::Fail);
+        assert!(c.fix.contains("dialout"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn render_prints_fixes() {
+        let text = render(&[Check::ok("a", "fine"), Check::fail("b", "broken", "do x")]);
+        assert!(text.contains("[ok  ] a"));
+        assert!(text.contains("[FAIL] b"));
+        assert!(text.contains("fix: do x"));
+    }
+}

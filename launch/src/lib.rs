@@ -1,0 +1,4 @@
+//! Library half of the `ms3l` CLI: command implementations that tests can call directly.
+
+pub mod bench_ipc;
+pub mod doctor;

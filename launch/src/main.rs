@@ -1,0 +1,194 @@
+//! `ms3l`: the command line of the ms3l robot stack.
+
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+use ms3l::{bench_ipc, doctor};
+use ms3l_ipc::ImageLimits;
+use ms3l_ipc::bench::{self, BenchConfig, Transport, Wake};
+use ms3l_schemas::limits::zed;
+
+#[derive(Parser)]
+#[command(
+    name = "ms3l",
+    version,
+    about = "ms3l: a robot that learns to navigate from one demonstration"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Benchmarks (results as ratios against a baseline measured in the same run).
+    Bench {
+        #[command(subcommand)]
+        what: BenchCommand,
+    },
+    /// Checks shared memory, iceoryx2, libtorch, OpenCV, serial ports and real-time priority.
+    Doctor {
+        /// Camera mode the topics are sized for.
+        #[arg(long, value_enum, default_value_t = CameraMode::Hd720)]
+        camera_mode: CameraMode,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Process-to-process frame latency: iceoryx2 zero-copy against a Unix socket.
+    Ipc {
+        /// Print one JSON object instead of the table.
+        #[arg(long)]
+        json: bool,
+        /// Measured round trips per cell.
+        #[arg(long, default_value_t = 10_000)]
+        samples: usize,
+        /// Round trips before measuring.
+        #[arg(long, default_value_t = 1_000)]
+        warmup: usize,
+        /// Payload sizes in bytes (default: 64, 128×128×3, 672×376×3, 2×672×376×3, 1280×720×3).
+        #[arg(long, value_delimiter = ',')]
+        payloads: Vec<usize>,
+        /// Transports to measure (default both).
+        #[arg(long, value_enum, value_delimiter = ',')]
+        transport: Vec<TransportArg>,
+        /// Wake-up styles to measure (default both).
+        #[arg(long, value_enum, value_delimiter = ',')]
+        wake: Vec<WakeArg>,
+        /// Do not pin the two processes to CPUs 0 and 1.
+        #[arg(long)]
+        no_pin: bool,
+    },
+    /// The second process of `bench ipc` (started by it).
+    #[command(hide = true)]
+    IpcPeer,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum CameraMode {
+    Vga,
+    Hd720,
+    Hd1080,
+    Hd2k,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum TransportArg {
+    Iceoryx2,
+    Uds,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum WakeArg {
+    Event,
+    Poll,
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match run(Cli::parse()) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<ExitCode> {
+    match cli.command {
+        Command::Doctor { camera_mode } => {
+            let mode = match camera_mode {
+                CameraMode::Vga => zed::Mode::Vga,
+                CameraMode::Hd720 => zed::Mode::Hd720,
+                CameraMode::Hd1080 => zed::Mode::Hd1080,
+                CameraMode::Hd2k => zed::Mode::Hd2k,
+            };
+            let checks = doctor::run_all(ImageLimits::for_mode(mode));
+            print!("{}", doctor::render(&checks));
+            let failed = checks.iter().any(|c| c.level == doctor::Level::Fail);
+            Ok(if failed {
+                ExitCode::FAILURE
+            } else {
+                ExitCode::SUCCESS
+            })
+        }
+        Command::Bench {
+            what: BenchCommand::IpcPeer,
+        } => {
+            bench::run_peer_from_env().context("benchmark peer")?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench {
+            what:
+                BenchCommand::Ipc {
+                    json,
+                    samples,
+                    warmup,
+                    payloads,
+                    transport,
+                    wake,
+                    no_pin,
+                },
+        } => {
+            let mut config = BenchConfig {
+                samples,
+                warmup,
+                pin: !no_pin,
+                ..BenchConfig::default()
+            };
+            if !payloads.is_empty() {
+                config.payloads = payloads;
+            }
+            if !transport.is_empty() {
+                config.transports = transport
+                    .iter()
+                    .map(|t| match t {
+                        TransportArg::Iceoryx2 => Transport::Iceoryx2,
+                        TransportArg::Uds => Transport::Uds,
+                    })
+                    .collect();
+            }
+            if !wake.is_empty() {
+                config.wakes = wake
+                    .iter()
+                    .map(|w| match w {
+                        WakeArg::Event => Wake::Event,
+                        WakeArg::Poll => Wake::Poll,
+                    })
+                    .collect();
+            }
+            let exe = std::env::current_exe().context("locate the ms3l executable")?;
+            let mut peer = std::process::Command::new(exe);
+            peer.args(["bench", "ipc-peer"]);
+            let results = bench::run(&config, peer, |cell| {
+                tracing::info!(
+                    transport = ?cell.transport,
+                    wake = ?cell.wake,
+                    payload = cell.payload_bytes,
+                    p50_us = cell.p50_us,
+                    p99_us = cell.p99_us,
+                    "cell done"
+                );
+            })
+            .context("ipc benchmark")?;
+            if json {
+                println!("{}", bench_ipc::json(&results));
+            } else {
+                print!("{}", bench_ipc::table(&results));
+                for (line, ok) in bench_ipc::targets(&results) {
+                    println!("{} {line}", if ok { "PASS" } else { "MISS" });
+                }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}

@@ -1,0 +1,647 @@
+//! Every message of DESIGN.md §3. All types are `#[repr(C)]`, `Pod` (no implicit padding, any bit
+//! pattern valid) and `ZeroCopySend`, so they live in iceoryx2 shared memory as they are. Enum-like
+//! fields are stored as integers and read through checked accessors, because a value coming from
+//! another process must never be transmuted into a Rust enum.
+
+use bytemuck::{Pod, Zeroable};
+use iceoryx2::prelude::ZeroCopySend;
+
+use crate::SchemaError;
+
+/// Declares a `u8`/`u32`-backed enum with a checked conversion from the raw value.
+macro_rules! wire_enum {
+    ($(#[$meta:meta])* $name:ident : $repr:ty { $($(#[$vmeta:meta])* $variant:ident = $value:expr),+ $(,)? }) => {
+        $(#[$meta])*
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+        #[repr($repr)]
+        pub enum $name { $($(#[$vmeta])* $variant = $value),+ }
+
+        impl $name {
+            pub const ALL: &'static [$name] = &[$($name::$variant),+];
+
+            /// Converts the raw wire value; `field` names the field for the error message.
+            pub fn from_raw(raw: $repr, field: &'static str) -> Result<Self, SchemaError> {
+                match raw {
+                    $($value => Ok($name::$variant),)+
+                    other => Err(SchemaError::InvalidEnum { field, value: other as u64 }),
+                }
+            }
+
+            pub const fn raw(self) -> $repr { self as $repr }
+
+            pub const fn name(self) -> &'static str {
+                match self { $($name::$variant => stringify!($variant)),+ }
+            }
+        }
+    };
+}
+
+/// Header of every sample. Stamps are `CLOCK_MONOTONIC` nanoseconds taken where the data was born
+/// (frame exposure, serial byte arrival), so they are comparable across processes on one host.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("ms3l::Header")]
+#[repr(C)]
+pub struct Header {
+    /// Birth time of this sample's data (CLOCK_MONOTONIC, ns).
+    pub stamp_ns: u64,
+    /// Per-publisher sequence number, +1 per sample; gaps are drops.
+    pub seq: u64,
+    /// Birth time of the camera frame this sample derives from (valid when `HAS_FRAME`).
+    pub frame_stamp_ns: u64,
+    /// Sequence number of that camera frame (valid when `HAS_FRAME`).
+    pub frame_seq: u64,
+    /// Simulated time (ns since the episode started; valid when `SIMULATED`).
+    pub sim_time_ns: u64,
+    /// `Header::HAS_FRAME | Header::SIMULATED`.
+    pub flags: u32,
+    pub _reserved: u32,
+}
+
+impl Header {
+    /// `frame_seq`/`frame_stamp_ns` refer to a source camera frame.
+    pub const HAS_FRAME: u32 = 1 << 0;
+    /// The data comes from the simulator; `sim_time_ns` is set.
+    pub const SIMULATED: u32 = 1 << 1;
+
+    /// The source frame `(seq, stamp_ns)`, if this sample derives from one.
+    pub fn source_frame(&self) -> Option<(u64, u64)> {
+        (self.flags & Self::HAS_FRAME != 0).then_some((self.frame_seq, self.frame_stamp_ns))
+    }
+
+    /// Marks this sample as derived from the frame with `header` (a camera header).
+    pub fn derive_from_frame(&mut self, frame: &Header) {
+        self.frame_seq = frame.seq;
+        self.frame_stamp_ns = frame.stamp_ns;
+        self.flags |= Self::HAS_FRAME;
+        if frame.flags & Self::SIMULATED != 0 {
+            self.sim_time_ns = frame.sim_time_ns;
+            self.flags |= Self::SIMULATED;
+        }
+    }
+
+    pub fn sim_time_ns(&self) -> Option<u64> {
+        (self.flags & Self::SIMULATED != 0).then_some(self.sim_time_ns)
+    }
+}
+
+wire_enum! {
+    /// Pixel encoding of an image payload.
+    ImageEncoding: u32 {
+        /// 3 bytes per pixel, R G B.
+        Rgb8 = 1,
+        /// 3 bytes per pixel, B G R (OpenCV's order).
+        Bgr8 = 2,
+        /// 1 byte per pixel.
+        Mono8 = 3,
+        /// 4 bytes per pixel: depth in metres as f32, NaN = invalid.
+        Depth32F = 4,
+    }
+}
+
+impl ImageEncoding {
+    pub const fn bytes_per_pixel(self) -> u32 {
+        match self {
+            ImageEncoding::Rgb8 | ImageEncoding::Bgr8 => 3,
+            ImageEncoding::Mono8 => 1,
+            ImageEncoding::Depth32F => 4,
+        }
+    }
+}
+
+/// User header of image topics (`camera/left`, `camera/depth`); the pixels are the `[u8]` payload,
+/// `height` rows of `stride_bytes` each.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("ms3l::ImageHeader")]
+#[repr(C)]
+pub struct ImageHeader {
+    pub header: Header,
+    /// Pixels per row.
+    pub width: u32,
+    /// Rows.
+    pub height: u32,
+    /// Bytes from the start of one row to the next (≥ width · bytes per pixel).
+    pub stride_bytes: u32,
+    /// `ImageEncoding` as its raw value.
+    pub encoding: u32,
+}
+
+impl ImageHeader {
+    /// A tightly packed image (stride = width · bytes per pixel).
+    pub fn packed(header: Header, width: u32, height: u32, encoding: ImageEncoding) -> Self {
+        Self {
+            header,
+            width,
+            height,
+            stride_bytes: width * encoding.bytes_per_pixel(),
+            encoding: encoding.raw(),
+        }
+    }
+
+    pub fn encoding(&self) -> Result<ImageEncoding, SchemaError> {
+        ImageEncoding::from_raw(self.encoding, "ImageHeader.encoding")
+    }
+
+    /// Bytes of pixel data this header describes.
+    pub fn payload_bytes(&self) -> usize {
+        self.stride_bytes as usize * self.height as usize
+    }
+
+    /// Checks that the header is self-consistent and fits a payload of `available` bytes.
+    pub fn validate(&self, available: usize) -> Result<ImageEncoding, SchemaError> {
+        let encoding = self.encoding()?;
+        let min_stride = self.width as u64 * encoding.bytes_per_pixel() as u64;
+        if (self.stride_bytes as u64) < min_stride {
+            return Err(SchemaError::BadImage(format!(
+                "stride {} B is smaller than width {} × {} B",
+                self.stride_bytes,
+                self.width,
+                encoding.bytes_per_pixel()
+            )));
+        }
+        if encoding == ImageEncoding::Depth32F && !self.stride_bytes.is_multiple_of(4) {
+            return Err(SchemaError::BadImage(format!(
+                "depth stride {} B is not a multiple of 4",
+                self.stride_bytes
+            )));
+        }
+        if self.payload_bytes() > available {
+            return Err(SchemaError::BadImage(format!(
+                "{}×{} image with stride {} needs {} B, payload has {} B",
+                self.width,
+                self.height,
+                self.stride_bytes,
+                self.payload_bytes(),
+                available
+            )));
+        }
+        Ok(encoding)
+    }
+}
+
+wire_enum! {
+    /// State of one ultrasonic reading.
+    RangeStatus: u8 {
+        /// A valid echo; the range is in [0.05, 4.0] m.
+        Ok = 0,
+        /// Nothing within range, or the echo was lost at steep incidence.
+        NoEcho = 1,
+        /// The sensor did not answer or sent garbage.
+        Fault = 2,
+    }
+}
+
+/// `ultrasonic/ranges`: the two front sonars.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("ms3l::UltrasonicRanges")]
+#[repr(C)]
+pub struct UltrasonicRanges {
+    /// Front-left range (m); NaN unless `left_status` is Ok.
+    pub left_m: f32,
+    /// Front-right range (m); NaN unless `right_status` is Ok.
+    pub right_m: f32,
+    /// `RangeStatus` of the left sensor.
+    pub left_status: u8,
+    /// `RangeStatus` of the right sensor.
+    pub right_status: u8,
+    pub _pad: [u8; 6],
+}
+
+impl UltrasonicRanges {
+    pub fn left(&self) -> Result<Option<f32>, SchemaError> {
+        Ok(
+            match RangeStatus::from_raw(self.left_status, "UltrasonicRanges.left_status")? {
+                RangeStatus::Ok => Some(self.left_m),
+                _ => None,
+            },
+        )
+    }
+
+    pub fn right(&self) -> Result<Option<f32>, SchemaError> {
+        Ok(
+            match RangeStatus::from_raw(self.right_status, "UltrasonicRanges.right_status")? {
+                RangeStatus::Ok => Some(self.right_m),
+                _ => None,
+            },
+        )
+    }
+}
+
+wire_enum! {
+    /// Open Interface mode (packet 35).
+    OiMode: u8 { Off = 0, Passive = 1, Safe = 2, Full = 3 }
+}
+
+/// `base/state`: odometry, safety sensors and battery of the Create 2.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("ms3l::BaseState")]
+#[repr(C)]
+pub struct BaseState {
+    /// Odometry pose in the start frame (m, m, rad; CCW positive).
+    pub x_m: f64,
+    pub y_m: f64,
+    pub theta_rad: f64,
+    /// Measured forward speed (m/s) and turn rate (rad/s, CCW positive).
+    pub v_mps: f32,
+    pub omega_radps: f32,
+    /// Raw wheel encoder counts (packets 43/44, wrap at 2¹⁶).
+    pub left_encoder_counts: u16,
+    pub right_encoder_counts: u16,
+    /// Last requested wheel speeds (mm/s, packets 42/41).
+    pub requested_left_mmps: i16,
+    pub requested_right_mmps: i16,
+    /// Battery voltage (mV), charge and capacity (mAh), current (mA, negative = discharging).
+    pub battery_mv: u16,
+    pub battery_charge_mah: u16,
+    pub battery_capacity_mah: u16,
+    pub battery_current_ma: i16,
+    /// Battery temperature (°C).
+    pub battery_temp_c: i8,
+    /// Packet 21: 0 not charging … 5 fault.
+    pub charging_state: u8,
+    /// `OiMode` raw value.
+    pub oi_mode: u8,
+    /// `BaseState::BUMP_LEFT | BUMP_RIGHT`.
+    pub bumpers: u8,
+    /// `BaseState::WHEEL_DROP_LEFT | WHEEL_DROP_RIGHT`.
+    pub wheel_drops: u8,
+    /// `CLIFF_LEFT | CLIFF_FRONT_LEFT | CLIFF_FRONT_RIGHT | CLIFF_RIGHT`.
+    pub cliffs: u8,
+    /// Light bumper bits (packet 45): bit0 left … bit5 right.
+    pub light_bumper: u8,
+    /// Packet 58: bit0 forward progress, bit1 caster dirty.
+    pub stasis: u8,
+}
+
+impl BaseState {
+    pub const BUMP_RIGHT: u8 = 1 << 0;
+    pub const BUMP_LEFT: u8 = 1 << 1;
+    pub const WHEEL_DROP_RIGHT: u8 = 1 << 0;
+    pub const WHEEL_DROP_LEFT: u8 = 1 << 1;
+    pub const CLIFF_LEFT: u8 = 1 << 0;
+    pub const CLIFF_FRONT_LEFT: u8 = 1 << 1;
+    pub const CLIFF_FRONT_RIGHT: u8 = 1 << 2;
+    pub const CLIFF_RIGHT: u8 = 1 << 3;
+
+    pub fn oi_mode(&self) -> Result<OiMode, SchemaError> {
+        OiMode::from_raw(self.oi_mode, "BaseState.oi_mode")
+    }
+
+    pub fn bumped(&self) -> bool {
+        self.bumpers != 0
+    }
+}
+
+wire_enum! {
+    /// Who produced the command the base executes.
+    CommandSource: u8 {
+        /// Zero velocity by decision (timeout, shutdown, e-stop). Zeroed memory reads as Stop.
+        Stop = 0,
+        /// The human (gamepad, or the simulated expert).
+        Human = 1,
+        /// The sensor policy π_s.
+        Sensor = 2,
+        /// The navigation network π_θn.
+        Nav = 3,
+        /// A recovery manoeuvre (backing off a bump).
+        Recovery = 4,
+    }
+}
+
+/// `base/cmd`: the velocity the base must execute. The header's source frame names the camera frame
+/// the decision was made on.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("ms3l::BaseCmd")]
+#[repr(C)]
+pub struct BaseCmd {
+    /// Forward speed (m/s).
+    pub linear_mps: f32,
+    /// Turn rate (rad/s, CCW positive).
+    pub angular_radps: f32,
+    /// `CommandSource` raw value.
+    pub source: u8,
+    pub _pad: [u8; 7],
+}
+
+impl BaseCmd {
+    pub fn new(linear_mps: f32, angular_radps: f32, source: CommandSource) -> Self {
+        Self {
+            linear_mps,
+            angular_radps,
+            source: source.raw(),
+            _pad: [0; 7],
+        }
+    }
+
+    pub fn source(&self) -> Result<CommandSource, SchemaError> {
+        CommandSource::from_raw(self.source, "BaseCmd.source")
+    }
+}
+
+/// `teleop/cmd`: stick values from the gamepad or the simulated expert.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("ms3l::TeleopCmd")]
+#[repr(C)]
+pub struct TeleopCmd {
+    /// Forward stick, normalised to [-1, 1] (1 = 0.5 m/s).
+    pub linear: f32,
+    /// Turn stick, normalised to [-1, 1] (1 = 4.25 rad/s CCW).
+    pub angular: f32,
+    /// `TeleopCmd::BUTTON_*` bits.
+    pub buttons: u32,
+    /// 1 while the dead-man button is held; motion commands are ignored otherwise.
+    pub deadman: u8,
+    pub _pad: [u8; 3],
+}
+
+impl TeleopCmd {
+    pub const BUTTON_RECORD: u32 = 1 << 0;
+    pub const BUTTON_MODE_NEXT: u32 = 1 << 1;
+    pub const BUTTON_ESTOP: u32 = 1 << 2;
+    pub const BUTTON_TAKEOVER: u32 = 1 << 3;
+
+    pub fn deadman_held(&self) -> bool {
+        self.deadman != 0
+    }
+}
+
+wire_enum! {
+    /// Control mode of the inference process (the control step).
+    ControlMode: u8 { Teleop = 0, SelfSupervised = 1, Autonomous = 2, Sensor = 3, Dagger = 4 }
+}
+
+/// `policy/decision`: what every policy said about one frame and what was executed. Actions are
+/// normalised (v/0.5 m/s, ω/4.25 rad/s). The header's source frame is the frame decided on.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("ms3l::PolicyDecision")]
+#[repr(C)]
+pub struct PolicyDecision {
+    /// π_θn output (valid when `HAS_NAV`).
+    pub nav_v: f32,
+    pub nav_omega: f32,
+    /// π_s output.
+    pub sensor_v: f32,
+    pub sensor_omega: f32,
+    /// π_h (valid when `HAS_HUMAN`).
+    pub human_v: f32,
+    pub human_omega: f32,
+    /// The command sent to the base.
+    pub executed_v: f32,
+    pub executed_omega: f32,
+    /// π_θr output: probability that this frame is worth recording.
+    pub p_record: f32,
+    /// Deviation e = γ‖π_n − π_h‖² + (1 − γ)‖π_n − π_s‖².
+    pub deviation: f32,
+    /// Stage timings (µs): image preparation, network, sensor FSM, whole control step.
+    pub preprocess_us: f32,
+    pub nav_us: f32,
+    pub sensor_us: f32,
+    pub total_us: f32,
+    /// Sensor FSM state and the reason of its last decision (codes owned by `ms3l-learn`).
+    pub sensor_state: u8,
+    pub sensor_reason: u8,
+    /// `ControlMode` raw value.
+    pub mode: u8,
+    /// `CommandSource` raw value of the executed command.
+    pub executed_source: u8,
+    /// `PolicyDecision::HAS_NAV | HAS_HUMAN | RECORDED | EPSILON`.
+    pub flags: u8,
+    pub _pad: [u8; 3],
+}
+
+impl PolicyDecision {
+    pub const HAS_NAV: u8 = 1 << 0;
+    pub const HAS_HUMAN: u8 = 1 << 1;
+    /// The frame was kept for the dataset.
+    pub const RECORDED: u8 = 1 << 2;
+    /// The deviation label ε = [e > τ] is 1.
+    pub const EPSILON: u8 = 1 << 3;
+
+    pub fn mode(&self) -> Result<ControlMode, SchemaError> {
+        ControlMode::from_raw(self.mode, "PolicyDecision.mode")
+    }
+
+    pub fn executed_source(&self) -> Result<CommandSource, SchemaError> {
+        CommandSource::from_raw(self.executed_source, "PolicyDecision.executed_source")
+    }
+}
+
+/// A NUL-padded UTF-8 path of at most 255 bytes, for file names inside messages.
+#[derive(Clone, Copy, PartialEq, Eq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("ms3l::FixedPath")]
+#[repr(C)]
+pub struct FixedPath {
+    pub bytes: [u8; FixedPath::CAPACITY],
+}
+
+impl FixedPath {
+    pub const CAPACITY: usize = 256;
+
+    pub fn new(text: &str) -> Result<Self, SchemaError> {
+        if text.len() >= Self::CAPACITY || text.as_bytes().contains(&0) {
+            return Err(SchemaError::PathTooLong {
+                len: text.len(),
+                max: Self::CAPACITY - 1,
+            });
+        }
+        let mut bytes = [0u8; Self::CAPACITY];
+        bytes[..text.len()].copy_from_slice(text.as_bytes());
+        Ok(Self { bytes })
+    }
+
+    pub fn as_str(&self) -> Result<&str, SchemaError> {
+        let len = self
+            .bytes
+            .iter()
+            .position(|&b| b == 0)
+            .unwrap_or(Self::CAPACITY);
+        std::str::from_utf8(&self.bytes[..len]).map_err(|_| SchemaError::NotUtf8)
+    }
+}
+
+impl Default for FixedPath {
+    fn default() -> Self {
+        Self::zeroed()
+    }
+}
+
+impl std::fmt::Debug for FixedPath {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.as_str() {
+            Ok(s) => write!(f, "{s:?}"),
+            Err(_) => write!(f, "<invalid utf-8>"),
+        }
+    }
+}
+
+/// `policy/model`: the trainer wrote new weights; inference reloads them between frames.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("ms3l::ModelAnnounce")]
+#[repr(C)]
+pub struct ModelAnnounce {
+    /// Monotonic model version (+1 per publication).
+    pub version: u64,
+    /// MS3L iteration that produced the weights (0 = pre-training on human data).
+    pub iteration: u32,
+    pub _pad: u32,
+    /// Navigation network checkpoint (safetensors).
+    pub nav_path: FixedPath,
+    /// Recording head checkpoint (safetensors).
+    pub record_path: FixedPath,
+}
+
+wire_enum! {
+    /// What the trainer is doing.
+    TrainerPhase: u8 { Idle = 0, LoadingData = 1, TrainingNav = 2, TrainingRecord = 3, Saving = 4 }
+}
+
+/// `trainer/status`: progress of the background trainer.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("ms3l::TrainerStatus")]
+#[repr(C)]
+pub struct TrainerStatus {
+    pub iteration: u32,
+    pub epoch: u32,
+    pub epochs: u32,
+    /// `TrainerPhase` raw value.
+    pub phase: u8,
+    pub _pad: [u8; 3],
+    /// Fraction of the current phase done, in [0, 1].
+    pub progress: f32,
+    pub train_loss: f32,
+    pub val_loss: f32,
+    /// Binary cross-entropy of the recording head.
+    pub record_loss: f32,
+    /// Training samples in the aggregated dataset.
+    pub samples: u64,
+}
+
+impl TrainerStatus {
+    pub fn phase(&self) -> Result<TrainerPhase, SchemaError> {
+        TrainerPhase::from_raw(self.phase, "TrainerStatus.phase")
+    }
+}
+
+/// `sim/truth`: ground truth from the simulator, for evaluation only.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("ms3l::SimTruth")]
+#[repr(C)]
+pub struct SimTruth {
+    /// True pose in the scene frame (m, m, rad).
+    pub x_m: f64,
+    pub y_m: f64,
+    pub theta_rad: f64,
+    /// Odometry path length since the episode started (m).
+    pub travelled_m: f64,
+    /// True forward speed (m/s) and turn rate (rad/s).
+    pub v_mps: f32,
+    pub omega_radps: f32,
+    /// Collisions since the episode started.
+    pub collisions: u32,
+    /// 1 while the robot touches an obstacle or a pedestrian.
+    pub in_collision: u8,
+    pub _pad: [u8; 3],
+}
+
+// Layout is part of the wire format: a change here must be deliberate.
+macro_rules! assert_layout {
+    ($($ty:ty => ($size:expr, $align:expr)),+ $(,)?) => {
+        $(const _: () = {
+            assert!(core::mem::size_of::<$ty>() == $size);
+            assert!(core::mem::align_of::<$ty>() == $align);
+        };)+
+    };
+}
+
+assert_layout! {
+    Header => (48, 8),
+    ImageHeader => (64, 8),
+    UltrasonicRanges => (16, 4),
+    BaseState => (56, 8),
+    BaseCmd => (16, 4),
+    TeleopCmd => (16, 4),
+    PolicyDecision => (64, 4),
+    FixedPath => (256, 1),
+    ModelAnnounce => (528, 8),
+    TrainerStatus => (40, 8),
+    SimTruth => (48, 8),
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn enums_round_trip_and_reject_unknown_values() {
+        for e in ImageEncoding::ALL {
+            assert_eq!(ImageEncoding::from_raw(e.raw(), "f").unwrap(), *e);
+        }
+        for s in CommandSource::ALL {
+            assert_eq!(CommandSource::from_raw(s.raw(), "f").unwrap(), *s);
+        }
+        let err = CommandSource::from_raw(9, "BaseCmd.source").unwrap_err();
+        assert_eq!(err.to_string(), "BaseCmd.source: invalid value 9");
+        assert!(ImageEncoding::from_raw(0, "e").is_err());
+    }
+
+    #[test]
+    fn zeroed_command_means_stop() {
+        assert_eq!(BaseCmd::zeroed().source().unwrap(), CommandSource::Stop);
+    }
+
+    #[test]
+    fn image_header_validation() {
+        let h = ImageHeader::packed(Header::default(), 672, 376, ImageEncoding::Rgb8);
+        assert_eq!(h.stride_bytes, 2016);
+        assert_eq!(h.payload_bytes(), 672 * 376 * 3);
+        assert_eq!(h.validate(672 * 376 * 3).unwrap(), ImageEncoding::Rgb8);
+        assert!(h.validate(672 * 376 * 3 - 1).is_err());
+        let mut narrow = h;
+        narrow.stride_bytes = 2000;
+        assert!(
+            narrow
+                .validate(usize::MAX)
+                .unwrap_err()
+                .to_string()
+                .contains("stride")
+        );
+        let mut odd_depth = ImageHeader::packed(Header::default(), 10, 10, ImageEncoding::Depth32F);
+        odd_depth.stride_bytes = 42;
+        assert!(odd_depth.validate(usize::MAX).is_err());
+    }
+
+    #[test]
+    fn source_frame_is_carried_forward() {
+        let frame = Header {
+            stamp_ns: 5,
+            seq: 7,
+            sim_time_ns: 9,
+            flags: Header::SIMULATED,
+            ..Default::default()
+        };
+        let mut cmd = Header {
+            stamp_ns: 6,
+            seq: 1,
+            ..Default::default()
+        };
+        assert_eq!(cmd.source_frame(), None);
+        cmd.derive_from_frame(&frame);
+        assert_eq!(cmd.source_frame(), Some((7, 5)));
+        assert_eq!(cmd.sim_time_ns(), Some(9));
+    }
+
+    #[test]
+    fn fixed_path_round_trip_and_limits() {
+        let p = FixedPath::new("runs/iter-3/nav.safetensors").unwrap();
+        assert_eq!(p.as_str().unwrap(), "runs/iter-3/nav.safetensors");
+        assert!(FixedPath::new(&"x".repeat(256)).is_err());
+        assert_eq!(
+            FixedPath::new(&"x".repeat(255))
+                .unwrap()
+                .as_str()
+                .unwrap()
+                .len(),
+            255
+        );
+        assert!(FixedPath::new("a\0b").is_err());
+    }
+}
