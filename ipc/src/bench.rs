@@ -33,13 +33,8 @@ use crate::pubsub::{ImagePublisher, ImageSubscriber, Ipc, Publisher, Subscriber}
 use crate::topics::{Delivery, Message, TopicSpec};
 
 /// The payloads of the issue: 64 B, 128×128×3, 672×376×3, 2×672×376×3, 1280×720×3.
-pub const DEFAULT_PAYLOADS: [usize; 5] = [
-    64,
-    128 * 128 * 3,
-    672 * 376 * 3,
-    2 * 672 * 376 * 3,
-    1280 * 720 * 3,
-];
+pub const DEFAULT_PAYLOADS: [usize; 5] =
+    [64, 128 * 128 * 3, 672 * 376 * 3, 2 * 672 * 376 * 3, 1280 * 720 * 3];
 
 /// Environment variable carrying the peer's settings (JSON) to the spawned process.
 pub const PEER_ENV: &str = "MS3L_BENCH_PEER";
@@ -186,20 +181,15 @@ pub fn run(
     mut progress: impl FnMut(&CellResult),
 ) -> Result<Vec<CellResult>, IpcError> {
     if config.payloads.is_empty() || config.samples == 0 {
-        return Err(IpcError::Bench(
-            "need at least one payload and one sample".into(),
-        ));
+        return Err(IpcError::Bench("need at least one payload and one sample".into()));
     }
     let ipc_config = IpcConfig::unique("ms3l_bench")?;
     let socket = std::env::temp_dir().join(format!("ms3l-bench-{}.sock", std::process::id()));
     let _ = std::fs::remove_file(&socket);
     let listener =
         UnixListener::bind(&socket).map_err(|e| io_err(format!("bind {}", socket.display()), e))?;
-    let settings = PeerSettings {
-        config: config.clone(),
-        prefix: ipc_config.prefix().into(),
-        socket,
-    };
+    let settings =
+        PeerSettings { config: config.clone(), prefix: ipc_config.prefix().into(), socket };
     let json = serde_json::to_string(&settings).map_err(|e| IpcError::Bench(e.to_string()))?;
     let child = peer
         .env(PEER_ENV, json)
@@ -263,10 +253,7 @@ pub fn run(
             }
         }
     }
-    let status = child
-        .0
-        .wait()
-        .map_err(|e| io_err("wait for the peer".into(), e))?;
+    let status = child.0.wait().map_err(|e| io_err("wait for the peer".into(), e))?;
     if !status.success() {
         return Err(IpcError::Bench(format!("peer exited with {status}")));
     }
@@ -288,13 +275,7 @@ pub fn p50_ratios(results: &[CellResult]) -> Vec<(Wake, usize, f64)> {
                         && u.wake == iox.wake
                         && u.payload_bytes == iox.payload_bytes
                 })
-                .map(|uds| {
-                    (
-                        iox.wake,
-                        iox.payload_bytes,
-                        uds.p50_us / iox.p50_us.max(1e-3),
-                    )
-                })
+                .map(|uds| (iox.wake, iox.payload_bytes, uds.p50_us / iox.p50_us.max(1e-3)))
         })
         .collect()
 }
@@ -326,15 +307,12 @@ fn accept_with_timeout(
     listener: &UnixListener,
     child: &mut Child,
 ) -> Result<(UnixStream, std::os::unix::net::SocketAddr), IpcError> {
-    listener
-        .set_nonblocking(true)
-        .map_err(|e| io_err("listener mode".into(), e))?;
+    listener.set_nonblocking(true).map_err(|e| io_err("listener mode".into(), e))?;
     let deadline = Instant::now() + PEER_TIMEOUT;
     loop {
         match listener.accept() {
             Ok((s, a)) => {
-                s.set_nonblocking(false)
-                    .map_err(|e| io_err("socket mode".into(), e))?;
+                s.set_nonblocking(false).map_err(|e| io_err("socket mode".into(), e))?;
                 return Ok((s, a));
             }
             Err(e) if e.kind() == ErrorKind::WouldBlock => {
@@ -365,9 +343,7 @@ fn ping_iceoryx2(
             break;
         }
         if Instant::now() > deadline {
-            return Err(IpcError::Bench(
-                "iceoryx2 handshake with the peer timed out".into(),
-            ));
+            return Err(IpcError::Bench("iceoryx2 handshake with the peer timed out".into()));
         }
     }
     let mut ns = Vec::with_capacity(config.samples);
@@ -412,11 +388,7 @@ fn ping_iceoryx2_frame(
     };
     loan.header_mut().header.stamp_ns = stamp;
     let sent = loan.send()?;
-    let timeout = if kind == FrameKind::Probe {
-        HANDSHAKE_RETRY
-    } else {
-        PEER_TIMEOUT
-    };
+    let timeout = if kind == FrameKind::Probe { HANDSHAKE_RETRY } else { PEER_TIMEOUT };
     let deadline = Instant::now() + timeout;
     loop {
         let ack = match wake {
@@ -434,9 +406,7 @@ fn ping_iceoryx2_frame(
                 return Ok(None);
             }
             check_peer(child)?;
-            return Err(IpcError::Bench(format!(
-                "no acknowledgement within {timeout:?}"
-            )));
+            return Err(IpcError::Bench(format!("no acknowledgement within {timeout:?}")));
         }
     }
 }
@@ -452,9 +422,7 @@ fn ping_uds(
         uds_send(stream, stamp, frame)?;
         let (echo, recv) = uds_recv_ack(stream)?;
         if echo != stamp {
-            return Err(IpcError::Bench(format!(
-                "uds: acknowledgement {echo} for frame {stamp}"
-            )));
+            return Err(IpcError::Bench(format!("uds: acknowledgement {echo} for frame {stamp}")));
         }
         if i >= config.warmup {
             ns.push(recv.saturating_sub(stamp));
@@ -508,9 +476,7 @@ fn read_exact_spin(stream: &mut UnixStream, mut buf: &mut [u8]) -> Result<(), Ip
 /// Entry point of the peer process: reads [`PEER_ENV`] and answers every phase.
 pub fn run_peer_from_env() -> Result<(), IpcError> {
     let json = std::env::var(PEER_ENV).map_err(|_| {
-        IpcError::Bench(format!(
-            "{PEER_ENV} is not set; this is the peer of `ms3l bench ipc`"
-        ))
+        IpcError::Bench(format!("{PEER_ENV} is not set; this is the peer of `ms3l bench ipc`"))
     })?;
     let settings: PeerSettings =
         serde_json::from_str(&json).map_err(|e| IpcError::Bench(format!("{PEER_ENV}: {e}")))?;
@@ -566,13 +532,7 @@ fn pong_iceoryx2(
         }
         let header = frame.header().header;
         drop(frame);
-        acks.publish(
-            Header::default(),
-            &Ack {
-                echo_seq: header.seq,
-                recv_stamp_ns,
-            },
-        )?;
+        acks.publish(Header::default(), &Ack { echo_seq: header.seq, recv_stamp_ns })?;
         if header.stamp_ns == END_OF_PHASE {
             return Ok(());
         }
@@ -598,10 +558,7 @@ fn pong_uds(stream: &mut UnixStream, buf: &mut [u8]) -> Result<(), IpcError> {
         let stamp = u64::from_ne_bytes(head[..8].try_into().expect("8 bytes"));
         let len = u64::from_ne_bytes(head[8..].try_into().expect("8 bytes")) as usize;
         if len > buf.len() {
-            return Err(IpcError::Bench(format!(
-                "uds: frame of {len} B exceeds {} B",
-                buf.len()
-            )));
+            return Err(IpcError::Bench(format!("uds: frame of {len} B exceeds {} B", buf.len())));
         }
         read_exact_spin(stream, &mut buf[..len])?;
         let recv = monotonic_ns();
@@ -617,9 +574,7 @@ fn pong_uds(stream: &mut UnixStream, buf: &mut [u8]) -> Result<(), IpcError> {
 
 /// Pins the calling thread to `cpu` when the machine has it; a failure only costs precision.
 fn pin_to_cpu(cpu: usize) {
-    let cpus = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1);
+    let cpus = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     if cpus < 2 {
         return;
     }

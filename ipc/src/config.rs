@@ -34,24 +34,16 @@ impl IpcConfig {
     /// A prefix of letters, digits, `_`, `-` and `.`, at most 64 bytes (it becomes part of file names
     /// in `/dev/shm` and `/tmp/iceoryx2`).
     pub fn with_prefix(prefix: &str) -> Result<Self, IpcError> {
-        let bad = |why: &str| IpcError::BadPrefix {
-            prefix: prefix.into(),
-            why: why.into(),
-        };
+        let bad = |why: &str| IpcError::BadPrefix { prefix: prefix.into(), why: why.into() };
         if prefix.is_empty() || prefix.len() > 64 {
             return Err(bad("must be 1 to 64 bytes long"));
         }
-        if let Some(c) = prefix
-            .chars()
-            .find(|c| !(c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.')))
+        if let Some(c) =
+            prefix.chars().find(|c| !(c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.')))
         {
-            return Err(bad(&format!(
-                "character {c:?} is not allowed (use [A-Za-z0-9_.-])"
-            )));
+            return Err(bad(&format!("character {c:?} is not allowed (use [A-Za-z0-9_.-])")));
         }
-        Ok(Self {
-            prefix: prefix.into(),
-        })
+        Ok(Self { prefix: prefix.into() })
     }
 
     /// A prefix no other process or test uses: `<tag>_<pid>_<n>_`.
@@ -68,11 +60,9 @@ impl IpcConfig {
     /// A hermetic iceoryx2 config (no config-file lookup) with this prefix.
     pub fn iceoryx2(&self) -> Result<Config, IpcError> {
         let mut config = Config::default();
-        config.global.prefix =
-            FileName::new(self.prefix.as_bytes()).map_err(|e| IpcError::BadPrefix {
-                prefix: self.prefix.clone(),
-                why: format!("{e:?}"),
-            })?;
+        config.global.prefix = FileName::new(self.prefix.as_bytes()).map_err(|e| {
+            IpcError::BadPrefix { prefix: self.prefix.clone(), why: format!("{e:?}") }
+        })?;
         Ok(config)
     }
 

@@ -28,11 +28,7 @@ pub enum IpcError {
     #[error("node {name:?}: {detail}")]
     Node { name: String, detail: String },
     #[error("topic {topic}: {op} failed: {detail}")]
-    Port {
-        topic: String,
-        op: &'static str,
-        detail: String,
-    },
+    Port { topic: String, op: &'static str, detail: String },
     #[error("benchmark: {0}")]
     Bench(String),
     #[error("{context}: {source}")]

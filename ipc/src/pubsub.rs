@@ -2,6 +2,7 @@
 //! event service of the same name: a publisher sends, then notifies; a subscriber sleeps on the
 //! event (directly or through a WaitSet) and drains its queue. Nothing sleeps or spins.
 
+use std::cell::{Cell, RefCell};
 use std::mem::MaybeUninit;
 use std::time::{Duration, Instant};
 
@@ -67,10 +68,7 @@ impl Ipc {
             // The process owns SIGINT/SIGTERM (launcher, ctrl-c handler); iceoryx2 must not.
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Svc>()
-            .map_err(|e| IpcError::Node {
-                name: name.into(),
-                detail: format!("{e:?}"),
-            })?;
+            .map_err(|e| IpcError::Node { name: name.into(), detail: format!("{e:?}") })?;
         Ok(Self { node, config })
     }
 
@@ -91,18 +89,10 @@ impl Ipc {
     pub fn publisher_on<M: Message>(&self, spec: TopicSpec) -> Result<Publisher<M>, IpcError> {
         let service = self.pubsub::<M>(&spec)?;
         let inner = self.create_publisher(&spec, || {
-            service
-                .publisher_builder()
-                .max_loaned_samples(spec.max_loaned)
-                .create()
+            service.publisher_builder().max_loaned_samples(spec.max_loaned).create()
         })?;
         let notifier = self.notifier(&spec)?;
-        Ok(Publisher {
-            inner,
-            notifier,
-            spec,
-            seq: 0,
-        })
+        Ok(Publisher { inner, notifier, spec, seq: Cell::new(0) })
     }
 
     pub fn subscriber<M: Message>(&self, delivery: Delivery) -> Result<Subscriber<M>, IpcError> {
@@ -121,13 +111,7 @@ impl Ipc {
             .create()
             .map_err(|e| port_err(&spec, "create subscriber", e))?;
         let listener = self.listener(&spec)?;
-        Ok(Subscriber {
-            inner,
-            listener,
-            spec,
-            delivery,
-            gaps: SeqGaps::default(),
-        })
+        Ok(Subscriber { inner, listener, spec, delivery, gaps: RefCell::default() })
     }
 
     /// An image publisher whose frames can be up to `max_bytes` (chosen at run time from the
@@ -149,13 +133,7 @@ impl Ipc {
                 .create()
         })?;
         let notifier = self.notifier(&spec)?;
-        Ok(ImagePublisher {
-            inner,
-            notifier,
-            spec,
-            seq: 0,
-            max_bytes,
-        })
+        Ok(ImagePublisher { inner, notifier, spec, seq: Cell::new(0), max_bytes })
     }
 
     pub fn image_subscriber(
@@ -170,13 +148,7 @@ impl Ipc {
             .create()
             .map_err(|e| port_err(&spec, "create subscriber", e))?;
         let listener = self.listener(&spec)?;
-        Ok(ImageSubscriber {
-            inner,
-            listener,
-            spec,
-            delivery,
-            gaps: SeqGaps::default(),
-        })
+        Ok(ImageSubscriber { inner, listener, spec, delivery, gaps: RefCell::default() })
     }
 
     /// A WaitSet for multiplexing several subscribers (attach `subscriber.listener()`).
@@ -184,10 +156,7 @@ impl Ipc {
         WaitSetBuilder::new()
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Svc>()
-            .map_err(|e| IpcError::Node {
-                name: "waitset".into(),
-                detail: format!("{e:?}"),
-            })
+            .map_err(|e| IpcError::Node { name: "waitset".into(), detail: format!("{e:?}") })
     }
 
     /// Removes the resources of every dead node in this domain: samples a killed process held go
@@ -202,10 +171,7 @@ impl Ipc {
             }
             CallbackProgression::Continue
         })
-        .map_err(|e| IpcError::Node {
-            name: "list".into(),
-            detail: format!("{e:?}"),
-        })?;
+        .map_err(|e| IpcError::Node { name: "list".into(), detail: format!("{e:?}") })?;
         for view in dead {
             report.dead += 1;
             let id = *view.id();
@@ -218,11 +184,7 @@ impl Ipc {
             }
         }
         if report.dead > 0 {
-            tracing::info!(
-                dead = report.dead,
-                cleaned = report.cleaned,
-                "dead-node cleanup"
-            );
+            tracing::info!(dead = report.dead, cleaned = report.cleaned, "dead-node cleanup");
         }
         Ok(report)
     }
@@ -241,10 +203,7 @@ impl Ipc {
             }
             CallbackProgression::Continue
         })
-        .map_err(|e| IpcError::Node {
-            name: "list".into(),
-            detail: format!("{e:?}"),
-        })?;
+        .map_err(|e| IpcError::Node { name: "list".into(), detail: format!("{e:?}") })?;
         Ok(names)
     }
 
@@ -342,11 +301,7 @@ fn service_name(spec: &TopicSpec) -> Result<ServiceName, IpcError> {
 }
 
 fn port_err(spec: &TopicSpec, op: &'static str, e: impl std::fmt::Debug) -> IpcError {
-    IpcError::Port {
-        topic: spec.name.to_string(),
-        op,
-        detail: format!("{e:?}"),
-    }
+    IpcError::Port { topic: spec.name.to_string(), op, detail: format!("{e:?}") }
 }
 
 fn retry_open<T, E: std::fmt::Debug>(
@@ -418,47 +373,31 @@ pub struct Publisher<M: Message> {
     inner: IoxPublisher<Svc, M, Header>,
     notifier: Notifier<Svc>,
     spec: TopicSpec,
-    seq: u64,
+    seq: Cell<u64>,
 }
 
 impl<M: Message> Publisher<M> {
     /// Sends `msg` with `header` (its `seq` is assigned here) and wakes the subscribers. Returns
     /// the header as sent.
-    pub fn publish(&mut self, mut header: Header, msg: &M) -> Result<Header, IpcError> {
-        header.seq = self.seq;
-        let mut sample = self
-            .inner
-            .loan_uninit()
-            .map_err(|e| port_err(&self.spec, "loan", e))?;
+    pub fn publish(&self, mut header: Header, msg: &M) -> Result<Header, IpcError> {
+        header.seq = self.seq.get();
+        let mut sample = self.inner.loan_uninit().map_err(|e| port_err(&self.spec, "loan", e))?;
         *sample.user_header_mut() = header;
-        sample
-            .write_payload(*msg)
-            .send()
-            .map_err(|e| port_err(&self.spec, "send", e))?;
-        self.seq += 1;
-        self.notifier
-            .notify()
-            .map_err(|e| port_err(&self.spec, "notify", e))?;
+        sample.write_payload(*msg).send().map_err(|e| port_err(&self.spec, "send", e))?;
+        self.seq.set(header.seq + 1);
+        self.notifier.notify().map_err(|e| port_err(&self.spec, "notify", e))?;
         Ok(header)
     }
 
     /// Publishes with a header stamped now (for data born at the moment of publishing).
-    pub fn publish_now(&mut self, msg: &M) -> Result<Header, IpcError> {
-        self.publish(
-            Header {
-                stamp_ns: monotonic_ns(),
-                ..Header::default()
-            },
-            msg,
-        )
+    pub fn publish_now(&self, msg: &M) -> Result<Header, IpcError> {
+        self.publish(Header { stamp_ns: monotonic_ns(), ..Header::default() }, msg)
     }
 
     /// Connects to subscribers that appeared since the last send (delivers history to them).
     pub fn update_connections(&self) -> Result<(), IpcError> {
         use iceoryx2::port::update_connections::UpdateConnections;
-        self.inner
-            .update_connections()
-            .map_err(|e| port_err(&self.spec, "update connections", e))
+        self.inner.update_connections().map_err(|e| port_err(&self.spec, "update connections", e))
     }
 
     pub fn topic(&self) -> &TopicSpec {
@@ -472,19 +411,19 @@ pub struct Subscriber<M: Message> {
     listener: Listener<Svc>,
     spec: TopicSpec,
     delivery: Delivery,
-    gaps: SeqGaps,
+    // Interior mutability so a subscriber can be drained while a WaitSet guard borrows its listener.
+    gaps: RefCell<SeqGaps>,
 }
 
 impl<M: Message> Subscriber<M> {
     /// The next sample (`Buffered`) or the newest one (`LatestWins`), without waiting.
-    pub fn receive(&mut self) -> Result<Option<(Header, M)>, IpcError> {
+    pub fn receive(&self) -> Result<Option<(Header, M)>, IpcError> {
         let mut newest = None;
-        while let Some(sample) = self
-            .inner
-            .receive()
-            .map_err(|e| port_err(&self.spec, "receive", e))?
+        while let Some(sample) =
+            self.inner.receive().map_err(|e| port_err(&self.spec, "receive", e))?
         {
             self.gaps
+                .borrow_mut()
                 .observe(sample.header().publisher_id(), sample.user_header().seq);
             newest = Some((*sample.user_header(), *sample.payload()));
             if self.delivery != Delivery::LatestWins {
@@ -495,7 +434,7 @@ impl<M: Message> Subscriber<M> {
     }
 
     /// Waits up to `timeout` for a sample, sleeping on the topic's event.
-    pub fn wait(&mut self, timeout: Duration) -> Result<Option<(Header, M)>, IpcError> {
+    pub fn wait(&self, timeout: Duration) -> Result<Option<(Header, M)>, IpcError> {
         let deadline = Instant::now() + timeout;
         loop {
             if let Some(s) = self.receive()? {
@@ -505,18 +444,13 @@ impl<M: Message> Subscriber<M> {
             if left.is_zero() {
                 return Ok(None);
             }
-            self.listener
-                .timed_wait(|_| {}, left)
-                .map_err(|e| port_err(&self.spec, "wait", e))?;
+            self.listener.timed_wait(|_| {}, left).map_err(|e| port_err(&self.spec, "wait", e))?;
         }
     }
 
     /// Clears pending wake-ups; call from a WaitSet callback before draining with `receive`.
     pub fn drain_events(&self) -> Result<(), IpcError> {
-        self.listener
-            .try_wait(|_| {})
-            .map(|_| ())
-            .map_err(|e| port_err(&self.spec, "drain", e))
+        self.listener.try_wait(|_| {}).map(|_| ()).map_err(|e| port_err(&self.spec, "drain", e))
     }
 
     /// The event port to attach to a WaitSet.
@@ -526,7 +460,7 @@ impl<M: Message> Subscriber<M> {
 
     /// Samples published while this subscriber was connected that it never received.
     pub fn dropped(&self) -> u64 {
-        self.gaps.dropped
+        self.gaps.borrow().dropped
     }
 
     pub fn topic(&self) -> &TopicSpec {
@@ -539,7 +473,7 @@ pub struct ImagePublisher {
     inner: IoxPublisher<Svc, [u8], ImageHeader>,
     notifier: Notifier<Svc>,
     spec: TopicSpec,
-    seq: u64,
+    seq: Cell<u64>,
     max_bytes: usize,
 }
 
@@ -547,7 +481,7 @@ impl ImagePublisher {
     /// Loans a frame of `width`×`height` in `encoding` (tightly packed). Write the pixels into
     /// `ImageLoan::pixels_mut`, then `send` it.
     pub fn loan(
-        &mut self,
+        &self,
         header: Header,
         width: u32,
         height: u32,
@@ -566,15 +500,9 @@ impl ImagePublisher {
                 ),
             });
         }
-        let sample = self
-            .inner
-            .loan_slice_uninit(bytes)
-            .map_err(|e| port_err(&self.spec, "loan", e))?;
-        Ok(ImageLoan {
-            sample,
-            image,
-            publisher: self,
-        })
+        let sample =
+            self.inner.loan_slice_uninit(bytes).map_err(|e| port_err(&self.spec, "loan", e))?;
+        Ok(ImageLoan { sample, image, publisher: self })
     }
 
     pub fn max_bytes(&self) -> usize {
@@ -590,7 +518,7 @@ impl ImagePublisher {
 pub struct ImageLoan<'a> {
     sample: SampleMutUninit<Svc, [MaybeUninit<u8>], ImageHeader>,
     image: ImageHeader,
-    publisher: &'a mut ImagePublisher,
+    publisher: &'a ImagePublisher,
 }
 
 impl ImageLoan<'_> {
@@ -616,18 +544,13 @@ impl ImageLoan<'_> {
     /// Stamps the frame's sequence number, sends it and wakes the subscribers.
     pub fn send(mut self) -> Result<ImageHeader, IpcError> {
         let publisher = self.publisher;
-        self.image.header.seq = publisher.seq;
+        self.image.header.seq = publisher.seq.get();
         *self.sample.user_header_mut() = self.image;
         // SAFETY: see `pixels_mut`; every byte of the slice is initialised memory.
         let sample = unsafe { self.sample.assume_init() };
-        sample
-            .send()
-            .map_err(|e| port_err(&publisher.spec, "send", e))?;
-        publisher.seq += 1;
-        publisher
-            .notifier
-            .notify()
-            .map_err(|e| port_err(&publisher.spec, "notify", e))?;
+        sample.send().map_err(|e| port_err(&publisher.spec, "send", e))?;
+        publisher.seq.set(self.image.header.seq + 1);
+        publisher.notifier.notify().map_err(|e| port_err(&publisher.spec, "notify", e))?;
         Ok(self.image)
     }
 }
@@ -638,7 +561,8 @@ pub struct ImageSubscriber {
     listener: Listener<Svc>,
     spec: TopicSpec,
     delivery: Delivery,
-    gaps: SeqGaps,
+    // Interior mutability so a subscriber can be drained while a WaitSet guard borrows its listener.
+    gaps: RefCell<SeqGaps>,
 }
 
 /// A received frame, still in shared memory; dropping it returns the memory to the publisher.
@@ -675,25 +599,20 @@ impl ImageSample {
 impl ImageSubscriber {
     /// The next frame (`Buffered`) or the newest (`LatestWins`), without waiting. A frame whose
     /// header does not describe its payload is an error naming the topic and sequence number.
-    pub fn receive(&mut self) -> Result<Option<ImageSample>, IpcError> {
+    pub fn receive(&self) -> Result<Option<ImageSample>, IpcError> {
         let mut newest = None;
-        while let Some(sample) = self
-            .inner
-            .receive()
-            .map_err(|e| port_err(&self.spec, "receive", e))?
+        while let Some(sample) =
+            self.inner.receive().map_err(|e| port_err(&self.spec, "receive", e))?
         {
-            self.gaps.observe(
-                sample.header().publisher_id(),
-                sample.user_header().header.seq,
-            );
+            self.gaps
+                .borrow_mut()
+                .observe(sample.header().publisher_id(), sample.user_header().header.seq);
             let header = *sample.user_header();
-            let encoding = header
-                .validate(sample.payload().len())
-                .map_err(|e| IpcError::Port {
-                    topic: self.spec.name.into(),
-                    op: "receive",
-                    detail: format!("frame seq {}: {e}", header.header.seq),
-                })?;
+            let encoding = header.validate(sample.payload().len()).map_err(|e| IpcError::Port {
+                topic: self.spec.name.into(),
+                op: "receive",
+                detail: format!("frame seq {}: {e}", header.header.seq),
+            })?;
             newest = Some(ImageSample { sample, encoding });
             if self.delivery != Delivery::LatestWins {
                 break;
@@ -702,7 +621,7 @@ impl ImageSubscriber {
         Ok(newest)
     }
 
-    pub fn wait(&mut self, timeout: Duration) -> Result<Option<ImageSample>, IpcError> {
+    pub fn wait(&self, timeout: Duration) -> Result<Option<ImageSample>, IpcError> {
         let deadline = Instant::now() + timeout;
         loop {
             if let Some(s) = self.receive()? {
@@ -712,17 +631,12 @@ impl ImageSubscriber {
             if left.is_zero() {
                 return Ok(None);
             }
-            self.listener
-                .timed_wait(|_| {}, left)
-                .map_err(|e| port_err(&self.spec, "wait", e))?;
+            self.listener.timed_wait(|_| {}, left).map_err(|e| port_err(&self.spec, "wait", e))?;
         }
     }
 
     pub fn drain_events(&self) -> Result<(), IpcError> {
-        self.listener
-            .try_wait(|_| {})
-            .map(|_| ())
-            .map_err(|e| port_err(&self.spec, "drain", e))
+        self.listener.try_wait(|_| {}).map(|_| ()).map_err(|e| port_err(&self.spec, "drain", e))
     }
 
     pub fn listener(&self) -> &Listener<Svc> {
@@ -730,7 +644,7 @@ impl ImageSubscriber {
     }
 
     pub fn dropped(&self) -> u64 {
-        self.gaps.dropped
+        self.gaps.borrow().dropped
     }
 
     pub fn topic(&self) -> &TopicSpec {

@@ -68,37 +68,23 @@ pub trait Message:
 }
 
 /// `camera/left`: RGB8 frames. Recorder needs a buffer ≥ 4; inference takes the latest.
-pub const CAMERA_LEFT: TopicSpec = TopicSpec {
-    max_subscribers: 4,
-    max_buffer: 4,
-    ..TopicSpec::new("camera/left")
-};
+pub const CAMERA_LEFT: TopicSpec =
+    TopicSpec { max_subscribers: 4, max_buffer: 4, ..TopicSpec::new("camera/left") };
 /// `camera/depth`: f32 metres on the left grid, NaN = invalid.
-pub const CAMERA_DEPTH: TopicSpec = TopicSpec {
-    max_subscribers: 4,
-    max_buffer: 4,
-    ..TopicSpec::new("camera/depth")
-};
+pub const CAMERA_DEPTH: TopicSpec =
+    TopicSpec { max_subscribers: 4, max_buffer: 4, ..TopicSpec::new("camera/depth") };
 pub const ULTRASONIC_RANGES: TopicSpec = TopicSpec::new("ultrasonic/ranges");
 pub const BASE_STATE: TopicSpec = TopicSpec::new("base/state");
 /// One publisher by design: only the inference process commands the base.
 pub const BASE_CMD: TopicSpec = TopicSpec::new("base/cmd");
 /// The gamepad driver and the simulated expert may both be up.
-pub const TELEOP_CMD: TopicSpec = TopicSpec {
-    max_publishers: 2,
-    ..TopicSpec::new("teleop/cmd")
-};
+pub const TELEOP_CMD: TopicSpec = TopicSpec { max_publishers: 2, ..TopicSpec::new("teleop/cmd") };
 /// Per-frame decisions; the recorder keeps every one.
-pub const POLICY_DECISION: TopicSpec = TopicSpec {
-    max_buffer: 16,
-    ..TopicSpec::new("policy/decision")
-};
+pub const POLICY_DECISION: TopicSpec =
+    TopicSpec { max_buffer: 16, ..TopicSpec::new("policy/decision") };
 pub const POLICY_MODEL: TopicSpec = TopicSpec::new("policy/model");
 pub const TRAINER_STATUS: TopicSpec = TopicSpec::new("trainer/status");
-pub const SIM_TRUTH: TopicSpec = TopicSpec {
-    max_buffer: 16,
-    ..TopicSpec::new("sim/truth")
-};
+pub const SIM_TRUTH: TopicSpec = TopicSpec { max_buffer: 16, ..TopicSpec::new("sim/truth") };
 
 /// Image topics, in the order the doctor reports them.
 pub const IMAGE_TOPICS: [TopicSpec; 2] = [CAMERA_LEFT, CAMERA_DEPTH];
@@ -167,10 +153,7 @@ pub fn shared_memory_plan(limits: ImageLimits) -> Vec<(&'static str, usize)> {
         })
         .collect();
     plan.extend(MESSAGE_TOPICS.iter().map(|(t, size)| {
-        (
-            t.name,
-            t.max_publishers * t.samples_per_publisher() * (size + PER_SAMPLE_OVERHEAD),
-        )
+        (t.name, t.max_publishers * t.samples_per_publisher() * (size + PER_SAMPLE_OVERHEAD))
     }));
     plan
 }
@@ -192,10 +175,8 @@ mod tests {
         let left = plan.iter().find(|(n, _)| *n == "camera/left").unwrap().1;
         assert!(left >= 27 * 1280 * 720 * 3);
         assert!(total < 200 << 20, "{total}");
-        let vga: usize = shared_memory_plan(ImageLimits::for_mode(zed::Mode::Vga))
-            .iter()
-            .map(|(_, b)| b)
-            .sum();
+        let vga: usize =
+            shared_memory_plan(ImageLimits::for_mode(zed::Mode::Vga)).iter().map(|(_, b)| b).sum();
         assert!(vga < total / 2);
     }
 

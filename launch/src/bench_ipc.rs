@@ -58,12 +58,7 @@ pub fn table(results: &[CellResult]) -> String {
     if !ratios.is_empty() {
         out.push_str("\np50 ratio uds / iceoryx2 (how many times faster zero-copy is):\n");
         for (w, payload, ratio) in ratios {
-            out.push_str(&format!(
-                "  {:<5} {:>10} B  {:>8.1}×\n",
-                wake(w),
-                payload,
-                ratio
-            ));
+            out.push_str(&format!("  {:<5} {:>10} B  {:>8.1}×\n", wake(w), payload, ratio));
         }
     }
     out

@@ -24,28 +24,13 @@ pub struct Check {
 
 impl Check {
     fn ok(name: &'static str, detail: impl Into<String>) -> Self {
-        Self {
-            name,
-            level: Level::Ok,
-            detail: detail.into(),
-            fix: String::new(),
-        }
+        Self { name, level: Level::Ok, detail: detail.into(), fix: String::new() }
     }
     fn warn(name: &'static str, detail: impl Into<String>, fix: impl Into<String>) -> Self {
-        Self {
-            name,
-            level: Level::Warn,
-            detail: detail.into(),
-            fix: fix.into(),
-        }
+        Self { name, level: Level::Warn, detail: detail.into(), fix: fix.into() }
     }
     fn fail(name: &'static str, detail: impl Into<String>, fix: impl Into<String>) -> Self {
-        Self {
-            name,
-            level: Level::Fail,
-            detail: detail.into(),
-            fix: fix.into(),
-        }
+        Self { name, level: Level::Fail, detail: detail.into(), fix: fix.into() }
     }
 }
 
@@ -95,10 +80,7 @@ pub fn judge_shm(space: FsSpace, need: u64) -> Check {
 }
 
 pub fn check_shm(limits: ImageLimits) -> Check {
-    let need: u64 = shared_memory_plan(limits)
-        .iter()
-        .map(|(_, b)| *b as u64)
-        .sum();
+    let need: u64 = shared_memory_plan(limits).iter().map(|(_, b)| *b as u64).sum();
     match fs_space(Path::new("/dev/shm")) {
         Ok(space) => judge_shm(space, need),
         Err(e) => Check::fail(
@@ -115,8 +97,8 @@ pub fn check_iceoryx2() -> Check {
         let config = IpcConfig::unique("ms3l_doctor")?;
         {
             let ipc = Ipc::with_config("doctor", config.clone())?;
-            let mut publisher = ipc.publisher::<ms3l_schemas::BaseCmd>()?;
-            let mut subscriber =
+            let publisher = ipc.publisher::<ms3l_schemas::BaseCmd>()?;
+            let subscriber =
                 ipc.subscriber::<ms3l_schemas::BaseCmd>(ms3l_ipc::Delivery::LatestWins)?;
             publisher.publish_now(&ms3l_schemas::BaseCmd::default())?;
             subscriber
@@ -184,10 +166,9 @@ fn check_cuda(dir: &str) -> Check {
                 tch::Cuda::cudnn_is_available()
             ),
         ),
-        Ok(()) => Check::ok(
-            "cuda",
-            "no CUDA device visible; training and inference run on the CPU",
-        ),
+        Ok(()) => {
+            Check::ok("cuda", "no CUDA device visible; training and inference run on the CPU")
+        }
         Err(e) => Check::warn(
             "cuda",
             format!("libtorch_cuda.so did not load: {e}"),
@@ -206,9 +187,7 @@ fn load_library(path: &Path) -> Result<(), String> {
         if msg.is_null() {
             return Err("unknown dlopen error".into());
         }
-        return Err(unsafe { std::ffi::CStr::from_ptr(msg) }
-            .to_string_lossy()
-            .into_owned());
+        return Err(unsafe { std::ffi::CStr::from_ptr(msg) }.to_string_lossy().into_owned());
     }
     Ok(())
 }
@@ -216,11 +195,7 @@ fn load_library(path: &Path) -> Result<(), String> {
 pub fn check_opencv() -> Check {
     match opencv::core::get_version_string() {
         Ok(v) => {
-            let major: u32 = v
-                .split('.')
-                .next()
-                .and_then(|m| m.parse().ok())
-                .unwrap_or(0);
+            let major: u32 = v.split('.').next().and_then(|m| m.parse().ok()).unwrap_or(0);
             if major >= 4 {
                 Check::ok("opencv", format!("OpenCV {v}"))
             } else {
@@ -231,11 +206,7 @@ pub fn check_opencv() -> Check {
                 )
             }
         }
-        Err(e) => Check::fail(
-            "opencv",
-            e.to_string(),
-            "sudo apt-get install libopencv-dev",
-        ),
+        Err(e) => Check::fail("opencv", e.to_string(), "sudo apt-get install libopencv-dev"),
     }
 }
 
@@ -268,11 +239,7 @@ pub fn check_serial_ports(ports: &[PathBuf]) -> Check {
             denied.push(p.display().to_string());
         }
     }
-    let list = ports
-        .iter()
-        .map(|p| p.display().to_string())
-        .collect::<Vec<_>>()
-        .join(", ");
+    let list = ports.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", ");
     if denied.is_empty() {
         Check::ok("serial ports", format!("read/write: {list}"))
     } else {
@@ -293,10 +260,7 @@ pub fn check_realtime() -> Check {
     })
     .join()
     .unwrap_or(false);
-    let mut rl = libc::rlimit {
-        rlim_cur: 0,
-        rlim_max: 0,
-    };
+    let mut rl = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
     // SAFETY: getrlimit writes into `rl`.
     unsafe { libc::getrlimit(libc::RLIMIT_RTPRIO, &mut rl) };
     if granted {
@@ -354,31 +318,12 @@ mod tests {
     fn shm_judgement() {
         let need = 200 * MIB;
         assert_eq!(
-            judge_shm(
-                FsSpace {
-                    total: 1024 * MIB,
-                    available: 1000 * MIB
-                },
-                need
-            )
-            .level,
+            judge_shm(FsSpace { total: 1024 * MIB, available: 1000 * MIB }, need).level,
             Level::Ok
         );
-        let warn = judge_shm(
-            FsSpace {
-                total: 300 * MIB,
-                available: 300 * MIB,
-            },
-            need,
-        );
+        let warn = judge_shm(FsSpace { total: 300 * MIB, available: 300 * MIB }, need);
         assert_eq!(warn.level, Level::Warn);
-        let fail = judge_shm(
-            FsSpace {
-                total: 64 * MIB,
-                available: 64 * MIB,
-            },
-            need,
-        );
+        let fail = judge_shm(FsSpace { total: 64 * MIB, available: 64 * MIB }, need);
         assert_eq!(fail.level, Level::Fail);
         assert!(fail.fix.contains("size=1G"), "{}", fail.fix);
         assert!(fail.detail.contains("64 MiB total"), "{}", fail.detail);
@@ -399,10 +344,7 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let port = dir.join("ttyUSB0");
         std::fs::write(&port, b"").unwrap();
-        assert_eq!(
-            check_serial_ports(std::slice::from_ref(&port)).level,
-            Level::Ok
-        );
+        assert_eq!(check_serial_ports(std::slice::from_ref(&port)).level, Level::Ok);
         let missing = dir.join("ttyUSB9");
         let c = check_serial_ports(&[missing]);
         assert_eq!(c.level, Level::Fail);

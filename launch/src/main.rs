@@ -115,36 +115,17 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let checks = doctor::run_all(ImageLimits::for_mode(mode));
             print!("{}", doctor::render(&checks));
             let failed = checks.iter().any(|c| c.level == doctor::Level::Fail);
-            Ok(if failed {
-                ExitCode::FAILURE
-            } else {
-                ExitCode::SUCCESS
-            })
+            Ok(if failed { ExitCode::FAILURE } else { ExitCode::SUCCESS })
         }
-        Command::Bench {
-            what: BenchCommand::IpcPeer,
-        } => {
+        Command::Bench { what: BenchCommand::IpcPeer } => {
             bench::run_peer_from_env().context("benchmark peer")?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Bench {
-            what:
-                BenchCommand::Ipc {
-                    json,
-                    samples,
-                    warmup,
-                    payloads,
-                    transport,
-                    wake,
-                    no_pin,
-                },
+            what: BenchCommand::Ipc { json, samples, warmup, payloads, transport, wake, no_pin },
         } => {
-            let mut config = BenchConfig {
-                samples,
-                warmup,
-                pin: !no_pin,
-                ..BenchConfig::default()
-            };
+            let mut config =
+                BenchConfig { samples, warmup, pin: !no_pin, ..BenchConfig::default() };
             if !payloads.is_empty() {
                 config.payloads = payloads;
             }

@@ -123,10 +123,7 @@ mod tests {
     #[test]
     fn spin_limit_matches_wheel_limit_and_base() {
         let spin = 2.0 * create2::MAX_WHEEL_SPEED_MPS / create2::WHEEL_BASE_M;
-        assert!(
-            (spin - create2::MAX_ANGULAR_SPEED_RADPS).abs() < 0.01,
-            "{spin}"
-        );
+        assert!((spin - create2::MAX_ANGULAR_SPEED_RADPS).abs() < 0.01, "{spin}");
     }
 
     #[test]
@@ -140,10 +137,7 @@ mod tests {
         assert_eq!(zed::fx_for_width(672), 350.0);
         // VGA is a binned crop of HD720, so scaling VGA's fx by width lands within 5 % of HD720's.
         let hd = zed::fx_for_width(1280);
-        assert!(
-            (hd - zed::Mode::Hd720.fx_px()).abs() / zed::Mode::Hd720.fx_px() < 0.05,
-            "{hd}"
-        );
+        assert!((hd - zed::Mode::Hd720.fx_px()).abs() / zed::Mode::Hd720.fx_px() < 0.05, "{hd}");
         assert!((zed::fx_for_width(128) - 66.67).abs() < 0.01);
     }
 }

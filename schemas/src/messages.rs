@@ -208,21 +208,17 @@ pub struct UltrasonicRanges {
 
 impl UltrasonicRanges {
     pub fn left(&self) -> Result<Option<f32>, SchemaError> {
-        Ok(
-            match RangeStatus::from_raw(self.left_status, "UltrasonicRanges.left_status")? {
-                RangeStatus::Ok => Some(self.left_m),
-                _ => None,
-            },
-        )
+        Ok(match RangeStatus::from_raw(self.left_status, "UltrasonicRanges.left_status")? {
+            RangeStatus::Ok => Some(self.left_m),
+            _ => None,
+        })
     }
 
     pub fn right(&self) -> Result<Option<f32>, SchemaError> {
-        Ok(
-            match RangeStatus::from_raw(self.right_status, "UltrasonicRanges.right_status")? {
-                RangeStatus::Ok => Some(self.right_m),
-                _ => None,
-            },
-        )
+        Ok(match RangeStatus::from_raw(self.right_status, "UltrasonicRanges.right_status")? {
+            RangeStatus::Ok => Some(self.right_m),
+            _ => None,
+        })
     }
 }
 
@@ -324,12 +320,7 @@ pub struct BaseCmd {
 
 impl BaseCmd {
     pub fn new(linear_mps: f32, angular_radps: f32, source: CommandSource) -> Self {
-        Self {
-            linear_mps,
-            angular_radps,
-            source: source.raw(),
-            _pad: [0; 7],
-        }
+        Self { linear_mps, angular_radps, source: source.raw(), _pad: [0; 7] }
     }
 
     pub fn source(&self) -> Result<CommandSource, SchemaError> {
@@ -438,10 +429,7 @@ impl FixedPath {
 
     pub fn new(text: &str) -> Result<Self, SchemaError> {
         if text.len() >= Self::CAPACITY || text.as_bytes().contains(&0) {
-            return Err(SchemaError::PathTooLong {
-                len: text.len(),
-                max: Self::CAPACITY - 1,
-            });
+            return Err(SchemaError::PathTooLong { len: text.len(), max: Self::CAPACITY - 1 });
         }
         let mut bytes = [0u8; Self::CAPACITY];
         bytes[..text.len()].copy_from_slice(text.as_bytes());
@@ -449,11 +437,7 @@ impl FixedPath {
     }
 
     pub fn as_str(&self) -> Result<&str, SchemaError> {
-        let len = self
-            .bytes
-            .iter()
-            .position(|&b| b == 0)
-            .unwrap_or(Self::CAPACITY);
+        let len = self.bytes.iter().position(|&b| b == 0).unwrap_or(Self::CAPACITY);
         std::str::from_utf8(&self.bytes[..len]).map_err(|_| SchemaError::NotUtf8)
     }
 }
@@ -597,13 +581,7 @@ mod tests {
         assert!(h.validate(672 * 376 * 3 - 1).is_err());
         let mut narrow = h;
         narrow.stride_bytes = 2000;
-        assert!(
-            narrow
-                .validate(usize::MAX)
-                .unwrap_err()
-                .to_string()
-                .contains("stride")
-        );
+        assert!(narrow.validate(usize::MAX).unwrap_err().to_string().contains("stride"));
         let mut odd_depth = ImageHeader::packed(Header::default(), 10, 10, ImageEncoding::Depth32F);
         odd_depth.stride_bytes = 42;
         assert!(odd_depth.validate(usize::MAX).is_err());
@@ -618,11 +596,7 @@ mod tests {
             flags: Header::SIMULATED,
             ..Default::default()
         };
-        let mut cmd = Header {
-            stamp_ns: 6,
-            seq: 1,
-            ..Default::default()
-        };
+        let mut cmd = Header { stamp_ns: 6, seq: 1, ..Default::default() };
         assert_eq!(cmd.source_frame(), None);
         cmd.derive_from_frame(&frame);
         assert_eq!(cmd.source_frame(), Some((7, 5)));
@@ -634,14 +608,7 @@ mod tests {
         let p = FixedPath::new("runs/iter-3/nav.safetensors").unwrap();
         assert_eq!(p.as_str().unwrap(), "runs/iter-3/nav.safetensors");
         assert!(FixedPath::new(&"x".repeat(256)).is_err());
-        assert_eq!(
-            FixedPath::new(&"x".repeat(255))
-                .unwrap()
-                .as_str()
-                .unwrap()
-                .len(),
-            255
-        );
+        assert_eq!(FixedPath::new(&"x".repeat(255)).unwrap().as_str().unwrap().len(), 255);
         assert!(FixedPath::new("a\0b").is_err());
     }
 }

@@ -1,0 +1,69 @@
+# ms3l: two commands do all the set-up on a fresh Debian machine.
+#   make demo   the main job (today: `ms3l doctor`, then `ms3l bench ipc`)
+#   make test   the whole test suite (what CI runs)
+# Both install what is missing (Debian packages, the .venv with torch==2.13.0) and build once,
+# in one profile (release), so the heavy C++ crates (libtorch, OpenCV) are compiled a single time.
+
+SHELL := /bin/bash
+.SHELLFLAGS := -eu -o pipefail -c
+.DEFAULT_GOAL := demo
+
+TORCH_VERSION := 2.13.0
+DEB_PACKAGES  := libopencv-dev clang libclang-dev pkg-config python3-venv
+VENV          := $(CURDIR)/.venv
+SUDO          := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+CARGO_FLAGS   := --release --locked --workspace
+
+# tch-rs finds libtorch through the venv's python (torch-sys runs `python` when VIRTUAL_ENV is set).
+export VIRTUAL_ENV := $(VENV)
+export PATH := $(VENV)/bin:$(HOME)/.cargo/bin:$(PATH)
+export LIBTORCH_USE_PYTORCH := 1
+
+.PHONY: demo test build bootstrap deb venv lint bench-ipc doctor clean
+
+demo: build
+	./target/release/ms3l doctor || true
+	@echo "== ms3l bench ipc: iceoryx2 zero-copy against a Unix socket, two processes =="
+	./target/release/ms3l bench ipc
+
+test: build
+	cargo fmt --all -- --check
+	cargo clippy $(CARGO_FLAGS) --all-targets -- -D warnings
+	cargo test $(CARGO_FLAGS)
+
+build: bootstrap
+	cargo build $(CARGO_FLAGS) --bins
+
+bootstrap: deb venv
+
+# Debian packages: only what is missing, so a second run asks apt nothing.
+deb:
+	@missing=""; for p in $(DEB_PACKAGES); do \
+	  dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "install ok installed" || missing="$$missing $$p"; \
+	done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing Debian packages:$$missing"; \
+	  $(SUDO) apt-get update -qq; \
+	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq $$missing; \
+	fi
+	@command -v cargo >/dev/null || { echo "cargo not found: install Rust >= 1.89 (https://rustup.rs)"; exit 1; }
+
+venv: $(VENV)/.torch-$(TORCH_VERSION)
+
+$(VENV)/.torch-$(TORCH_VERSION):
+	python3 -m venv $(VENV)
+	$(VENV)/bin/pip install --quiet --disable-pip-version-check torch==$(TORCH_VERSION) numpy safetensors
+	touch $@
+
+lint:
+	cargo fmt --all -- --check
+	cargo clippy $(CARGO_FLAGS) --all-targets -- -D warnings
+
+bench-ipc: build
+	./target/release/ms3l bench ipc
+
+doctor: build
+	./target/release/ms3l doctor
+
+clean:
+	cargo clean
