@@ -27,6 +27,11 @@ enum Command {
         #[command(subcommand)]
         what: BenchCommand,
     },
+    /// The simulator: snapshots and benchmarks (the process itself is `ms3l-sim`).
+    Sim {
+        #[command(subcommand)]
+        what: SimCommand,
+    },
     /// Checks shared memory, iceoryx2, libtorch, OpenCV, serial ports and real-time priority.
     Doctor {
         /// Camera mode the topics are sized for.
@@ -64,6 +69,70 @@ enum BenchCommand {
     /// The second process of `bench ipc` (started by it).
     #[command(hide = true)]
     IpcPeer,
+}
+
+#[derive(Subcommand)]
+enum SimCommand {
+    /// Writes left.png, right.png, depth.png (colour-mapped) and map.png of one frame.
+    Snapshot {
+        /// Scene name (scenes/NAME.toml) or path.
+        #[arg(long, default_value = "hallway")]
+        scene: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        out: std::path::PathBuf,
+        /// Frames the expert drives before the snapshot.
+        #[arg(long, default_value_t = 0)]
+        steps: u32,
+        #[arg(long, default_value_t = 672)]
+        width: u32,
+        #[arg(long, default_value_t = 376)]
+        height: u32,
+        #[arg(long, value_enum, default_value_t = DepthArg::Model)]
+        depth_mode: DepthArg,
+        /// Start in the reverse route direction (the D_r data).
+        #[arg(long)]
+        reverse: bool,
+    },
+    /// Steps per second of physics + stereo render + depth + sonar on one core.
+    Bench {
+        #[arg(long)]
+        json: bool,
+        #[arg(long, default_value = "hallway")]
+        scene: String,
+        /// Steps per configuration.
+        #[arg(long, default_value_t = 200)]
+        steps: usize,
+    },
+    /// Drives the expert through a scene without rendering and prints the episode metrics.
+    Expert {
+        #[arg(long, default_value = "hallway")]
+        scene: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Episode length (s).
+        #[arg(long, default_value_t = 250.0)]
+        seconds: f64,
+        /// The paper's third task: N(0,1)·0.5 rad/s added to ω at 60 Hz.
+        #[arg(long)]
+        omega_noise: bool,
+    },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum DepthArg {
+    Model,
+    Sgbm,
+}
+
+impl From<DepthArg> for ms3l_sim::DepthMode {
+    fn from(d: DepthArg) -> Self {
+        match d {
+            DepthArg::Model => ms3l_sim::DepthMode::Model,
+            DepthArg::Sgbm => ms3l_sim::DepthMode::Sgbm,
+        }
+    }
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -117,6 +186,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             let failed = checks.iter().any(|c| c.level == doctor::Level::Fail);
             Ok(if failed { ExitCode::FAILURE } else { ExitCode::SUCCESS })
         }
+        Command::Sim { what } => sim_command(what),
         Command::Bench { what: BenchCommand::IpcPeer } => {
             bench::run_peer_from_env().context("benchmark peer")?;
             Ok(ExitCode::SUCCESS)
@@ -172,4 +242,67 @@ fn run(cli: Cli) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+fn load_scene(name: &str) -> Result<ms3l_sim::Scene> {
+    let path = ms3l_sim::scene::resolve(name)?;
+    Ok(ms3l_sim::scene::load(&path)?)
+}
+
+fn sim_command(what: SimCommand) -> Result<ExitCode> {
+    use ms3l_sim::{Direction, Sim, SimConfig};
+    match what {
+        SimCommand::Snapshot { scene, seed, out, steps, width, height, depth_mode, reverse } => {
+            let scene = load_scene(&scene)?;
+            let direction = if reverse { Direction::Reverse } else { Direction::Normal };
+            let config = SimConfig {
+                seed,
+                width,
+                height,
+                depth_mode: depth_mode.into(),
+                direction,
+                ..SimConfig::default()
+            };
+            let mut sim = Sim::new(scene, config)?;
+            for _ in 0..steps {
+                sim.step(sim.expert_twist());
+            }
+            ms3l_sim::snapshot::write_snapshot(&mut sim, &out)
+                .with_context(|| format!("snapshot into {}", out.display()))?;
+            println!("wrote left.png right.png depth.png map.png to {}", out.display());
+        }
+        SimCommand::Bench { json, scene, steps } => {
+            let scene = load_scene(&scene)?;
+            let results = ms3l_sim::bench::run(
+                &scene,
+                steps,
+                &[(672, 376), (128, 128)],
+                &[ms3l_sim::DepthMode::Model, ms3l_sim::DepthMode::Sgbm],
+            )?;
+            if json {
+                println!("{}", serde_json::json!({ "results": results }));
+            } else {
+                println!(
+                    "{:>5} {:>6} {:>6} {:>10} {:>9}",
+                    "width", "height", "depth", "steps/s", "ms/step"
+                );
+                for r in &results {
+                    println!(
+                        "{:>5} {:>6} {:>6} {:>10.1} {:>9.2}",
+                        r.width,
+                        r.height,
+                        format!("{:?}", r.depth_mode).to_lowercase(),
+                        r.steps_per_s,
+                        1000.0 / r.steps_per_s
+                    );
+                }
+            }
+        }
+        SimCommand::Expert { scene, seed, seconds, omega_noise } => {
+            let scene = load_scene(&scene)?;
+            let metrics = ms3l_sim::world::run_expert_episode(scene, seed, seconds, omega_noise)?;
+            println!("{}", serde_json::to_string(&metrics)?);
+        }
+    }
+    Ok(ExitCode::SUCCESS)
 }

@@ -1,0 +1,347 @@
+//! The iRobot Create 2 as the simulator drives it: differential drive with the OI's per-wheel
+//! clamp, acceleration limits, a round footprint colliding with walls, furniture legs and people,
+//! the front bumper's left/right/both by contact angle, and wheel-encoder odometry with slip.
+
+use ms3l_schemas::limits::create2;
+
+use crate::geometry::{Shape, Vec2, wrap_angle};
+use crate::rng::Rng;
+
+/// Obstacles lower than this (their bottom) touch the robot; table tops and seats pass over it.
+pub const BODY_HEIGHT_M: f32 = 0.4;
+/// Contacts within ±this angle of straight ahead press both bumper switches.
+pub const BUMP_BOTH_RAD: f32 = 15.0 * std::f32::consts::PI / 180.0;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BaseParams {
+    /// Per-wheel acceleration limit (m/s²).
+    pub wheel_accel_mps2: f32,
+    /// Relative standard deviation of wheel slip in the encoders.
+    pub slip_sigma: f32,
+    /// The paper's third task: N(0,1)·this (rad/s) added to the commanded ω, resampled at 60 Hz.
+    pub omega_noise_radps: f32,
+}
+
+impl Default for BaseParams {
+    fn default() -> Self {
+        Self { wheel_accel_mps2: 1.0, slip_sigma: 0.02, omega_noise_radps: 0.0 }
+    }
+}
+
+/// Wheel speeds (left, right) for a twist, each clamped to ±0.5 m/s on its own, like the OI's
+/// Drive Direct: a saturated wheel bends the path instead of slowing the other wheel.
+pub fn wheel_speeds(v_mps: f32, omega_radps: f32) -> (f32, f32) {
+    let half = create2::WHEEL_BASE_M / 2.0;
+    let clamp = |w: f32| w.clamp(-create2::MAX_WHEEL_SPEED_MPS, create2::MAX_WHEEL_SPEED_MPS);
+    (clamp(v_mps - omega_radps * half), clamp(v_mps + omega_radps * half))
+}
+
+/// A circular obstacle that moves (a pedestrian).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MovingObstacle {
+    pub position: Vec2,
+    pub radius: f32,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Bumpers {
+    pub left: bool,
+    pub right: bool,
+}
+
+#[derive(Debug, Clone)]
+pub struct Base {
+    pub params: BaseParams,
+    /// True pose.
+    pub position: Vec2,
+    pub yaw: f32,
+    /// Actual wheel speeds (m/s).
+    pub wheel_left: f32,
+    pub wheel_right: f32,
+    /// Odometry pose from the encoders.
+    pub odom_position: Vec2,
+    pub odom_yaw: f32,
+    /// Path length integrated from odometry (m).
+    pub odom_travelled_m: f64,
+    /// Raw encoder counts, wrapping like packets 43/44.
+    pub encoder_left: u16,
+    pub encoder_right: u16,
+    encoder_frac: (f64, f64),
+    pub bumpers: Bumpers,
+    pub in_contact: bool,
+    pub collisions: u32,
+    /// Requested wheel speeds of the last command (mm/s).
+    pub requested_mmps: (i16, i16),
+    omega_noise: f32,
+    noise_clock: f32,
+}
+
+impl Base {
+    pub fn new(position: Vec2, yaw: f32, params: BaseParams) -> Self {
+        Self {
+            params,
+            position,
+            yaw,
+            wheel_left: 0.0,
+            wheel_right: 0.0,
+            odom_position: Vec2::default(),
+            odom_yaw: 0.0,
+            odom_travelled_m: 0.0,
+            encoder_left: 0,
+            encoder_right: 0,
+            encoder_frac: (0.0, 0.0),
+            bumpers: Bumpers::default(),
+            in_contact: false,
+            collisions: 0,
+            requested_mmps: (0, 0),
+            omega_noise: 0.0,
+            noise_clock: 0.0,
+        }
+    }
+
+    pub fn twist(&self) -> (f32, f32) {
+        (
+            (self.wheel_left + self.wheel_right) / 2.0,
+            (self.wheel_right - self.wheel_left) / create2::WHEEL_BASE_M,
+        )
+    }
+
+    /// Advances `dt` seconds under the command (v m/s, ω rad/s). Returns true when a new contact
+    /// began (a collision).
+    pub fn step(
+        &mut self,
+        dt: f32,
+        command: (f32, f32),
+        solids: &[(Shape, f32)],
+        moving: &[MovingObstacle],
+        rng: &mut Rng,
+    ) -> bool {
+        if self.params.omega_noise_radps > 0.0 {
+            self.noise_clock -= dt;
+            if self.noise_clock <= 0.0 {
+                self.omega_noise = rng.normal() * self.params.omega_noise_radps;
+                self.noise_clock += 1.0 / 60.0;
+            }
+        }
+        let (target_l, target_r) = wheel_speeds(command.0, command.1 + self.omega_noise);
+        self.requested_mmps = ((target_l * 1000.0) as i16, (target_r * 1000.0) as i16);
+        let dv = self.params.wheel_accel_mps2 * dt;
+        self.wheel_left += (target_l - self.wheel_left).clamp(-dv, dv);
+        self.wheel_right += (target_r - self.wheel_right).clamp(-dv, dv);
+
+        // Encoders count what the wheels turn, slipping a little, even when the body is blocked.
+        let slip_l = 1.0 + self.params.slip_sigma * rng.normal();
+        let slip_r = 1.0 + self.params.slip_sigma * rng.normal();
+        let dl = self.wheel_left * dt * slip_l;
+        let dr = self.wheel_right * dt * slip_r;
+        self.count_encoders(dl, dr);
+        let ds = (dl + dr) / 2.0;
+        let dth = (dr - dl) / create2::WHEEL_BASE_M;
+        let mid = self.odom_yaw + dth / 2.0;
+        self.odom_position = self.odom_position + Vec2::from_angle(mid) * ds;
+        self.odom_yaw = wrap_angle(self.odom_yaw + dth);
+        self.odom_travelled_m += ds.abs() as f64;
+
+        // True motion (no slip), then contact resolution.
+        let (v, w) = self.twist();
+        let mid = self.yaw + w * dt / 2.0;
+        let previous = self.position;
+        self.position = self.position + Vec2::from_angle(mid) * (v * dt);
+        self.yaw = wrap_angle(self.yaw + w * dt);
+        let contact = self.resolve_contacts(solids, moving);
+        let began = contact.is_some() && !self.in_contact;
+        self.in_contact = contact.is_some();
+        self.bumpers = Bumpers::default();
+        if let Some(point) = contact {
+            let angle = wrap_angle((point - self.position).angle() - self.yaw);
+            if angle.abs() <= BUMP_BOTH_RAD {
+                self.bumpers = Bumpers { left: true, right: true };
+            } else if angle > 0.0 && angle < std::f32::consts::FRAC_PI_2 {
+                self.bumpers.left = true;
+            } else if angle < 0.0 && angle > -std::f32::consts::FRAC_PI_2 {
+                self.bumpers.right = true;
+            }
+            // Pushing into the obstacle goes nowhere; stop the wheels' progress into it.
+            let into = (point - previous).normalized();
+            if Vec2::from_angle(self.yaw).dot(into) * v > 0.0 {
+                self.wheel_left *= 0.5;
+                self.wheel_right *= 0.5;
+            }
+        }
+        if began {
+            self.collisions += 1;
+        }
+        began
+    }
+
+    fn count_encoders(&mut self, dl: f32, dr: f32) {
+        let per_count = create2::METRES_PER_COUNT as f64;
+        // Not quadrature: counts only go up, whatever the direction (OI spec, packets 43/44).
+        self.encoder_frac.0 += dl.abs() as f64 / per_count;
+        self.encoder_frac.1 += dr.abs() as f64 / per_count;
+        let whole_l = self.encoder_frac.0.floor();
+        let whole_r = self.encoder_frac.1.floor();
+        self.encoder_frac.0 -= whole_l;
+        self.encoder_frac.1 -= whole_r;
+        self.encoder_left = self.encoder_left.wrapping_add(whole_l as u16);
+        self.encoder_right = self.encoder_right.wrapping_add(whole_r as u16);
+    }
+
+    /// Pushes the footprint out of every obstacle it overlaps; returns the deepest contact point.
+    fn resolve_contacts(
+        &mut self,
+        solids: &[(Shape, f32)],
+        moving: &[MovingObstacle],
+    ) -> Option<Vec2> {
+        let r = create2::FOOTPRINT_RADIUS_M;
+        let mut deepest: Option<(f32, Vec2)> = None;
+        for _ in 0..3 {
+            let mut moved = false;
+            for (shape, z0) in solids {
+                if *z0 >= BODY_HEIGHT_M {
+                    continue;
+                }
+                let (q, d) = shape.closest(self.position);
+                if d < r {
+                    let push = if d > 1e-6 {
+                        (self.position - q) * (1.0 / d)
+                    } else {
+                        -Vec2::from_angle(self.yaw)
+                    };
+                    self.position = q + push * r;
+                    if deepest.is_none_or(|(depth, _)| r - d > depth) {
+                        deepest = Some((r - d, q));
+                    }
+                    moved = true;
+                }
+            }
+            for m in moving {
+                let rel = self.position - m.position;
+                let d = rel.length();
+                let min = r + m.radius;
+                if d < min {
+                    let n = if d > 1e-6 { rel * (1.0 / d) } else { -Vec2::from_angle(self.yaw) };
+                    self.position = m.position + n * min;
+                    let point = m.position + n * m.radius;
+                    if deepest.is_none_or(|(depth, _)| min - d > depth) {
+                        deepest = Some((min - d, point));
+                    }
+                    moved = true;
+                }
+            }
+            if !moved {
+                break;
+            }
+        }
+        // A touch within a millimetre still counts as contact, so resting against a wall is one
+        // collision, not one per step.
+        if deepest.is_none() {
+            for (shape, z0) in solids {
+                if *z0 < BODY_HEIGHT_M {
+                    let (q, d) = shape.closest(self.position);
+                    if d < r + 1e-3 {
+                        return Some(q);
+                    }
+                }
+            }
+            for m in moving {
+                let rel = self.position - m.position;
+                if rel.length() < r + m.radius + 1e-3 {
+                    return Some(m.position + rel.normalized() * m.radius);
+                }
+            }
+        }
+        deepest.map(|(_, p)| p)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wheels_clamp_independently() {
+        // Spin in place saturates both wheels at ±0.5.
+        assert_eq!(wheel_speeds(0.0, 10.0), (-0.5, 0.5));
+        // Full speed with a turn: the outer wheel saturates, the inner one keeps its value.
+        let (l, r) = wheel_speeds(0.5, 1.0);
+        assert!((l - (0.5 - 0.1175)).abs() < 1e-6, "{l}");
+        assert_eq!(r, 0.5);
+        assert_eq!(wheel_speeds(0.3, 0.0), (0.3, 0.3));
+    }
+
+    #[test]
+    fn acceleration_is_limited_and_odometry_tracks_a_straight_line() {
+        let mut b =
+            Base::new(Vec2::default(), 0.0, BaseParams { slip_sigma: 0.0, ..Default::default() });
+        let mut rng = Rng::new(1);
+        b.step(0.1, (0.5, 0.0), &[], &[], &mut rng);
+        assert!((b.wheel_left - 0.1).abs() < 1e-6);
+        for _ in 0..100 {
+            b.step(0.01, (0.5, 0.0), &[], &[], &mut rng);
+        }
+        assert!((b.twist().0 - 0.5).abs() < 1e-6);
+        assert!((b.odom_position.x - b.position.x).abs() < 1e-4);
+        let counts = b.encoder_left as f32 * create2::METRES_PER_COUNT;
+        assert!((counts - b.position.x).abs() < 0.001, "{counts} vs {}", b.position.x);
+    }
+
+    fn drive_into(wall: Shape, yaw: f32) -> Base {
+        let mut b = Base::new(Vec2::default(), yaw, BaseParams::default());
+        let mut rng = Rng::new(2);
+        let solids = [(wall, 0.0)];
+        let mut hits = 0;
+        for _ in 0..400 {
+            if b.step(1.0 / 60.0, (0.3, 0.0), &solids, &[], &mut rng) {
+                hits += 1;
+            }
+        }
+        assert_eq!(hits, 1, "pressing against a wall is one collision");
+        assert_eq!(b.collisions, 1);
+        // The footprint stays outside the wall.
+        assert!(wall.closest(b.position).1 >= create2::FOOTPRINT_RADIUS_M - 1e-3);
+        b
+    }
+
+    #[test]
+    fn bumper_side_follows_the_contact_angle() {
+        let wall = Shape::Segment { a: Vec2::new(1.0, -5.0), b: Vec2::new(1.0, 5.0) };
+        let head_on = drive_into(wall, 0.0);
+        assert_eq!(head_on.bumpers, Bumpers { left: true, right: true });
+        // Heading 40° to the right of the wall normal: the wall is met on the left front.
+        let left = drive_into(wall, (-40f32).to_radians());
+        assert_eq!(left.bumpers, Bumpers { left: true, right: false });
+        let right = drive_into(wall, 40f32.to_radians());
+        assert_eq!(right.bumpers, Bumpers { left: false, right: true });
+    }
+
+    #[test]
+    fn table_tops_pass_over_but_legs_and_people_collide() {
+        let mut b = Base::new(Vec2::default(), 0.0, BaseParams::default());
+        let mut rng = Rng::new(3);
+        let top = (Shape::rect(Vec2::new(0.6, 0.0), Vec2::new(0.3, 0.3), 0.0), 0.71);
+        for _ in 0..60 {
+            assert!(!b.step(1.0 / 30.0, (0.3, 0.0), &[top], &[], &mut rng));
+        }
+        let person = MovingObstacle { position: b.position + Vec2::new(0.6, 0.0), radius: 0.25 };
+        let mut hit = false;
+        for _ in 0..60 {
+            hit |= b.step(1.0 / 30.0, (0.3, 0.0), &[top], &[person], &mut rng);
+        }
+        assert!(hit);
+        assert!((b.position - person.position).length() >= 0.17 + 0.25 - 1e-3);
+    }
+
+    #[test]
+    fn omega_noise_turns_a_straight_command() {
+        let params = BaseParams { omega_noise_radps: 0.5, ..Default::default() };
+        let mut b = Base::new(Vec2::default(), 0.0, params);
+        let mut rng = Rng::new(4);
+        let mut spread = 0.0f32;
+        for _ in 0..600 {
+            b.step(1.0 / 60.0, (0.3, 0.0), &[], &[], &mut rng);
+            spread = spread.max(b.twist().1.abs());
+        }
+        assert!(spread > 0.3, "{spread}");
+    }
+}

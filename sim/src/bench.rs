@@ -1,0 +1,55 @@
+//! `ms3l sim bench`: simulation steps per second on one core (physics + stereo render + depth +
+//! sonar + people + expert), at 672×376 and 128×128, for both depth modes.
+
+use std::time::Instant;
+
+use crate::depth::DepthMode;
+use crate::scene::Scene;
+use crate::world::{Sim, SimConfig, SimError};
+
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct BenchResult {
+    pub width: u32,
+    pub height: u32,
+    pub depth_mode: DepthMode,
+    pub steps_per_s: f64,
+}
+
+/// Runs `steps` full simulation steps per configuration, driven by the expert.
+pub fn run(
+    scene: &Scene,
+    steps: usize,
+    sizes: &[(u32, u32)],
+    modes: &[DepthMode],
+) -> Result<Vec<BenchResult>, SimError> {
+    ms3l_drivers::stereo::set_threads(1)?;
+    let mut results = Vec::new();
+    for &(width, height) in sizes {
+        for &depth_mode in modes {
+            let config = SimConfig { width, height, depth_mode, seed: 1, ..SimConfig::default() };
+            let mut sim = Sim::new(scene.clone(), config)?;
+            let n = sim.camera().pixels();
+            let (mut left, mut depth) = (vec![0u8; n * 3], vec![0f32; n]);
+            // Warm-up: first frames touch every buffer.
+            for _ in 0..3 {
+                sim.render(&mut left, &mut depth)?;
+                sim.step(sim.expert_twist());
+            }
+            let start = Instant::now();
+            for _ in 0..steps {
+                sim.render(&mut left, &mut depth)?;
+                let cmd = sim.expert_twist();
+                sim.step(cmd);
+                let _ = sim.take_sonar();
+            }
+            let secs = start.elapsed().as_secs_f64();
+            results.push(BenchResult {
+                width,
+                height,
+                depth_mode,
+                steps_per_s: steps as f64 / secs,
+            });
+        }
+    }
+    Ok(results)
+}

@@ -1,0 +1,424 @@
+//! The expert tele-operator: the human policy in simulation. It sees what a skilled person with the
+//! first-person view would know (the route, the obstacles, where people are heading), decides like
+//! a driver with a ~200 ms reaction delay, and moves quantised sticks like a gamepad.
+//!
+//! Decisions sample the stick positions, roll each one out for 1.5 s against the obstacles and
+//! the people's predicted motion, and pick the best trade-off of progress along the route,
+//! heading and clearance.
+
+use std::collections::VecDeque;
+
+use ms3l_schemas::TeleopCmd;
+use ms3l_schemas::limits::{create2, normalised};
+
+use crate::base::{BODY_HEIGHT_M, wheel_speeds};
+use crate::geometry::{Shape, Vec2, wrap_angle};
+
+/// Stick resolution the expert uses (a human does not hold a stick to 1/127).
+pub const STICK_STEP: f32 = 0.125;
+/// Reaction delay (s).
+pub const REACTION_S: f32 = 0.2;
+const HORIZON_S: f32 = 1.5;
+const ROLLOUT_STEPS: usize = 8;
+const DECIDE_EVERY_S: f32 = 0.1;
+const LOOKAHEAD_M: f32 = 2.0;
+/// Cell size of the planner's occupancy grid (m).
+const CELL_M: f32 = 0.1;
+/// Extra margin kept from static obstacles by the planner (m).
+const MARGIN_M: f32 = 0.04;
+/// The planner's cost-to-go field covers this radius around the robot (m).
+const FIELD_RADIUS_M: f32 = 7.0;
+
+#[derive(Debug, Clone)]
+pub struct Expert {
+    route: Vec<Vec2>,
+    closed: bool,
+    /// Index of the route segment the robot is on (progress only moves forward).
+    segment: usize,
+    pending: VecDeque<(f32, TeleopCmd)>,
+    current: TeleopCmd,
+    next_decision: f32,
+    time: f32,
+    grid: Option<Grid>,
+    field: Vec<f32>,
+}
+
+/// What the expert knows at one instant.
+pub struct ExpertView<'a> {
+    pub position: Vec2,
+    pub yaw: f32,
+    /// Static solids (shape, bottom height).
+    pub solids: &'a [(Shape, f32)],
+    /// People: position, velocity, radius.
+    pub people: &'a [(Vec2, Vec2, f32)],
+}
+
+impl Expert {
+    pub fn new(route: Vec<Vec2>, closed: bool) -> Self {
+        Self {
+            route,
+            closed,
+            segment: 0,
+            pending: VecDeque::new(),
+            current: TeleopCmd { deadman: 1, ..TeleopCmd::default() },
+            next_decision: 0.0,
+            time: 0.0,
+            grid: None,
+            field: Vec::new(),
+        }
+    }
+
+    /// Advances the expert's clock by `dt`; returns the stick state the operator holds now.
+    pub fn step(&mut self, dt: f32, view: &ExpertView) -> TeleopCmd {
+        self.time += dt;
+        if self.time >= self.next_decision {
+            self.next_decision = self.time + DECIDE_EVERY_S;
+            let decided = self.decide(view);
+            self.pending.push_back((self.time + REACTION_S, decided));
+        }
+        while let Some((at, cmd)) = self.pending.front() {
+            if *at > self.time {
+                break;
+            }
+            self.current = *cmd;
+            self.pending.pop_front();
+        }
+        self.current
+    }
+
+    fn segments(&self) -> usize {
+        if self.closed { self.route.len() } else { self.route.len() - 1 }
+    }
+
+    fn seg(&self, i: usize) -> (Vec2, Vec2) {
+        let n = self.route.len();
+        (self.route[i % n], self.route[(i + 1) % n])
+    }
+
+    /// Where on the route the robot is, and the point `LOOKAHEAD_M` further along.
+    fn target(&mut self, p: Vec2) -> Vec2 {
+        // Move to the next segment once the robot is closer to it than to the current one.
+        for _ in 0..self.segments() {
+            let next = (self.segment + 1) % self.segments().max(1);
+            if !self.closed && self.segment + 1 >= self.segments() {
+                break;
+            }
+            let (a, b) = self.seg(self.segment);
+            let (c, d) = self.seg(next);
+            let dist_cur = Shape::Segment { a, b }.closest(p).1;
+            let dist_next = Shape::Segment { a: c, b: d }.closest(p).1;
+            let (_, end) = self.seg(self.segment);
+            if dist_next < dist_cur || (end - p).length() < 0.5 {
+                self.segment = next;
+            } else {
+                break;
+            }
+        }
+        let (a, b) = self.seg(self.segment);
+        let e = b - a;
+        let s = ((p - a).dot(e) / e.dot(e)).clamp(0.0, 1.0);
+        let mut left = LOOKAHEAD_M;
+        let mut point = a + e * s;
+        let mut i = self.segment;
+        let mut from = point;
+        for _ in 0..=self.segments() {
+            let (_, end) = self.seg(i);
+            let l = (end - from).length();
+            if l >= left {
+                point = from + (end - from) * (left / l.max(1e-6));
+                break;
+            }
+            left -= l;
+            point = end;
+            if !self.closed && i + 1 >= self.segments() {
+                break;
+            }
+            i = (i + 1) % self.segments();
+            from = end;
+        }
+        point
+    }
+
+    fn decide(&mut self, view: &ExpertView) -> TeleopCmd {
+        let target = self.target(view.position);
+        let grid = self.grid.get_or_insert_with(|| Grid::new(view.solids, &self.route));
+        grid.cost_to_go(target, view.position, &mut self.field);
+        let grid = self.grid.as_ref().expect("built above");
+        let field_at = |p: Vec2| grid.index(p).map(|i| self.field[i]).unwrap_or(f32::INFINITY);
+        let start_cost = field_at(view.position);
+        let near: Vec<(Shape, f32)> = view
+            .solids
+            .iter()
+            .filter(|(s, z0)| *z0 < BODY_HEIGHT_M && s.closest(view.position).1 < 3.0)
+            .copied()
+            .collect();
+        let clearance_now = clearance(view.position, 0.0, &near, view.people);
+        let mut best = (f32::NEG_INFINITY, 0.0f32, 0.0f32);
+        let steps = (1.0 / STICK_STEP) as i32;
+        for vi in -1..=steps {
+            let v_n = vi as f32 * STICK_STEP;
+            for wi in -steps..=steps {
+                let w_n = wi as f32 * STICK_STEP;
+                let (l, r) = wheel_speeds(
+                    v_n * normalised::V_SCALE_MPS,
+                    w_n * normalised::OMEGA_SCALE_RADPS,
+                );
+                let v = (l + r) / 2.0;
+                let w = (r - l) / create2::WHEEL_BASE_M;
+                let dt = HORIZON_S / ROLLOUT_STEPS as f32;
+                let (mut p, mut yaw) = (view.position, view.yaw);
+                let mut min_clear = f32::MAX;
+                for k in 1..=ROLLOUT_STEPS {
+                    yaw += w * dt;
+                    p = p + Vec2::from_angle(yaw) * (v * dt);
+                    min_clear = min_clear.min(clearance(p, k as f32 * dt, &near, view.people));
+                }
+                if min_clear < 0.03 && min_clear < clearance_now {
+                    continue; // would hit something (unless already wedged: then allow escaping)
+                }
+                // Progress is measured along the planner's obstacle-free path, so going around
+                // a chair counts as progress and facing it head-on does not.
+                let end_cost = field_at(p);
+                let progress = if start_cost.is_finite() && end_cost.is_finite() {
+                    start_cost - end_cost
+                } else {
+                    (target - view.position).length() - (target - p).length()
+                };
+                let heading_err = wrap_angle(
+                    grid.descent_angle(&self.field, p).unwrap_or((target - p).angle()) - yaw,
+                )
+                .abs();
+                let score = 2.0 * progress - 0.15 * heading_err + 0.8 * min_clear.min(0.4)
+                    - 0.02 * w_n.abs()
+                    - if vi < 0 { 0.3 } else { 0.0 };
+                if score > best.0 {
+                    best = (score, v_n, w_n);
+                }
+            }
+        }
+        if best.0 == f32::NEG_INFINITY {
+            // Boxed in: back off slowly and turn towards the route.
+            best = (
+                0.0,
+                -0.25,
+                if wrap_angle((target - view.position).angle() - view.yaw) > 0.0 {
+                    0.5
+                } else {
+                    -0.5
+                },
+            );
+        }
+        TeleopCmd { linear: best.1, angular: best.2, buttons: 0, deadman: 1, _pad: [0; 3] }
+    }
+}
+
+/// Occupancy of the floor plan for the robot's centre: a cell is blocked when the footprint
+/// (plus a margin) would touch a low obstacle there.
+#[derive(Debug, Clone)]
+struct Grid {
+    origin: Vec2,
+    nx: usize,
+    ny: usize,
+    blocked: Vec<bool>,
+}
+
+impl Grid {
+    fn new(solids: &[(Shape, f32)], route: &[Vec2]) -> Self {
+        let mut lo = Vec2::new(f32::MAX, f32::MAX);
+        let mut hi = Vec2::new(f32::MIN, f32::MIN);
+        let mut add = |p: Vec2| {
+            lo = Vec2::new(lo.x.min(p.x), lo.y.min(p.y));
+            hi = Vec2::new(hi.x.max(p.x), hi.y.max(p.y));
+        };
+        for (s, _) in solids {
+            let (a, b) = s.bounds();
+            add(a);
+            add(b);
+        }
+        route.iter().copied().for_each(&mut add);
+        let origin = lo - Vec2::new(0.5, 0.5);
+        let nx = (((hi.x - lo.x) + 1.0) / CELL_M).ceil() as usize + 1;
+        let ny = (((hi.y - lo.y) + 1.0) / CELL_M).ceil() as usize + 1;
+        let low: Vec<&Shape> =
+            solids.iter().filter(|(_, z0)| *z0 < BODY_HEIGHT_M).map(|(s, _)| s).collect();
+        let keep = create2::FOOTPRINT_RADIUS_M + MARGIN_M;
+        let mut blocked = vec![false; nx * ny];
+        for (j, row) in blocked.chunks_mut(nx).enumerate() {
+            for (i, cell) in row.iter_mut().enumerate() {
+                let p = origin + Vec2::new((i as f32 + 0.5) * CELL_M, (j as f32 + 0.5) * CELL_M);
+                *cell = low.iter().any(|s| {
+                    let (smin, smax) = s.bounds();
+                    p.x > smin.x - keep
+                        && p.x < smax.x + keep
+                        && p.y > smin.y - keep
+                        && p.y < smax.y + keep
+                        && s.closest(p).1 < keep
+                });
+            }
+        }
+        Self { origin, nx, ny, blocked }
+    }
+
+    fn index(&self, p: Vec2) -> Option<usize> {
+        let i = ((p.x - self.origin.x) / CELL_M).floor();
+        let j = ((p.y - self.origin.y) / CELL_M).floor();
+        if i < 0.0 || j < 0.0 || i as usize >= self.nx || j as usize >= self.ny {
+            return None;
+        }
+        Some(j as usize * self.nx + i as usize)
+    }
+
+    fn centre(&self, idx: usize) -> Vec2 {
+        self.origin
+            + Vec2::new(
+                ((idx % self.nx) as f32 + 0.5) * CELL_M,
+                ((idx / self.nx) as f32 + 0.5) * CELL_M,
+            )
+    }
+
+    /// Path length from every free cell near `robot` to `goal` (Dijkstra, 8-connected).
+    fn cost_to_go(&self, goal: Vec2, robot: Vec2, field: &mut Vec<f32>) {
+        use std::cmp::Reverse;
+        use std::collections::BinaryHeap;
+        field.clear();
+        field.resize(self.nx * self.ny, f32::INFINITY);
+        let Some(mut start) = self.index(goal) else { return };
+        if self.blocked[start] {
+            // The route passes through furniture here: aim at the nearest free cell instead.
+            let mut best = None;
+            for (idx, b) in self.blocked.iter().enumerate() {
+                let d = (self.centre(idx) - goal).length();
+                if !b && d < 1.5 && best.is_none_or(|(bd, _)| d < bd) {
+                    best = Some((d, idx));
+                }
+            }
+            match best {
+                Some((_, idx)) => start = idx,
+                None => return,
+            }
+        }
+        let mut heap = BinaryHeap::new();
+        field[start] = 0.0;
+        heap.push(Reverse((0u32, start)));
+        let reach = FIELD_RADIUS_M * FIELD_RADIUS_M;
+        while let Some(Reverse((cost_mm, idx))) = heap.pop() {
+            let cost = cost_mm as f32 / 1000.0;
+            if cost > field[idx] + 1e-4 {
+                continue;
+            }
+            let (i, j) = ((idx % self.nx) as i64, (idx / self.nx) as i64);
+            for (di, dj, step) in [
+                (1, 0, CELL_M),
+                (-1, 0, CELL_M),
+                (0, 1, CELL_M),
+                (0, -1, CELL_M),
+                (1, 1, CELL_M * std::f32::consts::SQRT_2),
+                (1, -1, CELL_M * std::f32::consts::SQRT_2),
+                (-1, 1, CELL_M * std::f32::consts::SQRT_2),
+                (-1, -1, CELL_M * std::f32::consts::SQRT_2),
+            ] {
+                let (ni, nj) = (i + di, j + dj);
+                if ni < 0 || nj < 0 || ni as usize >= self.nx || nj as usize >= self.ny {
+                    continue;
+                }
+                let n = nj as usize * self.nx + ni as usize;
+                if self.blocked[n] {
+                    continue;
+                }
+                let c = cost + step;
+                if c < field[n] && (self.centre(n) - robot).dot(self.centre(n) - robot) < reach {
+                    field[n] = c;
+                    heap.push(Reverse(((c * 1000.0) as u32, n)));
+                }
+            }
+        }
+    }
+
+    /// Direction of steepest descent of the field at `p`.
+    fn descent_angle(&self, field: &[f32], p: Vec2) -> Option<f32> {
+        let idx = self.index(p)?;
+        let here = field[idx];
+        if !here.is_finite() {
+            return None;
+        }
+        let (i, j) = ((idx % self.nx) as i64, (idx / self.nx) as i64);
+        let mut best: Option<(f32, Vec2)> = None;
+        for dj in -1i64..=1 {
+            for di in -1i64..=1 {
+                let (ni, nj) = (i + di, j + dj);
+                if (di, dj) == (0, 0)
+                    || ni < 0
+                    || nj < 0
+                    || ni as usize >= self.nx
+                    || nj as usize >= self.ny
+                {
+                    continue;
+                }
+                let v = field[nj as usize * self.nx + ni as usize];
+                if v < here && best.is_none_or(|(b, _)| v < b) {
+                    best = Some((v, Vec2::new(di as f32, dj as f32)));
+                }
+            }
+        }
+        best.map(|(_, d)| d.angle())
+    }
+}
+
+/// Free distance between the footprint at `p` and the nearest obstacle `dt` seconds from now.
+fn clearance(p: Vec2, dt: f32, solids: &[(Shape, f32)], people: &[(Vec2, Vec2, f32)]) -> f32 {
+    let mut best = f32::MAX;
+    for (s, _) in solids {
+        best = best.min(s.closest(p).1);
+    }
+    for (q, vel, r) in people {
+        let future = *q + *vel * dt;
+        best = best.min((future - p).length() - r);
+    }
+    best - create2::FOOTPRINT_RADIUS_M
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reaction_is_delayed_and_sticks_are_quantised() {
+        let mut e = Expert::new(vec![Vec2::new(0.0, 0.0), Vec2::new(10.0, 0.0)], false);
+        let view = ExpertView { position: Vec2::default(), yaw: 0.0, solids: &[], people: &[] };
+        let first = e.step(1.0 / 30.0, &view);
+        assert_eq!(first.linear, 0.0, "nothing happens before the reaction delay");
+        let mut cmd = first;
+        for _ in 0..9 {
+            cmd = e.step(1.0 / 30.0, &view);
+        }
+        assert!(cmd.linear > 0.5, "{cmd:?}");
+        for x in [cmd.linear, cmd.angular] {
+            assert!(((x / STICK_STEP).round() * STICK_STEP - x).abs() < 1e-6);
+        }
+        assert!(cmd.deadman_held());
+    }
+
+    #[test]
+    fn drives_past_an_obstacle_on_the_route_without_touching_it() {
+        use crate::base::{Base, BaseParams};
+        use crate::rng::Rng;
+        let mut e = Expert::new(vec![Vec2::new(0.0, 0.0), Vec2::new(10.0, 0.0)], false);
+        let solids = [
+            (Shape::Circle { c: Vec2::new(2.0, 0.0), r: 0.3 }, 0.0),
+            (Shape::Segment { a: Vec2::new(-1.0, 1.0), b: Vec2::new(11.0, 1.0) }, 0.0),
+            (Shape::Segment { a: Vec2::new(-1.0, -1.0), b: Vec2::new(11.0, -1.0) }, 0.0),
+        ];
+        let mut base = Base::new(Vec2::default(), 0.0, BaseParams::default());
+        let mut rng = Rng::new(1);
+        for _ in 0..30 * 20 {
+            let view =
+                ExpertView { position: base.position, yaw: base.yaw, solids: &solids, people: &[] };
+            let cmd = e.step(1.0 / 30.0, &view);
+            let twist =
+                (cmd.linear * normalised::V_SCALE_MPS, cmd.angular * normalised::OMEGA_SCALE_RADPS);
+            base.step(1.0 / 30.0, twist, &solids, &[], &mut rng);
+        }
+        assert_eq!(base.collisions, 0);
+        assert!(base.position.x > 6.0, "{:?}", base.position);
+    }
+}

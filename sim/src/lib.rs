@@ -1,0 +1,20 @@
+//! ms3l-sim: the robot without the robot. Scenes from TOML, a ZED-like stereo renderer, the two
+//! sonars, Create 2 kinematics with bumpers and odometry, pedestrians and an expert tele-operator.
+//! No tch here, so the simulator builds and tests fast.
+
+pub mod base;
+pub mod depth;
+pub mod expert;
+pub mod geometry;
+pub mod pedestrians;
+pub mod render;
+pub mod rng;
+pub mod scene;
+pub mod sonar;
+pub mod world;
+
+pub use depth::DepthMode;
+pub use scene::{Direction, Scene};
+pub use world::{Metrics, Sim, SimConfig, SimError};
+pub mod bench;
+pub mod snapshot;

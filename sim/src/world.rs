@@ -1,0 +1,375 @@
+//! One simulated episode: scene, robot, people, sensors and the expert, advanced frame by frame.
+//! Everything random comes from the seed, so the same seed and commands give the same frames.
+
+use ms3l_schemas::limits::{create2, normalised, sonar as sonar_limits};
+use ms3l_schemas::{BaseState, Header, OiMode, SimTruth, TeleopCmd, UltrasonicRanges};
+
+use crate::base::{Base, BaseParams, MovingObstacle};
+use crate::depth::{DepthMode, SgbmDepth, apply_model};
+use crate::expert::{Expert, ExpertView};
+use crate::geometry::{Shape, Vec2};
+use crate::pedestrians::{Crowd, RADIUS_M};
+use crate::render::{CameraModel, Renderer};
+use crate::rng::Rng;
+use crate::scene::{Direction, Scene};
+use crate::sonar::{Reflector, SonarParams, measure};
+
+/// 30 frames per second.
+pub const FRAME_NS: u64 = 1_000_000_000 / 30;
+/// Physics runs at 60 Hz (the paper's ω noise is applied at 60 Hz).
+pub const PHYSICS_SUBSTEPS: u32 = 2;
+/// Evaluation episodes are capped at 250 s.
+pub const EPISODE_CAP_S: f64 = 250.0;
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimConfig {
+    pub seed: u64,
+    pub direction: Direction,
+    pub width: u32,
+    pub height: u32,
+    pub depth_mode: DepthMode,
+    pub base: BaseParams,
+    pub sonar_crosstalk: f32,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            direction: Direction::Normal,
+            width: 672,
+            height: 376,
+            depth_mode: DepthMode::Model,
+            base: BaseParams::default(),
+            sonar_crosstalk: 0.0,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error("scene {scene:?} has no start pose for the {direction:?} direction")]
+    NoStart { scene: String, direction: Direction },
+    #[error("buffer of {got} elements for a {width}×{height} frame (need {need})")]
+    Buffer { got: usize, need: usize, width: u32, height: u32 },
+    #[error(transparent)]
+    Stereo(#[from] ms3l_drivers::DriverError),
+}
+
+/// Evaluation metrics of an episode.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Metrics {
+    /// Odometry path length (m).
+    pub travelled_m: f64,
+    /// Seconds until the first collision, capped at 250 s.
+    pub time_to_first_collision_s: f64,
+    pub collisions: u32,
+    pub time_s: f64,
+}
+
+pub struct Sim {
+    pub scene: Scene,
+    pub config: SimConfig,
+    pub base: Base,
+    pub crowd: Crowd,
+    expert: Expert,
+    expert_cmd: TeleopCmd,
+    camera: CameraModel,
+    renderer: Renderer,
+    sgbm: Option<SgbmDepth>,
+    sonar: SonarParams,
+    solids2d: Vec<(Shape, f32)>,
+    reflectors: Vec<Reflector>,
+    rng_base: Rng,
+    rng_crowd: Rng,
+    rng_sonar: Rng,
+    time_ns: u64,
+    frame: u64,
+    next_sonar_ns: u64,
+    fresh_sonar: Option<UltrasonicRanges>,
+    last_sonar: UltrasonicRanges,
+    first_collision_ns: Option<u64>,
+    right: Vec<u8>,
+}
+
+impl Sim {
+    pub fn new(scene: Scene, config: SimConfig) -> Result<Self, SimError> {
+        let start = scene.start_for(config.direction).ok_or_else(|| SimError::NoStart {
+            scene: scene.name.clone(),
+            direction: config.direction,
+        })?;
+        let mut rng = Rng::new(config.seed);
+        let rng_crowd_init = &mut rng.fork(1);
+        let crowd = Crowd::new(&scene.pedestrians, rng_crowd_init);
+        let camera = CameraModel::zed(
+            config.width,
+            config.height,
+            scene.robot.camera_height_m,
+            scene.robot.camera_tilt_rad,
+        );
+        let renderer = Renderer::new(camera, &scene);
+        let sgbm = match config.depth_mode {
+            DepthMode::Sgbm => Some(SgbmDepth::new(&camera)?),
+            DepthMode::Model => None,
+        };
+        let mut sonar = SonarParams::new(scene.robot.sonar_height_m);
+        sonar.crosstalk = config.sonar_crosstalk;
+        let solids2d = scene.solids.iter().map(|s| (s.shape, s.z0)).collect();
+        let reflectors = scene.solids.iter().map(|s| (s.shape, s.z0, s.z1)).collect();
+        let expert = Expert::new(scene.route_for(config.direction), scene.route_closed);
+        Ok(Self {
+            base: Base::new(start.position, start.yaw_rad, config.base),
+            crowd,
+            expert,
+            expert_cmd: TeleopCmd { deadman: 1, ..TeleopCmd::default() },
+            camera,
+            renderer,
+            sgbm,
+            sonar,
+            solids2d,
+            reflectors,
+            rng_base: rng.fork(2),
+            rng_crowd: rng.fork(3),
+            rng_sonar: rng.fork(4),
+            time_ns: 0,
+            frame: 0,
+            next_sonar_ns: 0,
+            fresh_sonar: None,
+            last_sonar: UltrasonicRanges::default(),
+            first_collision_ns: None,
+            right: vec![0; camera.pixels() * 3],
+            scene,
+            config,
+        })
+        .map(|mut sim| {
+            sim.sample_sonar();
+            sim
+        })
+    }
+
+    pub fn camera(&self) -> &CameraModel {
+        &self.camera
+    }
+
+    pub fn frame(&self) -> u64 {
+        self.frame
+    }
+
+    pub fn time_ns(&self) -> u64 {
+        self.time_ns
+    }
+
+    /// Header for data born now in simulated time (`stamp_ns` is left for the caller's clock).
+    pub fn header(&self) -> Header {
+        Header { seq: 0, sim_time_ns: self.time_ns, flags: Header::SIMULATED, ..Header::default() }
+    }
+
+    /// Renders the current state: left RGB8 and depth (per the depth mode) into the caller's
+    /// buffers — in the simulator process these are loaned shared-memory samples.
+    pub fn render(&mut self, left: &mut [u8], depth: &mut [f32]) -> Result<(), SimError> {
+        let n = self.camera.pixels();
+        let (w, h) = (self.camera.width, self.camera.height);
+        if left.len() != n * 3 {
+            return Err(SimError::Buffer { got: left.len(), need: n * 3, width: w, height: h });
+        }
+        if depth.len() != n {
+            return Err(SimError::Buffer { got: depth.len(), need: n, width: w, height: h });
+        }
+        let bodies = self.crowd.bodies();
+        let noise = (self.config.seed as u32) ^ (self.frame as u32).wrapping_mul(0x9e37_79b1);
+        self.renderer.render(
+            &self.scene,
+            &bodies,
+            self.base.position,
+            self.base.yaw,
+            noise,
+            left,
+            &mut self.right,
+            depth,
+        );
+        match &mut self.sgbm {
+            None => apply_model(
+                &self.camera,
+                &self.renderer.materials,
+                depth,
+                self.frame,
+                self.config.seed,
+            ),
+            Some(sgbm) => sgbm.compute(&self.camera, left, &self.right, depth)?,
+        }
+        Ok(())
+    }
+
+    /// The right image of the last `render`.
+    pub fn right(&self) -> &[u8] {
+        &self.right
+    }
+
+    /// Material seen by each left pixel in the last `render` (`Material as u8`; 255 = nothing).
+    pub fn materials(&self) -> &[u8] {
+        &self.renderer.materials
+    }
+
+    /// Advances one frame period under the command (m/s, rad/s). Returns true on a new collision.
+    pub fn step(&mut self, command: (f32, f32)) -> bool {
+        let dt = 1.0 / 30.0;
+        let people: Vec<MovingObstacle> = self
+            .crowd
+            .people
+            .iter()
+            .map(|p| MovingObstacle { position: p.position, radius: RADIUS_M })
+            .collect();
+        let mut collided = false;
+        for _ in 0..PHYSICS_SUBSTEPS {
+            collided |= self.base.step(
+                dt / PHYSICS_SUBSTEPS as f32,
+                command,
+                &self.solids2d,
+                &people,
+                &mut self.rng_base,
+            );
+        }
+        self.crowd.step(dt, self.base.position, create2::FOOTPRINT_RADIUS_M, &mut self.rng_crowd);
+        self.time_ns += FRAME_NS;
+        self.frame += 1;
+        if collided && self.first_collision_ns.is_none() {
+            self.first_collision_ns = Some(self.time_ns);
+        }
+        let people: Vec<(Vec2, Vec2, f32)> =
+            self.crowd.people.iter().map(|p| (p.position, p.velocity, RADIUS_M)).collect();
+        let view = ExpertView {
+            position: self.base.position,
+            yaw: self.base.yaw,
+            solids: &self.solids2d,
+            people: &people,
+        };
+        self.expert_cmd = self.expert.step(dt, &view);
+        if self.time_ns >= self.next_sonar_ns {
+            self.sample_sonar();
+        }
+        collided
+    }
+
+    fn sample_sonar(&mut self) {
+        let mut reflectors = self.reflectors.clone();
+        reflectors.extend(
+            self.crowd
+                .people
+                .iter()
+                .map(|p| (Shape::Circle { c: p.position, r: RADIUS_M }, 0.0, p.height)),
+        );
+        let reading = measure(
+            &self.sonar,
+            self.base.position,
+            self.base.yaw,
+            &reflectors,
+            &mut self.rng_sonar,
+        );
+        self.last_sonar = reading;
+        self.fresh_sonar = Some(reading);
+        self.next_sonar_ns += (1e9 / sonar_limits::RATE_HZ) as u64;
+    }
+
+    /// The reading taken since the last call, if any (20 Hz).
+    pub fn take_sonar(&mut self) -> Option<UltrasonicRanges> {
+        self.fresh_sonar.take()
+    }
+
+    /// The latest sonar ranges (left, right), `None` for no echo.
+    pub fn last_sonar_ranges(&self) -> (Option<f32>, Option<f32>) {
+        (self.last_sonar.left().ok().flatten(), self.last_sonar.right().ok().flatten())
+    }
+
+    /// The expert's stick state now (already delayed by its reaction time).
+    pub fn expert_command(&self) -> TeleopCmd {
+        self.expert_cmd
+    }
+
+    /// The expert's sticks as a velocity command (m/s, rad/s).
+    pub fn expert_twist(&self) -> (f32, f32) {
+        (
+            self.expert_cmd.linear * normalised::V_SCALE_MPS,
+            self.expert_cmd.angular * normalised::OMEGA_SCALE_RADPS,
+        )
+    }
+
+    pub fn base_state(&self) -> BaseState {
+        let b = &self.base;
+        let (v, w) = b.twist();
+        BaseState {
+            x_m: b.odom_position.x as f64,
+            y_m: b.odom_position.y as f64,
+            theta_rad: b.odom_yaw as f64,
+            v_mps: v,
+            omega_radps: w,
+            left_encoder_counts: b.encoder_left,
+            right_encoder_counts: b.encoder_right,
+            requested_left_mmps: b.requested_mmps.0,
+            requested_right_mmps: b.requested_mmps.1,
+            battery_mv: 15_600,
+            battery_charge_mah: 2_400,
+            battery_capacity_mah: 2_696,
+            battery_current_ma: -900,
+            battery_temp_c: 28,
+            charging_state: 0,
+            oi_mode: OiMode::Safe.raw(),
+            bumpers: (if b.bumpers.left { BaseState::BUMP_LEFT } else { 0 })
+                | (if b.bumpers.right { BaseState::BUMP_RIGHT } else { 0 }),
+            wheel_drops: 0,
+            cliffs: 0,
+            light_bumper: 0,
+            stasis: u8::from(v.abs() > 0.01),
+        }
+    }
+
+    pub fn truth(&self) -> SimTruth {
+        let b = &self.base;
+        let (v, w) = b.twist();
+        SimTruth {
+            x_m: b.position.x as f64,
+            y_m: b.position.y as f64,
+            theta_rad: b.yaw as f64,
+            travelled_m: b.odom_travelled_m,
+            v_mps: v,
+            omega_radps: w,
+            collisions: b.collisions,
+            in_collision: u8::from(b.in_contact),
+            _pad: [0; 3],
+        }
+    }
+
+    pub fn metrics(&self) -> Metrics {
+        let time_s = self.time_ns as f64 / 1e9;
+        Metrics {
+            travelled_m: self.base.odom_travelled_m,
+            time_to_first_collision_s: self
+                .first_collision_ns
+                .map(|t| t as f64 / 1e9)
+                .unwrap_or(time_s)
+                .min(EPISODE_CAP_S),
+            collisions: self.base.collisions,
+            time_s,
+        }
+    }
+}
+
+/// Drives the expert for `seconds` without rendering (fast): its skill, and the human baseline of
+/// the evaluation.
+pub fn run_expert_episode(
+    scene: Scene,
+    seed: u64,
+    seconds: f64,
+    omega_noise: bool,
+) -> Result<Metrics, SimError> {
+    let mut config = SimConfig { seed, width: 16, height: 16, ..SimConfig::default() };
+    if omega_noise {
+        config.base.omega_noise_radps = 0.5;
+    }
+    let mut sim = Sim::new(scene, config)?;
+    let frames = (seconds * 30.0).round() as u64;
+    for _ in 0..frames {
+        let cmd = sim.expert_twist();
+        sim.step(cmd);
+    }
+    Ok(sim.metrics())
+}
