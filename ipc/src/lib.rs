@@ -10,10 +10,13 @@ pub mod bench;
 pub mod clock;
 pub mod config;
 pub mod pubsub;
+pub mod shutdown;
 pub mod topics;
 
 pub use clock::monotonic_ns;
 pub use config::IpcConfig;
+/// What a WaitSet callback returns.
+pub use iceoryx2::prelude::CallbackProgression;
 pub use pubsub::{
     CleanupReport, ImageLoan, ImagePublisher, ImageSample, ImageSubscriber, Ipc, Publisher,
     Subscriber,

@@ -9,6 +9,8 @@ use crate::rng::Rng;
 
 /// Obstacles lower than this (their bottom) touch the robot; table tops and seats pass over it.
 pub const BODY_HEIGHT_M: f32 = 0.4;
+/// Contacts closer together than this are one collision (a person shoving, a wheel scraping).
+pub const COLLISION_DEBOUNCE_S: f32 = 0.5;
 /// Contacts within ±this angle of straight ahead press both bumper switches.
 pub const BUMP_BOTH_RAD: f32 = 15.0 * std::f32::consts::PI / 180.0;
 
@@ -74,6 +76,7 @@ pub struct Base {
     pub requested_mmps: (i16, i16),
     omega_noise: f32,
     noise_clock: f32,
+    since_contact_s: f32,
 }
 
 impl Base {
@@ -96,6 +99,7 @@ impl Base {
             requested_mmps: (0, 0),
             omega_noise: 0.0,
             noise_clock: 0.0,
+            since_contact_s: f32::INFINITY,
         }
     }
 
@@ -149,8 +153,10 @@ impl Base {
         self.position = self.position + Vec2::from_angle(mid) * (v * dt);
         self.yaw = wrap_angle(self.yaw + w * dt);
         let contact = self.resolve_contacts(solids, moving);
-        let began = contact.is_some() && !self.in_contact;
+        let began =
+            contact.is_some() && !self.in_contact && self.since_contact_s >= COLLISION_DEBOUNCE_S;
         self.in_contact = contact.is_some();
+        self.since_contact_s = if self.in_contact { 0.0 } else { self.since_contact_s + dt };
         self.bumpers = Bumpers::default();
         if let Some(point) = contact {
             let angle = wrap_angle((point - self.position).angle() - self.yaw);

@@ -142,6 +142,9 @@ impl Expert {
     fn decide(&mut self, view: &ExpertView) -> TeleopCmd {
         let target = self.target(view.position);
         let grid = self.grid.get_or_insert_with(|| Grid::new(view.solids, &self.route));
+        // People count as obstacles for the path too, so the way around someone standing in the
+        // corridor is progress (the rollouts below also predict where they walk).
+        grid.mark_people(view.people, view.position);
         grid.cost_to_go(target, view.position, &mut self.field);
         let grid = self.grid.as_ref().expect("built above");
         let field_at = |p: Vec2| grid.index(p).map(|i| self.field[i]).unwrap_or(f32::INFINITY);
@@ -220,6 +223,9 @@ struct Grid {
     nx: usize,
     ny: usize,
     blocked: Vec<bool>,
+    /// Cells taken by people at decision `epoch` (no clearing between decisions).
+    people: Vec<u32>,
+    epoch: u32,
 }
 
 impl Grid {
@@ -256,7 +262,37 @@ impl Grid {
                 });
             }
         }
-        Self { origin, nx, ny, blocked }
+        Self { origin, nx, ny, people: vec![0; blocked.len()], blocked, epoch: 0 }
+    }
+
+    fn mark_people(&mut self, people: &[(Vec2, Vec2, f32)], robot: Vec2) {
+        self.epoch = self.epoch.wrapping_add(1).max(1);
+        let keep_extra = create2::FOOTPRINT_RADIUS_M + MARGIN_M;
+        for (p, _, r) in people {
+            if (*p - robot).length() > FIELD_RADIUS_M {
+                continue;
+            }
+            let reach = r + keep_extra;
+            let cells = (reach / CELL_M).ceil() as i64;
+            let Some(c) = self.index(*p) else { continue };
+            let (ci, cj) = ((c % self.nx) as i64, (c / self.nx) as i64);
+            for dj in -cells..=cells {
+                for di in -cells..=cells {
+                    let (i, j) = (ci + di, cj + dj);
+                    if i < 0 || j < 0 || i as usize >= self.nx || j as usize >= self.ny {
+                        continue;
+                    }
+                    let idx = j as usize * self.nx + i as usize;
+                    if (self.centre(idx) - *p).length() < reach {
+                        self.people[idx] = self.epoch;
+                    }
+                }
+            }
+        }
+    }
+
+    fn is_blocked(&self, idx: usize) -> bool {
+        self.blocked[idx] || self.people[idx] == self.epoch
     }
 
     fn index(&self, p: Vec2) -> Option<usize> {
@@ -283,12 +319,12 @@ impl Grid {
         field.clear();
         field.resize(self.nx * self.ny, f32::INFINITY);
         let Some(mut start) = self.index(goal) else { return };
-        if self.blocked[start] {
+        if self.is_blocked(start) {
             // The route passes through furniture here: aim at the nearest free cell instead.
             let mut best = None;
-            for (idx, b) in self.blocked.iter().enumerate() {
+            for idx in 0..self.blocked.len() {
                 let d = (self.centre(idx) - goal).length();
-                if !b && d < 1.5 && best.is_none_or(|(bd, _)| d < bd) {
+                if !self.is_blocked(idx) && d < 1.5 && best.is_none_or(|(bd, _)| d < bd) {
                     best = Some((d, idx));
                 }
             }
@@ -322,7 +358,7 @@ impl Grid {
                     continue;
                 }
                 let n = nj as usize * self.nx + ni as usize;
-                if self.blocked[n] {
+                if self.is_blocked(n) {
                     continue;
                 }
                 let c = cost + step;

@@ -11,6 +11,8 @@ pub const RADIUS_M: f32 = 0.25;
 const LOOK_AHEAD_M: f32 = 1.2;
 /// Distance at which a person stops behind someone (or a robot they yield to).
 const STOP_GAP_M: f32 = 0.35;
+/// How long a person waits for the robot before squeezing past it.
+const PATIENCE_S: f32 = 2.0;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Pedestrian {
@@ -25,6 +27,8 @@ pub struct Pedestrian {
     cruise: f32,
     stopped_for: f32,
     yields: bool,
+    /// Seconds spent waiting for the robot; past `PATIENCE_S` the person walks around it.
+    waited_s: f32,
 }
 
 #[derive(Debug, Clone)]
@@ -57,13 +61,21 @@ fn point_at(route: &[Vec2], closed: bool, mut s: f32) -> (Vec2, usize) {
 }
 
 impl Crowd {
-    pub fn new(groups: &[PedestrianGroup], rng: &mut Rng) -> Self {
+    /// Spreads each group along its route, keeping everyone `keep_clear` metres from `robot`.
+    pub fn new(groups: &[PedestrianGroup], robot: Vec2, keep_clear: f32, rng: &mut Rng) -> Self {
         let mut people = Vec::new();
         for (g, group) in groups.iter().enumerate() {
             let length = route_length(&group.route, group.closed);
             for k in 0..group.count {
-                let s = length * (k as f32 + rng.range(0.0, 0.6)) / group.count.max(1) as f32;
-                let (position, target) = point_at(&group.route, group.closed, s);
+                let mut s = length * (k as f32 + rng.range(0.0, 0.6)) / group.count.max(1) as f32;
+                let (mut position, mut target) = point_at(&group.route, group.closed, s);
+                for _ in 0..100 {
+                    if (position - robot).length() >= keep_clear {
+                        break;
+                    }
+                    s = (s + 0.25) % length.max(0.25);
+                    (position, target) = point_at(&group.route, group.closed, s);
+                }
                 let shirt = [rng.range(0.1, 0.9), rng.range(0.1, 0.9), rng.range(0.1, 0.9)];
                 people.push(Pedestrian {
                     position,
@@ -76,6 +88,7 @@ impl Crowd {
                     cruise: rng.range(group.speed_mps[0], group.speed_mps[1]),
                     stopped_for: 0.0,
                     yields: rng.chance(group.yield_probability),
+                    waited_s: 0.0,
                 });
             }
         }
@@ -84,7 +97,8 @@ impl Crowd {
 
     /// Moves everyone by `dt`; `robot` is the robot's centre (people who yield wait for it).
     pub fn step(&mut self, dt: f32, robot: Vec2, robot_radius: f32, rng: &mut Rng) {
-        let positions: Vec<Vec2> = self.people.iter().map(|p| p.position).collect();
+        let positions: Vec<(Vec2, Vec2)> =
+            self.people.iter().map(|p| (p.position, p.velocity)).collect();
         for (i, p) in self.people.iter_mut().enumerate() {
             let group = &self.groups[p.group];
             let route = &group.route;
@@ -126,27 +140,65 @@ impl Crowd {
                 }
                 None
             };
-            for (j, &q) in positions.iter().enumerate() {
-                if j != i {
+            for (j, &(q, qv)) in positions.iter().enumerate() {
+                if j == i {
+                    continue;
+                }
+                {
                     if let Some(gap) = ahead_gap(q, RADIUS_M, &mut steer) {
-                        speed = speed.min(p.cruise * (gap / LOOK_AHEAD_M).max(0.0));
-                        if gap < STOP_GAP_M {
-                            speed = 0.0;
+                        let oncoming = qv.dot(heading) <= 0.1;
+                        if oncoming {
+                            // Face to face (or someone standing): slow down and pass beside.
+                            speed = speed.min((p.cruise * gap / LOOK_AHEAD_M).max(0.3));
+                            steer = steer * 1.5;
+                        } else {
+                            // Someone walking the same way: queue behind them.
+                            speed = speed.min(p.cruise * (gap / LOOK_AHEAD_M).max(0.0));
+                            if gap < STOP_GAP_M {
+                                speed = 0.0;
+                            }
                         }
                     }
                 }
             }
-            if p.yields {
-                if let Some(gap) = ahead_gap(robot, robot_radius, &mut steer) {
+            if let Some(gap) = ahead_gap(robot, robot_radius, &mut steer) {
+                if p.yields && p.waited_s < PATIENCE_S {
                     if gap < STOP_GAP_M + 0.3 {
                         speed = 0.0;
+                        p.waited_s += dt;
                     } else {
                         speed = speed.min(p.cruise * (gap / LOOK_AHEAD_M).max(0.2));
                     }
+                } else {
+                    // Out of patience (or never looking): side-step past the robot, slowly.
+                    speed = speed.min(0.4);
+                    steer = steer * 2.0;
                 }
+            } else {
+                p.waited_s = 0.0;
             }
             let dir = (heading + steer).normalized();
-            p.velocity = dir * speed;
+            let mut velocity = dir * speed;
+            // Nobody walks into another person, and an attentive person not into the robot:
+            // near them, only the part of the motion that goes around remains.
+            let others = positions
+                .iter()
+                .enumerate()
+                .filter(|(j, _)| *j != i)
+                .map(|(_, (q, _))| (*q, RADIUS_M));
+            let robot_if_seen = p.yields.then_some((robot, robot_radius));
+            for (q, r) in others.chain(robot_if_seen) {
+                let rel = p.position - q;
+                let d = rel.length();
+                if d < RADIUS_M + r + 0.15 && d > 1e-6 {
+                    let n = rel * (1.0 / d);
+                    let towards = velocity.dot(n);
+                    if towards < 0.0 {
+                        velocity = velocity - n * towards;
+                    }
+                }
+            }
+            p.velocity = velocity;
             p.position = p.position + p.velocity * dt;
         }
     }
@@ -184,7 +236,7 @@ mod tests {
     #[test]
     fn people_walk_at_their_speed_and_turn_at_the_end() {
         let mut rng = Rng::new(1);
-        let mut crowd = Crowd::new(&[corridor(1)], &mut rng);
+        let mut crowd = Crowd::new(&[corridor(1)], Vec2::new(100.0, 100.0), 0.0, &mut rng);
         let start = crowd.people[0].position;
         let far = Vec2::new(100.0, 100.0);
         for _ in 0..30 {
@@ -201,7 +253,7 @@ mod tests {
     #[test]
     fn a_yielding_person_stops_for_the_robot() {
         let mut rng = Rng::new(2);
-        let mut crowd = Crowd::new(&[corridor(1)], &mut rng);
+        let mut crowd = Crowd::new(&[corridor(1)], Vec2::new(100.0, 100.0), 0.0, &mut rng);
         crowd.people[0].position = Vec2::new(5.0, 0.0);
         crowd.people[0].target = 1;
         let robot = Vec2::new(6.0, 0.0);
@@ -223,7 +275,7 @@ mod tests {
             Vec2::new(10.0, 3.0),
             Vec2::new(0.0, 3.0),
         ];
-        let mut crowd = Crowd::new(&[g], &mut rng);
+        let mut crowd = Crowd::new(&[g], Vec2::new(100.0, 100.0), 0.0, &mut rng);
         let mut closest = f32::MAX;
         for _ in 0..30 * 60 {
             crowd.step(1.0 / 30.0, Vec2::new(50.0, 50.0), 0.17, &mut rng);

@@ -306,10 +306,13 @@ impl Renderer {
             _ => {
                 let (pts, n) = shape.outline();
                 let (bmin, bmax) = shape.bounds();
-                if eye.x >= bmin.x && eye.x <= bmax.x && eye.y >= bmin.y && eye.y <= bmax.y {
-                    if matches!(shape, Shape::Rect { .. }) && shape.closest(eye).1 == 0.0 {
-                        return None; // inside a box: nothing sensible to draw
-                    }
+                let inside_bounds =
+                    eye.x >= bmin.x && eye.x <= bmax.x && eye.y >= bmin.y && eye.y <= bmax.y;
+                if inside_bounds
+                    && matches!(shape, Shape::Rect { .. })
+                    && shape.closest(eye).1 == 0.0
+                {
+                    return None; // inside a box: nothing sensible to draw
                 }
                 let first = wrap_angle((pts[0] - eye).angle() - yaw);
                 let (mut lo, mut hi) = (first, first);
@@ -559,12 +562,20 @@ impl LightMap {
         Self { origin, inv_cell: 1.0 / cell, nx, ny, values }
     }
 
-    /// Light at `p`; outside the map, the light of its nearest edge.
+    /// Light at `p`, bilinear between grid points (a blocky light map would paint a texture on
+    /// plain walls that stereo matching could lock on to); clamped at the edges.
     #[inline(always)]
     fn at(&self, p: Vec2) -> f32 {
-        let i = ifloor((p.x - self.origin.x) * self.inv_cell).clamp(0, self.nx as i32 - 1) as usize;
-        let j = ifloor((p.y - self.origin.y) * self.inv_cell).clamp(0, self.ny as i32 - 1) as usize;
-        self.values[j * self.nx + i]
+        let fx = ((p.x - self.origin.x) * self.inv_cell).clamp(0.0, (self.nx - 2) as f32);
+        let fy = ((p.y - self.origin.y) * self.inv_cell).clamp(0.0, (self.ny - 2) as f32);
+        let (i, tx) = split(fx);
+        let (j, ty) = split(fy);
+        let k = j as usize * self.nx + i as usize;
+        let (a, b) = (self.values[k], self.values[k + 1]);
+        let (c, d) = (self.values[k + self.nx], self.values[k + self.nx + 1]);
+        let top = a + (b - a) * tx;
+        let bottom = c + (d - c) * tx;
+        top + (bottom - top) * ty
     }
 }
 

@@ -100,7 +100,7 @@ impl Sim {
         })?;
         let mut rng = Rng::new(config.seed);
         let rng_crowd_init = &mut rng.fork(1);
-        let crowd = Crowd::new(&scene.pedestrians, rng_crowd_init);
+        let crowd = Crowd::new(&scene.pedestrians, start.position, 2.0, rng_crowd_init);
         let camera = CameraModel::zed(
             config.width,
             config.height,
