@@ -273,26 +273,39 @@ fn sim_command(what: SimCommand) -> Result<ExitCode> {
         }
         SimCommand::Bench { json, scene, steps } => {
             let scene = load_scene(&scene)?;
+            use ms3l_sim::DepthMode::{Model, Sgbm};
             let results = ms3l_sim::bench::run(
                 &scene,
                 steps,
                 &[(672, 376), (128, 128)],
-                &[ms3l_sim::DepthMode::Model, ms3l_sim::DepthMode::Sgbm],
+                &[(Model, false), (Model, true), (Sgbm, true)],
             )?;
             if json {
                 println!("{}", serde_json::json!({ "results": results }));
             } else {
                 println!(
-                    "{:>5} {:>6} {:>6} {:>10} {:>9}",
-                    "width", "height", "depth", "steps/s", "ms/step"
+                    "{:>5} {:>6} {:>6} {:>11} {:>9} {:>8}",
+                    "width", "height", "depth", "eyes", "steps/s", "ms/step"
                 );
                 for r in &results {
                     println!(
-                        "{:>5} {:>6} {:>6} {:>10.1} {:>9.2}",
+                        "{:>5} {:>6} {:>6} {:>11} {:>9.1} {:>8.2}",
                         r.width,
                         r.height,
                         format!("{:?}", r.depth_mode).to_lowercase(),
+                        if r.stereo { "left+right" } else { "left" },
                         r.steps_per_s,
+                        1000.0 / r.steps_per_s
+                    );
+                }
+                let pipeline = results.iter().find(|r| {
+                    r.width == 672 && r.depth_mode == ms3l_sim::DepthMode::Model && !r.stereo
+                });
+                if let Some(r) = pipeline {
+                    let ok = r.steps_per_s >= 100.0;
+                    println!(
+                        "{} 672×376 model step {:.2} ms (target ≤ 10 ms)",
+                        if ok { "PASS" } else { "MISS" },
                         1000.0 / r.steps_per_s
                     );
                 }

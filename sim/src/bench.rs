@@ -13,20 +13,28 @@ pub struct BenchResult {
     pub height: u32,
     pub depth_mode: DepthMode,
     pub steps_per_s: f64,
+    /// Both eyes rendered every step (in `model` mode the right eye is otherwise skipped).
+    pub stereo: bool,
 }
 
-/// Runs `steps` full simulation steps per configuration, driven by the expert.
+/// Steps per timed chunk; the reported rate is the median chunk's, so a hypervisor hiccup in one
+/// chunk does not move the result.
+const CHUNK: usize = 10;
+
+/// Runs `steps` full simulation steps per configuration, driven by the expert. `(mode, stereo)`
+/// pairs choose the depth mode and whether the right eye is rendered even when unused.
 pub fn run(
     scene: &Scene,
     steps: usize,
     sizes: &[(u32, u32)],
-    modes: &[DepthMode],
+    modes: &[(DepthMode, bool)],
 ) -> Result<Vec<BenchResult>, SimError> {
     ms3l_drivers::stereo::set_threads(1)?;
     let mut results = Vec::new();
     for &(width, height) in sizes {
-        for &depth_mode in modes {
-            let config = SimConfig { width, height, depth_mode, seed: 1, ..SimConfig::default() };
+        for &(depth_mode, stereo) in modes {
+            let config =
+                SimConfig { width, height, depth_mode, stereo, seed: 1, ..SimConfig::default() };
             let mut sim = Sim::new(scene.clone(), config)?;
             let n = sim.camera().pixels();
             let (mut left, mut depth) = (vec![0u8; n * 3], vec![0f32; n]);
@@ -35,20 +43,20 @@ pub fn run(
                 sim.render(&mut left, &mut depth)?;
                 sim.step(sim.expert_twist());
             }
-            let start = Instant::now();
-            for _ in 0..steps {
-                sim.render(&mut left, &mut depth)?;
-                let cmd = sim.expert_twist();
-                sim.step(cmd);
-                let _ = sim.take_sonar();
+            let mut chunks = Vec::new();
+            for _ in 0..steps.div_ceil(CHUNK).max(1) {
+                let start = Instant::now();
+                for _ in 0..CHUNK {
+                    sim.render(&mut left, &mut depth)?;
+                    let cmd = sim.expert_twist();
+                    sim.step(cmd);
+                    let _ = sim.take_sonar();
+                }
+                chunks.push(CHUNK as f64 / start.elapsed().as_secs_f64());
             }
-            let secs = start.elapsed().as_secs_f64();
-            results.push(BenchResult {
-                width,
-                height,
-                depth_mode,
-                steps_per_s: steps as f64 / secs,
-            });
+            chunks.sort_by(f64::total_cmp);
+            let steps_per_s = chunks[chunks.len() / 2];
+            results.push(BenchResult { width, height, depth_mode, steps_per_s, stereo });
         }
     }
     Ok(results)

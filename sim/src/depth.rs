@@ -9,6 +9,24 @@ use ms3l_drivers::stereo::{SgbmParams, StereoMatcher, rgb_to_grey};
 use ms3l_schemas::limits::zed;
 
 use crate::render::{CameraModel, SURFACE_NONE, hash3};
+
+const TABLE_LEN: usize = 1 << 14;
+
+/// Per-pixel randomness by table lookup (a hash per pixel doubles the cost of the model): low
+/// byte → a standard normal, next 16 bits → the outlier draw, top byte → the outlier's depth.
+static RANDOM: std::sync::LazyLock<Vec<u32>> =
+    std::sync::LazyLock::new(|| (0..TABLE_LEN as u32).map(|i| hash3(i, 0x6c8e_9cf5, 17)).collect());
+
+/// 256 quantiles of N(0, 1).
+static NORMAL: std::sync::LazyLock<[f32; 256]> = std::sync::LazyLock::new(|| {
+    let mut q = [0f32; 256];
+    for (i, v) in q.iter_mut().enumerate() {
+        // Inverse of the logistic approximation of the normal CDF (good to ~1 %).
+        let p = (i as f32 + 0.5) / 256.0;
+        *v = (p / (1.0 - p)).ln() / 1.702;
+    }
+    q
+});
 use crate::scene::Material;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -48,6 +66,7 @@ pub fn apply_model(
     let salt = (seed as u32) ^ ((frame as u32).wrapping_mul(0x27d4_eb2d));
     let slow = (seed as u32) ^ ((frame / 8) as u32).wrapping_mul(0x1656_67b1);
     let width = camera.width;
+    let (mut last_key, mut last_blob) = ((u32::MAX, u32::MAX, 0u8), 0.0f32);
     for (i, (d, &m)) in depth.iter_mut().zip(materials).enumerate() {
         let z = *d;
         if m == SURFACE_NONE || !(zed::MIN_DEPTH_M..=zed::MAX_DEPTH_M).contains(&z) {
@@ -56,20 +75,23 @@ pub fn apply_model(
         }
         let (u, v) = (i as u32 % width, i as u32 / width);
         let holes = Material::from_index(m).map(Material::depth_hole_fraction).unwrap_or(0.0);
-        let blob = hash3(u / HOLE_BLOCK_PX, v / HOLE_BLOCK_PX, slow ^ m as u32);
-        if ((blob & 0xffff) as f32 / 65535.0) < holes {
+        // Holes are decided per 8 × 8 block: hash once per block and material along a row.
+        let key = (u / HOLE_BLOCK_PX, v / HOLE_BLOCK_PX, m);
+        if key != last_key {
+            last_key = key;
+            last_blob = (hash3(key.0, key.1, slow ^ m as u32) & 0xffff) as f32 / 65535.0;
+        }
+        if last_blob < holes {
             *d = f32::NAN;
             continue;
         }
-        let h = hash3(u, v, salt);
-        if ((h >> 16) as f32 / 65535.0) < OUTLIER_FRACTION {
-            *d = zed::MIN_DEPTH_M + (h & 0xff) as f32 / 255.0 * 10.0;
+        let r = RANDOM[(i + salt as usize) & (TABLE_LEN - 1)];
+        if (((r >> 8) & 0xffff) as f32 / 65535.0) < OUTLIER_FRACTION {
+            *d = zed::MIN_DEPTH_M + (r >> 24) as f32 / 255.0 * 10.0;
             continue;
         }
-        // Irwin–Hall: the sum of four uniforms, centred and scaled, is close to N(0, 1).
-        let g =
-            ((h & 0xff) + ((h >> 8) & 0xff) + ((h >> 16) & 0xff) + (h >> 24)) as f32 / 255.0 - 2.0;
-        *d = z + z * z * k * g * 1.732;
+        let g = NORMAL[(r & 0xff) as usize];
+        *d = z + z * z * k * g;
     }
 }
 

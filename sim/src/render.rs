@@ -82,6 +82,9 @@ struct PixelRay {
     depth_per_t: f32,
     /// Horizontal distance at which the ray meets the floor or the ceiling (∞ when level).
     t_plane: f32,
+    /// The pixel's own horizontal direction in the robot frame. Floors and table tops are
+    /// textured at the exact point (the bin's direction would smear them into radial streaks).
+    dir: Vec2,
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -92,7 +95,8 @@ struct Span {
     z1: f32,
     /// Texture coordinate along the side at entry (m).
     u: f32,
-    /// Light factor of the entry side.
+    /// Light on the entry side (illumination at the entry point × the side's orientation), so
+    /// wall pixels need no light lookup of their own.
     shade: f32,
     /// Index into the frame's surface table.
     surface: u32,
@@ -148,7 +152,8 @@ impl Renderer {
                 } else {
                     f32::INFINITY
                 };
-                rays.push(PixelRay { bin: 0, slope, depth_per_t: 1.0 / hlen, t_plane });
+                let dir = Vec2::new(forward / hlen, left / hlen);
+                rays.push(PixelRay { bin: 0, slope, depth_per_t: 1.0 / hlen, t_plane, dir });
             }
         }
         let phi_min = phis.iter().copied().fold(f32::MAX, f32::min);
@@ -205,11 +210,40 @@ impl Renderer {
         right: &mut [u8],
         depth: &mut [f32],
     ) {
-        let (eye_l, eye_r) = self.camera.eyes(position, yaw);
-        self.cast_bins(scene, bodies, eye_l, yaw);
-        self.shade(eye_l, noise_seed, left, Some(depth));
-        self.cast_bins(scene, bodies, eye_r, yaw);
-        self.shade(eye_r, noise_seed ^ 0x5bd1_e995, right, None);
+        self.render_left(scene, bodies, position, yaw, noise_seed, left, depth);
+        self.render_right(scene, bodies, position, yaw, noise_seed, right);
+    }
+
+    /// The left eye and its true depth.
+    #[allow(clippy::too_many_arguments)]
+    pub fn render_left(
+        &mut self,
+        scene: &Scene,
+        bodies: &[DynamicBody],
+        position: Vec2,
+        yaw: f32,
+        noise_seed: u32,
+        left: &mut [u8],
+        depth: &mut [f32],
+    ) {
+        let (eye, _) = self.camera.eyes(position, yaw);
+        self.cast_bins(scene, bodies, eye, yaw);
+        self.shade(eye, noise_seed, left, Some(depth));
+    }
+
+    /// The right eye (RGB only; its noise is independent of the left eye's).
+    pub fn render_right(
+        &mut self,
+        scene: &Scene,
+        bodies: &[DynamicBody],
+        position: Vec2,
+        yaw: f32,
+        noise_seed: u32,
+        right: &mut [u8],
+    ) {
+        let (_, eye) = self.camera.eyes(position, yaw);
+        self.cast_bins(scene, bodies, eye, yaw);
+        self.shade(eye, noise_seed ^ 0x5bd1_e995, right, None);
     }
 
     fn cast_bins(&mut self, scene: &Scene, bodies: &[DynamicBody], eye: Vec2, yaw: f32) {
@@ -263,7 +297,7 @@ impl Renderer {
             if hit.t_in >= self.cutoff[b] {
                 continue;
             }
-            let shade = 0.8 + 0.2 * hit.normal.dot(key);
+            let shade = (0.8 + 0.2 * hit.normal.dot(key)) * self.light.at(eye + dir * hit.t_in);
             let span = Span { t_in: hit.t_in, t_out: hit.t_out, z0, z1, u: hit.u, shade, surface };
             let base = b * MAX_SPANS;
             let n = self.counts[b] as usize;
@@ -341,6 +375,11 @@ impl Renderer {
     fn shade(&mut self, eye: Vec2, seed: u32, rgb: &mut [u8], mut depth: Option<&mut [f32]>) {
         let h = self.camera.height_m;
         let offset = (seed as usize).wrapping_mul(7919) & (NOISE_LEN - 1);
+        // Rotation of the robot frame into the world, for the pixels' own directions.
+        let (yaw_cos, yaw_sin) = (self.world_dirs[0].x, self.world_dirs[0].y);
+        let (bin0_cos, bin0_sin) = (self.bin_dirs[0].x, self.bin_dirs[0].y);
+        let (rot_c, rot_s) =
+            (yaw_cos * bin0_cos + yaw_sin * bin0_sin, yaw_sin * bin0_cos - yaw_cos * bin0_sin);
         let record_materials = depth.is_some();
         for (i, (ray, px)) in self.rays.iter().zip(rgb.chunks_exact_mut(3)).enumerate() {
             let b = ray.bin as usize;
@@ -358,6 +397,7 @@ impl Renderer {
                     hit = Some((s.t_in, surface, id, s.u, z_in, s.shade, false));
                     break;
                 }
+                // Tops and bottoms are lit per pixel; `shade` below is their orientation only.
                 if z_in > s.z1 && k < 0.0 {
                     let t = (s.z1 - h) / k;
                     if t <= s.t_out {
@@ -372,13 +412,18 @@ impl Renderer {
                     }
                 }
             }
-            let dir = self.world_dirs[b];
+            let dir = Vec2::new(
+                rot_c * ray.dir.x - rot_s * ray.dir.y,
+                rot_s * ray.dir.x + rot_c * ray.dir.y,
+            );
             let (t, colour, material) = match hit {
                 Some((t, surface, id, u, v, shade, horizontal)) => {
-                    let p = eye + dir * t;
-                    let (tu, tv) = if horizontal { (p.x, p.y) } else { (u, v) };
-                    let albedo = texture(surface, id, tu, tv);
-                    let l = self.light.at(p) * shade;
+                    let (albedo, l) = if horizontal {
+                        let p = eye + dir * t;
+                        (texture(surface, id, p.x, p.y), self.light.at(p) * shade)
+                    } else {
+                        (texture(surface, id, u, v), shade)
+                    };
                     (t, [albedo[0] * l, albedo[1] * l, albedo[2] * l], surface.material as u8)
                 }
                 None if t_plane.is_finite() => {
@@ -407,20 +452,31 @@ impl Renderer {
     }
 }
 
-/// A grey level to a byte: clamp with min/max, then truncate (Rust's saturating `as u8` costs
-/// several instructions more per channel, and this runs 1.5 million times per frame).
+/// 1.5·2²³: adding it to a float of magnitude < 2²² leaves the value, rounded to an integer, in
+/// the low mantissa bits. Three instructions instead of Rust's saturating conversion (which costs
+/// several more and runs ten million times per frame here), and no undefined behaviour for any
+/// input: a NaN or huge value just yields some integer.
+const ROUND_MAGIC: f32 = 12_582_912.0;
+
+/// Clamp that compiles to one `maxss` and one `minss` (`f32::clamp` carries NaN handling this
+/// loop does not need: a NaN here only makes one wrong pixel).
 #[inline(always)]
-fn to_byte(x: f32) -> u8 {
-    let x = x.clamp(0.0, 255.0);
-    // SAFETY: x is finite and within [0, 255] after the clamp (NaN clamps to NaN, so guard it).
-    if x.is_nan() { 0 } else { unsafe { x.to_int_unchecked::<i32>() as u8 } }
+fn clamp_fast(x: f32, lo: f32, hi: f32) -> f32 {
+    let x = if x > lo { x } else { lo };
+    if x < hi { x } else { hi }
 }
 
-/// `floor` as an integer without a libm call (baseline x86-64 has no SSE4.1 `roundss`).
+/// A grey level to a byte (rounded, clamped to 0–255).
+#[inline(always)]
+fn to_byte(x: f32) -> u8 {
+    (clamp_fast(x, 0.0, 255.0) + ROUND_MAGIC).to_bits() as u8
+}
+
+/// `floor(x)` for |x| < 2²² (texture and grid coordinates), without a libm call or saturation
+/// checks. At exact integers it may return x − 1; textures do not care.
 #[inline(always)]
 fn ifloor(x: f32) -> i32 {
-    let i = x as i32;
-    i - (x < i as f32) as i32
+    ((x - 0.5 + ROUND_MAGIC).to_bits() as i32).wrapping_sub(ROUND_MAGIC.to_bits() as i32)
 }
 
 /// Fractional part in [0, 1) of `x` and its integer part.
@@ -496,7 +552,7 @@ fn texture(surface: Surface, id: u32, u: f32, v: f32) -> [f32; 3] {
             scale(0.85 + 0.3 * (f - 0.5).abs())
         }
         Material::Fabric | Material::Carpet => {
-            scale(0.8 + 0.35 * speckle(u * 100.0 + id as f32 * 17.0, v * 100.0))
+            scale(0.8 + 0.35 * speckle(u * 100.0 + (id % 251) as f32 * 17.0, v * 100.0))
         }
         Material::Tiles => {
             let (tu, fu) = split(u * 2.0);
@@ -504,7 +560,7 @@ fn texture(surface: Surface, id: u32, u: f32, v: f32) -> [f32; 3] {
             if fu < 0.02 || fv < 0.02 {
                 scale(0.6)
             } else {
-                let tile = unit(hash3(tu as u32, tv as u32, 3));
+                let tile = speckle(tu as f32 * 37.0, tv as f32 * 11.0);
                 let speck = speckle(u * 50.0, v * 50.0);
                 scale(0.85 + 0.1 * tile + 0.12 * speck)
             }
@@ -566,8 +622,8 @@ impl LightMap {
     /// plain walls that stereo matching could lock on to); clamped at the edges.
     #[inline(always)]
     fn at(&self, p: Vec2) -> f32 {
-        let fx = ((p.x - self.origin.x) * self.inv_cell).clamp(0.0, (self.nx - 2) as f32);
-        let fy = ((p.y - self.origin.y) * self.inv_cell).clamp(0.0, (self.ny - 2) as f32);
+        let fx = clamp_fast((p.x - self.origin.x) * self.inv_cell, 0.0, (self.nx - 2) as f32);
+        let fy = clamp_fast((p.y - self.origin.y) * self.inv_cell, 0.0, (self.ny - 2) as f32);
         let (i, tx) = split(fx);
         let (j, ty) = split(fy);
         let k = j as usize * self.nx + i as usize;

@@ -207,7 +207,8 @@ pub fn write_snapshot(sim: &mut Sim, dir: &Path) -> Result<(), SnapshotError> {
     let mut depth = vec![0f32; cam.pixels()];
     sim.render(&mut left, &mut depth)?;
     write_png(&dir.join("left.png"), cam.width, cam.height, &left, false)?;
-    write_png(&dir.join("right.png"), cam.width, cam.height, sim.right(), false)?;
+    let right = sim.right().to_vec();
+    write_png(&dir.join("right.png"), cam.width, cam.height, &right, false)?;
     write_png(&dir.join("depth.png"), cam.width, cam.height, &colour_depth(&depth), false)?;
     let map = draw_map(sim)?;
     write_png(&dir.join("map.png"), map.width(), map.height(), map.data(), true)

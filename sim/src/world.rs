@@ -30,6 +30,8 @@ pub struct SimConfig {
     pub depth_mode: DepthMode,
     pub base: BaseParams,
     pub sonar_crosstalk: f32,
+    /// Render the right eye every frame even when the depth mode does not use it.
+    pub stereo: bool,
 }
 
 impl Default for SimConfig {
@@ -42,6 +44,7 @@ impl Default for SimConfig {
             depth_mode: DepthMode::Model,
             base: BaseParams::default(),
             sonar_crosstalk: 0.0,
+            stereo: false,
         }
     }
 }
@@ -90,6 +93,8 @@ pub struct Sim {
     last_sonar: UltrasonicRanges,
     first_collision_ns: Option<u64>,
     right: Vec<u8>,
+    /// Frame whose right image `right` holds.
+    right_frame: Option<u64>,
 }
 
 impl Sim {
@@ -138,6 +143,7 @@ impl Sim {
             last_sonar: UltrasonicRanges::default(),
             first_collision_ns: None,
             right: vec![0; camera.pixels() * 3],
+            right_frame: None,
             scene,
             config,
         })
@@ -176,17 +182,14 @@ impl Sim {
             return Err(SimError::Buffer { got: depth.len(), need: n, width: w, height: h });
         }
         let bodies = self.crowd.bodies();
-        let noise = (self.config.seed as u32) ^ (self.frame as u32).wrapping_mul(0x9e37_79b1);
-        self.renderer.render(
-            &self.scene,
-            &bodies,
-            self.base.position,
-            self.base.yaw,
-            noise,
-            left,
-            &mut self.right,
-            depth,
-        );
+        let noise = self.noise_seed();
+        let (p, yaw) = (self.base.position, self.base.yaw);
+        self.renderer.render_left(&self.scene, &bodies, p, yaw, noise, left, depth);
+        self.right_frame = None;
+        // The right eye feeds stereo matching only; in `model` mode it is rendered on demand.
+        if self.sgbm.is_some() || self.config.stereo {
+            self.render_right();
+        }
         match &mut self.sgbm {
             None => apply_model(
                 &self.camera,
@@ -200,8 +203,22 @@ impl Sim {
         Ok(())
     }
 
-    /// The right image of the last `render`.
-    pub fn right(&self) -> &[u8] {
+    fn noise_seed(&self) -> u32 {
+        (self.config.seed as u32) ^ (self.frame as u32).wrapping_mul(0x9e37_79b1)
+    }
+
+    fn render_right(&mut self) {
+        if self.right_frame != Some(self.frame) {
+            let bodies = self.crowd.bodies();
+            let (p, yaw, noise) = (self.base.position, self.base.yaw, self.noise_seed());
+            self.renderer.render_right(&self.scene, &bodies, p, yaw, noise, &mut self.right);
+            self.right_frame = Some(self.frame);
+        }
+    }
+
+    /// The right image of the current frame (rendered now if `render` did not need it).
+    pub fn right(&mut self) -> &[u8] {
+        self.render_right();
         &self.right
     }
 
@@ -213,6 +230,9 @@ impl Sim {
     /// Advances one frame period under the command (m/s, rad/s). Returns true on a new collision.
     pub fn step(&mut self, command: (f32, f32)) -> bool {
         let dt = 1.0 / 30.0;
+        // Commands come from other processes: a NaN or ∞ must not poison the world.
+        let finite = |x: f32| if x.is_finite() { x } else { 0.0 };
+        let command = (finite(command.0), finite(command.1));
         let people: Vec<MovingObstacle> = self
             .crowd
             .people
