@@ -1,5 +1,5 @@
 # ms3l: two commands do all the set-up on a fresh Debian machine.
-#   make demo   the main job (today: `ms3l doctor`, then `ms3l bench ipc`)
+#   make demo   the main job (today: scripts/demo.sh — the simulator through the pipeline, benchmarks)
 #   make test   the whole test suite (what CI runs)
 # Both install what is missing (Debian packages, the .venv with torch==2.13.0) and build once,
 # in one profile (release), so the heavy C++ crates (libtorch, OpenCV) are compiled a single time.
@@ -22,9 +22,7 @@ export LIBTORCH_USE_PYTORCH := 1
 .PHONY: demo test build bootstrap deb venv lint bench-ipc doctor clean
 
 demo: build
-	./target/release/ms3l doctor || true
-	@echo "== ms3l bench ipc: iceoryx2 zero-copy against a Unix socket, two processes =="
-	./target/release/ms3l bench ipc
+	scripts/demo.sh
 
 test: build
 	cargo fmt --all -- --check

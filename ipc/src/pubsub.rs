@@ -368,6 +368,30 @@ impl SeqGaps {
     }
 }
 
+/// Receives, or sleeps on the topic's event until something arrives or `timeout` passes.
+fn wait_on<T>(
+    listener: &Listener<Svc>,
+    spec: &TopicSpec,
+    timeout: Duration,
+    mut receive: impl FnMut() -> Result<Option<T>, IpcError>,
+) -> Result<Option<T>, IpcError> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Some(s) = receive()? {
+            return Ok(Some(s));
+        }
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return Ok(None);
+        }
+        listener.timed_wait(|_| {}, left).map_err(|e| port_err(spec, "wait", e))?;
+    }
+}
+
+fn drain_listener(listener: &Listener<Svc>, spec: &TopicSpec) -> Result<(), IpcError> {
+    listener.try_wait(|_| {}).map(|_| ()).map_err(|e| port_err(spec, "drain", e))
+}
+
 /// Typed publisher of a fixed-size message.
 pub struct Publisher<M: Message> {
     inner: IoxPublisher<Svc, M, Header>,
@@ -435,22 +459,12 @@ impl<M: Message> Subscriber<M> {
 
     /// Waits up to `timeout` for a sample, sleeping on the topic's event.
     pub fn wait(&self, timeout: Duration) -> Result<Option<(Header, M)>, IpcError> {
-        let deadline = Instant::now() + timeout;
-        loop {
-            if let Some(s) = self.receive()? {
-                return Ok(Some(s));
-            }
-            let left = deadline.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                return Ok(None);
-            }
-            self.listener.timed_wait(|_| {}, left).map_err(|e| port_err(&self.spec, "wait", e))?;
-        }
+        wait_on(&self.listener, &self.spec, timeout, || self.receive())
     }
 
     /// Clears pending wake-ups; call from a WaitSet callback before draining with `receive`.
     pub fn drain_events(&self) -> Result<(), IpcError> {
-        self.listener.try_wait(|_| {}).map(|_| ()).map_err(|e| port_err(&self.spec, "drain", e))
+        drain_listener(&self.listener, &self.spec)
     }
 
     /// The event port to attach to a WaitSet.
@@ -621,22 +635,14 @@ impl ImageSubscriber {
         Ok(newest)
     }
 
+    /// Waits up to `timeout` for a frame, sleeping on the topic's event.
     pub fn wait(&self, timeout: Duration) -> Result<Option<ImageSample>, IpcError> {
-        let deadline = Instant::now() + timeout;
-        loop {
-            if let Some(s) = self.receive()? {
-                return Ok(Some(s));
-            }
-            let left = deadline.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                return Ok(None);
-            }
-            self.listener.timed_wait(|_| {}, left).map_err(|e| port_err(&self.spec, "wait", e))?;
-        }
+        wait_on(&self.listener, &self.spec, timeout, || self.receive())
     }
 
+    /// Clears pending wake-ups; call from a WaitSet callback before draining with `receive`.
     pub fn drain_events(&self) -> Result<(), IpcError> {
-        self.listener.try_wait(|_| {}).map(|_| ()).map_err(|e| port_err(&self.spec, "drain", e))
+        drain_listener(&self.listener, &self.spec)
     }
 
     pub fn listener(&self) -> &Listener<Svc> {

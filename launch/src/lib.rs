@@ -2,3 +2,4 @@
 
 pub mod bench_ipc;
 pub mod doctor;
+pub mod ipc_stats;

@@ -32,6 +32,11 @@ enum Command {
         #[command(subcommand)]
         what: SimCommand,
     },
+    /// Looks at the running pipeline's topics.
+    Ipc {
+        #[command(subcommand)]
+        what: IpcCommand,
+    },
     /// Checks shared memory, iceoryx2, libtorch, OpenCV, serial ports and real-time priority.
     Doctor {
         /// Camera mode the topics are sized for.
@@ -69,6 +74,18 @@ enum BenchCommand {
     /// The second process of `bench ipc` (started by it).
     #[command(hide = true)]
     IpcPeer,
+}
+
+#[derive(Subcommand)]
+enum IpcCommand {
+    /// Rate, age (now − stamp) and drops of every sensor topic, in the domain of MS3L_IPC_PREFIX.
+    Hz {
+        /// Listening window (s).
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Subcommand)]
@@ -187,6 +204,18 @@ fn run(cli: Cli) -> Result<ExitCode> {
             Ok(if failed { ExitCode::FAILURE } else { ExitCode::SUCCESS })
         }
         Command::Sim { what } => sim_command(what),
+        Command::Ipc { what: IpcCommand::Hz { seconds, json } } => {
+            ms3l_ipc::shutdown::install();
+            let ipc = ms3l_ipc::Ipc::new("ms3l-ipc-hz")?;
+            let stats =
+                ms3l::ipc_stats::measure(&ipc, std::time::Duration::from_secs_f64(seconds))?;
+            if json {
+                println!("{}", serde_json::json!({ "topics": stats }));
+            } else {
+                print!("{}", ms3l::ipc_stats::table(&stats));
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Bench { what: BenchCommand::IpcPeer } => {
             bench::run_peer_from_env().context("benchmark peer")?;
             Ok(ExitCode::SUCCESS)

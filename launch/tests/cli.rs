@@ -76,3 +76,73 @@ fn peer_without_settings_explains_itself() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("MS3L_BENCH_PEER"));
 }
+
+fn png_size(path: &std::path::Path) -> (u32, u32) {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    assert_eq!(&bytes[1..4], b"PNG", "{}", path.display());
+    let w = u32::from_be_bytes(bytes[16..20].try_into().unwrap());
+    let h = u32::from_be_bytes(bytes[20..24].try_into().unwrap());
+    (w, h)
+}
+
+#[test]
+fn sim_snapshot_writes_the_four_images() {
+    let out = std::env::temp_dir().join(format!("ms3l-snap-{}", std::process::id()));
+    let status = ms3l()
+        .args(["sim", "snapshot", "--scene", "classroom", "--seed", "3", "--steps", "5"])
+        .args(["--width", "320", "--height", "180", "--out"])
+        .arg(&out)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    assert!(status.status.success(), "{}", String::from_utf8_lossy(&status.stderr));
+    for name in ["left.png", "right.png", "depth.png"] {
+        assert_eq!(png_size(&out.join(name)), (320, 180), "{name}");
+    }
+    let (w, h) = png_size(&out.join("map.png"));
+    assert!(w > 200 && h > 200, "map {w}×{h}");
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+#[test]
+fn sim_bench_json_and_expert_metrics() {
+    let out = ms3l().args(["sim", "bench", "--json", "--steps", "10"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let results = v["results"].as_array().unwrap();
+    assert_eq!(results.len(), 6);
+    for r in results {
+        assert!(matches!(r["width"].as_u64(), Some(672 | 128)), "{r}");
+        assert!(matches!(r["depth_mode"].as_str(), Some("model" | "sgbm")), "{r}");
+        assert!(r["steps_per_s"].as_f64().is_some_and(|x| x > 0.0), "{r}");
+    }
+    let out =
+        ms3l().args(["sim", "expert", "--scene", "hallway", "--seconds", "20"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let m: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(m["travelled_m"].as_f64().unwrap() > 5.0, "{m}");
+    assert_eq!(m["collisions"].as_u64(), Some(0), "{m}");
+}
+
+#[test]
+fn a_bad_scene_is_reported_with_file_and_line() {
+    let dir = std::env::temp_dir().join(format!("ms3l-badscene-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("bad.toml");
+    std::fs::write(
+        &path,
+        "name = \"bad\"\n[[walls]]\npoints = [[0, 0], [1, 0]]\nmaterial = \"marble\"\n",
+    )
+    .unwrap();
+    let out = ms3l()
+        .args(["sim", "snapshot", "--out"])
+        .arg(&dir)
+        .arg("--scene")
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("bad.toml:4:") && err.contains("marble"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
