@@ -126,3 +126,39 @@ fn lockstep_across_processes_is_deterministic() {
     let c = run(8, 5);
     assert_ne!(a.frame_hashes[..5], c.frame_hashes[..]);
 }
+
+#[test]
+fn realtime_paces_frames_and_stops_without_commands() {
+    let domain = IpcConfig::unique("t_realtime").unwrap();
+    let ipc = Ipc::with_config("test-watch", domain.clone()).unwrap();
+    let left = ipc.image_subscriber(topics::CAMERA_LEFT, Delivery::Buffered(4)).unwrap();
+    let truth = ipc.subscriber::<SimTruth>(Delivery::Buffered(16)).unwrap();
+    let started = std::time::Instant::now();
+    let mut child = KillOnDrop(
+        Command::new(env!("CARGO_BIN_EXE_ms3l-sim"))
+            .args(["--realtime", "--scene", "hallway", "--width", "64", "--height", "48", "--frames", "20"])
+            .env(ms3l_ipc::config::PREFIX_ENV, domain.prefix())
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let mut seqs = Vec::new();
+    let mut last_truth = None;
+    while seqs.len() < 20 {
+        let frame = left.wait(WAIT).unwrap().expect("frames keep coming");
+        seqs.push(frame.header().header.seq);
+        while let Some((_, t)) = truth.receive().unwrap() {
+            last_truth = Some(t);
+        }
+    }
+    let _ = child.0.wait_with_output_timeout();
+    assert_eq!(seqs, (0..20).collect::<Vec<u64>>());
+    // Paced by the wall clock: 20 frames at 30 fps cannot arrive in much less than 19/30 s.
+    assert!(started.elapsed() >= Duration::from_millis(600), "{:?}", started.elapsed());
+    // Nobody sent base/cmd: the dead-man keeps the robot where it started.
+    let t = last_truth.expect("truth published");
+    assert!(t.v_mps.abs() < 1e-6 && t.travelled_m < 1e-3, "{t:?}");
+    let _ = domain.remove_leftover_files();
+}
