@@ -16,11 +16,14 @@ for scene in hallway hallway-busy classroom atrium; do
   "$bin/ms3l" sim snapshot --scene "$scene" --seed 1 --steps 90 --out "$out/$scene"
 done
 
-echo "== the expert tele-operator, 250 s per scene (travelled m, time to first collision, collisions)"
+echo "== baselines, 250 s per scene (travelled m, time to first collision, collisions)"
 for scene in hallway hallway-busy classroom atrium; do
-  printf '%-13s ' "$scene"; "$bin/ms3l" sim expert --scene "$scene" --seed 1
+  printf 'expert  %-13s ' "$scene"; "$bin/ms3l" sim episode --driver expert --scene "$scene" --seed 1
 done
-printf '%-13s ' "hallway+noise"; "$bin/ms3l" sim expert --scene hallway --seed 1 --omega-noise
+printf 'expert  %-13s ' "hallway+noise"; "$bin/ms3l" sim episode --driver expert --scene hallway --seed 1 --omega-noise
+for scene in hallway hallway-busy classroom; do
+  printf 'sensor  %-13s ' "$scene"; "$bin/ms3l" sim episode --driver sensor --preset code --scene "$scene" --seed 1
+done
 
 echo "== the simulator as a process: 10 s at 30 fps over iceoryx2, measured by a consumer"
 export MS3L_IPC_PREFIX="ms3l_demo_$$_"

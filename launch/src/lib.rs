@@ -2,4 +2,5 @@
 
 pub mod bench_ipc;
 pub mod doctor;
+pub mod episode;
 pub mod ipc_stats;

@@ -122,8 +122,15 @@ enum SimCommand {
         #[arg(long, default_value_t = 200)]
         steps: usize,
     },
-    /// Drives the expert through a scene without rendering and prints the episode metrics.
-    Expert {
+    /// Drives an evaluation episode and prints its metrics (travelled m, time to first collision,
+    /// collisions) as JSON.
+    Episode {
+        /// `expert` (the human baseline) or `sensor` (the sensor policy π_s).
+        #[arg(long, value_enum, default_value_t = DriverArg::Expert)]
+        driver: DriverArg,
+        /// Sensor-policy preset: `paper` or `code`.
+        #[arg(long, default_value = "code")]
+        preset: String,
         #[arg(long, default_value = "hallway")]
         scene: String,
         #[arg(long, default_value_t = 0)]
@@ -135,6 +142,12 @@ enum SimCommand {
         #[arg(long)]
         omega_noise: bool,
     },
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum DriverArg {
+    Expert,
+    Sensor,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -340,9 +353,17 @@ fn sim_command(what: SimCommand) -> Result<ExitCode> {
                 }
             }
         }
-        SimCommand::Expert { scene, seed, seconds, omega_noise } => {
+        SimCommand::Episode { driver, preset, scene, seed, seconds, omega_noise } => {
             let scene = load_scene(&scene)?;
-            let metrics = ms3l_sim::world::run_expert_episode(scene, seed, seconds, omega_noise)?;
+            let driver = match driver {
+                DriverArg::Expert => ms3l::episode::Driver::Expert,
+                DriverArg::Sensor => ms3l::episode::Driver::Sensor(
+                    ms3l_learn::sensor_policy::SensorPolicyParams::preset(&preset).with_context(
+                        || format!("unknown sensor-policy preset {preset:?} (paper | code)"),
+                    )?,
+                ),
+            };
+            let metrics = ms3l::episode::run(scene, driver, seed, seconds, omega_noise, (128, 96))?;
             println!("{}", serde_json::to_string(&metrics)?);
         }
     }

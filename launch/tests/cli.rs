@@ -117,7 +117,7 @@ fn sim_bench_json_and_expert_metrics() {
         assert!(r["steps_per_s"].as_f64().is_some_and(|x| x > 0.0), "{r}");
     }
     let out =
-        ms3l().args(["sim", "expert", "--scene", "hallway", "--seconds", "20"]).output().unwrap();
+        ms3l().args(["sim", "episode", "--scene", "hallway", "--seconds", "20"]).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let m: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert!(m["travelled_m"].as_f64().unwrap() > 5.0, "{m}");

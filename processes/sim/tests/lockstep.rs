@@ -136,7 +136,17 @@ fn realtime_paces_frames_and_stops_without_commands() {
     let started = std::time::Instant::now();
     let mut child = KillOnDrop(
         Command::new(env!("CARGO_BIN_EXE_ms3l-sim"))
-            .args(["--realtime", "--scene", "hallway", "--width", "64", "--height", "48", "--frames", "20"])
+            .args([
+                "--realtime",
+                "--scene",
+                "hallway",
+                "--width",
+                "64",
+                "--height",
+                "48",
+                "--frames",
+                "20",
+            ])
             .env(ms3l_ipc::config::PREFIX_ENV, domain.prefix())
             .env("RUST_LOG", "warn")
             .stdout(Stdio::piped())

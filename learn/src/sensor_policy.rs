@@ -1,0 +1,427 @@
+//! The sensor policy π_s: the paper's finite-state machine on the depth map and the two sonars.
+//!
+//! A pure function of (depth map, left sonar, right sonar) → (action, state, reason). The depth map
+//! is split into three vertical parts; values further than 2σ from the mean are rejected; when too
+//! few pixels survive (a plain wall, something only one eye sees) the depth map is not trusted and
+//! the sonars decide. Only the sonars may back the robot up: the ZED sees nothing under 0.5 m.
+//!
+//! Two presets: `paper` (the text of §III: mean depth of the middle part under 0.8 m means avoid,
+//! statistics over the whole map) and `code` (the authors' `depth_control.py`, see
+//! `shared/reference/learning.md` §1.3: per-part statistics, fraction of pixels within 1.5 m, turn
+//! rate proportional to that fraction, 0.3/0.2 fractions, 70 % valid, 30 cm sonar).
+//! Actions are normalised (v/0.5 m/s, ω/4.25 rad/s) and clipped to [-1, 1].
+
+use ms3l_schemas::limits::normalised::{OMEGA_SCALE_RADPS, V_SCALE_MPS};
+
+/// How the depth statistics are taken and the avoidance decided.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Rules {
+    /// The paper: mean and σ of the whole map; avoid when the middle part's mean is near; turn
+    /// towards the side whose mean depth is larger.
+    Paper,
+    /// The authors' code: mean and σ per part; avoid when the fraction of near pixels is large in
+    /// the middle or on a side; turn rate = 4.5 rad/s × that fraction.
+    Code,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SensorPolicyParams {
+    pub rules: Rules,
+    /// Depth under which a pixel (code) or the middle mean (paper) counts as an obstacle (m).
+    pub near_m: f32,
+    /// Code: fraction of near pixels in the middle part that triggers avoidance.
+    pub centre_fraction: f32,
+    /// Code: fraction of near pixels in a side part that triggers avoidance.
+    pub side_fraction: f32,
+    /// Below this fraction of valid, non-rejected pixels the depth map is distrusted.
+    pub min_valid_fraction: f32,
+    /// A sonar reading at or under this (m) is an obstacle.
+    pub sonar_near_m: f32,
+    /// Cruise speed (m/s).
+    pub cruise_mps: f32,
+    /// Speed while turning away from a sonar obstacle (m/s).
+    pub sonar_turn_mps: f32,
+    /// Backing-up speed (m/s, negative).
+    pub backup_mps: f32,
+    /// Full turn rate of the rules (rad/s): 4.5 in the authors' code.
+    pub turn_radps: f32,
+}
+
+impl SensorPolicyParams {
+    pub const fn paper() -> Self {
+        Self {
+            rules: Rules::Paper,
+            near_m: 0.8,
+            centre_fraction: 0.3,
+            side_fraction: 0.2,
+            min_valid_fraction: 0.7,
+            sonar_near_m: 0.3,
+            cruise_mps: 0.5,
+            sonar_turn_mps: 0.3,
+            backup_mps: -0.3,
+            turn_radps: 4.5,
+        }
+    }
+
+    pub const fn code() -> Self {
+        Self { rules: Rules::Code, near_m: 1.5, ..Self::paper() }
+    }
+
+    pub fn preset(name: &str) -> Option<Self> {
+        match name {
+            "paper" => Some(Self::paper()),
+            "code" => Some(Self::code()),
+            _ => None,
+        }
+    }
+}
+
+/// Where the machine is after a decision.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum SensorState {
+    /// Depth trusted, nothing near: cruise.
+    DepthForward = 0,
+    /// Depth trusted, obstacle: turning left (CCW).
+    DepthTurnLeft = 1,
+    /// Depth trusted, obstacle: turning right (CW).
+    DepthTurnRight = 2,
+    /// Depth distrusted, sonars clear: cruise.
+    SonarForward = 3,
+    /// Depth distrusted, right sonar near: turning left.
+    SonarTurnLeft = 4,
+    /// Depth distrusted, left sonar near: turning right.
+    SonarTurnRight = 5,
+    /// Depth distrusted, both sonars near: backing up.
+    SonarBackUp = 6,
+}
+
+/// Why the machine decided what it did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum SensorReason {
+    Clear = 0,
+    /// The middle part is near.
+    MiddleNear = 1,
+    /// A side part is near (code rules).
+    SideNear = 2,
+    /// Too few valid pixels after rejection.
+    DepthUntrusted = 3,
+}
+
+/// The decision: normalised action, state and reason, plus the statistics it was based on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SensorDecision {
+    pub v: f32,
+    pub omega: f32,
+    pub state: SensorState,
+    pub reason: SensorReason,
+    /// Fraction of all pixels that are valid and not rejected.
+    pub valid_fraction: f32,
+    /// Per part (left, middle, right): mean of the kept depths (m; NaN when none kept).
+    pub mean_m: [f32; 3],
+    /// Per part: fraction of kept pixels nearer than `near_m`.
+    pub near_fraction: [f32; 3],
+}
+
+fn normalise(v_mps: f32, omega_radps: f32) -> (f32, f32) {
+    ((v_mps / V_SCALE_MPS).clamp(-1.0, 1.0), (omega_radps / OMEGA_SCALE_RADPS).clamp(-1.0, 1.0))
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct Moments {
+    n: u64,
+    sum: f64,
+    sum_sq: f64,
+}
+
+impl Moments {
+    fn add(&mut self, d: f32) {
+        self.n += 1;
+        self.sum += d as f64;
+        self.sum_sq += (d as f64) * (d as f64);
+    }
+    fn mean_sigma(&self) -> (f32, f32) {
+        if self.n == 0 {
+            return (f32::NAN, 0.0);
+        }
+        let mean = self.sum / self.n as f64;
+        let var = (self.sum_sq / self.n as f64 - mean * mean).max(0.0);
+        (mean as f32, var.sqrt() as f32)
+    }
+}
+
+/// Decides on one observation. `depth` is row-major `width`×`height` metres (NaN/±∞ invalid);
+/// a sonar reading of `None` is "no echo" (nothing within range).
+pub fn decide(
+    params: &SensorPolicyParams,
+    depth: &[f32],
+    width: usize,
+    height: usize,
+    sonar_left_m: Option<f32>,
+    sonar_right_m: Option<f32>,
+) -> SensorDecision {
+    let part = |x: usize| (x * 3 / width.max(1)).min(2);
+    // Pass 1: moments of the valid depths, per part and overall.
+    let mut parts = [Moments::default(); 3];
+    let mut whole = Moments::default();
+    for row in depth.chunks_exact(width.max(1)).take(height) {
+        for (x, &d) in row.iter().enumerate() {
+            if d.is_finite() {
+                parts[part(x)].add(d);
+                whole.add(d);
+            }
+        }
+    }
+    let windows: [(f32, f32); 3] = match params.rules {
+        Rules::Paper => [whole.mean_sigma(); 3],
+        Rules::Code => [parts[0].mean_sigma(), parts[1].mean_sigma(), parts[2].mean_sigma()],
+    };
+    // Pass 2: keep values within 2σ of the mean; count near ones.
+    let mut kept = [Moments::default(); 3];
+    let mut near = [0u64; 3];
+    for row in depth.chunks_exact(width.max(1)).take(height) {
+        for (x, &d) in row.iter().enumerate() {
+            let p = part(x);
+            let (mean, sigma) = windows[p];
+            if d.is_finite() && (d - mean).abs() <= 2.0 * sigma {
+                kept[p].add(d);
+                if d <= params.near_m {
+                    near[p] += 1;
+                }
+            }
+        }
+    }
+    let total = (width * height).max(1) as f32;
+    let kept_n: u64 = kept.iter().map(|m| m.n).sum();
+    let valid_fraction = kept_n as f32 / total;
+    let mean_m = [kept[0].mean_sigma().0, kept[1].mean_sigma().0, kept[2].mean_sigma().0];
+    let near_fraction =
+        [0, 1, 2].map(|p| if kept[p].n == 0 { 0.0 } else { near[p] as f32 / kept[p].n as f32 });
+    let finish = |(v, omega): (f32, f32), state, reason| SensorDecision {
+        v,
+        omega,
+        state,
+        reason,
+        valid_fraction,
+        mean_m,
+        near_fraction,
+    };
+    let trusted = valid_fraction >= params.min_valid_fraction;
+    let sonar = || {
+        let near = |r: Option<f32>| r.is_some_and(|d| d <= params.sonar_near_m);
+        let (l, r) = (near(sonar_left_m), near(sonar_right_m));
+        // The code turns at 4.5 − sigmoid(d/10) with d in centimetres: a little less the farther.
+        let rate = |d: f32| params.turn_radps - 1.0 / (1.0 + (-(d * 100.0) / 10.0).exp());
+        match (l, r) {
+            (true, true) => finish(
+                normalise(params.backup_mps, 0.0),
+                SensorState::SonarBackUp,
+                SensorReason::DepthUntrusted,
+            ),
+            (true, false) => finish(
+                normalise(params.sonar_turn_mps, -rate(sonar_left_m.unwrap_or(0.0))),
+                SensorState::SonarTurnRight,
+                SensorReason::DepthUntrusted,
+            ),
+            (false, true) => finish(
+                normalise(params.sonar_turn_mps, rate(sonar_right_m.unwrap_or(0.0))),
+                SensorState::SonarTurnLeft,
+                SensorReason::DepthUntrusted,
+            ),
+            (false, false) => finish(
+                normalise(params.cruise_mps, 0.0),
+                SensorState::SonarForward,
+                SensorReason::DepthUntrusted,
+            ),
+        }
+    };
+    match params.rules {
+        Rules::Paper => {
+            if !trusted {
+                return sonar();
+            }
+            let middle = mean_m[1];
+            if middle.is_finite() && middle < params.near_m {
+                // Turn towards the side with more room (a side without data counts as open).
+                let room = |m: f32| if m.is_finite() { m } else { f32::INFINITY };
+                let (state, omega) = if room(mean_m[0]) >= room(mean_m[2]) {
+                    (SensorState::DepthTurnLeft, params.turn_radps)
+                } else {
+                    (SensorState::DepthTurnRight, -params.turn_radps)
+                };
+                return finish(
+                    normalise(params.cruise_mps, omega),
+                    state,
+                    SensorReason::MiddleNear,
+                );
+            }
+            finish(
+                normalise(params.cruise_mps, 0.0),
+                SensorState::DepthForward,
+                SensorReason::Clear,
+            )
+        }
+        Rules::Code => {
+            // The code looks at the near fractions first and only then at the valid ratio.
+            let middle = near_fraction[1] >= params.centre_fraction;
+            let side =
+                near_fraction[0] > params.side_fraction || near_fraction[2] > params.side_fraction;
+            if middle || side {
+                let reason = if middle { SensorReason::MiddleNear } else { SensorReason::SideNear };
+                // Less total depth on the left means the left is more cluttered: turn right.
+                let (state, omega) = if kept[0].sum < kept[2].sum {
+                    (SensorState::DepthTurnRight, -params.turn_radps * near_fraction[0])
+                } else {
+                    (SensorState::DepthTurnLeft, params.turn_radps * near_fraction[2])
+                };
+                return finish(normalise(params.cruise_mps, omega), state, reason);
+            }
+            if !trusted {
+                return sonar();
+            }
+            finish(
+                normalise(params.cruise_mps, 0.0),
+                SensorState::DepthForward,
+                SensorReason::Clear,
+            )
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const W: usize = 60;
+    const H: usize = 30;
+
+    /// A depth map from a per-column function.
+    fn map(f: impl Fn(usize, usize) -> f32) -> Vec<f32> {
+        (0..H).flat_map(|y| (0..W).map(move |x| (x, y))).map(|(x, y)| f(x, y)).collect()
+    }
+
+    fn run(p: &SensorPolicyParams, d: &[f32], l: Option<f32>, r: Option<f32>) -> SensorDecision {
+        decide(p, d, W, H, l, r)
+    }
+
+    #[test]
+    fn open_space_cruises_at_full_speed() {
+        for p in [SensorPolicyParams::paper(), SensorPolicyParams::code()] {
+            let d = run(&p, &map(|x, _| 3.0 + x as f32 * 0.01), None, None);
+            assert_eq!(
+                (d.v, d.omega, d.state, d.reason),
+                (1.0, 0.0, SensorState::DepthForward, SensorReason::Clear)
+            );
+            assert!(d.valid_fraction > 0.9);
+        }
+    }
+
+    #[test]
+    fn paper_avoids_a_near_middle_towards_the_open_side() {
+        let p = SensorPolicyParams::paper();
+        // Middle at 0.6 m, left open (4 m), right at 2 m: turn left, at the full (clipped) rate.
+        let scene = map(|x, _| match x * 3 / W {
+            0 => 4.0,
+            1 => 0.6,
+            _ => 2.0,
+        });
+        let d = run(&p, &scene, None, None);
+        assert_eq!(d.state, SensorState::DepthTurnLeft);
+        assert_eq!(d.reason, SensorReason::MiddleNear);
+        assert_eq!(d.omega, 1.0, "4.5 rad/s clips to the normalised limit");
+        // Mirror: open on the right.
+        let mirrored = map(|x, _| match x * 3 / W {
+            0 => 2.0,
+            1 => 0.6,
+            _ => 4.0,
+        });
+        let d = run(&p, &mirrored, None, None);
+        assert_eq!((d.state, d.omega), (SensorState::DepthTurnRight, -1.0));
+    }
+
+    #[test]
+    fn code_turns_by_the_near_fraction_of_a_side() {
+        let p = SensorPolicyParams::code();
+        // 30 % of the left part within 1.5 m (rows 0..9), the rest far.
+        let scene = map(|x, y| if x < W / 3 && y < 9 { 1.0 } else { 3.0 });
+        let d = run(&p, &scene, None, None);
+        assert_eq!((d.state, d.reason), (SensorState::DepthTurnRight, SensorReason::SideNear));
+        assert!((d.near_fraction[0] - 0.3).abs() < 1e-6);
+        assert!((d.omega - (-4.5 * 0.3 / 4.25)).abs() < 1e-5, "{}", d.omega);
+        assert_eq!(d.v, 1.0);
+    }
+
+    #[test]
+    fn code_reproduces_the_blind_spot_of_a_centred_obstacle() {
+        // The authors' rule scales the turn by the *side* fractions: an obstacle only in the
+        // middle, with clear sides, gives ω = 0 — the suboptimality MS3L's recording policy guards
+        // against. Reproduced on purpose.
+        let p = SensorPolicyParams::code();
+        let scene = map(|x, _| if x * 3 / W == 1 { 1.0 } else { 3.0 });
+        let d = run(&p, &scene, None, None);
+        assert_eq!(d.reason, SensorReason::MiddleNear);
+        assert_eq!(d.omega, 0.0);
+    }
+
+    #[test]
+    fn outliers_beyond_two_sigma_are_rejected() {
+        // A wall at 3 m with a few speckle pixels at 0.55 m in the middle: the speckle is rejected
+        // and nothing is avoided.
+        let scene = map(|x, y| {
+            if x * 3 / W == 1 && (x + y) % 40 == 0 { 0.55 } else { 3.0 + (y % 3) as f32 * 0.01 }
+        });
+        for p in [SensorPolicyParams::paper(), SensorPolicyParams::code()] {
+            let d = run(&p, &scene, None, None);
+            assert_eq!(d.state, SensorState::DepthForward, "{:?}", p.rules);
+            assert_eq!(d.near_fraction[1], 0.0);
+        }
+    }
+
+    #[test]
+    fn an_untrusted_depth_map_hands_over_to_the_sonars() {
+        // 60 % NaN: a plain wall.
+        let holes = map(|x, y| if (x + 3 * y) % 5 < 3 { f32::NAN } else { 3.0 });
+        for p in [SensorPolicyParams::paper(), SensorPolicyParams::code()] {
+            let clear = run(&p, &holes, Some(2.0), None);
+            assert_eq!(
+                (clear.state, clear.reason),
+                (SensorState::SonarForward, SensorReason::DepthUntrusted)
+            );
+            assert_eq!((clear.v, clear.omega), (1.0, 0.0));
+            let both = run(&p, &holes, Some(0.2), Some(0.25));
+            assert_eq!(both.state, SensorState::SonarBackUp);
+            assert_eq!((both.v, both.omega), (-0.6, 0.0), "the only backing up");
+            let left = run(&p, &holes, Some(0.25), Some(3.0));
+            assert_eq!(left.state, SensorState::SonarTurnRight);
+            assert!((left.v - 0.6).abs() < 1e-6);
+            let expected = -(4.5 - 1.0 / (1.0 + (-2.5f32).exp())) / 4.25;
+            assert!((left.omega - expected.max(-1.0)).abs() < 1e-5, "{}", left.omega);
+            let right = run(&p, &holes, None, Some(0.1));
+            assert_eq!(right.state, SensorState::SonarTurnLeft);
+            assert!(right.omega > 0.0);
+            // Exactly at the threshold counts as near.
+            assert_eq!(run(&p, &holes, Some(0.3), Some(0.3)).state, SensorState::SonarBackUp);
+        }
+    }
+
+    #[test]
+    fn infinities_are_invalid_and_an_empty_map_is_untrusted() {
+        let p = SensorPolicyParams::paper();
+        let inf = map(|x, _| if x % 2 == 0 { f32::INFINITY } else { f32::NEG_INFINITY });
+        let d = run(&p, &inf, None, None);
+        assert_eq!(d.valid_fraction, 0.0);
+        assert_eq!(d.state, SensorState::SonarForward);
+        let d = decide(&p, &[], 0, 0, Some(0.1), Some(0.1));
+        assert_eq!(d.state, SensorState::SonarBackUp);
+    }
+
+    #[test]
+    fn presets_by_name() {
+        assert_eq!(SensorPolicyParams::preset("paper").unwrap().near_m, 0.8);
+        let code = SensorPolicyParams::preset("code").unwrap();
+        assert_eq!((code.near_m, code.centre_fraction, code.side_fraction), (1.5, 0.3, 0.2));
+        assert_eq!((code.min_valid_fraction, code.sonar_near_m), (0.7, 0.3));
+        assert!(SensorPolicyParams::preset("quick").is_none());
+    }
+}
