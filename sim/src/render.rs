@@ -116,6 +116,8 @@ pub struct Renderer {
     counts: Vec<u8>,
     cutoff: Vec<f32>,
     world_dirs: Vec<Vec2>,
+    /// (cos, sin) of the yaw of the frame being rendered.
+    yaw_rotation: Vec2,
     surfaces: Vec<(Surface, u32)>,
     light: LightMap,
     ceiling_height: f32,
@@ -175,6 +177,7 @@ impl Renderer {
             counts: vec![0; bins],
             cutoff: vec![f32::INFINITY; bins],
             world_dirs: vec![Vec2::default(); bins],
+            yaw_rotation: Vec2::new(1.0, 0.0),
             surfaces: Vec::with_capacity(scene.solids.len() + 64),
             light: LightMap::new(scene),
             ceiling_height: scene.ceiling_height_m,
@@ -249,6 +252,7 @@ impl Renderer {
     fn cast_bins(&mut self, scene: &Scene, bodies: &[DynamicBody], eye: Vec2, yaw: f32) {
         self.counts.fill(0);
         self.cutoff.fill(f32::INFINITY);
+        self.yaw_rotation = Vec2::from_angle(yaw);
         for (w, d) in self.world_dirs.iter_mut().zip(&self.bin_dirs) {
             *w = d.rotate(yaw);
         }
@@ -376,10 +380,7 @@ impl Renderer {
         let h = self.camera.height_m;
         let offset = (seed as usize).wrapping_mul(7919) & (NOISE_LEN - 1);
         // Rotation of the robot frame into the world, for the pixels' own directions.
-        let (yaw_cos, yaw_sin) = (self.world_dirs[0].x, self.world_dirs[0].y);
-        let (bin0_cos, bin0_sin) = (self.bin_dirs[0].x, self.bin_dirs[0].y);
-        let (rot_c, rot_s) =
-            (yaw_cos * bin0_cos + yaw_sin * bin0_sin, yaw_sin * bin0_cos - yaw_cos * bin0_sin);
+        let (rot_c, rot_s) = (self.yaw_rotation.x, self.yaw_rotation.y);
         let record_materials = depth.is_some();
         for (i, (ray, px)) in self.rays.iter().zip(rgb.chunks_exact_mut(3)).enumerate() {
             let b = ray.bin as usize;

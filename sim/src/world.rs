@@ -271,8 +271,10 @@ impl Sim {
     }
 
     fn sample_sonar(&mut self) {
-        let mut reflectors = self.reflectors.clone();
-        reflectors.extend(
+        // The static solids stay at the front of the list; people are appended each time (no
+        // allocation once the capacity is there).
+        self.reflectors.truncate(self.scene.solids.len());
+        self.reflectors.extend(
             self.crowd
                 .people
                 .iter()
@@ -282,7 +284,7 @@ impl Sim {
             &self.sonar,
             self.base.position,
             self.base.yaw,
-            &reflectors,
+            &self.reflectors,
             &mut self.rng_sonar,
         );
         self.last_sonar = reading;
