@@ -1,0 +1,206 @@
+//! Checkpoints: weights as safetensors plus a JSON sidecar (architecture, preset, input size,
+//! iteration, datasets, validation losses). Loading checks everything before touching the model,
+//! so a corrupt or mismatched file is an error and the caller keeps the model it has.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use tch::nn::VarStore;
+
+use crate::nets::Arch;
+
+pub const FORMAT_VERSION: u32 = 1;
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CheckpointMeta {
+    pub format: u32,
+    /// `navigation` or `recording`.
+    pub network: String,
+    pub architecture: Arch,
+    pub preset: String,
+    pub input_size: i64,
+    pub iteration: u32,
+    pub datasets: Vec<String>,
+    pub validation_losses: BTreeMap<String, f64>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}: sidecar is not valid: {why}")]
+    BadSidecar { path: PathBuf, why: String },
+    #[error("{path}: weights are unreadable: {why}")]
+    Corrupt { path: PathBuf, why: String },
+    #[error("{path}: does not fit this model: {why}")]
+    Mismatch { path: PathBuf, why: String },
+}
+
+/// The sidecar of `weights.safetensors` is `weights.json`.
+pub fn sidecar(weights: &Path) -> PathBuf {
+    weights.with_extension("json")
+}
+
+pub fn save(vs: &VarStore, meta: &CheckpointMeta, weights: &Path) -> Result<(), CheckpointError> {
+    if weights.extension().and_then(|e| e.to_str()) != Some("safetensors") {
+        return Err(CheckpointError::BadSidecar {
+            path: weights.to_path_buf(),
+            why: "weights must be a .safetensors path".into(),
+        });
+    }
+    vs.save(weights).map_err(|e| CheckpointError::Corrupt {
+        path: weights.to_path_buf(),
+        why: e.to_string(),
+    })?;
+    let json = serde_json::to_string_pretty(meta)
+        .map_err(|e| CheckpointError::BadSidecar { path: sidecar(weights), why: e.to_string() })?;
+    std::fs::write(sidecar(weights), json)
+        .map_err(|source| CheckpointError::Io { path: sidecar(weights), source })
+}
+
+pub fn read_meta(weights: &Path) -> Result<CheckpointMeta, CheckpointError> {
+    let path = sidecar(weights);
+    let text = std::fs::read_to_string(&path)
+        .map_err(|source| CheckpointError::Io { path: path.clone(), source })?;
+    let meta: CheckpointMeta = serde_json::from_str(&text)
+        .map_err(|e| CheckpointError::BadSidecar { path: path.clone(), why: e.to_string() })?;
+    if meta.format != FORMAT_VERSION {
+        return Err(CheckpointError::BadSidecar {
+            path,
+            why: format!("format {} (this build reads {FORMAT_VERSION})", meta.format),
+        });
+    }
+    Ok(meta)
+}
+
+/// Loads `weights` into `vs`, whose model was built as `network`/`architecture`/`input_size`.
+pub fn load_into(
+    vs: &mut VarStore,
+    network: &str,
+    architecture: Arch,
+    input_size: i64,
+    weights: &Path,
+) -> Result<CheckpointMeta, CheckpointError> {
+    let meta = read_meta(weights)?;
+    let mismatch = |why: String| CheckpointError::Mismatch { path: weights.to_path_buf(), why };
+    if meta.network != network || meta.architecture != architecture || meta.input_size != input_size
+    {
+        return Err(mismatch(format!(
+            "file holds {} {:?} at {}×{}, model is {network} {architecture:?} at {input_size}×{input_size}",
+            meta.network, meta.architecture, meta.input_size, meta.input_size
+        )));
+    }
+    let tensors = tch::Tensor::read_safetensors(weights).map_err(|e| CheckpointError::Corrupt {
+        path: weights.to_path_buf(),
+        why: e.to_string(),
+    })?;
+    let file: BTreeMap<String, tch::Tensor> = tensors.into_iter().collect();
+    let vars = vs.variables();
+    for (name, var) in &vars {
+        match file.get(name) {
+            None => return Err(mismatch(format!("tensor {name} missing"))),
+            Some(t) if t.size() != var.size() => {
+                return Err(mismatch(format!(
+                    "tensor {name} is {:?}, model has {:?}",
+                    t.size(),
+                    var.size()
+                )));
+            }
+            Some(_) => {}
+        }
+    }
+    if let Some(extra) = file.keys().find(|k| !vars.contains_key(*k)) {
+        return Err(mismatch(format!("unexpected tensor {extra}")));
+    }
+    tch::no_grad(|| {
+        for (name, mut var) in vars {
+            var.copy_(&file[&name]);
+        }
+    });
+    Ok(meta)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nets::NavNet;
+    use tch::{Device, Kind, Tensor};
+
+    fn meta(arch: Arch, input: i64) -> CheckpointMeta {
+        CheckpointMeta {
+            format: FORMAT_VERSION,
+            network: "navigation".into(),
+            architecture: arch,
+            preset: "code".into(),
+            input_size: input,
+            iteration: 2,
+            datasets: vec!["runs/d0".into(), "runs/d1".into()],
+            validation_losses: BTreeMap::from([("nav_mse".into(), 0.012)]),
+        }
+    }
+
+    fn dir(tag: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("ms3l-ckpt-{tag}-{}", std::process::id()));
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn round_trip_gives_identical_outputs() {
+        let d = dir("rt");
+        let path = d.join("nav.safetensors");
+        tch::manual_seed(1);
+        let vs = VarStore::new(Device::Cpu);
+        let net = NavNet::new(&vs.root(), Arch::Code, 64);
+        save(&vs, &meta(Arch::Code, 64), &path).unwrap();
+        let x = Tensor::rand([2, 3, 64, 64], (Kind::Float, Device::Cpu));
+        let (a, _) = net.forward_t(&x, false);
+
+        tch::manual_seed(2);
+        let mut other = VarStore::new(Device::Cpu);
+        let net2 = NavNet::new(&other.root(), Arch::Code, 64);
+        assert!(!net2.forward_t(&x, false).0.allclose(&a, 1e-6, 1e-6, false));
+        let m = load_into(&mut other, "navigation", Arch::Code, 64, &path).unwrap();
+        assert_eq!(m, meta(Arch::Code, 64));
+        let (b, _) = net2.forward_t(&x, false);
+        assert_eq!(f64::try_from((a - b).abs().max()).unwrap(), 0.0);
+        std::fs::remove_dir_all(d).unwrap();
+    }
+
+    #[test]
+    fn corrupt_or_mismatched_files_leave_the_model_alone() {
+        let d = dir("bad");
+        let path = d.join("nav.safetensors");
+        let vs = VarStore::new(Device::Cpu);
+        let _net = NavNet::new(&vs.root(), Arch::Code, 64);
+        save(&vs, &meta(Arch::Code, 64), &path).unwrap();
+
+        let mut target = VarStore::new(Device::Cpu);
+        let net = NavNet::new(&target.root(), Arch::Code, 64);
+        let x = Tensor::rand([1, 3, 64, 64], (Kind::Float, Device::Cpu));
+        let before = net.forward_t(&x, false).0;
+        let unchanged =
+            |net: &NavNet| net.forward_t(&x, false).0.allclose(&before, 0.0, 0.0, false);
+
+        // Another input size in the sidecar.
+        let e = load_into(&mut target, "navigation", Arch::Code, 128, &path).unwrap_err();
+        assert!(matches!(e, CheckpointError::Mismatch { .. }), "{e}");
+        // Truncated weights.
+        let bytes = std::fs::read(&path).unwrap();
+        std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+        let e = load_into(&mut target, "navigation", Arch::Code, 64, &path).unwrap_err();
+        assert!(matches!(e, CheckpointError::Corrupt { .. }), "{e}");
+        assert!(unchanged(&net));
+        // Weights of another architecture under a lying sidecar.
+        let paper = VarStore::new(Device::Cpu);
+        let _p = NavNet::new(&paper.root(), Arch::Paper, 64);
+        paper.save(&path).unwrap();
+        let e = load_into(&mut target, "navigation", Arch::Code, 64, &path).unwrap_err();
+        assert!(e.to_string().contains("fc5.weight"), "{e}");
+        assert!(unchanged(&net));
+        // A broken sidecar.
+        std::fs::write(sidecar(&path), "{ not json").unwrap();
+        assert!(matches!(read_meta(&path).unwrap_err(), CheckpointError::BadSidecar { .. }));
+        std::fs::remove_dir_all(d).unwrap();
+    }
+}

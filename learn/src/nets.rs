@@ -1,0 +1,173 @@
+//! The navigation policy π_θn and the recording policy π_θr (tch).
+//!
+//! - `paper`: the text of §III — conv3×3 64, conv3×3 64, max-pool 2, conv3×3 128, conv3×3 128,
+//!   fc 256 (fc5), fc 2, tanh; ReLU everywhere. Taken literally, at 128×128 the fc layer sees
+//!   64·64·128 = 524,288 features (134 M weights): the text has no second pool.
+//! - `code`: the authors' `tf_model.py` — four conv3×3 (64, 64, 128, 128), each followed by a 2×2
+//!   max-pool, fc 256 (fc5) + dropout, fc 2, tanh (8·8·128 = 8,192 features at 128×128).
+//!
+//! Inputs are NCHW float RGB in [0, 1]; outputs are the normalised action (v, ω) ∈ [-1, 1] and
+//! the fc5 features the recording head reads.
+
+use tch::Tensor;
+use tch::nn::{self, Module, ModuleT};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Arch {
+    Paper,
+    Code,
+}
+
+impl Arch {
+    pub fn parse(name: &str) -> Option<Self> {
+        match name {
+            "paper" => Some(Arch::Paper),
+            "code" => Some(Arch::Code),
+            _ => None,
+        }
+    }
+
+    /// Features entering fc5 for a square `input`×`input` image.
+    pub fn flat_features(self, input: i64) -> i64 {
+        match self {
+            Arch::Paper => 128 * (input / 2) * (input / 2),
+            Arch::Code => 128 * (input / 16) * (input / 16),
+        }
+    }
+
+    /// Dropout after fc5 (code) or none (paper).
+    pub fn dropout(self) -> f64 {
+        match self {
+            Arch::Paper => 0.0,
+            Arch::Code => 0.5,
+        }
+    }
+
+    /// Hidden units of the recording head.
+    pub fn record_hidden(self) -> i64 {
+        match self {
+            Arch::Paper => 256,
+            Arch::Code => 200,
+        }
+    }
+}
+
+fn conv(vs: nn::Path, i: i64, o: i64) -> nn::Conv2D {
+    nn::conv2d(vs, i, o, 3, nn::ConvConfig { padding: 1, ..Default::default() })
+}
+
+/// π_θn. Parameter names (`conv1.weight`, …, `fc5.bias`, `out.weight`) match `tests/parity.py`.
+#[derive(Debug)]
+pub struct NavNet {
+    pub arch: Arch,
+    pub input: i64,
+    conv1: nn::Conv2D,
+    conv2: nn::Conv2D,
+    conv3: nn::Conv2D,
+    conv4: nn::Conv2D,
+    fc5: nn::Linear,
+    out: nn::Linear,
+}
+
+impl NavNet {
+    pub fn new(vs: &nn::Path, arch: Arch, input: i64) -> Self {
+        Self {
+            arch,
+            input,
+            conv1: conv(vs / "conv1", 3, 64),
+            conv2: conv(vs / "conv2", 64, 64),
+            conv3: conv(vs / "conv3", 64, 128),
+            conv4: conv(vs / "conv4", 128, 128),
+            fc5: nn::linear(vs / "fc5", arch.flat_features(input), 256, Default::default()),
+            out: nn::linear(vs / "out", 256, 2, Default::default()),
+        }
+    }
+
+    /// (action [N, 2] in [-1, 1], fc5 features [N, 256]).
+    pub fn forward_t(&self, x: &Tensor, train: bool) -> (Tensor, Tensor) {
+        let x = match self.arch {
+            Arch::Paper => {
+                let x = x.apply(&self.conv1).relu().apply(&self.conv2).relu().max_pool2d_default(2);
+                x.apply(&self.conv3).relu().apply(&self.conv4).relu()
+            }
+            Arch::Code => x
+                .apply(&self.conv1)
+                .relu()
+                .max_pool2d_default(2)
+                .apply(&self.conv2)
+                .relu()
+                .max_pool2d_default(2)
+                .apply(&self.conv3)
+                .relu()
+                .max_pool2d_default(2)
+                .apply(&self.conv4)
+                .relu()
+                .max_pool2d_default(2),
+        };
+        let fc5 = x.flatten(1, -1).apply(&self.fc5).relu();
+        let action = fc5.dropout(self.arch.dropout(), train).apply(&self.out).tanh();
+        (action, fc5)
+    }
+}
+
+/// π_θr: fc → ReLU → (dropout) → fc 1, a logit; p_record = sigmoid(logit).
+#[derive(Debug)]
+pub struct RecordHead {
+    pub arch: Arch,
+    hidden: nn::Linear,
+    out: nn::Linear,
+}
+
+impl RecordHead {
+    pub fn new(vs: &nn::Path, arch: Arch) -> Self {
+        Self {
+            arch,
+            hidden: nn::linear(vs / "hidden", 256, arch.record_hidden(), Default::default()),
+            out: nn::linear(vs / "out", arch.record_hidden(), 1, Default::default()),
+        }
+    }
+
+    /// Logits [N, 1].
+    pub fn forward_t(&self, fc5: &Tensor, train: bool) -> Tensor {
+        fc5.apply(&self.hidden).relu().dropout(self.arch.dropout(), train).apply(&self.out)
+    }
+
+    /// p_record [N, 1].
+    pub fn probability(&self, fc5: &Tensor) -> Tensor {
+        self.out.forward(&self.hidden.forward(fc5).relu()).sigmoid()
+    }
+}
+
+impl ModuleT for NavNet {
+    fn forward_t(&self, xs: &Tensor, train: bool) -> Tensor {
+        NavNet::forward_t(self, xs, train).0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::{Device, Kind, nn::VarStore};
+
+    #[test]
+    fn shapes_and_ranges() {
+        for arch in [Arch::Paper, Arch::Code] {
+            let vs = VarStore::new(Device::Cpu);
+            let size = if arch == Arch::Paper { 32 } else { 64 };
+            let net = NavNet::new(&vs.root(), arch, size);
+            let head = RecordHead::new(&(vs.root() / "record"), arch);
+            let x = Tensor::rand([3, 3, size, size], (Kind::Float, Device::Cpu));
+            let (a, f) = net.forward_t(&x, false);
+            assert_eq!(a.size(), [3, 2]);
+            assert_eq!(f.size(), [3, 256]);
+            assert!(a.abs().max().double_value(&[]) <= 1.0);
+            let p = head.probability(&f);
+            assert_eq!(p.size(), [3, 1]);
+            let (lo, hi) = (p.min().double_value(&[]), p.max().double_value(&[]));
+            assert!((0.0..=1.0).contains(&lo) && hi <= 1.0);
+        }
+        assert_eq!(Arch::Code.flat_features(128), 8192);
+        assert_eq!(Arch::Paper.flat_features(128), 524_288);
+    }
+}
