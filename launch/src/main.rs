@@ -106,8 +106,9 @@ enum SimCommand {
         width: u32,
         #[arg(long, default_value_t = 376)]
         height: u32,
-        #[arg(long, value_enum, default_value_t = DepthArg::Model)]
-        depth_mode: DepthArg,
+        /// `model` or `sgbm`.
+        #[arg(long, default_value = "model")]
+        depth_mode: ms3l_sim::DepthMode,
         /// Start in the reverse route direction (the D_r data).
         #[arg(long)]
         reverse: bool,
@@ -148,21 +149,6 @@ enum SimCommand {
 enum DriverArg {
     Expert,
     Sensor,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum DepthArg {
-    Model,
-    Sgbm,
-}
-
-impl From<DepthArg> for ms3l_sim::DepthMode {
-    fn from(d: DepthArg) -> Self {
-        match d {
-            DepthArg::Model => ms3l_sim::DepthMode::Model,
-            DepthArg::Sgbm => ms3l_sim::DepthMode::Sgbm,
-        }
-    }
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -297,14 +283,8 @@ fn sim_command(what: SimCommand) -> Result<ExitCode> {
         SimCommand::Snapshot { scene, seed, out, steps, width, height, depth_mode, reverse } => {
             let scene = load_scene(&scene)?;
             let direction = if reverse { Direction::Reverse } else { Direction::Normal };
-            let config = SimConfig {
-                seed,
-                width,
-                height,
-                depth_mode: depth_mode.into(),
-                direction,
-                ..SimConfig::default()
-            };
+            let config =
+                SimConfig { seed, width, height, depth_mode, direction, ..SimConfig::default() };
             let mut sim = Sim::new(scene, config)?;
             for _ in 0..steps {
                 sim.step(sim.expert_twist());

@@ -35,6 +35,8 @@ pub struct Pedestrian {
 pub struct Crowd {
     pub people: Vec<Pedestrian>,
     groups: Vec<PedestrianGroup>,
+    /// Everyone's (position, velocity) at the start of a step, reused between steps.
+    before: Vec<(Vec2, Vec2)>,
 }
 
 fn route_length(route: &[Vec2], closed: bool) -> f32 {
@@ -92,13 +94,14 @@ impl Crowd {
                 });
             }
         }
-        Self { people, groups: groups.to_vec() }
+        Self { people, groups: groups.to_vec(), before: Vec::new() }
     }
 
     /// Moves everyone by `dt`; `robot` is the robot's centre (people who yield wait for it).
     pub fn step(&mut self, dt: f32, robot: Vec2, robot_radius: f32, rng: &mut Rng) {
-        let positions: Vec<(Vec2, Vec2)> =
-            self.people.iter().map(|p| (p.position, p.velocity)).collect();
+        self.before.clear();
+        self.before.extend(self.people.iter().map(|p| (p.position, p.velocity)));
+        let positions = &self.before;
         for (i, p) in self.people.iter_mut().enumerate() {
             let group = &self.groups[p.group];
             let route = &group.route;
@@ -203,17 +206,15 @@ impl Crowd {
         }
     }
 
-    /// Render bodies for the camera.
-    pub fn bodies(&self) -> Vec<DynamicBody> {
-        self.people
-            .iter()
-            .map(|p| DynamicBody {
-                position: p.position,
-                radius: RADIUS_M,
-                height: p.height,
-                colour: p.colour,
-            })
-            .collect()
+    /// Render bodies for the camera, into a buffer the caller reuses.
+    pub fn fill_bodies(&self, out: &mut Vec<DynamicBody>) {
+        out.clear();
+        out.extend(self.people.iter().map(|p| DynamicBody {
+            position: p.position,
+            radius: RADIUS_M,
+            height: p.height,
+            colour: p.colour,
+        }));
     }
 }
 

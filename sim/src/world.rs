@@ -9,7 +9,7 @@ use crate::depth::{DepthMode, SgbmDepth, apply_model};
 use crate::expert::{Expert, ExpertView};
 use crate::geometry::{Shape, Vec2};
 use crate::pedestrians::{Crowd, RADIUS_M};
-use crate::render::{CameraModel, Renderer};
+use crate::render::{CameraModel, DynamicBody, Renderer};
 use crate::rng::Rng;
 use crate::scene::{Direction, Scene};
 use crate::sonar::{Reflector, SonarParams, measure};
@@ -95,6 +95,10 @@ pub struct Sim {
     right: Vec<u8>,
     /// Frame whose right image `right` holds.
     right_frame: Option<u64>,
+    // Per-frame lists of the people, kept so a frame allocates nothing.
+    bodies: Vec<DynamicBody>,
+    movers: Vec<MovingObstacle>,
+    people_view: Vec<(Vec2, Vec2, f32)>,
 }
 
 impl Sim {
@@ -144,6 +148,9 @@ impl Sim {
             first_collision_ns: None,
             right: vec![0; camera.pixels() * 3],
             right_frame: None,
+            bodies: Vec::new(),
+            movers: Vec::new(),
+            people_view: Vec::new(),
             scene,
             config,
         })
@@ -181,10 +188,10 @@ impl Sim {
         if depth.len() != n {
             return Err(SimError::Buffer { got: depth.len(), need: n, width: w, height: h });
         }
-        let bodies = self.crowd.bodies();
+        self.crowd.fill_bodies(&mut self.bodies);
         let noise = self.noise_seed();
         let (p, yaw) = (self.base.position, self.base.yaw);
-        self.renderer.render_left(&self.scene, &bodies, p, yaw, noise, left, depth);
+        self.renderer.render_left(&self.scene, &self.bodies, p, yaw, noise, left, depth);
         self.right_frame = None;
         // The right eye feeds stereo matching only; in `model` mode it is rendered on demand.
         if self.sgbm.is_some() || self.config.stereo {
@@ -209,9 +216,9 @@ impl Sim {
 
     fn render_right(&mut self) {
         if self.right_frame != Some(self.frame) {
-            let bodies = self.crowd.bodies();
+            self.crowd.fill_bodies(&mut self.bodies);
             let (p, yaw, noise) = (self.base.position, self.base.yaw, self.noise_seed());
-            self.renderer.render_right(&self.scene, &bodies, p, yaw, noise, &mut self.right);
+            self.renderer.render_right(&self.scene, &self.bodies, p, yaw, noise, &mut self.right);
             self.right_frame = Some(self.frame);
         }
     }
@@ -233,19 +240,20 @@ impl Sim {
         // Commands come from other processes: a NaN or ∞ must not poison the world.
         let finite = |x: f32| if x.is_finite() { x } else { 0.0 };
         let command = (finite(command.0), finite(command.1));
-        let people: Vec<MovingObstacle> = self
-            .crowd
-            .people
-            .iter()
-            .map(|p| MovingObstacle { position: p.position, radius: RADIUS_M })
-            .collect();
+        self.movers.clear();
+        self.movers.extend(
+            self.crowd
+                .people
+                .iter()
+                .map(|p| MovingObstacle { position: p.position, radius: RADIUS_M }),
+        );
         let mut collided = false;
         for _ in 0..PHYSICS_SUBSTEPS {
             collided |= self.base.step(
                 dt / PHYSICS_SUBSTEPS as f32,
                 command,
                 &self.solids2d,
-                &people,
+                &self.movers,
                 &mut self.rng_base,
             );
         }
@@ -255,13 +263,14 @@ impl Sim {
         if collided && self.first_collision_ns.is_none() {
             self.first_collision_ns = Some(self.time_ns);
         }
-        let people: Vec<(Vec2, Vec2, f32)> =
-            self.crowd.people.iter().map(|p| (p.position, p.velocity, RADIUS_M)).collect();
+        self.people_view.clear();
+        self.people_view
+            .extend(self.crowd.people.iter().map(|p| (p.position, p.velocity, RADIUS_M)));
         let view = ExpertView {
             position: self.base.position,
             yaw: self.base.yaw,
             solids: &self.solids2d,
-            people: &people,
+            people: &self.people_view,
         };
         self.expert_cmd = self.expert.step(dt, &view);
         if self.time_ns >= self.next_sonar_ns {

@@ -31,8 +31,9 @@ struct Args {
     width: u32,
     #[arg(long, default_value_t = 376)]
     height: u32,
-    #[arg(long, value_enum, default_value_t = DepthArg::Model)]
-    depth_mode: DepthArg,
+    /// `model` or `sgbm`.
+    #[arg(long, default_value = "model")]
+    depth_mode: DepthMode,
     /// 30 fps on the wall clock (the default).
     #[arg(long, conflicts_with = "lockstep")]
     realtime: bool,
@@ -52,12 +53,6 @@ struct Args {
     /// Stop after this many frames (0 = run until SIGINT/SIGTERM).
     #[arg(long, default_value_t = 0)]
     frames: u64,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum DepthArg {
-    Model,
-    Sgbm,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -135,10 +130,7 @@ fn main() -> Result<()> {
         seed: args.seed,
         width: args.width,
         height: args.height,
-        depth_mode: match args.depth_mode {
-            DepthArg::Model => DepthMode::Model,
-            DepthArg::Sgbm => DepthMode::Sgbm,
-        },
+        depth_mode: args.depth_mode,
         direction: if args.reverse { Direction::Reverse } else { Direction::Normal },
         ..SimConfig::default()
     };
