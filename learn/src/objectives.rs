@@ -21,9 +21,10 @@ impl DeviationParams {
     pub const fn paper() -> Self {
         Self { gamma: 0.8, tau: 0.00025 }
     }
-    /// The code has no γ: one reference, the label the frame carries; τ = 0.0005.
+    /// The code has no mixing: one reference, the label the frame carries (the human's where there
+    /// is one, else the sensor policy's), which is γ = 1 here; τ = 0.0005.
     pub const fn code() -> Self {
-        Self { gamma: 0.0, tau: 0.0005 }
+        Self { gamma: 1.0, tau: 0.0005 }
     }
 }
 
@@ -80,5 +81,9 @@ mod tests {
         assert!(!epsilon(&p, [0.0, 0.0], None, [0.0, 0.5])); // e = 0.25 exactly: not above τ
         assert!(epsilon(&p, [0.0, 0.0], None, [0.0, 0.51]));
         assert_eq!(DeviationParams::code().tau, 0.0005);
+        // The code preset measures against the frame's own label: the human's where it exists.
+        let c = DeviationParams::code();
+        assert_eq!(deviation(&c, [0.0, 0.0], Some([0.0, 0.1]), [0.0, 0.9]), 0.1f32 * 0.1);
+        assert_eq!(deviation(&c, [0.0, 0.0], None, [0.0, 0.5]), 0.25);
     }
 }

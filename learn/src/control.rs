@@ -1,0 +1,433 @@
+//! The control step: one observation and a mode in, the command to execute and the decision record
+//! out. The inference process and the experiment runner both call `Controller::step`; there is no
+//! second implementation of the arbitration.
+//!
+//! | mode | executes | records (label) |
+//! |---|---|---|
+//! | `teleop` | π_h (stop when the dead-man is released) | every frame with a human command (human) |
+//! | `self_supervised` | π_θn | frames with p_record > β (sensor) |
+//! | `autonomous` | π_θn | nothing |
+//! | `sensor` | π_s | nothing |
+//! | `dagger` | π_θn | every frame the expert labels (human) |
+//!
+//! In every mode but `teleop` a bumper press starts the authors' recovery manoeuvre (back off, then
+//! turn away from the bumped side) and a held take-over button hands the robot to the human.
+//! Frames driven by recovery or take-over are not recorded as self-supervised samples.
+
+use std::time::Instant;
+
+use ms3l_schemas::limits::normalised::{OMEGA_SCALE_RADPS, V_SCALE_MPS};
+use ms3l_schemas::{BaseCmd, BaseState, CommandSource, ControlMode, PolicyDecision};
+
+use crate::dataset::LabelSource;
+use crate::image::Resizer;
+use crate::objectives::{Action, DeviationParams, deviation};
+use crate::policy::Policy;
+use crate::sensor_policy::{SensorDecision, SensorPolicyParams, decide};
+
+/// The authors' bumper recovery (`commander.py`): reverse until moved `reverse_m`, then rotate at
+/// `turn_radps` until turned `turn_rad`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RecoveryParams {
+    pub reverse_mps: f32,
+    pub reverse_m: f64,
+    pub turn_radps: f32,
+    pub turn_rad: f64,
+}
+
+impl RecoveryParams {
+    pub const fn code() -> Self {
+        Self {
+            reverse_mps: -0.5,
+            reverse_m: 0.01,
+            turn_radps: 3.5,
+            turn_rad: std::f64::consts::PI / 8.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlConfig {
+    pub sensor: SensorPolicyParams,
+    pub deviation: DeviationParams,
+    /// Record a self-supervised frame when p_record > β (paper: 0.99).
+    pub beta: f32,
+    pub recovery: RecoveryParams,
+}
+
+impl ControlConfig {
+    pub fn preset(name: &str) -> Option<Self> {
+        let (sensor, deviation) = match name {
+            "paper" => (SensorPolicyParams::paper(), DeviationParams::paper()),
+            "code" | "quick" => (SensorPolicyParams::code(), DeviationParams::code()),
+            _ => return None,
+        };
+        Some(Self { sensor, deviation, beta: 0.99, recovery: RecoveryParams::code() })
+    }
+}
+
+/// One observation. Images are borrowed where they lie (shared memory in the inference process).
+#[derive(Debug, Clone, Copy)]
+pub struct Observation<'a> {
+    /// RGB8 rows of `rgb_stride` bytes.
+    pub rgb: &'a [u8],
+    pub rgb_size: (usize, usize),
+    pub rgb_stride: usize,
+    /// Metres, NaN/±∞ invalid, row-major.
+    pub depth: &'a [f32],
+    pub depth_size: (usize, usize),
+    /// Left and right sonar (m); `None` = no echo or fault.
+    pub sonar: (Option<f32>, Option<f32>),
+    /// The human's normalised command, when the dead-man is held (or the expert's, in simulation).
+    pub human: Option<Action>,
+    /// The human holds the take-over button.
+    pub takeover: bool,
+    pub base: BaseState,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Recovery {
+    Reverse { from: (f64, f64), turn_sign: f32 },
+    Turn { from_theta: f64, turn_sign: f32 },
+}
+
+/// What the step decided.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepOutput {
+    pub command: BaseCmd,
+    pub decision: PolicyDecision,
+    /// The frame is kept for the dataset with this label.
+    pub record: Option<(Action, LabelSource)>,
+    pub sensor: SensorDecision,
+}
+
+#[derive(Debug)]
+pub struct Controller {
+    pub config: ControlConfig,
+    mode: ControlMode,
+    policy: Option<Policy>,
+    resizer: Option<Resizer>,
+    /// The last network input, HWC RGB8 at the input size (what the recorder stores).
+    net_input: Vec<u8>,
+    recovery: Option<Recovery>,
+}
+
+fn to_base(a: Action, source: CommandSource) -> BaseCmd {
+    BaseCmd::new(a[0] * V_SCALE_MPS, a[1] * OMEGA_SCALE_RADPS, source)
+}
+
+impl Controller {
+    pub fn new(config: ControlConfig, mode: ControlMode, policy: Option<Policy>) -> Self {
+        Self { config, mode, policy, resizer: None, net_input: Vec::new(), recovery: None }
+    }
+
+    pub fn mode(&self) -> ControlMode {
+        self.mode
+    }
+
+    pub fn set_mode(&mut self, mode: ControlMode) {
+        self.mode = mode;
+        self.recovery = None;
+    }
+
+    pub fn policy(&self) -> Option<&Policy> {
+        self.policy.as_ref()
+    }
+
+    /// Swaps in new networks between frames (hot reload).
+    pub fn set_policy(&mut self, policy: Policy) {
+        self.policy = Some(policy);
+    }
+
+    /// The image the network saw on the last step (HWC RGB8, input × input), empty without a policy.
+    pub fn net_input(&self) -> &[u8] {
+        &self.net_input
+    }
+
+    /// The input side the recorder should store: the network's, or 128 without one.
+    pub fn input_side(&self) -> usize {
+        self.policy.as_ref().map_or(128, |p| p.input() as usize)
+    }
+
+    /// Resizes the frame to the network's input into `net_input` (also used without a policy, so
+    /// tele-operated data is stored at the size the network will see).
+    fn prepare(&mut self, obs: &Observation<'_>) {
+        let side = self.input_side();
+        if self
+            .resizer
+            .as_ref()
+            .is_none_or(|r| r.source() != obs.rgb_size || r.destination() != (side, side))
+        {
+            self.resizer = Some(Resizer::new(obs.rgb_size, (side, side)));
+        }
+        self.net_input.resize(side * side * 3, 0);
+        let resizer = self.resizer.as_mut().expect("just set");
+        resizer.resize(obs.rgb, obs.rgb_stride, &mut self.net_input);
+    }
+
+    pub fn step(&mut self, obs: &Observation<'_>) -> StepOutput {
+        let start = Instant::now();
+        self.prepare(obs);
+        let prepared = Instant::now();
+        let nav = self.policy.as_ref().map(|p| p.act_on_image(&self.net_input));
+        let nav_done = Instant::now();
+        let (dw, dh) = obs.depth_size;
+        let sensor = decide(&self.config.sensor, obs.depth, dw, dh, obs.sonar.0, obs.sonar.1);
+        let sensor_done = Instant::now();
+        let sensor_action = [sensor.v, sensor.omega];
+
+        let recovering = self.update_recovery(obs, &sensor);
+        let (executed, source, label) = match (self.mode, recovering) {
+            (ControlMode::Teleop, _) => match obs.human {
+                Some(h) => (h, CommandSource::Human, Some((h, LabelSource::Human))),
+                None => ([0.0, 0.0], CommandSource::Stop, None),
+            },
+            (_, Some(a)) => (a, CommandSource::Recovery, None),
+            (_, None) if obs.takeover && obs.human.is_some() => {
+                let h = obs.human.expect("checked");
+                (h, CommandSource::Human, Some((h, LabelSource::Human)))
+            }
+            (ControlMode::Sensor, None) => (sensor_action, CommandSource::Sensor, None),
+            (mode, None) => match nav {
+                // Without networks there is nothing to run but the sensor policy.
+                None => (sensor_action, CommandSource::Sensor, None),
+                Some((a, p)) => {
+                    let label = match mode {
+                        ControlMode::SelfSupervised if p > self.config.beta => {
+                            Some((sensor_action, LabelSource::Sensor))
+                        }
+                        ControlMode::Dagger => obs.human.map(|h| (h, LabelSource::Human)),
+                        _ => None,
+                    };
+                    (a, CommandSource::Nav, label)
+                }
+            },
+        };
+
+        let mut d = PolicyDecision {
+            sensor_v: sensor.v,
+            sensor_omega: sensor.omega,
+            executed_v: executed[0],
+            executed_omega: executed[1],
+            p_record: f32::NAN,
+            deviation: f32::NAN,
+            sensor_state: sensor.state as u8,
+            sensor_reason: sensor.reason as u8,
+            mode: self.mode.raw(),
+            executed_source: source.raw(),
+            ..Default::default()
+        };
+        if let Some(h) = obs.human {
+            d.human_v = h[0];
+            d.human_omega = h[1];
+            d.flags |= PolicyDecision::HAS_HUMAN;
+        }
+        if let Some((a, p)) = nav {
+            d.nav_v = a[0];
+            d.nav_omega = a[1];
+            d.p_record = p;
+            d.flags |= PolicyDecision::HAS_NAV;
+            let e = deviation(&self.config.deviation, a, obs.human, sensor_action);
+            d.deviation = e;
+            if e > self.config.deviation.tau {
+                d.flags |= PolicyDecision::EPSILON;
+            }
+        }
+        if label.is_some() {
+            d.flags |= PolicyDecision::RECORDED;
+        }
+        let us = |a: Instant, b: Instant| (b - a).as_secs_f32() * 1e6;
+        d.preprocess_us = us(start, prepared);
+        d.nav_us = us(prepared, nav_done);
+        d.sensor_us = us(nav_done, sensor_done);
+        d.total_us = us(start, Instant::now());
+        StepOutput { command: to_base(executed, source), decision: d, record: label, sensor }
+    }
+
+    /// Advances the recovery manoeuvre; `Some(action)` while it drives.
+    fn update_recovery(
+        &mut self,
+        obs: &Observation<'_>,
+        sensor: &SensorDecision,
+    ) -> Option<Action> {
+        if self.mode == ControlMode::Teleop {
+            self.recovery = None;
+            return None;
+        }
+        let b = &obs.base;
+        let r = self.config.recovery;
+        if self.recovery.is_none() && b.bumped() {
+            // Turn away from the bumped side; both bumpers: the way the sensor policy would turn.
+            let left = b.bumpers & BaseState::BUMP_LEFT != 0;
+            let right = b.bumpers & BaseState::BUMP_RIGHT != 0;
+            let turn_sign = match (left, right) {
+                (true, false) => -1.0,
+                (false, true) => 1.0,
+                _ if sensor.omega < 0.0 => -1.0,
+                _ => 1.0,
+            };
+            self.recovery = Some(Recovery::Reverse { from: (b.x_m, b.y_m), turn_sign });
+        }
+        loop {
+            match self.recovery? {
+                Recovery::Reverse { from, turn_sign } => {
+                    if (b.x_m - from.0).hypot(b.y_m - from.1) < r.reverse_m {
+                        return Some([r.reverse_mps / V_SCALE_MPS, 0.0]);
+                    }
+                    self.recovery = Some(Recovery::Turn { from_theta: b.theta_rad, turn_sign });
+                }
+                Recovery::Turn { from_theta, turn_sign } => {
+                    let turned = (b.theta_rad - from_theta + std::f64::consts::PI)
+                        .rem_euclid(std::f64::consts::TAU)
+                        - std::f64::consts::PI;
+                    if turned.abs() < r.turn_rad {
+                        return Some([0.0, turn_sign * r.turn_radps / OMEGA_SCALE_RADPS]);
+                    }
+                    self.recovery = None;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nets::Arch;
+    use tch::Device;
+
+    struct Frame {
+        rgb: Vec<u8>,
+        depth: Vec<f32>,
+    }
+
+    fn frame(depth_m: f32) -> Frame {
+        Frame { rgb: vec![120; 64 * 48 * 3], depth: vec![depth_m; 64 * 48] }
+    }
+
+    fn obs<'a>(f: &'a Frame, human: Option<Action>, base: BaseState) -> Observation<'a> {
+        Observation {
+            rgb: &f.rgb,
+            rgb_size: (64, 48),
+            rgb_stride: 64 * 3,
+            depth: &f.depth,
+            depth_size: (64, 48),
+            sonar: (None, None),
+            human,
+            takeover: false,
+            base,
+        }
+    }
+
+    fn policy() -> Policy {
+        tch::manual_seed(3);
+        Policy::new(Arch::Code, 32, Device::Cpu)
+    }
+
+    fn config(beta: f32) -> ControlConfig {
+        ControlConfig { beta, ..ControlConfig::preset("code").unwrap() }
+    }
+
+    #[test]
+    fn teleop_executes_and_records_the_human_and_stops_without_one() {
+        let f = frame(5.0);
+        let mut c = Controller::new(config(0.99), ControlMode::Teleop, None);
+        let out = c.step(&obs(&f, Some([0.5, -0.25]), BaseState::default()));
+        assert_eq!(out.command.source().unwrap(), CommandSource::Human);
+        assert!((out.command.linear_mps - 0.25).abs() < 1e-6);
+        assert!((out.command.angular_radps + 0.25 * 4.25).abs() < 1e-6);
+        assert_eq!(out.record, Some(([0.5, -0.25], LabelSource::Human)));
+        assert_eq!(c.net_input().len(), 128 * 128 * 3);
+        let out = c.step(&obs(&f, None, BaseState::default()));
+        assert_eq!(out.command.source().unwrap(), CommandSource::Stop);
+        assert_eq!((out.command.linear_mps, out.command.angular_radps), (0.0, 0.0));
+        assert!(out.record.is_none());
+    }
+
+    #[test]
+    fn sensor_mode_executes_the_fsm() {
+        let f = frame(5.0);
+        let mut c = Controller::new(config(0.99), ControlMode::Sensor, Some(policy()));
+        let out = c.step(&obs(&f, None, BaseState::default()));
+        assert_eq!(out.command.source().unwrap(), CommandSource::Sensor);
+        assert_eq!(
+            [out.decision.executed_v, out.decision.executed_omega],
+            [out.sensor.v, out.sensor.omega]
+        );
+        assert!(out.decision.flags & PolicyDecision::HAS_NAV != 0);
+        assert!(out.record.is_none());
+    }
+
+    #[test]
+    fn self_supervised_records_with_the_sensor_label_exactly_when_p_exceeds_beta() {
+        let f = frame(5.0);
+        // One controller throughout: libtorch's generator is shared by the tests running in parallel.
+        let mut c = Controller::new(config(0.99), ControlMode::Autonomous, Some(policy()));
+        let p = c.step(&obs(&f, None, BaseState::default())).decision.p_record;
+        assert!((0.0..=1.0).contains(&p));
+        c.set_mode(ControlMode::SelfSupervised);
+        for (beta, recorded) in [(p - 0.01, true), (p + 0.01, false)] {
+            c.config.beta = beta;
+            let out = c.step(&obs(&f, None, BaseState::default()));
+            assert_eq!(out.command.source().unwrap(), CommandSource::Nav);
+            assert_eq!(out.record.is_some(), recorded, "beta {beta} p {p}");
+            if let Some((label, source)) = out.record {
+                assert_eq!(source, LabelSource::Sensor);
+                assert_eq!(label, [out.sensor.v, out.sensor.omega]);
+            }
+            let e = out.decision.deviation;
+            let want = deviation(
+                &config(beta).deviation,
+                [out.decision.nav_v, out.decision.nav_omega],
+                None,
+                [out.sensor.v, out.sensor.omega],
+            );
+            assert_eq!(e, want);
+            assert_eq!(
+                out.decision.flags & PolicyDecision::EPSILON != 0,
+                e > config(beta).deviation.tau
+            );
+        }
+    }
+
+    #[test]
+    fn dagger_drives_the_net_and_records_the_expert() {
+        let f = frame(5.0);
+        let mut c = Controller::new(config(0.99), ControlMode::Dagger, Some(policy()));
+        let out = c.step(&obs(&f, Some([1.0, 0.1]), BaseState::default()));
+        assert_eq!(out.command.source().unwrap(), CommandSource::Nav);
+        assert_eq!(out.record, Some(([1.0, 0.1], LabelSource::Human)));
+        let mut auto = Controller::new(config(0.0), ControlMode::Autonomous, Some(policy()));
+        assert!(auto.step(&obs(&f, Some([1.0, 0.1]), BaseState::default())).record.is_none());
+    }
+
+    #[test]
+    fn a_bump_backs_off_then_turns_away_then_hands_back() {
+        let f = frame(5.0);
+        let mut c = Controller::new(config(0.99), ControlMode::Autonomous, Some(policy()));
+        let mut base = BaseState { bumpers: BaseState::BUMP_LEFT, ..Default::default() };
+        let out = c.step(&obs(&f, None, base));
+        assert_eq!(out.command.source().unwrap(), CommandSource::Recovery);
+        assert!(out.command.linear_mps < 0.0);
+        // Moved back 2 cm: now it turns right (away from the left bumper).
+        base.bumpers = 0;
+        base.x_m = -0.02;
+        let out = c.step(&obs(&f, None, base));
+        assert_eq!(out.command.source().unwrap(), CommandSource::Recovery);
+        assert!(out.command.angular_radps < 0.0 && out.command.linear_mps == 0.0);
+        base.theta_rad = -0.5; // beyond π/8
+        let out = c.step(&obs(&f, None, base));
+        assert_eq!(out.command.source().unwrap(), CommandSource::Nav);
+    }
+
+    #[test]
+    fn takeover_hands_the_robot_to_the_human() {
+        let f = frame(5.0);
+        let mut c = Controller::new(config(0.0), ControlMode::SelfSupervised, Some(policy()));
+        let mut o = obs(&f, Some([0.2, 0.3]), BaseState::default());
+        o.takeover = true;
+        let out = c.step(&o);
+        assert_eq!(out.command.source().unwrap(), CommandSource::Human);
+        assert_eq!(out.record, Some(([0.2, 0.3], LabelSource::Human)));
+    }
+}

@@ -1,0 +1,136 @@
+//! The learned pair π_θn + π_θr as one unit: built, saved and loaded together, run on one device.
+
+use std::path::{Path, PathBuf};
+
+use tch::nn::VarStore;
+use tch::{Device, Kind, Tensor};
+
+use crate::checkpoint::{self, CheckpointError, CheckpointMeta};
+use crate::nets::{Arch, NavNet, RecordHead};
+
+pub const NAV_FILE: &str = "nav.safetensors";
+pub const RECORD_FILE: &str = "record.safetensors";
+
+#[derive(Debug)]
+pub struct Policy {
+    pub nav_vs: VarStore,
+    pub nav: NavNet,
+    pub record_vs: VarStore,
+    pub head: RecordHead,
+}
+
+impl Policy {
+    /// Fresh weights (libtorch's default initialisation, seeded by `tch::manual_seed`).
+    pub fn new(arch: Arch, input: i64, device: Device) -> Self {
+        let nav_vs = VarStore::new(device);
+        let nav = NavNet::new(&nav_vs.root(), arch, input);
+        let record_vs = VarStore::new(device);
+        let head = RecordHead::new(&record_vs.root(), arch);
+        Self { nav_vs, nav, record_vs, head }
+    }
+
+    pub fn arch(&self) -> Arch {
+        self.nav.arch
+    }
+
+    pub fn input(&self) -> i64 {
+        self.nav.input
+    }
+
+    pub fn device(&self) -> Device {
+        self.nav_vs.device()
+    }
+
+    /// Loads `dir/nav.safetensors` and `dir/record.safetensors`, building the networks their
+    /// sidecars describe. Any problem is an error and nothing of the caller's changes.
+    pub fn load(dir: &Path, device: Device) -> Result<(Self, CheckpointMeta), CheckpointError> {
+        let nav_path = dir.join(NAV_FILE);
+        let meta = checkpoint::read_meta(&nav_path)?;
+        let mut policy = Policy::new(meta.architecture, meta.input_size, device);
+        checkpoint::load_into(
+            &mut policy.nav_vs,
+            "navigation",
+            meta.architecture,
+            meta.input_size,
+            &nav_path,
+        )?;
+        checkpoint::load_into(
+            &mut policy.record_vs,
+            "recording",
+            meta.architecture,
+            meta.input_size,
+            &dir.join(RECORD_FILE),
+        )?;
+        Ok((policy, meta))
+    }
+
+    /// Loads weights into this policy in place (warm start); shapes must match.
+    pub fn load_weights(&mut self, dir: &Path) -> Result<CheckpointMeta, CheckpointError> {
+        let (arch, input) = (self.arch(), self.input());
+        // Load into a scratch copy first so a bad record file cannot leave a half-updated pair.
+        let mut scratch = Policy::new(arch, input, self.device());
+        let meta = checkpoint::load_into(
+            &mut scratch.nav_vs,
+            "navigation",
+            arch,
+            input,
+            &dir.join(NAV_FILE),
+        )?;
+        checkpoint::load_into(
+            &mut scratch.record_vs,
+            "recording",
+            arch,
+            input,
+            &dir.join(RECORD_FILE),
+        )?;
+        self.nav_vs.copy(&scratch.nav_vs).map_err(|e| CheckpointError::Corrupt {
+            path: dir.join(NAV_FILE),
+            why: e.to_string(),
+        })?;
+        self.record_vs.copy(&scratch.record_vs).map_err(|e| CheckpointError::Corrupt {
+            path: dir.join(RECORD_FILE),
+            why: e.to_string(),
+        })?;
+        Ok(meta)
+    }
+
+    /// Writes both networks with their sidecars into `dir`; returns the two paths.
+    pub fn save(
+        &self,
+        dir: &Path,
+        meta: &CheckpointMeta,
+    ) -> Result<(PathBuf, PathBuf), CheckpointError> {
+        std::fs::create_dir_all(dir)
+            .map_err(|source| CheckpointError::Io { path: dir.to_path_buf(), source })?;
+        let nav = dir.join(NAV_FILE);
+        let record = dir.join(RECORD_FILE);
+        let nav_meta = CheckpointMeta { network: "navigation".into(), ..meta.clone() };
+        let record_meta = CheckpointMeta { network: "recording".into(), ..meta.clone() };
+        checkpoint::save(&self.nav_vs, &nav_meta, &nav)?;
+        checkpoint::save(&self.record_vs, &record_meta, &record)?;
+        Ok((nav, record))
+    }
+
+    /// Evaluation-mode forward of a [N, 3, S, S] batch in [0, 1]: (actions [N, 2], p_record [N]).
+    pub fn act(&self, x: &Tensor) -> (Tensor, Tensor) {
+        tch::no_grad(|| {
+            let (action, fc5) = self.nav.forward_t(x, false);
+            (action, self.head.probability(&fc5).squeeze_dim(1))
+        })
+    }
+
+    /// One HWC RGB8 image of the input size → (v, ω, p_record).
+    pub fn act_on_image(&self, hwc: &[u8]) -> ([f32; 2], f32) {
+        let s = self.input();
+        let x = Tensor::from_slice(hwc)
+            .view([1, s, s, 3])
+            .permute([0, 3, 1, 2])
+            .to_device(self.device())
+            .to_kind(Kind::Float)
+            / 255.0;
+        let (a, p) = self.act(&x);
+        let a: Vec<f32> = Vec::try_from(a.view([2]).to_device(Device::Cpu)).expect("2 floats");
+        let p = f32::try_from(p.to_device(Device::Cpu).view([])).expect("one float");
+        ([a[0], a[1]], p)
+    }
+}

@@ -1,0 +1,501 @@
+//! Training π_θn and then π_θr (§III), seeded, on the CPU or a CUDA device.
+//!
+//! Navigation: Adam (preset learning rate, L2 weight decay 1e-4) on the imitation MSE; the `code`
+//! preset adds 0.4·MSE(v, 1) and colour-randomises 30 % of each batch. Recording: the navigation
+//! net just trained labels every recording sample with ε = [e > τ]; the head learns ε from the fc5
+//! features with binary cross-entropy. 10 % of the data is held out for validation, in blocks of
+//! one second (30 consecutive frames) because neighbouring frames are near copies and a per-frame
+//! split would make the validation loss a training loss.
+
+use std::time::Instant;
+
+use indicatif::{ProgressBar, ProgressStyle};
+use ms3l_schemas::{TrainerPhase, TrainerStatus};
+use tch::nn::{self, OptimizerConfig};
+use tch::{Device, Kind, Reduction, Tensor};
+
+use crate::dataset::{Batches, SampleSet};
+use crate::nets::Arch;
+use crate::objectives::{DeviationParams, deviation};
+use crate::policy::Policy;
+
+/// Frames per validation block (one second at 30 fps).
+pub const VAL_BLOCK: usize = 30;
+
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrainConfig {
+    pub preset: String,
+    pub arch: Arch,
+    /// Square input side (px).
+    pub input: i64,
+    pub epochs: u32,
+    pub record_epochs: u32,
+    pub batch: i64,
+    pub nav_lr: f64,
+    pub record_lr: f64,
+    pub weight_decay: f64,
+    pub val_fraction: f64,
+    /// Stop when the validation loss has not improved for this many epochs (and keep the best).
+    pub patience: Option<u32>,
+    /// Weight of the code's "go forward" term MSE(v, 1).
+    pub forward_weight: f64,
+    /// Fraction of each batch colour-randomised.
+    pub augment_fraction: f64,
+    pub gamma: f32,
+    pub tau: f32,
+    pub seed: u64,
+}
+
+impl TrainConfig {
+    /// `paper` (the text), `code` (the authors' code), `quick` (the code's algorithm, CPU-sized).
+    pub fn preset(name: &str) -> Option<Self> {
+        let paper = DeviationParams::paper();
+        let code = DeviationParams::code();
+        Some(match name {
+            "paper" => Self {
+                preset: name.into(),
+                arch: Arch::Paper,
+                input: 128,
+                epochs: 50,
+                record_epochs: 50,
+                batch: 64,
+                nav_lr: 1e-4,
+                record_lr: 1e-3,
+                weight_decay: 1e-4,
+                val_fraction: 0.1,
+                patience: None,
+                forward_weight: 0.0,
+                augment_fraction: 0.0,
+                gamma: paper.gamma,
+                tau: paper.tau,
+                seed: 0,
+            },
+            "code" => Self {
+                preset: name.into(),
+                arch: Arch::Code,
+                batch: 128,
+                nav_lr: 5e-4,
+                record_lr: 9e-4,
+                forward_weight: 0.4,
+                augment_fraction: 0.3,
+                gamma: code.gamma,
+                tau: code.tau,
+                ..Self::preset("paper")?
+            },
+            "quick" => Self {
+                preset: name.into(),
+                input: 64,
+                epochs: 12,
+                record_epochs: 12,
+                batch: 64,
+                patience: Some(4),
+                ..Self::preset("code")?
+            },
+            _ => return None,
+        })
+    }
+
+    pub fn deviation(&self) -> DeviationParams {
+        DeviationParams { gamma: self.gamma, tau: self.tau }
+    }
+}
+
+/// One epoch of one network.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EpochStats {
+    pub epoch: u32,
+    pub train_loss: f64,
+    /// NaN when nothing is held out.
+    pub val_loss: f64,
+    /// Recording head: fraction of validation samples whose ε it predicts (p > 0.5).
+    pub val_accuracy: Option<f64>,
+}
+
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrainReport {
+    pub device: String,
+    pub nav_train_samples: usize,
+    pub nav_val_samples: usize,
+    pub nav: Vec<EpochStats>,
+    pub record_train_samples: usize,
+    pub record_val_samples: usize,
+    /// Fraction of recording samples labelled ε = 1 by the new navigation net.
+    pub epsilon_rate: f64,
+    pub record: Vec<EpochStats>,
+    /// Accuracy of always answering the majority class on the validation set.
+    pub record_chance_accuracy: Option<f64>,
+    pub seconds: f64,
+}
+
+impl TrainReport {
+    pub fn best_nav_val(&self) -> f64 {
+        self.nav.iter().map(|e| e.val_loss).fold(f64::NAN, f64::min)
+    }
+    pub fn best_record_val(&self) -> f64 {
+        self.record.iter().map(|e| e.val_loss).fold(f64::NAN, f64::min)
+    }
+}
+
+/// Progress reporting: a bar on the terminal and a callback (the trainer publishes it).
+pub struct Hooks<'a> {
+    pub iteration: u32,
+    pub progress_bar: bool,
+    pub status: Option<&'a mut dyn FnMut(&TrainerStatus)>,
+}
+
+impl Default for Hooks<'_> {
+    fn default() -> Self {
+        Self { iteration: 0, progress_bar: false, status: None }
+    }
+}
+
+impl Hooks<'_> {
+    fn emit(&mut self, s: TrainerStatus) {
+        if let Some(cb) = self.status.as_mut() {
+            cb(&s);
+        }
+    }
+}
+
+/// SplitMix64: a small seeded generator for shuffles and splits.
+#[derive(Debug, Clone)]
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+    fn shuffle<T>(&mut self, v: &mut [T]) {
+        for i in (1..v.len()).rev() {
+            let j = (self.next() % (i as u64 + 1)) as usize;
+            v.swap(i, j);
+        }
+    }
+}
+
+/// (train, validation) sample indices: whole blocks of `VAL_BLOCK` frames of one episode go to
+/// validation, `fraction` of the blocks (rounded up), never all of them.
+pub fn split(set: &SampleSet, fraction: f64, seed: u64) -> (Vec<i64>, Vec<i64>) {
+    let mut blocks: Vec<(usize, usize)> = Vec::new();
+    let mut start = 0;
+    for i in 1..=set.len() {
+        if i == set.len() || set.episode[i] != set.episode[start] || i - start == VAL_BLOCK {
+            blocks.push((start, i));
+            start = i;
+        }
+    }
+    let n_val = if fraction <= 0.0 || blocks.len() < 2 {
+        0
+    } else {
+        ((blocks.len() as f64 * fraction).ceil() as usize).min(blocks.len() - 1)
+    };
+    let mut order: Vec<usize> = (0..blocks.len()).collect();
+    Rng(seed ^ 0x5a17).shuffle(&mut order);
+    let mut is_val = vec![false; blocks.len()];
+    for &b in &order[..n_val] {
+        is_val[b] = true;
+    }
+    let (mut train, mut val) = (Vec::new(), Vec::new());
+    for (b, &(s, e)) in blocks.iter().enumerate() {
+        let dst = if is_val[b] { &mut val } else { &mut train };
+        dst.extend((s..e).map(|i| i as i64));
+    }
+    (train, val)
+}
+
+/// Colour randomisation of a random `fraction` of the batch: brightness, contrast and per-channel
+/// gain, clamped to [0, 1].
+fn augment(x: &Tensor, fraction: f64) -> Tensor {
+    if fraction <= 0.0 {
+        return x.shallow_clone();
+    }
+    let (b, dev) = (x.size()[0], x.device());
+    let opts = (Kind::Float, dev);
+    let pick = Tensor::rand([b, 1, 1, 1], opts).lt(fraction).to_kind(Kind::Float);
+    let brightness = (Tensor::rand([b, 1, 1, 1], opts) - 0.5) * 0.4;
+    let contrast = Tensor::rand([b, 1, 1, 1], opts) * 0.6 + 0.7;
+    let gain = Tensor::rand([b, 3, 1, 1], opts) * 0.3 + 0.85;
+    let mean = x.mean_dim([1i64, 2, 3].as_slice(), true, Kind::Float);
+    let changed = (((x - &mean) * contrast + &mean) * gain + brightness).clamp(0.0, 1.0);
+    &pick * changed + (1.0 - &pick) * x
+}
+
+/// The imitation loss: MSE, plus `forward_weight`·MSE(v, 1) (the code preset).
+pub fn nav_loss(pred: &Tensor, target: &Tensor, forward_weight: f64) -> Tensor {
+    let mse = pred.mse_loss(target, Reduction::Mean);
+    if forward_weight == 0.0 {
+        return mse;
+    }
+    let v = pred.select(1, 0);
+    mse + (v - 1.0).square().mean(Kind::Float) * forward_weight
+}
+
+fn snapshot(vs: &nn::VarStore) -> Vec<(String, Tensor)> {
+    vs.variables().into_iter().map(|(k, v)| (k, v.detach().copy())).collect()
+}
+
+fn restore(vs: &nn::VarStore, saved: &[(String, Tensor)]) {
+    let vars = vs.variables();
+    tch::no_grad(|| {
+        for (k, t) in saved {
+            vars[k].shallow_clone().copy_(t);
+        }
+    });
+}
+
+fn bar(hooks: &Hooks<'_>, len: u64, what: &str) -> ProgressBar {
+    if !hooks.progress_bar {
+        return ProgressBar::hidden();
+    }
+    let pb = ProgressBar::new(len);
+    pb.set_style(
+        ProgressStyle::with_template("{prefix:>10} [{bar:30}] {pos}/{len} {msg} ({eta})")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    pb.set_prefix(what.to_string());
+    pb
+}
+
+fn batches_of(indices: &[i64], batch: i64) -> impl Iterator<Item = &[i64]> {
+    indices.chunks(batch.max(1) as usize)
+}
+
+/// Mean imitation MSE over `indices` in evaluation mode.
+fn nav_val_loss(policy: &Policy, data: &Batches, indices: &[i64], batch: i64) -> f64 {
+    if indices.is_empty() {
+        return f64::NAN;
+    }
+    let dev = policy.device();
+    let mut sum = 0.0;
+    tch::no_grad(|| {
+        for chunk in batches_of(indices, batch) {
+            let (x, y) = data.get(&Tensor::from_slice(chunk).to_device(dev));
+            let pred = policy.nav.forward_t(&x, false).0;
+            sum += f64::try_from(pred.mse_loss(&y, Reduction::Sum)).expect("scalar") / 2.0;
+        }
+    });
+    sum / indices.len() as f64
+}
+
+/// Trains π_θn on `set` (warm start: whatever weights `policy` holds).
+pub fn train_nav(
+    policy: &mut Policy,
+    set: &SampleSet,
+    cfg: &TrainConfig,
+    hooks: &mut Hooks<'_>,
+) -> (Vec<EpochStats>, usize, usize) {
+    let dev = policy.device();
+    let data = Batches::new(set, dev);
+    let (mut train, val) = split(set, cfg.val_fraction, cfg.seed);
+    let mut rng = Rng(cfg.seed);
+    let mut opt = nn::Adam { wd: cfg.weight_decay, ..Default::default() }
+        .build(&policy.nav_vs, cfg.nav_lr)
+        .expect("Adam builds");
+    let steps = train.len().div_ceil(cfg.batch as usize) as u64;
+    let pb = bar(hooks, steps * cfg.epochs as u64, "nav");
+    let mut stats = Vec::new();
+    let mut best = (f64::INFINITY, 0u32, None);
+    for epoch in 1..=cfg.epochs {
+        rng.shuffle(&mut train);
+        let (mut sum, mut n) = (0.0, 0usize);
+        for (k, chunk) in batches_of(&train, cfg.batch).enumerate() {
+            let (x, y) = data.get(&Tensor::from_slice(chunk).to_device(dev));
+            let x = augment(&x, cfg.augment_fraction);
+            let pred = policy.nav.forward_t(&x, true).0;
+            let loss = nav_loss(&pred, &y, cfg.forward_weight);
+            opt.backward_step(&loss);
+            sum += f64::try_from(&loss).expect("scalar") * chunk.len() as f64;
+            n += chunk.len();
+            pb.inc(1);
+            pb.set_message(format!("epoch {epoch} loss {:.4}", sum / n as f64));
+            hooks.emit(TrainerStatus {
+                iteration: hooks.iteration,
+                epoch,
+                epochs: cfg.epochs,
+                phase: TrainerPhase::TrainingNav.raw(),
+                progress: ((epoch - 1) as f32 + (k + 1) as f32 / steps as f32) / cfg.epochs as f32,
+                train_loss: (sum / n as f64) as f32,
+                val_loss: stats.last().map_or(f32::NAN, |s: &EpochStats| s.val_loss as f32),
+                record_loss: f32::NAN,
+                samples: set.len() as u64,
+                ..Default::default()
+            });
+        }
+        let val_loss = nav_val_loss(policy, &data, &val, cfg.batch.max(64));
+        stats.push(EpochStats {
+            epoch,
+            train_loss: sum / n.max(1) as f64,
+            val_loss,
+            val_accuracy: None,
+        });
+        tracing::debug!(epoch, train = sum / n.max(1) as f64, val = val_loss, "nav epoch");
+        if let Some(patience) = cfg.patience.filter(|_| !val.is_empty()) {
+            if val_loss < best.0 {
+                best = (val_loss, epoch, Some(snapshot(&policy.nav_vs)));
+            } else if epoch - best.1 >= patience {
+                tracing::info!(epoch, best_epoch = best.1, "nav: early stop");
+                break;
+            }
+        }
+    }
+    if let (Some(saved), Some(_)) = (&best.2, cfg.patience) {
+        restore(&policy.nav_vs, saved);
+    }
+    pb.finish_and_clear();
+    (stats, train.len(), val.len())
+}
+
+/// The features and ε labels the recording head learns from, computed by the current π_θn.
+pub fn record_targets(
+    policy: &Policy,
+    set: &SampleSet,
+    params: &DeviationParams,
+) -> (Tensor, Tensor) {
+    let dev = policy.device();
+    let data = Batches::new(set, dev);
+    let all: Vec<i64> = (0..set.len() as i64).collect();
+    let (mut feats, mut eps) = (Vec::new(), Vec::with_capacity(set.len()));
+    tch::no_grad(|| {
+        for chunk in batches_of(&all, 256) {
+            let (x, _) = data.get(&Tensor::from_slice(chunk).to_device(dev));
+            let (action, fc5) = policy.nav.forward_t(&x, false);
+            let a: Vec<f32> =
+                Vec::try_from(action.to_device(Device::Cpu).view([-1])).expect("floats");
+            for (j, &i) in chunk.iter().enumerate() {
+                let i = i as usize;
+                let nav = [a[2 * j], a[2 * j + 1]];
+                let e = deviation(params, nav, set.human[i], set.sensor[i]);
+                eps.push(if e > params.tau { 1f32 } else { 0.0 });
+            }
+            feats.push(fc5);
+        }
+    });
+    (Tensor::cat(&feats, 0), Tensor::from_slice(&eps).to_device(dev).view([-1, 1]))
+}
+
+/// Trains π_θr on `set` with ε from the navigation net `policy` holds now.
+pub fn train_record(
+    policy: &mut Policy,
+    set: &SampleSet,
+    cfg: &TrainConfig,
+    hooks: &mut Hooks<'_>,
+) -> (Vec<EpochStats>, usize, usize, f64, Option<f64>) {
+    let dev = policy.device();
+    let (feats, eps) = record_targets(policy, set, &cfg.deviation());
+    let epsilon_rate = f64::try_from(eps.mean(Kind::Float)).expect("scalar");
+    let (mut train, val) = split(set, cfg.val_fraction, cfg.seed.wrapping_add(1));
+    let val_t = Tensor::from_slice(&val).to_device(dev);
+    let chance = (!val.is_empty()).then(|| {
+        let p = f64::try_from(eps.index_select(0, &val_t).mean(Kind::Float)).expect("scalar");
+        p.max(1.0 - p)
+    });
+    let mut rng = Rng(cfg.seed.wrapping_add(2));
+    let mut opt = nn::Adam { wd: cfg.weight_decay, ..Default::default() }
+        .build(&policy.record_vs, cfg.record_lr)
+        .expect("Adam builds");
+    let steps = train.len().div_ceil(cfg.batch as usize) as u64;
+    let pb = bar(hooks, steps * cfg.record_epochs as u64, "record");
+    let mut stats = Vec::new();
+    let mut best = (f64::INFINITY, 0u32, None);
+    for epoch in 1..=cfg.record_epochs {
+        rng.shuffle(&mut train);
+        let (mut sum, mut n) = (0.0, 0usize);
+        for (k, chunk) in batches_of(&train, cfg.batch).enumerate() {
+            let idx = Tensor::from_slice(chunk).to_device(dev);
+            let logits = policy.head.forward_t(&feats.index_select(0, &idx), true);
+            let loss = logits.binary_cross_entropy_with_logits::<Tensor>(
+                &eps.index_select(0, &idx),
+                None,
+                None,
+                Reduction::Mean,
+            );
+            opt.backward_step(&loss);
+            sum += f64::try_from(&loss).expect("scalar") * chunk.len() as f64;
+            n += chunk.len();
+            pb.inc(1);
+            hooks.emit(TrainerStatus {
+                iteration: hooks.iteration,
+                epoch,
+                epochs: cfg.record_epochs,
+                phase: TrainerPhase::TrainingRecord.raw(),
+                progress: ((epoch - 1) as f32 + (k + 1) as f32 / steps as f32)
+                    / cfg.record_epochs as f32,
+                train_loss: f32::NAN,
+                val_loss: f32::NAN,
+                record_loss: (sum / n as f64) as f32,
+                samples: set.len() as u64,
+                ..Default::default()
+            });
+        }
+        let (val_loss, acc) = if val.is_empty() {
+            (f64::NAN, None)
+        } else {
+            tch::no_grad(|| {
+                let logits = policy.head.forward_t(&feats.index_select(0, &val_t), false);
+                let target = eps.index_select(0, &val_t);
+                let loss = logits.binary_cross_entropy_with_logits::<Tensor>(
+                    &target,
+                    None,
+                    None,
+                    Reduction::Mean,
+                );
+                let hit =
+                    logits.gt(0.0).to_kind(Kind::Float).eq_tensor(&target).to_kind(Kind::Float);
+                (
+                    f64::try_from(loss).expect("scalar"),
+                    Some(f64::try_from(hit.mean(Kind::Float)).expect("scalar")),
+                )
+            })
+        };
+        stats.push(EpochStats {
+            epoch,
+            train_loss: sum / n.max(1) as f64,
+            val_loss,
+            val_accuracy: acc,
+        });
+        if let Some(patience) = cfg.patience.filter(|_| !val.is_empty()) {
+            if val_loss < best.0 {
+                best = (val_loss, epoch, Some(snapshot(&policy.record_vs)));
+            } else if epoch - best.1 >= patience {
+                break;
+            }
+        }
+    }
+    if let (Some(saved), Some(_)) = (&best.2, cfg.patience) {
+        restore(&policy.record_vs, saved);
+    }
+    pb.finish_and_clear();
+    (stats, train.len(), val.len(), epsilon_rate, chance)
+}
+
+/// Both networks in order: π_θn on `nav_set`, then π_θr on `record_set` with ε from the new π_θn.
+pub fn train(
+    policy: &mut Policy,
+    nav_set: &SampleSet,
+    record_set: &SampleSet,
+    cfg: &TrainConfig,
+    hooks: &mut Hooks<'_>,
+) -> TrainReport {
+    let start = Instant::now();
+    tch::manual_seed(cfg.seed as i64);
+    let (nav, nav_train, nav_val) = train_nav(policy, nav_set, cfg, hooks);
+    let (record, rec_train, rec_val, epsilon_rate, chance) =
+        train_record(policy, record_set, cfg, hooks);
+    TrainReport {
+        device: format!("{:?}", policy.device()),
+        nav_train_samples: nav_train,
+        nav_val_samples: nav_val,
+        nav,
+        record_train_samples: rec_train,
+        record_val_samples: rec_val,
+        epsilon_rate,
+        record,
+        record_chance_accuracy: chance,
+        seconds: start.elapsed().as_secs_f64(),
+    }
+}
