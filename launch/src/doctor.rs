@@ -178,18 +178,7 @@ fn check_cuda(dir: &str) -> Check {
 }
 
 fn load_library(path: &Path) -> Result<(), String> {
-    let c = CString::new(path.as_os_str().as_encoded_bytes()).map_err(|e| e.to_string())?;
-    // SAFETY: dlopen with a valid path; the handle is kept for the life of the process.
-    let handle = unsafe { libc::dlopen(c.as_ptr(), libc::RTLD_NOW | libc::RTLD_GLOBAL) };
-    if handle.is_null() {
-        // SAFETY: dlerror returns a NUL-terminated string or NULL.
-        let msg = unsafe { libc::dlerror() };
-        if msg.is_null() {
-            return Err("unknown dlopen error".into());
-        }
-        return Err(unsafe { std::ffi::CStr::from_ptr(msg) }.to_string_lossy().into_owned());
-    }
-    Ok(())
+    ms3l_learn::device::load_library(path)
 }
 
 pub fn check_opencv() -> Check {

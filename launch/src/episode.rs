@@ -1,70 +1,250 @@
-//! Evaluation episodes in the simulator with a given driver: the expert (human baseline) or the
-//! sensor policy (sensor baseline), 250 s, the paper's metrics.
+//! Episodes in the simulator, driven through the control step (`ms3l_learn::control`) exactly as the
+//! inference process drives the robot: the expert as the human (teleop), the sensor policy, the
+//! networks (autonomous), self-supervised MS3L or DAgger. Optionally records the frames the step
+//! keeps into an MCAP dataset. 250 s by default, with the paper's metrics.
 
-use ms3l_learn::sensor_policy::{SensorPolicyParams, decide};
-use ms3l_schemas::limits::normalised::{OMEGA_SCALE_RADPS, V_SCALE_MPS};
-use ms3l_sim::{Metrics, Scene, Sim, SimConfig, SimError};
+use std::path::PathBuf;
 
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Driver {
-    Expert,
-    Sensor(SensorPolicyParams),
+use anyhow::{Context, Result};
+use ms3l_learn::control::{ControlConfig, Controller, Observation};
+use ms3l_learn::dataset::{DatasetWriter, EpisodeEntry, EpisodeMeta, Frame, SampleRecord};
+use ms3l_learn::image::resize_depth_nearest;
+use ms3l_learn::policy::Policy;
+use ms3l_learn::sensor_policy::{SensorReason, SensorState};
+use ms3l_schemas::{CommandSource, ControlMode, PolicyDecision};
+use ms3l_sim::{Direction, Metrics, Scene, Sim, SimConfig};
+
+#[derive(Debug)]
+pub struct EpisodeOptions {
+    pub seed: u64,
+    pub seconds: f64,
+    /// The paper's third task: N(0,1)·0.5 rad/s on the commanded ω.
+    pub omega_noise: bool,
+    pub direction: Direction,
+    pub mode: ControlMode,
+    /// Camera resolution rendered (the network input is resized from it).
+    pub camera: (u32, u32),
+    pub control: ControlConfig,
+    /// Where recorded frames go (`None`: nothing is written).
+    pub record: Option<PathBuf>,
+    /// Name of the scene and preset, for the dataset index.
+    pub scene_name: String,
+    pub preset: String,
+    pub iteration: u32,
 }
 
-/// Runs one episode of `seconds`. The sensor policy sees what the robot would: `model` depth at
-/// `width`×`height` and the latest sonar reading.
-pub fn run(
-    scene: Scene,
-    driver: Driver,
-    seed: u64,
-    seconds: f64,
-    omega_noise: bool,
-    (width, height): (u32, u32),
-) -> Result<Metrics, SimError> {
-    let mut config = SimConfig { seed, width, height, ..SimConfig::default() };
-    if omega_noise {
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct EpisodeResult {
+    #[serde(flatten)]
+    pub metrics: Metrics,
+    pub frames: u64,
+    pub recorded: u64,
+    /// Frames per executed command source.
+    pub executed: std::collections::BTreeMap<String, u64>,
+    pub episode: Option<EpisodeEntry>,
+}
+
+fn name_of_state(code: u8) -> String {
+    const STATES: [SensorState; 7] = [
+        SensorState::DepthForward,
+        SensorState::DepthTurnLeft,
+        SensorState::DepthTurnRight,
+        SensorState::SonarForward,
+        SensorState::SonarTurnLeft,
+        SensorState::SonarTurnRight,
+        SensorState::SonarBackUp,
+    ];
+    STATES.iter().find(|s| **s as u8 == code).map_or("unknown".into(), |s| format!("{s:?}"))
+}
+
+fn name_of_reason(code: u8) -> String {
+    const REASONS: [SensorReason; 4] = [
+        SensorReason::Clear,
+        SensorReason::MiddleNear,
+        SensorReason::SideNear,
+        SensorReason::DepthUntrusted,
+    ];
+    REASONS.iter().find(|s| **s as u8 == code).map_or("unknown".into(), |s| format!("{s:?}"))
+}
+
+fn mode_name(mode: ControlMode) -> &'static str {
+    match mode {
+        ControlMode::Teleop => "teleop",
+        ControlMode::SelfSupervised => "self_supervised",
+        ControlMode::Autonomous => "autonomous",
+        ControlMode::Sensor => "sensor",
+        ControlMode::Dagger => "dagger",
+    }
+}
+
+pub fn parse_mode(name: &str) -> Option<ControlMode> {
+    ControlMode::ALL.iter().copied().find(|m| mode_name(*m) == name)
+}
+
+/// Runs one episode with `policy` (required by the network modes).
+pub fn run(scene: Scene, policy: Option<Policy>, opts: &EpisodeOptions) -> Result<EpisodeResult> {
+    let (width, height) = opts.camera;
+    let mut config = SimConfig {
+        seed: opts.seed,
+        width,
+        height,
+        direction: opts.direction,
+        ..SimConfig::default()
+    };
+    if opts.omega_noise {
         config.base.omega_noise_radps = 0.5;
     }
     let mut sim = Sim::new(scene, config)?;
+    let mut controller = Controller::new(opts.control, opts.mode, policy);
+    let side = controller.input_side();
+    let mut writer = match &opts.record {
+        None => None,
+        Some(dir) => {
+            let mut ds = DatasetWriter::open(dir)?;
+            let meta = EpisodeMeta {
+                mode: mode_name(opts.mode).into(),
+                iteration: opts.iteration,
+                scene: Some(opts.scene_name.clone()),
+                seed: Some(opts.seed),
+                direction: Some(format!("{:?}", opts.direction).to_lowercase()),
+                preset: Some(opts.preset.clone()),
+            };
+            let ep = ds.begin(meta)?;
+            Some((ds, ep))
+        }
+    };
     let n = sim.camera().pixels();
     let (mut left, mut depth) = (vec![0u8; n * 3], vec![0f32; n]);
+    let mut small_depth = vec![0f32; side * side];
     let mut sonar = (None, None);
-    for _ in 0..(seconds * 30.0).round() as u64 {
-        let command = match driver {
-            Driver::Expert => sim.expert_twist(),
-            Driver::Sensor(params) => {
-                sim.render(&mut left, &mut depth)?;
-                if let Some(r) = sim.take_sonar() {
-                    sonar = (r.left().ok().flatten(), r.right().ok().flatten());
-                }
-                let d = decide(&params, &depth, width as usize, height as usize, sonar.0, sonar.1);
-                (d.v * V_SCALE_MPS, d.omega * OMEGA_SCALE_RADPS)
-            }
+    let mut result = EpisodeResult {
+        metrics: sim.metrics(),
+        frames: 0,
+        recorded: 0,
+        executed: Default::default(),
+        episode: None,
+    };
+    for frame in 0..(opts.seconds * 30.0).round() as u64 {
+        sim.render(&mut left, &mut depth)?;
+        if let Some(r) = sim.take_sonar() {
+            sonar = (r.left().ok().flatten(), r.right().ok().flatten());
+        }
+        let teleop = sim.expert_command();
+        let human = teleop.deadman_held().then_some([teleop.linear, teleop.angular]);
+        let obs = Observation {
+            rgb: &left,
+            rgb_size: (width as usize, height as usize),
+            rgb_stride: width as usize * 3,
+            depth: &depth,
+            depth_size: (width as usize, height as usize),
+            sonar,
+            human,
+            takeover: false,
+            base: sim.base_state(),
         };
-        sim.step(command);
+        let out = controller.step(&obs);
+        let source = out.command.source().unwrap_or(CommandSource::Stop);
+        *result.executed.entry(format!("{source:?}").to_lowercase()).or_default() += 1;
+        if let (Some((label, label_source)), Some((_, ep))) = (out.record, writer.as_mut()) {
+            let d = &out.decision;
+            resize_depth_nearest(
+                &depth,
+                (width as usize, height as usize),
+                &mut small_depth,
+                (side, side),
+            );
+            let has = |flag| d.flags & flag != 0;
+            let record = SampleRecord {
+                frame_seq: frame,
+                stamp_ns: sim.time_ns(),
+                mode: mode_name(opts.mode).into(),
+                label,
+                label_source,
+                human: has(PolicyDecision::HAS_HUMAN).then_some([d.human_v, d.human_omega]),
+                sensor: [d.sensor_v, d.sensor_omega],
+                sensor_state: name_of_state(d.sensor_state),
+                sensor_reason: name_of_reason(d.sensor_reason),
+                nav: has(PolicyDecision::HAS_NAV).then_some([d.nav_v, d.nav_omega]),
+                executed: [d.executed_v, d.executed_omega],
+                executed_source: format!("{source:?}").to_lowercase(),
+                p_record: has(PolicyDecision::HAS_NAV).then_some(d.p_record),
+                deviation: has(PolicyDecision::HAS_NAV).then_some(d.deviation),
+                sonar_m: [sonar.0, sonar.1],
+            };
+            ep.write(&Frame {
+                image: controller.net_input(),
+                image_size: (side as u32, side as u32),
+                depth: Some((&small_depth, (side as u32, side as u32))),
+                record: &record,
+            })?;
+            result.recorded += 1;
+        }
+        sim.step((out.command.linear_mps, out.command.angular_radps));
+        result.frames += 1;
     }
-    Ok(sim.metrics())
+    if let Some((mut ds, ep)) = writer {
+        let path = ep.path().to_path_buf();
+        result.episode =
+            Some(ds.finish(ep).with_context(|| format!("closing {}", path.display()))?);
+    }
+    result.metrics = sim.metrics();
+    Ok(result)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ms3l_learn::dataset::{LabelSource, SampleSet};
 
     fn hallway() -> Scene {
         ms3l_sim::scene::load(&ms3l_sim::scene::resolve("hallway").unwrap()).unwrap()
     }
 
+    fn options(mode: ControlMode, seconds: f64) -> EpisodeOptions {
+        EpisodeOptions {
+            seed: 1,
+            seconds,
+            omega_noise: false,
+            direction: Direction::Normal,
+            mode,
+            camera: (128, 96),
+            control: ControlConfig::preset("code").unwrap(),
+            record: None,
+            scene_name: "hallway".into(),
+            preset: "code".into(),
+            iteration: 0,
+        }
+    }
+
     #[test]
     fn the_sensor_policy_drives_the_simulated_robot() {
-        let m =
-            run(hallway(), Driver::Sensor(SensorPolicyParams::code()), 1, 40.0, false, (128, 96))
-                .unwrap();
+        let sensor = run(hallway(), None, &options(ControlMode::Sensor, 40.0)).unwrap();
         // It moves along the corridor on its own sensors (how well is the evaluation's business).
-        assert!(m.travelled_m > 8.0, "{m:?}");
-        let expert = run(hallway(), Driver::Expert, 1, 40.0, false, (16, 16)).unwrap();
+        assert!(sensor.metrics.travelled_m > 8.0, "{sensor:?}");
+        assert_eq!(sensor.recorded, 0);
+        let expert = run(hallway(), None, &options(ControlMode::Teleop, 40.0)).unwrap();
         assert!(
-            expert.travelled_m > m.travelled_m,
-            "the expert is the better driver: {expert:?} vs {m:?}"
+            expert.metrics.travelled_m > sensor.metrics.travelled_m,
+            "the expert is the better driver: {expert:?} vs {sensor:?}"
         );
+    }
+
+    #[test]
+    fn a_teleop_episode_records_the_expert_into_a_dataset() {
+        let dir = std::env::temp_dir().join(format!("ms3l-episode-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let opts =
+            EpisodeOptions { record: Some(dir.clone()), ..options(ControlMode::Teleop, 4.0) };
+        let r = run(hallway(), None, &opts).unwrap();
+        assert_eq!(r.frames, 120);
+        // The expert holds the dead-man throughout, so every frame is a human-labelled sample.
+        assert_eq!(r.recorded, 120);
+        let set = SampleSet::load(std::slice::from_ref(&dir), 64).unwrap();
+        assert_eq!(set.len(), 120);
+        assert!(set.sources.iter().all(|s| *s == LabelSource::Human));
+        // The expert drives forward down the corridor: labels are mostly positive speed.
+        let mean_v: f32 = set.labels.iter().map(|l| l[0]).sum::<f32>() / 120.0;
+        assert!(mean_v > 0.3, "{mean_v}");
+        std::fs::remove_dir_all(dir).unwrap();
     }
 }

@@ -1,6 +1,8 @@
 //! Library half of the `ms3l` CLI: command implementations that tests can call directly.
 
 pub mod bench_ipc;
+pub mod bench_learn;
 pub mod doctor;
 pub mod episode;
 pub mod ipc_stats;
+pub mod train_cmd;

@@ -37,6 +37,50 @@ enum Command {
         #[command(subcommand)]
         what: IpcCommand,
     },
+    /// Trains π_θn and then π_θr from MCAP datasets into a checkpoint folder.
+    Train {
+        /// Navigation datasets (folders with index.json), aggregated: D_n⁰ ∪ … ∪ D_nⁱ.
+        #[arg(long, num_args = 1.., required = true)]
+        data: Vec<std::path::PathBuf>,
+        /// Recording-policy datasets (D_r ∪ D_n); default: the navigation data.
+        #[arg(long, num_args = 1..)]
+        record_data: Vec<std::path::PathBuf>,
+        /// `paper`, `code` or `quick`.
+        #[arg(long, default_value = "code")]
+        preset: String,
+        /// Output folder: nav.safetensors, record.safetensors, sidecars, report.json.
+        #[arg(long)]
+        out: std::path::PathBuf,
+        /// Warm start from the previous iteration's checkpoint folder.
+        #[arg(long)]
+        init: Option<std::path::PathBuf>,
+        #[arg(long)]
+        epochs: Option<u32>,
+        #[arg(long)]
+        record_epochs: Option<u32>,
+        #[arg(long)]
+        batch: Option<i64>,
+        /// Square input side (px).
+        #[arg(long)]
+        input: Option<i64>,
+        /// Stop after this many epochs without a better validation loss.
+        #[arg(long)]
+        patience: Option<u32>,
+        #[arg(long)]
+        seed: Option<u64>,
+        /// MS3L iteration these weights belong to (0 = human pre-training).
+        #[arg(long, default_value_t = 0)]
+        iteration: u32,
+        /// `auto` (CUDA when visible), `cpu` or `cuda`.
+        #[arg(long, default_value = "auto")]
+        device: ms3l_learn::device::DeviceChoice,
+        /// libtorch intra-op threads (default: all cores).
+        #[arg(long)]
+        threads: Option<i32>,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Checks shared memory, iceoryx2, libtorch, OpenCV, serial ports and real-time priority.
     Doctor {
         /// Camera mode the topics are sized for.
@@ -71,9 +115,48 @@ enum BenchCommand {
         #[arg(long)]
         no_pin: bool,
     },
+    /// Forward pass: Rust (tch) against PyTorch eager on the same network, threads and inputs.
+    Inference {
+        #[command(flatten)]
+        args: LearnBenchArgs,
+    },
+    /// Training step (forward, loss, backward, Adam): Rust against PyTorch eager.
+    Training {
+        #[command(flatten)]
+        args: LearnBenchArgs,
+    },
     /// The second process of `bench ipc` (started by it).
     #[command(hide = true)]
     IpcPeer,
+}
+
+#[derive(clap::Args)]
+struct LearnBenchArgs {
+    #[arg(long)]
+    json: bool,
+    /// Architectures (default both).
+    #[arg(long, value_delimiter = ',', default_value = "code,paper")]
+    arch: Vec<String>,
+    #[arg(long, value_delimiter = ',', default_value = "1,64")]
+    batch: Vec<i64>,
+    /// Square input side (px).
+    #[arg(long, default_value_t = 128)]
+    input: i64,
+    /// Threads for both sides (default: all cores).
+    #[arg(long)]
+    threads: Option<i32>,
+    /// Rust measuring time per cell that sets the iteration count (s).
+    #[arg(long, default_value_t = 3.0)]
+    seconds: f64,
+    #[arg(long, default_value_t = 5)]
+    min_iters: usize,
+    #[arg(long, default_value_t = 200)]
+    max_iters: usize,
+    #[arg(long, default_value_t = 2)]
+    warmup: usize,
+    /// `cpu`, `cuda` or `auto`.
+    #[arg(long, default_value = "cpu")]
+    device: ms3l_learn::device::DeviceChoice,
 }
 
 #[derive(Subcommand)]
@@ -123,15 +206,25 @@ enum SimCommand {
         #[arg(long, default_value_t = 200)]
         steps: usize,
     },
-    /// Drives an evaluation episode and prints its metrics (travelled m, time to first collision,
-    /// collisions) as JSON.
+    /// Drives an episode through the control step and prints its metrics (travelled m, time to
+    /// first collision, collisions, recorded frames) as JSON; optionally records a dataset.
     Episode {
-        /// `expert` (the human baseline) or `sensor` (the sensor policy π_s).
-        #[arg(long, value_enum, default_value_t = DriverArg::Expert)]
-        driver: DriverArg,
-        /// Sensor-policy preset: `paper` or `code`.
+        /// Control mode: teleop (the expert drives: the human baseline and D_n/D_r data),
+        /// sensor (π_s), autonomous (π_θn), self_supervised (MS3L), dagger (expert labels).
+        #[arg(long, default_value = "teleop")]
+        mode: String,
+        /// Preset of the sensor policy and the recording rule: `paper`, `code`, `quick`.
         #[arg(long, default_value = "code")]
         preset: String,
+        /// Checkpoint folder with nav.safetensors and record.safetensors (network modes).
+        #[arg(long)]
+        model: Option<std::path::PathBuf>,
+        /// Record the frames the step keeps into this dataset folder.
+        #[arg(long)]
+        record: Option<std::path::PathBuf>,
+        /// Record threshold β on p_record (self_supervised).
+        #[arg(long)]
+        beta: Option<f32>,
         #[arg(long, default_value = "hallway")]
         scene: String,
         #[arg(long, default_value_t = 0)]
@@ -142,13 +235,18 @@ enum SimCommand {
         /// The paper's third task: N(0,1)·0.5 rad/s added to ω at 60 Hz.
         #[arg(long)]
         omega_noise: bool,
+        /// Drive the route the other way (the D_r data).
+        #[arg(long)]
+        reverse: bool,
+        /// Rendered camera size (the network input is resized from it).
+        #[arg(long, default_value_t = 336)]
+        width: u32,
+        #[arg(long, default_value_t = 188)]
+        height: u32,
+        /// MS3L iteration, for the dataset index.
+        #[arg(long, default_value_t = 0)]
+        iteration: u32,
     },
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum DriverArg {
-    Expert,
-    Sensor,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -215,6 +313,74 @@ fn run(cli: Cli) -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
+        Command::Train {
+            data,
+            record_data,
+            preset,
+            out,
+            init,
+            epochs,
+            record_epochs,
+            batch,
+            input,
+            patience,
+            seed,
+            iteration,
+            device,
+            threads,
+            json,
+        } => {
+            let mut config = ms3l_learn::train::TrainConfig::preset(&preset)
+                .with_context(|| format!("unknown preset {preset:?} (paper, code, quick)"))?;
+            config.epochs = epochs.unwrap_or(config.epochs);
+            config.record_epochs = record_epochs.unwrap_or(config.record_epochs);
+            config.batch = batch.unwrap_or(config.batch);
+            config.input = input.unwrap_or(config.input);
+            config.seed = seed.unwrap_or(config.seed);
+            if patience.is_some() {
+                config.patience = patience;
+            }
+            tch::set_num_threads(threads.unwrap_or_else(cores));
+            let args = ms3l::train_cmd::TrainArgs {
+                data,
+                record_data,
+                config,
+                out,
+                init,
+                device,
+                iteration,
+            };
+            let report = ms3l::train_cmd::run(&args)?;
+            if json {
+                println!("{}", ms3l::train_cmd::report_json(&report));
+            } else {
+                println!(
+                    "trained on {} (+{} held out) in {:.1} s on {}: nav val MSE {:.4}, ε rate {:.2}, \
+                     record val BCE {:.4} (accuracy {}, chance {}); wrote {}",
+                    report.nav_train_samples,
+                    report.nav_val_samples,
+                    report.seconds,
+                    report.device,
+                    report.nav.last().map_or(f64::NAN, |e| e.val_loss),
+                    report.epsilon_rate,
+                    report.record.last().map_or(f64::NAN, |e| e.val_loss),
+                    report
+                        .record
+                        .last()
+                        .and_then(|e| e.val_accuracy)
+                        .map_or("-".into(), |a| format!("{a:.2}")),
+                    report.record_chance_accuracy.map_or("-".into(), |a| format!("{a:.2}")),
+                    args.out.display()
+                );
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench { what: BenchCommand::Inference { args } } => {
+            learn_bench(ms3l::bench_learn::What::Inference, args)
+        }
+        Command::Bench { what: BenchCommand::Training { args } } => {
+            learn_bench(ms3l::bench_learn::What::Training, args)
+        }
         Command::Bench { what: BenchCommand::IpcPeer } => {
             bench::run_peer_from_env().context("benchmark peer")?;
             Ok(ExitCode::SUCCESS)
@@ -270,6 +436,46 @@ fn run(cli: Cli) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+fn cores() -> i32 {
+    std::thread::available_parallelism().map_or(1, |n| n.get() as i32)
+}
+
+fn learn_bench(what: ms3l::bench_learn::What, args: LearnBenchArgs) -> Result<ExitCode> {
+    let archs = args
+        .arch
+        .iter()
+        .map(|a| {
+            ms3l_learn::nets::Arch::parse(a)
+                .with_context(|| format!("unknown arch {a:?} (code, paper)"))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let device = ms3l_learn::device::pick(args.device).map_err(anyhow::Error::msg)?;
+    let root = ms3l::bench_learn::repo_root();
+    let config = ms3l::bench_learn::LearnBenchConfig {
+        what,
+        archs,
+        batches: args.batch,
+        input: args.input,
+        threads: args.threads.unwrap_or_else(cores),
+        seconds: args.seconds,
+        min_iters: args.min_iters,
+        max_iters: args.max_iters,
+        warmup: args.warmup,
+        device,
+        python: root.join(".venv/bin/python"),
+        script: root.join("scripts/bench_torch.py"),
+    };
+    let results = ms3l::bench_learn::run(&config, |r| {
+        tracing::info!(arch = ?r.arch, batch = r.batch, rust_ms = r.rust_ms, torch_ms = r.torch_ms, ratio = r.ratio, "cell done");
+    })?;
+    if args.json {
+        println!("{}", ms3l::bench_learn::json(&results));
+    } else {
+        print!("{}", ms3l::bench_learn::table(&results));
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn load_scene(name: &str) -> Result<ms3l_sim::Scene> {
@@ -333,18 +539,66 @@ fn sim_command(what: SimCommand) -> Result<ExitCode> {
                 }
             }
         }
-        SimCommand::Episode { driver, preset, scene, seed, seconds, omega_noise } => {
-            let scene = load_scene(&scene)?;
-            let driver = match driver {
-                DriverArg::Expert => ms3l::episode::Driver::Expert,
-                DriverArg::Sensor => ms3l::episode::Driver::Sensor(
-                    ms3l_learn::sensor_policy::SensorPolicyParams::preset(&preset).with_context(
-                        || format!("unknown sensor-policy preset {preset:?} (paper | code)"),
-                    )?,
-                ),
+        SimCommand::Episode {
+            mode,
+            preset,
+            model,
+            record,
+            beta,
+            scene: scene_name,
+            seed,
+            seconds,
+            omega_noise,
+            reverse,
+            width,
+            height,
+            iteration,
+        } => {
+            let scene = load_scene(&scene_name)?;
+            let mode = ms3l::episode::parse_mode(&mode).with_context(|| {
+                format!(
+                    "unknown mode {mode:?} (teleop, self_supervised, autonomous, sensor, dagger)"
+                )
+            })?;
+            let mut control = ms3l_learn::control::ControlConfig::preset(&preset)
+                .with_context(|| format!("unknown preset {preset:?} (paper, code, quick)"))?;
+            if let Some(beta) = beta {
+                control.beta = beta;
+            }
+            let policy = match &model {
+                None => None,
+                Some(dir) => {
+                    let device = ms3l_learn::device::pick(ms3l_learn::device::DeviceChoice::Auto)
+                        .map_err(anyhow::Error::msg)?;
+                    let (policy, _) = ms3l_learn::policy::Policy::load(dir, device)
+                        .with_context(|| format!("loading the model in {}", dir.display()))?;
+                    Some(policy)
+                }
             };
-            let metrics = ms3l::episode::run(scene, driver, seed, seconds, omega_noise, (128, 96))?;
-            println!("{}", serde_json::to_string(&metrics)?);
+            use ms3l_schemas::ControlMode;
+            if policy.is_none()
+                && matches!(
+                    mode,
+                    ControlMode::Autonomous | ControlMode::SelfSupervised | ControlMode::Dagger
+                )
+            {
+                anyhow::bail!("mode {mode:?} runs the networks: give --model DIR");
+            }
+            let opts = ms3l::episode::EpisodeOptions {
+                seed,
+                seconds,
+                omega_noise,
+                direction: if reverse { Direction::Reverse } else { Direction::Normal },
+                mode,
+                camera: (width, height),
+                control,
+                record,
+                scene_name,
+                preset,
+                iteration,
+            };
+            let result = ms3l::episode::run(scene, policy, &opts)?;
+            println!("{}", serde_json::to_string(&result)?);
         }
     }
     Ok(ExitCode::SUCCESS)

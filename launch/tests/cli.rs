@@ -116,8 +116,11 @@ fn sim_bench_json_and_expert_metrics() {
         assert!(matches!(r["depth_mode"].as_str(), Some("model" | "sgbm")), "{r}");
         assert!(r["steps_per_s"].as_f64().is_some_and(|x| x > 0.0), "{r}");
     }
-    let out =
-        ms3l().args(["sim", "episode", "--scene", "hallway", "--seconds", "20"]).output().unwrap();
+    let out = ms3l()
+        .args(["sim", "episode", "--scene", "hallway", "--seconds", "20", "--width", "128"])
+        .args(["--height", "96"])
+        .output()
+        .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let m: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert!(m["travelled_m"].as_f64().unwrap() > 5.0, "{m}");
@@ -145,4 +148,162 @@ fn a_bad_scene_is_reported_with_file_and_line() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("bad.toml:4:") && err.contains("marble"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+fn temp(tag: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("ms3l-cli-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn run_ok(cmd: &mut Command) -> serde_json::Value {
+    let out = cmd.output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let last = String::from_utf8_lossy(&out.stdout).lines().last().unwrap_or_default().to_string();
+    serde_json::from_str(&last).unwrap_or_else(|e| panic!("{e}: {last}"))
+}
+
+/// Record an expert episode, train on it, drive with the result: the learning path end to end.
+#[test]
+fn record_train_and_drive_with_the_trained_networks() {
+    let (data, model) = (temp("data"), temp("model"));
+    let ep = run_ok(
+        ms3l()
+            .args(["sim", "episode", "--mode", "teleop", "--seconds", "8", "--seed", "2"])
+            .args(["--width", "128", "--height", "96", "--record"])
+            .arg(&data),
+    );
+    assert_eq!(ep["recorded"].as_u64(), Some(240), "{ep}");
+    assert!(data.join("index.json").exists() && data.join("episode-0000.mcap").exists());
+
+    let report = run_ok(
+        ms3l()
+            .args(["train", "--preset", "quick", "--epochs", "2", "--record-epochs", "2"])
+            .args(["--input", "32", "--threads", "2", "--json", "--data"])
+            .arg(&data)
+            .arg("--out")
+            .arg(&model),
+    );
+    assert_eq!(report["nav"].as_array().unwrap().len(), 2, "{report}");
+    assert_eq!(
+        report["nav_train_samples"].as_u64().unwrap() + report["nav_val_samples"].as_u64().unwrap(),
+        240
+    );
+    for f in ["nav.safetensors", "nav.json", "record.safetensors", "record.json", "report.json"] {
+        assert!(model.join(f).exists(), "{f} missing");
+    }
+    let sidecar: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(model.join("nav.json")).unwrap()).unwrap();
+    assert_eq!(sidecar["input_size"].as_i64(), Some(32));
+    assert_eq!(sidecar["preset"].as_str(), Some("quick"));
+
+    // The networks drive (autonomous) and self-supervised MS3L records with sensor labels.
+    let auto = run_ok(
+        ms3l()
+            .args(["sim", "episode", "--mode", "autonomous", "--seconds", "2", "--width", "128"])
+            .args(["--height", "96", "--model"])
+            .arg(&model),
+    );
+    assert!(auto["executed"]["nav"].as_u64().unwrap() > 0, "{auto}");
+    let ss_data = temp("ss");
+    let ss = run_ok(
+        ms3l()
+            .args(["sim", "episode", "--mode", "self_supervised", "--seconds", "2", "--beta", "0"])
+            .args(["--width", "128", "--height", "96", "--model"])
+            .arg(&model)
+            .arg("--record")
+            .arg(&ss_data),
+    );
+    // β = 0 keeps every frame the networks drive (recovery frames are never kept).
+    assert_eq!(ss["recorded"].as_u64(), ss["executed"]["nav"].as_u64(), "{ss}");
+    let index: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ss_data.join("index.json")).unwrap())
+            .unwrap();
+    assert!(index["episodes"][0]["labels"]["sensor"].as_u64().unwrap() > 0, "{index}");
+
+    // Warm start from the checkpoint; a checkpoint of another input size is refused clearly.
+    let warm = temp("warm");
+    let out = ms3l()
+        .args([
+            "train",
+            "--preset",
+            "quick",
+            "--epochs",
+            "1",
+            "--record-epochs",
+            "1",
+            "--input",
+            "64",
+        ])
+        .arg("--data")
+        .arg(&data)
+        .arg("--init")
+        .arg(&model)
+        .arg("--out")
+        .arg(&warm)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("nav.safetensors") && err.contains("32"), "{err}");
+    for d in [data, model, ss_data, warm] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+#[test]
+fn network_modes_without_a_model_and_bad_datasets_are_refused() {
+    let out =
+        ms3l().args(["sim", "episode", "--mode", "autonomous", "--seconds", "1"]).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--model"));
+    let empty = temp("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let out =
+        ms3l().args(["train", "--out", "/tmp/unused", "--data"]).arg(&empty).output().unwrap();
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("no samples"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let _ = std::fs::remove_dir_all(empty);
+}
+
+/// The benchmark against PyTorch eager runs and reports both sides (its numbers are in the README;
+/// here the input is tiny so the check is about the plumbing, not the speed).
+#[test]
+fn bench_inference_and_training_json_against_pytorch() {
+    for what in ["inference", "training"] {
+        let v = run_ok(
+            ms3l()
+                .args([
+                    "bench",
+                    what,
+                    "--json",
+                    "--input",
+                    "32",
+                    "--batch",
+                    "1,4",
+                    "--threads",
+                    "1",
+                ])
+                .args(["--seconds", "0", "--min-iters", "3", "--warmup", "1"]),
+        );
+        let results = v["results"].as_array().unwrap();
+        assert_eq!(results.len(), 4, "{v}");
+        for r in results {
+            assert_eq!(r["what"].as_str(), Some(what));
+            assert!(matches!(r["arch"].as_str(), Some("code" | "paper")), "{r}");
+            assert!(matches!(r["batch"].as_i64(), Some(1 | 4)), "{r}");
+            let (rust, torch, ratio) = (
+                r["rust_ms"].as_f64().unwrap(),
+                r["torch_ms"].as_f64().unwrap(),
+                r["ratio"].as_f64().unwrap(),
+            );
+            assert!(rust > 0.0 && torch > 0.0, "{r}");
+            assert!((ratio - rust / torch).abs() < 1e-9, "{r}");
+            assert_eq!(r["iters"].as_u64(), Some(3));
+        }
+    }
 }

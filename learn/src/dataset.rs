@@ -2,8 +2,9 @@
 //!
 //! Channels (all messages of one frame share the MCAP `sequence`, the frame's index in the episode):
 //! - `/camera/image`: `foxglove.RawImage` `rgb8`, the image the network sees (Foxglove shows it);
-//! - `/camera/depth`: `foxglove.RawImage` `32FC1`, metres, NaN invalid (optional, kept so the
-//!   sensor policy can be re-run offline);
+//! - `/camera/depth`: `foxglove.RawImage` `16UC1`, millimetres, 0 = invalid (the ROS depth
+//!   convention; half the bytes of f32 and it compresses), kept so the sensor policy can be re-run
+//!   offline;
 //! - `/ms3l/sample`: JSON (`SampleRecord`): sonar, every reference label with its source, the
 //!   executed command, p_record, deviation and the decision.
 //!
@@ -155,6 +156,11 @@ impl DatasetIndex {
     }
 }
 
+/// Metres → millimetres as `16UC1` stores them: 0 for invalid (NaN, ±∞, out of range).
+pub fn depth_to_mm(d: f32) -> u16 {
+    if d.is_finite() && d > 0.0 && d < 65.535 { (d * 1000.0).round() as u16 } else { 0 }
+}
+
 /// One frame to write.
 #[derive(Debug, Clone, Copy)]
 pub struct Frame<'a> {
@@ -224,6 +230,7 @@ pub struct EpisodeWriter {
     depth_channel: u16,
     sample_channel: u16,
     buf: Vec<u8>,
+    depth_mm: Vec<u16>,
     frames: u64,
     image_size: Option<(u32, u32)>,
     depth_size: Option<(u32, u32)>,
@@ -295,6 +302,7 @@ impl EpisodeWriter {
             depth_channel,
             sample_channel,
             buf: Vec::new(),
+            depth_mm: Vec::new(),
             frames: 0,
             image_size: None,
             depth_size: None,
@@ -356,12 +364,14 @@ impl EpisodeWriter {
             if *self.depth_size.get_or_insert((dw, dh)) != (dw, dh) {
                 return Err(self.frame_err("depth size changed within the episode"));
             }
+            self.depth_mm.clear();
+            self.depth_mm.extend(depth.iter().map(|&d| depth_to_mm(d)));
             let depth_image = RawImageRef {
-                encoding: "32FC1",
+                encoding: "16UC1",
                 width: dw,
                 height: dh,
-                step: dw * 4,
-                data: bytemuck::cast_slice(depth),
+                step: dw * 2,
+                data: bytemuck::cast_slice(&self.depth_mm),
                 ..image
             };
             encode_raw_image(&mut self.buf, &depth_image);
@@ -716,6 +726,27 @@ mod tests {
         // 40 frames of ~12.5 kB in 64 kB chunks: the complete chunks before the cut survive.
         assert!((20..40).contains(&set.len()), "{} frames kept", set.len());
         assert_eq!(set.labels[19], record(19, LabelSource::Human).label.map(clip));
+        std::fs::remove_dir_all(d).unwrap();
+    }
+
+    #[test]
+    fn depth_is_stored_in_millimetres_with_zero_for_invalid() {
+        assert_eq!(depth_to_mm(2.5), 2500);
+        assert_eq!(depth_to_mm(0.0004), 0);
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -1.0, 70.0] {
+            assert_eq!(depth_to_mm(bad), 0, "{bad}");
+        }
+        // And the depth channel decodes as 16UC1 with those values.
+        let d = dir("depth");
+        write_episode(&d, 1, LabelSource::Human, 8);
+        let bytes = std::fs::read(d.join("episode-0000.mcap")).unwrap();
+        let stream = mcap::MessageStream::new(&bytes).unwrap();
+        let depth: Vec<_> =
+            stream.map(|m| m.unwrap()).filter(|m| m.channel.topic == DEPTH_TOPIC).collect();
+        assert_eq!(depth.len(), 1);
+        let img = decode_raw_image(&depth[0].data).unwrap();
+        assert_eq!((img.encoding, img.width, img.step), ("16UC1", 4, 8));
+        assert_eq!(u16::from_le_bytes([img.data[0], img.data[1]]), 2500);
         std::fs::remove_dir_all(d).unwrap();
     }
 

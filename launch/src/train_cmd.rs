@@ -1,0 +1,123 @@
+//! `ms3l train`: both networks from datasets, written as a checkpoint folder
+//! (`nav.safetensors`, `record.safetensors`, their JSON sidecars and `report.json`).
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use ms3l_learn::checkpoint::{CheckpointMeta, FORMAT_VERSION};
+use ms3l_learn::dataset::SampleSet;
+use ms3l_learn::device::{DeviceChoice, pick};
+use ms3l_learn::policy::Policy;
+use ms3l_learn::train::{self, Hooks, TrainConfig, TrainReport};
+
+#[derive(Debug, Clone)]
+pub struct TrainArgs {
+    /// Navigation data: D_n⁰ ∪ … ∪ D_nⁱ.
+    pub data: Vec<PathBuf>,
+    /// Recording data (the paper's D_r ∪ D_n); empty = the navigation data.
+    pub record_data: Vec<PathBuf>,
+    pub config: TrainConfig,
+    pub out: PathBuf,
+    /// Warm start from this checkpoint folder.
+    pub init: Option<PathBuf>,
+    pub device: DeviceChoice,
+    pub iteration: u32,
+}
+
+pub fn run(args: &TrainArgs) -> Result<TrainReport> {
+    let cfg = &args.config;
+    let device = pick(args.device).map_err(anyhow::Error::msg).context("choosing the device")?;
+    tracing::info!(?device, preset = %cfg.preset, arch = ?cfg.arch, input = cfg.input, "training");
+    let side = cfg.input as usize;
+    let nav_set = SampleSet::load(&args.data, side).context("loading the navigation data")?;
+    let record_set = if args.record_data.is_empty() {
+        None
+    } else {
+        Some(SampleSet::load(&args.record_data, side).context("loading the recording data")?)
+    };
+    tracing::info!(
+        nav = nav_set.len(),
+        record = record_set.as_ref().map_or(nav_set.len(), |s| s.len()),
+        lost = nav_set.lost_frames,
+        "samples loaded"
+    );
+    tch::manual_seed(cfg.seed as i64);
+    let mut policy = Policy::new(cfg.arch, cfg.input, device);
+    if let Some(init) = &args.init {
+        let meta = policy
+            .load_weights(init)
+            .with_context(|| format!("warm start from {}", init.display()))?;
+        tracing::info!(from = %init.display(), iteration = meta.iteration, "warm start");
+    }
+    let mut hooks = Hooks { iteration: args.iteration, progress_bar: true, status: None };
+    let report = train::train(
+        &mut policy,
+        &nav_set,
+        record_set.as_ref().unwrap_or(&nav_set),
+        cfg,
+        &mut hooks,
+    );
+    if !report.best_nav_val().is_finite() && report.nav_val_samples > 0 {
+        bail!("training diverged: validation loss {}", report.best_nav_val());
+    }
+    let mut datasets: Vec<String> = args.data.iter().map(|d| d.display().to_string()).collect();
+    datasets.extend(args.record_data.iter().map(|d| format!("record:{}", d.display())));
+    let last = |v: &[train::EpochStats]| v.last().map(|e| e.val_loss).unwrap_or(f64::NAN);
+    let mut losses = BTreeMap::from([
+        ("nav_mse".to_string(), last(&report.nav)),
+        ("record_bce".to_string(), last(&report.record)),
+    ]);
+    if let Some(acc) = report.record.last().and_then(|e| e.val_accuracy) {
+        losses.insert("record_accuracy".into(), acc);
+    }
+    // JSON has no NaN: a loss that was not measured (no validation split) is left out.
+    losses.retain(|_, v| v.is_finite());
+    let meta = CheckpointMeta {
+        format: FORMAT_VERSION,
+        network: String::new(),
+        architecture: cfg.arch,
+        preset: cfg.preset.clone(),
+        input_size: cfg.input,
+        iteration: args.iteration,
+        datasets,
+        validation_losses: losses,
+    };
+    policy.save(&args.out, &meta).with_context(|| format!("saving into {}", args.out.display()))?;
+    let report_path = args.out.join("report.json");
+    let text = serde_json::to_string_pretty(&serde_json::json!({
+        "config": cfg,
+        "report": report_json(&report),
+    }))?;
+    std::fs::write(&report_path, text)
+        .with_context(|| format!("writing {}", report_path.display()))?;
+    Ok(report)
+}
+
+/// The report with NaN (not measured) as null.
+pub fn report_json(report: &TrainReport) -> serde_json::Value {
+    let epochs = |v: &[train::EpochStats]| -> Vec<serde_json::Value> {
+        v.iter()
+            .map(|e| {
+                serde_json::json!({
+                    "epoch": e.epoch,
+                    "train_loss": e.train_loss,
+                    "val_loss": e.val_loss.is_finite().then_some(e.val_loss),
+                    "val_accuracy": e.val_accuracy,
+                })
+            })
+            .collect()
+    };
+    serde_json::json!({
+        "device": report.device,
+        "nav_train_samples": report.nav_train_samples,
+        "nav_val_samples": report.nav_val_samples,
+        "nav": epochs(&report.nav),
+        "record_train_samples": report.record_train_samples,
+        "record_val_samples": report.record_val_samples,
+        "epsilon_rate": report.epsilon_rate,
+        "record": epochs(&report.record),
+        "record_chance_accuracy": report.record_chance_accuracy,
+        "seconds": report.seconds,
+    })
+}
