@@ -1,16 +1,18 @@
 //! `ms3l bench inference|training`: the Rust networks against the same networks in PyTorch eager
 //! (`scripts/bench_torch.py`, the project's `.venv`), same weights, inputs, thread count and
-//! iteration count, in the same run. Rust is timed before and after the PyTorch process, so a drift
-//! of the machine during the run shows in both.
+//! iteration count, in the same run. Rust and PyTorch runs alternate (R P R P R P R by default) and each
+//! side's time is the median over all its iterations, so a drift of the machine shows in both.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
+use ms3l_learn::device::{ALLOCATOR_SETTINGS, tune_allocator};
 use ms3l_learn::nets::{Arch, NavNet};
+use ms3l_learn::optim::Adam;
 use ms3l_learn::train::nav_loss;
-use tch::nn::{self, OptimizerConfig, VarStore};
+use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -35,6 +37,11 @@ pub struct LearnBenchConfig {
     pub device: Device,
     pub python: PathBuf,
     pub script: PathBuf,
+    /// PyTorch runs between Rust runs this many times (Rust runs one time more).
+    pub rounds: usize,
+    /// Both sides with `ms3l_learn::device::ALLOCATOR_SETTINGS` (Rust by mallopt, PyTorch by the
+    /// matching glibc environment variables); false: both with glibc's defaults.
+    pub tuned_allocator: bool,
 }
 
 #[derive(Debug, Clone, serde::Serialize)]
@@ -45,10 +52,14 @@ pub struct LearnBenchResult {
     pub input: i64,
     pub threads: i32,
     pub iters: usize,
+    /// Medians over all iterations of each side.
     pub rust_ms: f64,
     pub torch_ms: f64,
     /// rust_ms / torch_ms.
     pub ratio: f64,
+    /// Fastest iteration of each side (what the step costs when the VM is quiet).
+    pub rust_min_ms: f64,
+    pub torch_min_ms: f64,
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -71,7 +82,7 @@ fn sync(device: Device) {
 struct Cell {
     net: NavNet,
     _vs: VarStore,
-    opt: Option<nn::Optimizer>,
+    opt: Option<Adam>,
     x: Tensor,
     y: Tensor,
     forward_weight: f64,
@@ -112,6 +123,65 @@ fn arch_name(arch: Arch) -> &'static str {
     }
 }
 
+fn run_torch(
+    cfg: &LearnBenchConfig,
+    arch: Arch,
+    batch: i64,
+    iters: usize,
+    (lr, wd, forward_weight): (f64, f64, f64),
+    (weights, io): (&Path, &Path),
+) -> Result<Vec<f64>> {
+    let device = match cfg.device {
+        Device::Cuda(_) => "cuda",
+        _ => "cpu",
+    };
+    let what = match cfg.what {
+        What::Inference => "inference",
+        What::Training => "training",
+    };
+    let mut cmd = Command::new(&cfg.python);
+    cmd.arg(&cfg.script)
+        .args(["--what", what, "--arch", arch_name(arch), "--device", device])
+        .args(["--input", &cfg.input.to_string(), "--batch", &batch.to_string()])
+        .args(["--threads", &cfg.threads.to_string(), "--iters", &iters.to_string()])
+        .args(["--warmup", &cfg.warmup.to_string()])
+        .args(["--lr", &lr.to_string(), "--weight-decay", &wd.to_string()])
+        .args(["--forward-weight", &forward_weight.to_string()])
+        .arg("--weights")
+        .arg(weights)
+        .arg("--io")
+        .arg(io);
+    for (_, value, name) in ALLOCATOR_SETTINGS {
+        if cfg.tuned_allocator {
+            cmd.env(name, value.to_string());
+        } else {
+            cmd.env_remove(name);
+        }
+    }
+    let out = cmd.output().with_context(|| format!("running {}", cfg.python.display()))?;
+    if !out.status.success() {
+        bail!(
+            "{} {} failed: {}",
+            cfg.python.display(),
+            cfg.script.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let reply: serde_json::Value = serde_json::from_slice(&out.stdout).with_context(|| {
+        format!("bench_torch.py printed {:?}", String::from_utf8_lossy(&out.stdout))
+    })?;
+    let torch: Vec<f64> = reply["times_ms"]
+        .as_array()
+        .context("bench_torch.py: no times_ms")?
+        .iter()
+        .filter_map(|v| v.as_f64())
+        .collect();
+    if torch.len() != iters {
+        bail!("bench_torch.py timed {} iterations, asked {iters}", torch.len());
+    }
+    Ok(torch)
+}
+
 fn run_cell(
     cfg: &LearnBenchConfig,
     arch: Arch,
@@ -134,7 +204,7 @@ fn run_cell(
         .with_context(|| format!("writing {}", io.display()))?;
     let opt = match cfg.what {
         What::Inference => None,
-        What::Training => Some(nn::Adam { wd, ..Default::default() }.build(&vs, lr)?),
+        What::Training => Some(Adam::new(&vs, lr, wd)?),
     };
     let mut cell = Cell { net, _vs: vs, opt, x, y, forward_weight };
 
@@ -152,50 +222,21 @@ fn run_cell(
     }
     let iters = rust.len();
 
-    let device = match cfg.device {
-        Device::Cuda(_) => "cuda",
-        _ => "cpu",
-    };
-    let what = match cfg.what {
-        What::Inference => "inference",
-        What::Training => "training",
-    };
-    let out = Command::new(&cfg.python)
-        .arg(&cfg.script)
-        .args(["--what", what, "--arch", arch_name(arch), "--device", device])
-        .args(["--input", &cfg.input.to_string(), "--batch", &batch.to_string()])
-        .args(["--threads", &cfg.threads.to_string(), "--iters", &iters.to_string()])
-        .args(["--warmup", &cfg.warmup.to_string()])
-        .args(["--lr", &lr.to_string(), "--weight-decay", &wd.to_string()])
-        .args(["--forward-weight", &forward_weight.to_string()])
-        .arg("--weights")
-        .arg(&weights)
-        .arg("--io")
-        .arg(&io)
-        .output()
-        .with_context(|| format!("running {}", cfg.python.display()))?;
-    if !out.status.success() {
-        bail!(
-            "{} {} failed: {}",
-            cfg.python.display(),
-            cfg.script.display(),
-            String::from_utf8_lossy(&out.stderr)
-        );
+    let mut torch = Vec::new();
+    for _ in 0..cfg.rounds {
+        torch.extend(run_torch(
+            cfg,
+            arch,
+            batch,
+            iters,
+            (lr, wd, forward_weight),
+            (&weights, &io),
+        )?);
+        rust.extend(time_iters(&mut cell, cfg.device, iters));
     }
-    let reply: serde_json::Value = serde_json::from_slice(&out.stdout).with_context(|| {
-        format!("bench_torch.py printed {:?}", String::from_utf8_lossy(&out.stdout))
-    })?;
-    let mut torch: Vec<f64> = reply["times_ms"]
-        .as_array()
-        .context("bench_torch.py: no times_ms")?
-        .iter()
-        .filter_map(|v| v.as_f64())
-        .collect();
-    if torch.len() != iters {
-        bail!("bench_torch.py timed {} iterations, asked {iters}", torch.len());
-    }
-    rust.extend(time_iters(&mut cell, cfg.device, iters));
     let (rust_ms, torch_ms) = (median(&mut rust), median(&mut torch));
+    let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+    let (rust_min_ms, torch_min_ms) = (min(&rust), min(&torch));
     Ok(LearnBenchResult {
         what: cfg.what,
         arch,
@@ -206,6 +247,8 @@ fn run_cell(
         rust_ms,
         torch_ms,
         ratio: rust_ms / torch_ms,
+        rust_min_ms,
+        torch_min_ms,
     })
 }
 
@@ -217,6 +260,14 @@ pub fn run(
         bail!("{} missing: `make test` or `make demo` creates the .venv", cfg.python.display());
     }
     tch::set_num_threads(cfg.threads);
+    if cfg.tuned_allocator {
+        let accepted = tune_allocator();
+        if accepted.len() != ALLOCATOR_SETTINGS.len() {
+            bail!(
+                "glibc refused the allocator settings (accepted {accepted:?}); use --default-allocator"
+            );
+        }
+    }
     let dir = std::env::temp_dir().join(format!("ms3l-bench-learn-{}", std::process::id()));
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let mut results = Vec::new();
@@ -244,12 +295,21 @@ pub fn json(results: &[LearnBenchResult]) -> String {
 
 pub fn table(results: &[LearnBenchResult]) -> String {
     let mut s = format!(
-        "{:>9} {:>5} {:>5} {:>5} {:>7} {:>6} {:>10} {:>10} {:>7}\n",
-        "what", "arch", "batch", "input", "threads", "iters", "rust ms", "torch ms", "ratio"
+        "{:>9} {:>5} {:>5} {:>5} {:>7} {:>6} {:>10} {:>10} {:>7} {:>10}\n",
+        "what",
+        "arch",
+        "batch",
+        "input",
+        "threads",
+        "iters",
+        "rust ms",
+        "torch ms",
+        "ratio",
+        "min ratio"
     );
     for r in results {
         s += &format!(
-            "{:>9} {:>5} {:>5} {:>5} {:>7} {:>6} {:>10.2} {:>10.2} {:>7.3}\n",
+            "{:>9} {:>5} {:>5} {:>5} {:>7} {:>6} {:>10.2} {:>10.2} {:>7.3} {:>10.3}\n",
             format!("{:?}", r.what).to_lowercase(),
             arch_name(r.arch),
             r.batch,
@@ -258,7 +318,8 @@ pub fn table(results: &[LearnBenchResult]) -> String {
             r.iters,
             r.rust_ms,
             r.torch_ms,
-            r.ratio
+            r.ratio,
+            r.rust_min_ms / r.torch_min_ms
         );
     }
     for r in results {

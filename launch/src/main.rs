@@ -157,6 +157,12 @@ struct LearnBenchArgs {
     /// `cpu`, `cuda` or `auto`.
     #[arg(long, default_value = "cpu")]
     device: ms3l_learn::device::DeviceChoice,
+    /// PyTorch runs, each between two Rust runs.
+    #[arg(long, default_value_t = 3)]
+    rounds: usize,
+    /// Both sides with glibc's default malloc settings instead of ms3l's (see the README).
+    #[arg(long)]
+    default_allocator: bool,
 }
 
 #[derive(Subcommand)]
@@ -341,6 +347,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 config.patience = patience;
             }
             tch::set_num_threads(threads.unwrap_or_else(cores));
+            ms3l_learn::device::tune_allocator();
             let args = ms3l::train_cmd::TrainArgs {
                 data,
                 record_data,
@@ -466,6 +473,8 @@ fn learn_bench(what: ms3l::bench_learn::What, args: LearnBenchArgs) -> Result<Ex
         device,
         python: root.join(".venv/bin/python"),
         script: root.join("scripts/bench_torch.py"),
+        rounds: args.rounds.max(1),
+        tuned_allocator: !args.default_allocator,
     };
     let results = ms3l::bench_learn::run(&config, |r| {
         tracing::info!(arch = ?r.arch, batch = r.batch, rust_ms = r.rust_ms, torch_ms = r.torch_ms, ratio = r.ratio, "cell done");

@@ -65,6 +65,29 @@ pub fn pick(choice: DeviceChoice) -> Result<Device, String> {
     }
 }
 
+/// glibc malloc settings for tensor work, as (`mallopt` parameter, value, environment variable).
+/// By default glibc maps every block over 128 KiB–32 MiB afresh and unmaps it on free, so each
+/// activation of a CNN costs page faults on every step; keeping freed blocks (and not trimming the
+/// heap) makes steps reuse warm memory. Measured on `ms3l bench training` (code net, batch 64,
+/// 2 threads): ≈ 1.6 s → ≈ 0.85 s per step, for Rust and PyTorch alike.
+pub const ALLOCATOR_SETTINGS: [(i32, i32, &str); 2] = [
+    (libc::M_MMAP_THRESHOLD, 1 << 30, "MALLOC_MMAP_THRESHOLD_"),
+    (libc::M_TRIM_THRESHOLD, 1 << 30, "MALLOC_TRIM_THRESHOLD_"),
+];
+
+/// Applies `ALLOCATOR_SETTINGS` to this process (training, inference and the benchmarks call it
+/// first). Returns the settings glibc accepted.
+pub fn tune_allocator() -> Vec<&'static str> {
+    let mut accepted = Vec::new();
+    for (param, value, name) in ALLOCATOR_SETTINGS {
+        // SAFETY: mallopt only adjusts allocator parameters; it is safe to call at any time.
+        if unsafe { libc::mallopt(param, value) } == 1 {
+            accepted.push(name);
+        }
+    }
+    accepted
+}
+
 pub fn load_library(path: &Path) -> Result<(), String> {
     let c = CString::new(path.as_os_str().as_encoded_bytes()).map_err(|e| e.to_string())?;
     // SAFETY: dlopen with a valid NUL-terminated path; the handle is kept for the process's life.
@@ -85,6 +108,11 @@ pub fn load_library(path: &Path) -> Result<(), String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn glibc_accepts_the_allocator_settings() {
+        assert_eq!(tune_allocator(), vec!["MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_"]);
+    }
 
     #[test]
     fn cpu_is_always_there_and_auto_resolves() {

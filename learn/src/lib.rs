@@ -9,6 +9,7 @@ pub mod device;
 pub mod image;
 pub mod nets;
 pub mod objectives;
+pub mod optim;
 pub mod policy;
 pub mod protobuf;
 pub mod sensor_policy;

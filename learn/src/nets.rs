@@ -10,7 +10,7 @@
 //! the fc5 features the recording head reads.
 
 use tch::Tensor;
-use tch::nn::{self, Module, ModuleT};
+use tch::nn::{self, ModuleT};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -51,6 +51,12 @@ impl Arch {
             Arch::Code => 200,
         }
     }
+}
+
+/// `x·Wᵀ + b` as one libtorch `linear` (addmm); `nn::Linear`'s own forward is a matmul and a
+/// separate add.
+fn linear(layer: &nn::Linear, x: &Tensor) -> Tensor {
+    x.linear(&layer.ws, layer.bs.as_ref())
 }
 
 fn conv(vs: nn::Path, i: i64, o: i64) -> nn::Conv2D {
@@ -105,8 +111,8 @@ impl NavNet {
                 .relu()
                 .max_pool2d_default(2),
         };
-        let fc5 = x.flatten(1, -1).apply(&self.fc5).relu();
-        let action = fc5.dropout(self.arch.dropout(), train).apply(&self.out).tanh();
+        let fc5 = linear(&self.fc5, &x.flatten(1, -1)).relu();
+        let action = linear(&self.out, &fc5.dropout(self.arch.dropout(), train)).tanh();
         (action, fc5)
     }
 }
@@ -130,12 +136,12 @@ impl RecordHead {
 
     /// Logits [N, 1].
     pub fn forward_t(&self, fc5: &Tensor, train: bool) -> Tensor {
-        fc5.apply(&self.hidden).relu().dropout(self.arch.dropout(), train).apply(&self.out)
+        linear(&self.out, &linear(&self.hidden, fc5).relu().dropout(self.arch.dropout(), train))
     }
 
     /// p_record [N, 1].
     pub fn probability(&self, fc5: &Tensor) -> Tensor {
-        self.out.forward(&self.hidden.forward(fc5).relu()).sigmoid()
+        linear(&self.out, &linear(&self.hidden, fc5).relu()).sigmoid()
     }
 }
 

@@ -11,12 +11,13 @@ use std::time::Instant;
 
 use indicatif::{ProgressBar, ProgressStyle};
 use ms3l_schemas::{TrainerPhase, TrainerStatus};
-use tch::nn::{self, OptimizerConfig};
+use tch::nn;
 use tch::{Device, Kind, Reduction, Tensor};
 
 use crate::dataset::{Batches, SampleSet};
 use crate::nets::Arch;
 use crate::objectives::{DeviationParams, deviation};
+use crate::optim::Adam;
 use crate::policy::Policy;
 
 /// Frames per validation block (one second at 30 fps).
@@ -293,9 +294,7 @@ pub fn train_nav(
     let data = Batches::new(set, dev);
     let (mut train, val) = split(set, cfg.val_fraction, cfg.seed);
     let mut rng = Rng(cfg.seed);
-    let mut opt = nn::Adam { wd: cfg.weight_decay, ..Default::default() }
-        .build(&policy.nav_vs, cfg.nav_lr)
-        .expect("Adam builds");
+    let mut opt = Adam::new(&policy.nav_vs, cfg.nav_lr, cfg.weight_decay).expect("Adam builds");
     let steps = train.len().div_ceil(cfg.batch as usize) as u64;
     let pb = bar(hooks, steps * cfg.epochs as u64, "nav");
     let mut stats = Vec::new();
@@ -395,9 +394,8 @@ pub fn train_record(
         p.max(1.0 - p)
     });
     let mut rng = Rng(cfg.seed.wrapping_add(2));
-    let mut opt = nn::Adam { wd: cfg.weight_decay, ..Default::default() }
-        .build(&policy.record_vs, cfg.record_lr)
-        .expect("Adam builds");
+    let mut opt =
+        Adam::new(&policy.record_vs, cfg.record_lr, cfg.weight_decay).expect("Adam builds");
     let steps = train.len().div_ceil(cfg.batch as usize) as u64;
     let pb = bar(hooks, steps * cfg.record_epochs as u64, "record");
     let mut stats = Vec::new();
