@@ -6,12 +6,11 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use ms3l_learn::control::{ControlConfig, Controller, Observation};
-use ms3l_learn::dataset::{DatasetWriter, EpisodeEntry, EpisodeMeta, Frame, SampleRecord};
+use ms3l_learn::control::{ControlConfig, Controller, Observation, mode_name};
+use ms3l_learn::dataset::{DatasetWriter, EpisodeEntry, EpisodeMeta, Frame};
 use ms3l_learn::image::resize_depth_nearest;
 use ms3l_learn::policy::Policy;
-use ms3l_learn::sensor_policy::{SensorReason, SensorState};
-use ms3l_schemas::{CommandSource, ControlMode, PolicyDecision};
+use ms3l_schemas::{CommandSource, ControlMode};
 use ms3l_sim::{Direction, Metrics, Scene, Sim, SimConfig};
 
 #[derive(Debug)]
@@ -42,43 +41,6 @@ pub struct EpisodeResult {
     /// Frames per executed command source.
     pub executed: std::collections::BTreeMap<String, u64>,
     pub episode: Option<EpisodeEntry>,
-}
-
-fn name_of_state(code: u8) -> String {
-    const STATES: [SensorState; 7] = [
-        SensorState::DepthForward,
-        SensorState::DepthTurnLeft,
-        SensorState::DepthTurnRight,
-        SensorState::SonarForward,
-        SensorState::SonarTurnLeft,
-        SensorState::SonarTurnRight,
-        SensorState::SonarBackUp,
-    ];
-    STATES.iter().find(|s| **s as u8 == code).map_or("unknown".into(), |s| format!("{s:?}"))
-}
-
-fn name_of_reason(code: u8) -> String {
-    const REASONS: [SensorReason; 4] = [
-        SensorReason::Clear,
-        SensorReason::MiddleNear,
-        SensorReason::SideNear,
-        SensorReason::DepthUntrusted,
-    ];
-    REASONS.iter().find(|s| **s as u8 == code).map_or("unknown".into(), |s| format!("{s:?}"))
-}
-
-fn mode_name(mode: ControlMode) -> &'static str {
-    match mode {
-        ControlMode::Teleop => "teleop",
-        ControlMode::SelfSupervised => "self_supervised",
-        ControlMode::Autonomous => "autonomous",
-        ControlMode::Sensor => "sensor",
-        ControlMode::Dagger => "dagger",
-    }
-}
-
-pub fn parse_mode(name: &str) -> Option<ControlMode> {
-    ControlMode::ALL.iter().copied().find(|m| mode_name(*m) == name)
 }
 
 /// Runs one episode with `policy` (required by the network modes).
@@ -145,32 +107,14 @@ pub fn run(scene: Scene, policy: Option<Policy>, opts: &EpisodeOptions) -> Resul
         let out = controller.step(&obs);
         let source = out.command.source().unwrap_or(CommandSource::Stop);
         *result.executed.entry(format!("{source:?}").to_lowercase()).or_default() += 1;
-        if let (Some((label, label_source)), Some((_, ep))) = (out.record, writer.as_mut()) {
-            let d = &out.decision;
+        let record = out.sample_record(frame, sim.time_ns(), sonar);
+        if let (Some(record), Some((_, ep))) = (record, writer.as_mut()) {
             resize_depth_nearest(
                 &depth,
                 (width as usize, height as usize),
                 &mut small_depth,
                 (side, side),
             );
-            let has = |flag| d.flags & flag != 0;
-            let record = SampleRecord {
-                frame_seq: frame,
-                stamp_ns: sim.time_ns(),
-                mode: mode_name(opts.mode).into(),
-                label,
-                label_source,
-                human: has(PolicyDecision::HAS_HUMAN).then_some([d.human_v, d.human_omega]),
-                sensor: [d.sensor_v, d.sensor_omega],
-                sensor_state: name_of_state(d.sensor_state),
-                sensor_reason: name_of_reason(d.sensor_reason),
-                nav: has(PolicyDecision::HAS_NAV).then_some([d.nav_v, d.nav_omega]),
-                executed: [d.executed_v, d.executed_omega],
-                executed_source: format!("{source:?}").to_lowercase(),
-                p_record: has(PolicyDecision::HAS_NAV).then_some(d.p_record),
-                deviation: has(PolicyDecision::HAS_NAV).then_some(d.deviation),
-                sonar_m: [sonar.0, sonar.1],
-            };
             ep.write(&Frame {
                 image: controller.net_input(),
                 image_size: (side as u32, side as u32),

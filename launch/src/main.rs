@@ -564,7 +564,7 @@ fn sim_command(what: SimCommand) -> Result<ExitCode> {
             iteration,
         } => {
             let scene = load_scene(&scene_name)?;
-            let mode = ms3l::episode::parse_mode(&mode).with_context(|| {
+            let mode = ms3l_learn::control::parse_mode(&mode).with_context(|| {
                 format!(
                     "unknown mode {mode:?} (teleop, self_supervised, autonomous, sensor, dagger)"
                 )

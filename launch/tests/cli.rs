@@ -288,7 +288,7 @@ fn bench_inference_and_training_json_against_pytorch() {
                     "--threads",
                     "1",
                 ])
-                .args(["--seconds", "0", "--min-iters", "3", "--warmup", "1"]),
+                .args(["--seconds", "0", "--min-iters", "3", "--warmup", "1", "--rounds", "1"]),
         );
         let results = v["results"].as_array().unwrap();
         assert_eq!(results.len(), 4, "{v}");
@@ -304,6 +304,7 @@ fn bench_inference_and_training_json_against_pytorch() {
             assert!(rust > 0.0 && torch > 0.0, "{r}");
             assert!((ratio - rust / torch).abs() < 1e-9, "{r}");
             assert_eq!(r["iters"].as_u64(), Some(3));
+            assert!(r["rust_min_ms"].as_f64().unwrap() <= rust, "{r}");
         }
     }
 }

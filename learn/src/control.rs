@@ -19,11 +19,11 @@ use std::time::Instant;
 use ms3l_schemas::limits::normalised::{OMEGA_SCALE_RADPS, V_SCALE_MPS};
 use ms3l_schemas::{BaseCmd, BaseState, CommandSource, ControlMode, PolicyDecision};
 
-use crate::dataset::LabelSource;
+use crate::dataset::{LabelSource, SampleRecord};
 use crate::image::Resizer;
 use crate::objectives::{Action, DeviationParams, deviation};
 use crate::policy::Policy;
-use crate::sensor_policy::{SensorDecision, SensorPolicyParams, decide};
+use crate::sensor_policy::{SensorDecision, SensorPolicyParams, SensorReason, SensorState, decide};
 
 /// The authors' bumper recovery (`commander.py`): reverse until moved `reverse_m`, then rotate at
 /// `turn_radps` until turned `turn_rad`.
@@ -100,6 +100,57 @@ pub struct StepOutput {
     pub record: Option<(Action, LabelSource)>,
     pub sensor: SensorDecision,
 }
+
+/// The name a mode has on the command line and in datasets.
+pub fn mode_name(mode: ControlMode) -> &'static str {
+    match mode {
+        ControlMode::Teleop => "teleop",
+        ControlMode::SelfSupervised => "self_supervised",
+        ControlMode::Autonomous => "autonomous",
+        ControlMode::Sensor => "sensor",
+        ControlMode::Dagger => "dagger",
+    }
+}
+
+pub fn parse_mode(name: &str) -> Option<ControlMode> {
+    ControlMode::ALL.iter().copied().find(|m| mode_name(*m) == name)
+}
+
+impl StepOutput {
+    /// The dataset record of this step, when the step keeps the frame. `sonar` is what the step saw.
+    pub fn sample_record(
+        &self,
+        frame_seq: u64,
+        stamp_ns: u64,
+        sonar: (Option<f32>, Option<f32>),
+    ) -> Option<SampleRecord> {
+        let (label, label_source) = self.record?;
+        let d = &self.decision;
+        let has = |flag| d.flags & flag != 0;
+        let source = d.executed_source().unwrap_or(CommandSource::Stop);
+        Some(SampleRecord {
+            frame_seq,
+            stamp_ns,
+            mode: d.mode().map_or("unknown", mode_name).into(),
+            label,
+            label_source,
+            human: has(PolicyDecision::HAS_HUMAN).then_some([d.human_v, d.human_omega]),
+            sensor: [d.sensor_v, d.sensor_omega],
+            sensor_state: format!("{:?}", self.sensor.state),
+            sensor_reason: format!("{:?}", self.sensor.reason),
+            nav: has(PolicyDecision::HAS_NAV).then_some([d.nav_v, d.nav_omega]),
+            executed: [d.executed_v, d.executed_omega],
+            executed_source: source.name().to_lowercase(),
+            p_record: has(PolicyDecision::HAS_NAV).then_some(d.p_record),
+            deviation: has(PolicyDecision::HAS_NAV).then_some(d.deviation),
+            sonar_m: [sonar.0, sonar.1],
+        })
+    }
+}
+
+// The decision record carries the FSM's state and reason as their codes.
+const _: () =
+    assert!(SensorState::SonarBackUp as u8 == 6 && SensorReason::DepthUntrusted as u8 == 3);
 
 #[derive(Debug)]
 pub struct Controller {
@@ -342,6 +393,26 @@ mod tests {
         assert_eq!(out.command.source().unwrap(), CommandSource::Stop);
         assert_eq!((out.command.linear_mps, out.command.angular_radps), (0.0, 0.0));
         assert!(out.record.is_none());
+    }
+
+    #[test]
+    fn a_kept_step_becomes_a_dataset_record_and_modes_have_names() {
+        let f = frame(5.0);
+        let mut c = Controller::new(config(0.99), ControlMode::Teleop, None);
+        let out = c.step(&obs(&f, Some([0.5, -0.25]), BaseState::default()));
+        let r = out.sample_record(7, 99, (Some(1.2), None)).unwrap();
+        assert_eq!((r.frame_seq, r.stamp_ns, r.mode.as_str()), (7, 99, "teleop"));
+        assert_eq!((r.label, r.label_source), ([0.5, -0.25], LabelSource::Human));
+        assert_eq!(r.human, Some([0.5, -0.25]));
+        assert_eq!((r.executed_source.as_str(), r.nav, r.p_record), ("human", None, None));
+        assert_eq!(r.sensor_state, "DepthForward");
+        assert_eq!(r.sonar_m, [Some(1.2), None]);
+        let stopped = c.step(&obs(&f, None, BaseState::default()));
+        assert!(stopped.sample_record(8, 100, (None, None)).is_none());
+        for m in ControlMode::ALL {
+            assert_eq!(parse_mode(mode_name(*m)), Some(*m));
+        }
+        assert_eq!(parse_mode("manual"), None);
     }
 
     #[test]
