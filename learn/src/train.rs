@@ -138,16 +138,11 @@ impl TrainReport {
 }
 
 /// Progress reporting: a bar on the terminal and a callback (the trainer publishes it).
+#[derive(Default)]
 pub struct Hooks<'a> {
     pub iteration: u32,
     pub progress_bar: bool,
     pub status: Option<&'a mut dyn FnMut(&TrainerStatus)>,
-}
-
-impl Default for Hooks<'_> {
-    fn default() -> Self {
-        Self { iteration: 0, progress_bar: false, status: None }
-    }
 }
 
 impl Hooks<'_> {
