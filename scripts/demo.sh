@@ -34,8 +34,9 @@ echo "-- training pi_n on D_n0, then pi_r on D_r with labels from the new pi_n (
 "$bin/ms3l" train --preset quick --data "$learn/dn0" --record-data "$learn/dr" --out "$learn/model-0"
 echo "-- the networks drive the hallway alone for 60 s"
 printf 'nav     %-13s ' hallway; "$bin/ms3l" sim episode --mode autonomous --scene hallway --seed 3 --seconds 60 --model "$learn/model-0"
-echo "-- one self-supervised episode (60 s): pi_n drives, pi_r gates, pi_s labels"
-printf 'ms3l    %-13s ' hallway; "$bin/ms3l" sim episode --mode self_supervised --preset quick --scene hallway --seed 4 --seconds 60 --model "$learn/model-0" --record "$learn/dn1"
+echo "-- one self-supervised episode (60 s): pi_n drives, pi_r gates (beta 0.5, one of the paper's"
+echo "   ablation values: a head trained on 45 s of data is not confident enough for 0.99), pi_s labels"
+printf 'ms3l    %-13s ' hallway; "$bin/ms3l" sim episode --mode self_supervised --preset quick --beta 0.5 --scene hallway --seed 4 --seconds 60 --model "$learn/model-0" --record "$learn/dn1"
 
 echo "== the simulator as a process: 10 s at 30 fps over iceoryx2, measured by a consumer"
 export MS3L_IPC_PREFIX="ms3l_demo_$$_"
