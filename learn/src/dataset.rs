@@ -381,6 +381,13 @@ impl EpisodeWriter {
         }
         let mut clipped = r.clone();
         clipped.label = clipped.label.map(clip);
+        // JSON has no NaN: a non-finite optional value (a diverged network) is stored as absent, so
+        // the file stays readable; the label itself was checked above.
+        let finite = |a: &Action| a.iter().all(|x| x.is_finite());
+        clipped.nav = clipped.nav.filter(finite);
+        clipped.human = clipped.human.filter(finite);
+        clipped.p_record = clipped.p_record.filter(|p| p.is_finite());
+        clipped.deviation = clipped.deviation.filter(|d| d.is_finite());
         self.buf.clear();
         serde_json::to_writer(&mut self.buf, &clipped).expect("record serialises");
         self.mcap
@@ -685,6 +692,25 @@ mod tests {
             }
         }
         assert!(set.labels.iter().all(|l| l.iter().all(|x| (-1.0..=1.0).contains(x))));
+        std::fs::remove_dir_all(d).unwrap();
+    }
+
+    #[test]
+    fn non_finite_optional_values_are_stored_as_absent_and_bad_labels_refused() {
+        let d = dir("nan");
+        let mut ds = DatasetWriter::open(&d).unwrap();
+        let mut ep = ds.begin(EpisodeMeta::default()).unwrap();
+        let img = image(0, 4, 4);
+        let mut r = record(0, LabelSource::Sensor);
+        r.nav = Some([f32::NAN, 0.0]);
+        r.p_record = Some(f32::NAN);
+        ep.write(&Frame { image: &img, image_size: (4, 4), depth: None, record: &r }).unwrap();
+        r.label = [f32::INFINITY, 0.0];
+        let e = ep.write(&Frame { image: &img, image_size: (4, 4), depth: None, record: &r });
+        assert!(e.unwrap_err().to_string().contains("frame 1: a label is not finite"));
+        ds.finish(ep).unwrap();
+        let set = SampleSet::load(std::slice::from_ref(&d), 4).unwrap();
+        assert_eq!(set.len(), 1);
         std::fs::remove_dir_all(d).unwrap();
     }
 
