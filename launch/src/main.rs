@@ -45,7 +45,7 @@ enum Command {
         /// Recording-policy datasets (D_r ∪ D_n); default: the navigation data.
         #[arg(long, num_args = 1..)]
         record_data: Vec<std::path::PathBuf>,
-        /// `paper`, `code` or `quick`.
+        /// Profile: `paper`, `code`, `quick` (launch/profiles/) or a path to a .toml profile.
         #[arg(long, default_value = "code")]
         preset: String,
         /// Output folder: nav.safetensors, record.safetensors, sidecars, report.json.
@@ -219,7 +219,7 @@ enum SimCommand {
         /// sensor (π_s), autonomous (π_θn), self_supervised (MS3L), dagger (expert labels).
         #[arg(long, default_value = "teleop")]
         mode: String,
-        /// Preset of the sensor policy and the recording rule: `paper`, `code`, `quick`.
+        /// Profile of the sensor policy and the recording rule: `paper`, `code`, `quick` or a .toml path.
         #[arg(long, default_value = "code")]
         preset: String,
         /// Checkpoint folder with nav.safetensors and record.safetensors (network modes).
@@ -336,8 +336,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             threads,
             json,
         } => {
-            let mut config = ms3l_learn::train::TrainConfig::preset(&preset)
-                .with_context(|| format!("unknown preset {preset:?} (paper, code, quick)"))?;
+            let mut config = ms3l_learn::profile::Profile::load(&preset)?.train;
             config.epochs = epochs.unwrap_or(config.epochs);
             config.record_epochs = record_epochs.unwrap_or(config.record_epochs);
             config.batch = batch.unwrap_or(config.batch);
@@ -569,8 +568,7 @@ fn sim_command(what: SimCommand) -> Result<ExitCode> {
                     "unknown mode {mode:?} (teleop, self_supervised, autonomous, sensor, dagger)"
                 )
             })?;
-            let mut control = ms3l_learn::control::ControlConfig::preset(&preset)
-                .with_context(|| format!("unknown preset {preset:?} (paper, code, quick)"))?;
+            let mut control = ms3l_learn::profile::Profile::load(&preset)?.control_config();
             if let Some(beta) = beta {
                 control.beta = beta;
             }

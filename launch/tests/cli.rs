@@ -267,6 +267,22 @@ fn network_modes_without_a_model_and_bad_datasets_are_refused() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // A profile file of one's own: a misspelt key is reported with the file and line.
+    let profile = empty.join("mine.toml");
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/profiles/quick.toml"))
+        .unwrap()
+        .replace("record_lr", "recording_lr");
+    std::fs::write(&profile, text).unwrap();
+    let out = ms3l()
+        .args(["train", "--out", "/tmp/unused", "--data"])
+        .arg(&empty)
+        .arg("--preset")
+        .arg(&profile)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(err.contains("mine.toml: line 9") && err.contains("recording_lr"), "{err}");
     let _ = std::fs::remove_dir_all(empty);
 }
 

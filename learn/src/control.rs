@@ -56,13 +56,12 @@ pub struct ControlConfig {
 }
 
 impl ControlConfig {
+    /// A shipped profile's control rule (`launch/profiles/{paper,code,quick}.toml`).
     pub fn preset(name: &str) -> Option<Self> {
-        let (sensor, deviation) = match name {
-            "paper" => (SensorPolicyParams::paper(), DeviationParams::paper()),
-            "code" | "quick" => (SensorPolicyParams::code(), DeviationParams::code()),
-            _ => return None,
-        };
-        Some(Self { sensor, deviation, beta: 0.99, recovery: RecoveryParams::code() })
+        crate::profile::Profile::load(name)
+            .ok()
+            .filter(|_| !name.ends_with(".toml"))
+            .map(|p| p.control_config())
     }
 }
 

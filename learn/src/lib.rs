@@ -11,6 +11,7 @@ pub mod nets;
 pub mod objectives;
 pub mod optim;
 pub mod policy;
+pub mod profile;
 pub mod protobuf;
 pub mod sensor_policy;
 pub mod train;

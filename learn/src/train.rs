@@ -24,7 +24,10 @@ use crate::policy::Policy;
 pub const VAL_BLOCK: usize = 30;
 
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct TrainConfig {
+    /// The profile's name (set when it is loaded, not written in the file).
+    #[serde(skip_deserializing)]
     pub preset: String,
     pub arch: Arch,
     /// Square input side (px).
@@ -37,6 +40,7 @@ pub struct TrainConfig {
     pub weight_decay: f64,
     pub val_fraction: f64,
     /// Stop when the validation loss has not improved for this many epochs (and keep the best).
+    #[serde(default)]
     pub patience: Option<u32>,
     /// Weight of the code's "go forward" term MSE(v, 1).
     pub forward_weight: f64,
@@ -48,52 +52,12 @@ pub struct TrainConfig {
 }
 
 impl TrainConfig {
-    /// `paper` (the text), `code` (the authors' code), `quick` (the code's algorithm, CPU-sized).
+    /// A shipped profile's numbers (`launch/profiles/{paper,code,quick}.toml`).
     pub fn preset(name: &str) -> Option<Self> {
-        let paper = DeviationParams::paper();
-        let code = DeviationParams::code();
-        Some(match name {
-            "paper" => Self {
-                preset: name.into(),
-                arch: Arch::Paper,
-                input: 128,
-                epochs: 50,
-                record_epochs: 50,
-                batch: 64,
-                nav_lr: 1e-4,
-                record_lr: 1e-3,
-                weight_decay: 1e-4,
-                val_fraction: 0.1,
-                patience: None,
-                forward_weight: 0.0,
-                augment_fraction: 0.0,
-                gamma: paper.gamma,
-                tau: paper.tau,
-                seed: 0,
-            },
-            "code" => Self {
-                preset: name.into(),
-                arch: Arch::Code,
-                batch: 128,
-                nav_lr: 5e-4,
-                record_lr: 9e-4,
-                forward_weight: 0.4,
-                augment_fraction: 0.3,
-                gamma: code.gamma,
-                tau: code.tau,
-                ..Self::preset("paper")?
-            },
-            "quick" => Self {
-                preset: name.into(),
-                input: 64,
-                epochs: 12,
-                record_epochs: 12,
-                batch: 64,
-                patience: Some(4),
-                ..Self::preset("code")?
-            },
-            _ => return None,
-        })
+        crate::profile::Profile::load(name)
+            .ok()
+            .filter(|_| !name.ends_with(".toml"))
+            .map(|p| p.train)
     }
 
     pub fn deviation(&self) -> DeviationParams {
