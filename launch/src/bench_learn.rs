@@ -256,6 +256,9 @@ pub fn run(
     cfg: &LearnBenchConfig,
     mut on_cell: impl FnMut(&LearnBenchResult),
 ) -> Result<Vec<LearnBenchResult>> {
+    if cfg.min_iters == 0 || cfg.max_iters < cfg.min_iters {
+        bail!("need 1 ≤ min_iters ≤ max_iters (got {} and {})", cfg.min_iters, cfg.max_iters);
+    }
     if !cfg.python.exists() {
         bail!("{} missing: `make test` or `make demo` creates the .venv", cfg.python.display());
     }

@@ -58,17 +58,31 @@ pub fn run(args: &TrainArgs) -> Result<TrainReport> {
         cfg,
         &mut hooks,
     );
-    if !report.best_nav_val().is_finite() && report.nav_val_samples > 0 {
-        bail!("training diverged: validation loss {}", report.best_nav_val());
+    // The weights about to be saved must come from a finite epoch (a diverged net could otherwise
+    // be hot-reloaded onto the robot). A loss not measured (no validation split) is NaN by design.
+    let checks = [
+        ("navigation", report.nav_kept(), report.nav_val_samples > 0),
+        ("recording", report.record_kept(), report.record_val_samples > 0),
+    ];
+    for (name, epoch, validated) in checks {
+        let e = epoch.with_context(|| format!("{name} network: no epoch trained"))?;
+        if !e.train_loss.is_finite() || (validated && !e.val_loss.is_finite()) {
+            bail!(
+                "{name} network diverged at epoch {}: train loss {}, validation loss {}; nothing saved",
+                e.epoch,
+                e.train_loss,
+                e.val_loss
+            );
+        }
     }
     let mut datasets: Vec<String> = args.data.iter().map(|d| d.display().to_string()).collect();
     datasets.extend(args.record_data.iter().map(|d| format!("record:{}", d.display())));
-    let last = |v: &[train::EpochStats]| v.last().map(|e| e.val_loss).unwrap_or(f64::NAN);
+    let kept_val = |e: Option<&train::EpochStats>| e.map_or(f64::NAN, |e| e.val_loss);
     let mut losses = BTreeMap::from([
-        ("nav_mse".to_string(), last(&report.nav)),
-        ("record_bce".to_string(), last(&report.record)),
+        ("nav_mse".to_string(), kept_val(report.nav_kept())),
+        ("record_bce".to_string(), kept_val(report.record_kept())),
     ]);
-    if let Some(acc) = report.record.last().and_then(|e| e.val_accuracy) {
+    if let Some(acc) = report.record_kept().and_then(|e| e.val_accuracy) {
         losses.insert("record_accuracy".into(), acc);
     }
     // JSON has no NaN: a loss that was not measured (no validation split) is left out.
@@ -104,6 +118,7 @@ pub fn report_json(report: &TrainReport) -> serde_json::Value {
                     "train_loss": e.train_loss,
                     "val_loss": e.val_loss.is_finite().then_some(e.val_loss),
                     "val_accuracy": e.val_accuracy,
+                    "kept": e.kept,
                 })
             })
             .collect()

@@ -33,6 +33,9 @@ pub struct RecoveryParams {
     pub reverse_m: f64,
     pub turn_radps: f32,
     pub turn_rad: f64,
+    /// A phase that has not reached its goal after this many frames ends anyway (a pinned robot or
+    /// slipping wheels must not reverse blind for ever).
+    pub max_phase_frames: u32,
 }
 
 impl RecoveryParams {
@@ -42,6 +45,7 @@ impl RecoveryParams {
             reverse_m: 0.01,
             turn_radps: 3.5,
             turn_rad: std::f64::consts::PI / 8.0,
+            max_phase_frames: 45,
         }
     }
 }
@@ -86,8 +90,8 @@ pub struct Observation<'a> {
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Recovery {
-    Reverse { from: (f64, f64), turn_sign: f32 },
-    Turn { from_theta: f64, turn_sign: f32 },
+    Reverse { from: (f64, f64), turn_sign: f32, frames: u32 },
+    Turn { from_theta: f64, turn_sign: f32, frames: u32 },
 }
 
 /// What the step decided.
@@ -232,11 +236,13 @@ impl Controller {
                 Some(h) => (h, CommandSource::Human, Some((h, LabelSource::Human))),
                 None => ([0.0, 0.0], CommandSource::Stop, None),
             },
-            (_, Some(a)) => (a, CommandSource::Recovery, None),
-            (_, None) if obs.takeover && obs.human.is_some() => {
+            // The human's take-over wins over everything, recovery included.
+            (_, _) if obs.takeover && obs.human.is_some() => {
+                self.recovery = None;
                 let h = obs.human.expect("checked");
                 (h, CommandSource::Human, Some((h, LabelSource::Human)))
             }
+            (_, Some(a)) => (a, CommandSource::Recovery, None),
             (ControlMode::Sensor, None) => (sensor_action, CommandSource::Sensor, None),
             (mode, None) => match nav {
                 // Without networks there is nothing to run but the sensor policy.
@@ -316,21 +322,27 @@ impl Controller {
                 _ if sensor.omega < 0.0 => -1.0,
                 _ => 1.0,
             };
-            self.recovery = Some(Recovery::Reverse { from: (b.x_m, b.y_m), turn_sign });
+            self.recovery = Some(Recovery::Reverse { from: (b.x_m, b.y_m), turn_sign, frames: 0 });
         }
         loop {
             match self.recovery? {
-                Recovery::Reverse { from, turn_sign } => {
-                    if (b.x_m - from.0).hypot(b.y_m - from.1) < r.reverse_m {
+                Recovery::Reverse { from, turn_sign, frames } => {
+                    let moved = (b.x_m - from.0).hypot(b.y_m - from.1);
+                    if moved < r.reverse_m && frames < r.max_phase_frames {
+                        self.recovery =
+                            Some(Recovery::Reverse { from, turn_sign, frames: frames + 1 });
                         return Some([r.reverse_mps / V_SCALE_MPS, 0.0]);
                     }
-                    self.recovery = Some(Recovery::Turn { from_theta: b.theta_rad, turn_sign });
+                    self.recovery =
+                        Some(Recovery::Turn { from_theta: b.theta_rad, turn_sign, frames: 0 });
                 }
-                Recovery::Turn { from_theta, turn_sign } => {
+                Recovery::Turn { from_theta, turn_sign, frames } => {
                     let turned = (b.theta_rad - from_theta + std::f64::consts::PI)
                         .rem_euclid(std::f64::consts::TAU)
                         - std::f64::consts::PI;
-                    if turned.abs() < r.turn_rad {
+                    if turned.abs() < r.turn_rad && frames < r.max_phase_frames {
+                        self.recovery =
+                            Some(Recovery::Turn { from_theta, turn_sign, frames: frames + 1 });
                         return Some([0.0, turn_sign * r.turn_radps / OMEGA_SCALE_RADPS]);
                     }
                     self.recovery = None;
@@ -488,6 +500,44 @@ mod tests {
         base.theta_rad = -0.5; // beyond π/8
         let out = c.step(&obs(&f, None, base));
         assert_eq!(out.command.source().unwrap(), CommandSource::Nav);
+    }
+
+    #[test]
+    fn a_pinned_robot_gives_up_recovery_and_takeover_beats_recovery() {
+        let f = frame(5.0);
+        let pinned = BaseState { bumpers: BaseState::BUMP_RIGHT, ..Default::default() };
+        let limit = RecoveryParams::code().max_phase_frames as usize;
+        // The odometry never moves: reverse for the limit, then turn for the limit, then hand back.
+        let mut c = Controller::new(config(0.99), ControlMode::Autonomous, Some(policy()));
+        c.step(&obs(&f, None, pinned));
+        let mut reversing = 1;
+        let mut turning = 0;
+        loop {
+            let out = c.step(&obs(&f, None, BaseState { bumpers: 0, ..pinned }));
+            match out.command.source().unwrap() {
+                CommandSource::Recovery if out.command.linear_mps < 0.0 => reversing += 1,
+                CommandSource::Recovery => turning += 1,
+                _ => break,
+            }
+            assert!(reversing + turning <= 2 * limit + 2, "recovery never ends");
+        }
+        assert_eq!((reversing, turning), (limit, limit));
+        // A bump starts recovery; the human holding take-over gets the robot at once.
+        let mut c = Controller::new(config(0.99), ControlMode::Autonomous, Some(policy()));
+        assert_eq!(
+            c.step(&obs(&f, None, pinned)).command.source().unwrap(),
+            CommandSource::Recovery
+        );
+        let mut o = obs(&f, Some([0.1, 0.0]), BaseState::default());
+        o.takeover = true;
+        assert_eq!(c.step(&o).command.source().unwrap(), CommandSource::Human);
+        o.takeover = false;
+        o.human = None;
+        assert_eq!(
+            c.step(&o).command.source().unwrap(),
+            CommandSource::Nav,
+            "recovery was cancelled"
+        );
     }
 
     #[test]

@@ -151,8 +151,13 @@ impl DatasetIndex {
         let path = dir.join(INDEX_FILE);
         let tmp = dir.join(format!(".{INDEX_FILE}.tmp"));
         let text = serde_json::to_string_pretty(self).expect("index serialises");
-        std::fs::write(&tmp, text).map_err(io(&tmp))?;
-        std::fs::rename(&tmp, &path).map_err(io(&path))
+        // Synced before the rename, so a power cut leaves the old index or the new one, never an
+        // empty file.
+        let mut file = File::create(&tmp).map_err(io(&tmp))?;
+        std::io::Write::write_all(&mut file, text.as_bytes()).map_err(io(&tmp))?;
+        file.sync_all().map_err(io(&tmp))?;
+        std::fs::rename(&tmp, &path).map_err(io(&path))?;
+        File::open(dir).and_then(|d| d.sync_all()).map_err(io(dir))
     }
 }
 
@@ -505,6 +510,12 @@ impl SampleSet {
                         )));
                     }
                     let (w, h) = (img.width as usize, img.height as usize);
+                    if w == 0 || h == 0 || (img.step as usize) < 3 * w {
+                        return Err(frame_err(format!(
+                            "image {w}×{h} with step {} is not a valid rgb8 image",
+                            img.step
+                        )));
+                    }
                     if resizer.as_ref().is_none_or(|r| r.source() != (w, h)) {
                         resizer = Some(Resizer::new((w, h), (self.side, self.side)));
                     }

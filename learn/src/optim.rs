@@ -18,7 +18,8 @@ pub struct Adam {
     pub beta1: f64,
     pub beta2: f64,
     pub eps: f64,
-    pub wd: f64,
+    /// Fixed at construction (its tensor is cached).
+    wd: f64,
     steps: u64,
     /// Only for `zero_grad`: libtorch's sets gradients to None (as PyTorch's default does), so the
     /// backward pass writes fresh gradients instead of adding to zeroed ones.
@@ -64,6 +65,8 @@ impl Adam {
         self.zeroer.zero_grad()
     }
 
+    /// One update. The gradients are consumed: their buffers are reused as scratch (scaled in
+    /// place), so read or clip them before `step`, and call `zero_grad` before the next backward.
     pub fn step(&mut self) {
         self.steps += 1;
         let t = self.steps as i32;
@@ -134,6 +137,8 @@ mod tests {
         let mut ours = Adam::new(&ours_vs, 1e-3, 1e-4).unwrap();
         let mut theirs =
             nn::Adam { wd: 1e-4, ..Default::default() }.build(&theirs_vs, 1e-3).unwrap();
+        let before: Vec<(String, Tensor)> =
+            ours_vs.variables().into_iter().map(|(k, v)| (k, v.detach().copy())).collect();
         for _ in 0..5 {
             let l = ours_net.forward_t(&x, false).0.mse_loss(&y, Reduction::Mean);
             ours.backward_step(&l);
@@ -141,14 +146,16 @@ mod tests {
             theirs.backward_step(&l);
         }
         let theirs_vars = theirs_vs.variables();
-        let mut moved = 0.0f64;
-        for (name, p) in ours_vs.variables() {
-            let q = &theirs_vars[&name];
+        let ours_vars = ours_vs.variables();
+        for (name, p) in &ours_vars {
+            let q = &theirs_vars[name];
             let scale = f64::try_from(q.abs().max()).unwrap().max(1e-3);
-            assert!(max_abs_diff(&p, q) / scale < 1e-5, "{name}: {}", max_abs_diff(&p, q));
-            moved = moved.max(max_abs_diff(&p, &p.zeros_like()));
+            assert!(max_abs_diff(p, q) / scale < 1e-5, "{name}: {}", max_abs_diff(p, q));
         }
-        assert!(moved > 0.0);
+        // Every parameter moved (Adam's first steps are ≈ lr in size).
+        for (name, b) in &before {
+            assert!(max_abs_diff(&ours_vars[name], b) > 1e-4, "{name} did not move");
+        }
         assert_eq!(ours.steps(), 5);
     }
 }

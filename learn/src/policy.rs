@@ -19,6 +19,28 @@ pub struct Policy {
     pub head: RecordHead,
 }
 
+/// The two halves of a checkpoint folder must come from one training run.
+fn same_pair(
+    nav: &CheckpointMeta,
+    record: &CheckpointMeta,
+    dir: &Path,
+) -> Result<(), CheckpointError> {
+    if nav.iteration != record.iteration
+        || nav.preset != record.preset
+        || nav.datasets != record.datasets
+    {
+        return Err(CheckpointError::Mismatch {
+            path: dir.join(RECORD_FILE),
+            why: format!(
+                "the recording head (iteration {}, preset {}) is not from the run of the navigation \
+                 net (iteration {}, preset {})",
+                record.iteration, record.preset, nav.iteration, nav.preset
+            ),
+        });
+    }
+    Ok(())
+}
+
 impl Policy {
     /// Fresh weights (libtorch's default initialisation, seeded by `tch::manual_seed`).
     pub fn new(arch: Arch, input: i64, device: Device) -> Self {
@@ -54,13 +76,14 @@ impl Policy {
             meta.input_size,
             &nav_path,
         )?;
-        checkpoint::load_into(
+        let record = checkpoint::load_into(
             &mut policy.record_vs,
             "recording",
             meta.architecture,
             meta.input_size,
             &dir.join(RECORD_FILE),
         )?;
+        same_pair(&meta, &record, dir)?;
         Ok((policy, meta))
     }
 
@@ -76,13 +99,14 @@ impl Policy {
             input,
             &dir.join(NAV_FILE),
         )?;
-        checkpoint::load_into(
+        let record = checkpoint::load_into(
             &mut scratch.record_vs,
             "recording",
             arch,
             input,
             &dir.join(RECORD_FILE),
         )?;
+        same_pair(&meta, &record, dir)?;
         self.nav_vs.copy(&scratch.nav_vs).map_err(|e| CheckpointError::Corrupt {
             path: dir.join(NAV_FILE),
             why: e.to_string(),
@@ -100,15 +124,29 @@ impl Policy {
         dir: &Path,
         meta: &CheckpointMeta,
     ) -> Result<(PathBuf, PathBuf), CheckpointError> {
-        std::fs::create_dir_all(dir)
-            .map_err(|source| CheckpointError::Io { path: dir.to_path_buf(), source })?;
-        let nav = dir.join(NAV_FILE);
-        let record = dir.join(RECORD_FILE);
+        // Both files are written into a sibling folder that then replaces `dir`, so a reader (the
+        // inference process hot-reloading) never sees a new navigation net with an old head.
+        let io = |path: &Path| {
+            let path = path.to_path_buf();
+            move |source| CheckpointError::Io { path, source }
+        };
+        let name = dir.file_name().and_then(|n| n.to_str()).unwrap_or("model");
+        let partial = dir.with_file_name(format!(".{name}.partial-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&partial);
+        std::fs::create_dir_all(&partial).map_err(io(&partial))?;
         let nav_meta = CheckpointMeta { network: "navigation".into(), ..meta.clone() };
         let record_meta = CheckpointMeta { network: "recording".into(), ..meta.clone() };
-        checkpoint::save(&self.nav_vs, &nav_meta, &nav)?;
-        checkpoint::save(&self.record_vs, &record_meta, &record)?;
-        Ok((nav, record))
+        checkpoint::save(&self.nav_vs, &nav_meta, &partial.join(NAV_FILE))?;
+        checkpoint::save(&self.record_vs, &record_meta, &partial.join(RECORD_FILE))?;
+        if dir.exists() {
+            let old = dir.with_file_name(format!(".{name}.old-{}", std::process::id()));
+            std::fs::rename(dir, &old).map_err(io(dir))?;
+            std::fs::rename(&partial, dir).map_err(io(dir))?;
+            let _ = std::fs::remove_dir_all(&old);
+        } else {
+            std::fs::rename(&partial, dir).map_err(io(dir))?;
+        }
+        Ok((dir.join(NAV_FILE), dir.join(RECORD_FILE)))
     }
 
     /// Evaluation-mode forward of a [N, 3, S, S] batch in [0, 1]: (actions [N, 2], p_record [N]).

@@ -73,7 +73,15 @@ impl Profile {
                 "train.batch ≥ 1, val_fraction in [0, 1), augment_fraction in [0, 1]".into(),
             ));
         }
-        if !(0.0..=1.0).contains(&p.control.beta) || !(0.0..=1.0).contains(&t.gamma) || t.tau < 0.0
+        if !(t.nav_lr > 0.0 && t.record_lr > 0.0 && t.weight_decay >= 0.0 && t.epochs > 0) {
+            return Err(invalid(
+                "train.nav_lr and record_lr > 0, weight_decay ≥ 0, epochs ≥ 1".into(),
+            ));
+        }
+        if !(0.0..=1.0).contains(&p.control.beta)
+            || !(0.0..=1.0).contains(&t.gamma)
+            || t.tau.is_nan()
+            || t.tau < 0.0
         {
             return Err(invalid("control.beta and train.gamma in [0, 1], train.tau ≥ 0".into()));
         }
@@ -150,5 +158,7 @@ mod tests {
         assert!(e.contains("multiple of 16"), "{e}");
         let bad = good.replace("sensor = \"code\"", "sensor = \"lidar\"");
         assert!(Profile::parse(&bad, "m.toml", "m").unwrap_err().to_string().contains("lidar"));
+        let bad = good.replace("tau = 0.0005", "tau = nan");
+        assert!(Profile::parse(&bad, "m.toml", "m").unwrap_err().to_string().contains("tau"));
     }
 }

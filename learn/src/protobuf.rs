@@ -138,7 +138,10 @@ pub fn decode_raw_image(buf: &[u8]) -> Result<RawImageRef<'_>, DecodeError> {
                         k => return Err(err(&format!("unexpected timestamp key {k}"))),
                     }
                 }
-                image.stamp_ns = sec * 1_000_000_000 + nsec;
+                image.stamp_ns = sec
+                    .checked_mul(1_000_000_000)
+                    .and_then(|ns| ns.checked_add(nsec))
+                    .ok_or_else(|| err("timestamp out of range"))?;
             }
             (2 | 3 | 5, 5) => {
                 let v = u32::from_le_bytes(r.take(4)?.try_into().expect("4 bytes"));

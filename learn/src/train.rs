@@ -74,6 +74,22 @@ pub struct EpochStats {
     pub val_loss: f64,
     /// Recording head: fraction of validation samples whose ε it predicts (p > 0.5).
     pub val_accuracy: Option<f64>,
+    /// These are the weights the network ends with (the best epoch after early stopping, else the
+    /// last).
+    pub kept: bool,
+}
+
+/// The epoch whose weights were kept.
+pub fn kept(stats: &[EpochStats]) -> Option<&EpochStats> {
+    stats.iter().find(|e| e.kept)
+}
+
+/// Marks the kept epoch: `best` when early stopping restored it, else the last.
+fn mark_kept(stats: &mut [EpochStats], restored_best: Option<u32>) {
+    let epoch = restored_best.or(stats.last().map(|e| e.epoch));
+    for e in stats.iter_mut() {
+        e.kept = Some(e.epoch) == epoch;
+    }
 }
 
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -93,11 +109,13 @@ pub struct TrainReport {
 }
 
 impl TrainReport {
-    pub fn best_nav_val(&self) -> f64 {
-        self.nav.iter().map(|e| e.val_loss).fold(f64::NAN, f64::min)
+    /// The epoch of π_θn whose weights were kept.
+    pub fn nav_kept(&self) -> Option<&EpochStats> {
+        kept(&self.nav)
     }
-    pub fn best_record_val(&self) -> f64 {
-        self.record.iter().map(|e| e.val_loss).fold(f64::NAN, f64::min)
+    /// The epoch of π_θr whose weights were kept.
+    pub fn record_kept(&self) -> Option<&EpochStats> {
+        kept(&self.record)
     }
 }
 
@@ -290,6 +308,7 @@ pub fn train_nav(
             train_loss: sum / n.max(1) as f64,
             val_loss,
             val_accuracy: None,
+            kept: false,
         });
         tracing::debug!(epoch, train = sum / n.max(1) as f64, val = val_loss, "nav epoch");
         if let Some(patience) = cfg.patience.filter(|_| !val.is_empty()) {
@@ -301,9 +320,12 @@ pub fn train_nav(
             }
         }
     }
+    let mut restored = None;
     if let (Some(saved), Some(_)) = (&best.2, cfg.patience) {
         restore(&policy.nav_vs, saved);
+        restored = Some(best.1);
     }
+    mark_kept(&mut stats, restored);
     pb.finish_and_clear();
     (stats, train.len(), val.len())
 }
@@ -414,6 +436,7 @@ pub fn train_record(
             train_loss: sum / n.max(1) as f64,
             val_loss,
             val_accuracy: acc,
+            kept: false,
         });
         if let Some(patience) = cfg.patience.filter(|_| !val.is_empty()) {
             if val_loss < best.0 {
@@ -423,9 +446,12 @@ pub fn train_record(
             }
         }
     }
+    let mut restored = None;
     if let (Some(saved), Some(_)) = (&best.2, cfg.patience) {
         restore(&policy.record_vs, saved);
+        restored = Some(best.1);
     }
+    mark_kept(&mut stats, restored);
     pb.finish_and_clear();
     (stats, train.len(), val.len(), epsilon_rate, chance)
 }

@@ -237,5 +237,16 @@ fn warm_start_and_checkpoints_carry_the_weights() {
         stats[0].train_loss,
         cold_first
     );
+    // A head from another run next to this net is refused, and the caller keeps its policy.
+    let sidecar = dir.join("record.json");
+    let text =
+        std::fs::read_to_string(&sidecar).unwrap().replace("\"iteration\": 0", "\"iteration\": 3");
+    std::fs::write(&sidecar, text).unwrap();
+    let e = Policy::load(&dir, Device::Cpu).unwrap_err().to_string();
+    assert!(e.contains("not from the run"), "{e}");
+    assert!(warm.load_weights(&dir).is_err());
+    // Saving again replaces the folder whole.
+    policy.save(&dir, &meta).unwrap();
+    assert!(Policy::load(&dir, Device::Cpu).is_ok());
     std::fs::remove_dir_all(dir).unwrap();
 }
