@@ -360,21 +360,20 @@ fn run(cli: Cli) -> Result<ExitCode> {
             if json {
                 println!("{}", ms3l::train_cmd::report_json(&report));
             } else {
+                let nav = report.nav_kept();
+                let rec = report.record_kept();
                 println!(
-                    "trained on {} (+{} held out) in {:.1} s on {}: nav val MSE {:.4}, ε rate {:.2}, \
-                     record val BCE {:.4} (accuracy {}, chance {}); wrote {}",
+                    "trained on {} (+{} held out) in {:.1} s on {}: nav val MSE {:.4} (epoch {}), \
+                     ε rate {:.2}, record val BCE {:.4} (accuracy {}, chance {}); wrote {}",
                     report.nav_train_samples,
                     report.nav_val_samples,
                     report.seconds,
                     report.device,
-                    report.nav.last().map_or(f64::NAN, |e| e.val_loss),
+                    nav.map_or(f64::NAN, |e| e.val_loss),
+                    nav.map_or(0, |e| e.epoch),
                     report.epsilon_rate,
-                    report.record.last().map_or(f64::NAN, |e| e.val_loss),
-                    report
-                        .record
-                        .last()
-                        .and_then(|e| e.val_accuracy)
-                        .map_or("-".into(), |a| format!("{a:.2}")),
+                    rec.map_or(f64::NAN, |e| e.val_loss),
+                    rec.and_then(|e| e.val_accuracy).map_or("-".into(), |a| format!("{a:.2}")),
                     report.record_chance_accuracy.map_or("-".into(), |a| format!("{a:.2}")),
                     args.out.display()
                 );
