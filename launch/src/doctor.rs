@@ -119,10 +119,8 @@ pub fn check_iceoryx2() -> Check {
 }
 
 /// Library folder `ms3l` was linked against (its RUNPATH).
-pub const LIBTORCH_DIR: Option<&str> = option_env!("MS3L_LIBTORCH_DIR");
-
 pub fn check_libtorch() -> Vec<Check> {
-    let dir = LIBTORCH_DIR.unwrap_or("<unknown>");
+    let dir = ms3l_learn::device::libtorch_dir().unwrap_or("<unknown>");
     let result = std::panic::catch_unwind(|| {
         let t = tch::Tensor::ones([4, 4], (tch::Kind::Float, tch::Device::Cpu));
         t.matmul(&t).sum(tch::Kind::Float).double_value(&[])
@@ -143,22 +141,18 @@ pub fn check_libtorch() -> Vec<Check> {
             "reinstall: rm -rf .venv && make",
         ),
     }];
-    checks.push(check_cuda(dir));
+    checks.push(check_cuda());
     checks
 }
 
 /// CUDA support lives in `libtorch_cuda.so`, which is only mapped when asked for, so CPU-only runs
 /// don't pay for loading the CUDA libraries.
-fn check_cuda(dir: &str) -> Check {
-    let path = Path::new(dir).join("libtorch_cuda.so");
-    if !path.exists() {
-        return Check::ok(
-            "cuda",
-            "this libtorch is CPU-only; training and inference run on the CPU",
-        );
-    }
-    match load_library(&path) {
-        Ok(()) if tch::Cuda::is_available() => Check::ok(
+fn check_cuda() -> Check {
+    match ms3l_learn::device::load_cuda() {
+        Ok(false) => {
+            Check::ok("cuda", "this libtorch is CPU-only; training and inference run on the CPU")
+        }
+        Ok(true) if tch::Cuda::is_available() => Check::ok(
             "cuda",
             format!(
                 "{} device(s), cuDNN {}",
@@ -166,7 +160,7 @@ fn check_cuda(dir: &str) -> Check {
                 tch::Cuda::cudnn_is_available()
             ),
         ),
-        Ok(()) => {
+        Ok(true) => {
             Check::ok("cuda", "no CUDA device visible; training and inference run on the CPU")
         }
         Err(e) => Check::warn(
@@ -175,10 +169,6 @@ fn check_cuda(dir: &str) -> Check {
             "reinstall: rm -rf .venv && make",
         ),
     }
-}
-
-fn load_library(path: &Path) -> Result<(), String> {
-    ms3l_learn::device::load_library(path)
 }
 
 pub fn check_opencv() -> Check {

@@ -358,7 +358,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
             };
             let report = ms3l::train_cmd::run(&args)?;
             if json {
-                println!("{}", ms3l::train_cmd::report_json(&report));
+                // serde_json writes a NaN (a loss not measured) as null.
+                println!("{}", serde_json::to_string(&report)?);
             } else {
                 let nav = report.nav_kept();
                 let rec = report.record_kept();

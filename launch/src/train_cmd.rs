@@ -101,38 +101,9 @@ pub fn run(args: &TrainArgs) -> Result<TrainReport> {
     let report_path = args.out.join("report.json");
     let text = serde_json::to_string_pretty(&serde_json::json!({
         "config": cfg,
-        "report": report_json(&report),
+        "report": report,
     }))?;
     std::fs::write(&report_path, text)
         .with_context(|| format!("writing {}", report_path.display()))?;
     Ok(report)
-}
-
-/// The report with NaN (not measured) as null.
-pub fn report_json(report: &TrainReport) -> serde_json::Value {
-    let epochs = |v: &[train::EpochStats]| -> Vec<serde_json::Value> {
-        v.iter()
-            .map(|e| {
-                serde_json::json!({
-                    "epoch": e.epoch,
-                    "train_loss": e.train_loss,
-                    "val_loss": e.val_loss.is_finite().then_some(e.val_loss),
-                    "val_accuracy": e.val_accuracy,
-                    "kept": e.kept,
-                })
-            })
-            .collect()
-    };
-    serde_json::json!({
-        "device": report.device,
-        "nav_train_samples": report.nav_train_samples,
-        "nav_val_samples": report.nav_val_samples,
-        "nav": epochs(&report.nav),
-        "record_train_samples": report.record_train_samples,
-        "record_val_samples": report.record_val_samples,
-        "epsilon_rate": report.epsilon_rate,
-        "record": epochs(&report.record),
-        "record_chance_accuracy": report.record_chance_accuracy,
-        "seconds": report.seconds,
-    })
 }

@@ -23,7 +23,7 @@ use crate::dataset::{LabelSource, SampleRecord};
 use crate::image::Resizer;
 use crate::objectives::{Action, DeviationParams, deviation};
 use crate::policy::Policy;
-use crate::sensor_policy::{SensorDecision, SensorPolicyParams, SensorReason, SensorState, decide};
+use crate::sensor_policy::{SensorDecision, SensorPolicyParams, decide};
 
 /// The authors' bumper recovery (`commander.py`): reverse until moved `reverse_m`, then rotate at
 /// `turn_radps` until turned `turn_rad`.
@@ -62,10 +62,7 @@ pub struct ControlConfig {
 impl ControlConfig {
     /// A shipped profile's control rule (`launch/profiles/{paper,code,quick}.toml`).
     pub fn preset(name: &str) -> Option<Self> {
-        crate::profile::Profile::load(name)
-            .ok()
-            .filter(|_| !name.ends_with(".toml"))
-            .map(|p| p.control_config())
+        crate::profile::Profile::builtin(name).map(|p| p.control_config())
     }
 }
 
@@ -150,10 +147,6 @@ impl StepOutput {
         })
     }
 }
-
-// The decision record carries the FSM's state and reason as their codes.
-const _: () =
-    assert!(SensorState::SonarBackUp as u8 == 6 && SensorReason::DepthUntrusted as u8 == 3);
 
 #[derive(Debug)]
 pub struct Controller {

@@ -620,10 +620,6 @@ impl Batches {
         let x = self.images.index_select(0, idx).to_kind(Kind::Float) / 255.0;
         (x, self.labels.index_select(0, idx))
     }
-
-    pub fn images(&self) -> &Tensor {
-        &self.images
-    }
 }
 
 #[cfg(test)]

@@ -88,10 +88,18 @@ impl Profile {
         Ok(p)
     }
 
+    /// A shipped profile by name (`None` for any other name).
+    pub fn builtin(name: &str) -> Option<Self> {
+        let (name, text) = BUILTIN.iter().find(|(n, _)| *n == name)?;
+        let origin = format!("launch/profiles/{name}.toml");
+        // The shipped files are parsed by the tests; failing here is a build defect.
+        Some(Self::parse(text, &origin, name).unwrap_or_else(|e| panic!("{e}")))
+    }
+
     /// A shipped profile by name, or a TOML file by path.
     pub fn load(name_or_path: &str) -> Result<Self, ProfileError> {
-        if let Some((name, text)) = BUILTIN.iter().find(|(n, _)| *n == name_or_path) {
-            return Self::parse(text, &format!("launch/profiles/{name}.toml"), name);
+        if let Some(profile) = Self::builtin(name_or_path) {
+            return Ok(profile);
         }
         let path = Path::new(name_or_path);
         if path.extension().is_some_and(|e| e == "toml") {

@@ -54,10 +54,7 @@ pub struct TrainConfig {
 impl TrainConfig {
     /// A shipped profile's numbers (`launch/profiles/{paper,code,quick}.toml`).
     pub fn preset(name: &str) -> Option<Self> {
-        crate::profile::Profile::load(name)
-            .ok()
-            .filter(|_| !name.ends_with(".toml"))
-            .map(|p| p.train)
+        crate::profile::Profile::builtin(name).map(|p| p.train)
     }
 
     pub fn deviation(&self) -> DeviationParams {
@@ -82,14 +79,6 @@ pub struct EpochStats {
 /// The epoch whose weights were kept.
 pub fn kept(stats: &[EpochStats]) -> Option<&EpochStats> {
     stats.iter().find(|e| e.kept)
-}
-
-/// Marks the kept epoch: `best` when early stopping restored it, else the last.
-fn mark_kept(stats: &mut [EpochStats], restored_best: Option<u32>) {
-    let epoch = restored_best.or(stats.last().map(|e| e.epoch));
-    for e in stats.iter_mut() {
-        e.kept = Some(e.epoch) == epoch;
-    }
 }
 
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -212,6 +201,55 @@ pub fn nav_loss(pred: &Tensor, target: &Tensor, forward_weight: f64) -> Tensor {
     mse + (v - 1.0).square().mean(Kind::Float) * forward_weight
 }
 
+/// Early stopping: keeps the weights of the best validation epoch, says when `patience` epochs
+/// brought nothing better, puts those weights back at the end and marks the epoch kept.
+struct EarlyStop {
+    what: &'static str,
+    /// `None` when off or when nothing is held out.
+    patience: Option<u32>,
+    best: (f64, u32),
+    saved: Option<Vec<(String, Tensor)>>,
+}
+
+impl EarlyStop {
+    fn new(what: &'static str, patience: Option<u32>, has_validation: bool) -> Self {
+        Self {
+            what,
+            patience: patience.filter(|_| has_validation),
+            best: (f64::INFINITY, 0),
+            saved: None,
+        }
+    }
+
+    /// Records an epoch's validation loss; true when training should stop.
+    fn stop_after(&mut self, epoch: u32, val_loss: f64, vs: &nn::VarStore) -> bool {
+        let Some(patience) = self.patience else { return false };
+        if val_loss < self.best.0 {
+            self.best = (val_loss, epoch);
+            self.saved = Some(snapshot(vs));
+        } else if epoch - self.best.1 >= patience {
+            tracing::info!(epoch, best_epoch = self.best.1, "{}: early stop", self.what);
+            return true;
+        }
+        false
+    }
+
+    /// Restores the best weights (when early stopping ran) and marks the epoch the network ends
+    /// with: that one, else the last.
+    fn finish(self, vs: &nn::VarStore, stats: &mut [EpochStats]) {
+        let kept = match &self.saved {
+            Some(saved) => {
+                restore(vs, saved);
+                Some(self.best.1)
+            }
+            None => stats.last().map(|e| e.epoch),
+        };
+        for e in stats.iter_mut() {
+            e.kept = Some(e.epoch) == kept;
+        }
+    }
+}
+
 fn snapshot(vs: &nn::VarStore) -> Vec<(String, Tensor)> {
     vs.variables().into_iter().map(|(k, v)| (k, v.detach().copy())).collect()
 }
@@ -275,7 +313,7 @@ pub fn train_nav(
     let steps = train.len().div_ceil(cfg.batch as usize) as u64;
     let pb = bar(hooks, steps * cfg.epochs as u64, "nav");
     let mut stats = Vec::new();
-    let mut best = (f64::INFINITY, 0u32, None);
+    let mut early = EarlyStop::new("nav", cfg.patience, !val.is_empty());
     for epoch in 1..=cfg.epochs {
         rng.shuffle(&mut train);
         let (mut sum, mut n) = (0.0, 0usize);
@@ -311,21 +349,11 @@ pub fn train_nav(
             kept: false,
         });
         tracing::debug!(epoch, train = sum / n.max(1) as f64, val = val_loss, "nav epoch");
-        if let Some(patience) = cfg.patience.filter(|_| !val.is_empty()) {
-            if val_loss < best.0 {
-                best = (val_loss, epoch, Some(snapshot(&policy.nav_vs)));
-            } else if epoch - best.1 >= patience {
-                tracing::info!(epoch, best_epoch = best.1, "nav: early stop");
-                break;
-            }
+        if early.stop_after(epoch, val_loss, &policy.nav_vs) {
+            break;
         }
     }
-    let mut restored = None;
-    if let (Some(saved), Some(_)) = (&best.2, cfg.patience) {
-        restore(&policy.nav_vs, saved);
-        restored = Some(best.1);
-    }
-    mark_kept(&mut stats, restored);
+    early.finish(&policy.nav_vs, &mut stats);
     pb.finish_and_clear();
     (stats, train.len(), val.len())
 }
@@ -380,7 +408,7 @@ pub fn train_record(
     let steps = train.len().div_ceil(cfg.batch as usize) as u64;
     let pb = bar(hooks, steps * cfg.record_epochs as u64, "record");
     let mut stats = Vec::new();
-    let mut best = (f64::INFINITY, 0u32, None);
+    let mut early = EarlyStop::new("record", cfg.patience, !val.is_empty());
     for epoch in 1..=cfg.record_epochs {
         rng.shuffle(&mut train);
         let (mut sum, mut n) = (0.0, 0usize);
@@ -438,20 +466,11 @@ pub fn train_record(
             val_accuracy: acc,
             kept: false,
         });
-        if let Some(patience) = cfg.patience.filter(|_| !val.is_empty()) {
-            if val_loss < best.0 {
-                best = (val_loss, epoch, Some(snapshot(&policy.record_vs)));
-            } else if epoch - best.1 >= patience {
-                break;
-            }
+        if early.stop_after(epoch, val_loss, &policy.record_vs) {
+            break;
         }
     }
-    let mut restored = None;
-    if let (Some(saved), Some(_)) = (&best.2, cfg.patience) {
-        restore(&policy.record_vs, saved);
-        restored = Some(best.1);
-    }
-    mark_kept(&mut stats, restored);
+    early.finish(&policy.record_vs, &mut stats);
     pb.finish_and_clear();
     (stats, train.len(), val.len(), epsilon_rate, chance)
 }
