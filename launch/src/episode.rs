@@ -79,6 +79,8 @@ pub fn run(scene: Scene, policy: Option<Policy>, opts: &EpisodeOptions) -> Resul
     let (mut left, mut depth) = (vec![0u8; n * 3], vec![0f32; n]);
     let mut small_depth = vec![0f32; side * side];
     let mut sonar = (None, None);
+    // Frames per `CommandSource` (by raw value), named once at the end.
+    let mut executed = [0u64; 256];
     let mut result = EpisodeResult {
         metrics: sim.metrics(),
         frames: 0,
@@ -105,8 +107,7 @@ pub fn run(scene: Scene, policy: Option<Policy>, opts: &EpisodeOptions) -> Resul
             base: sim.base_state(),
         };
         let out = controller.step(&obs);
-        let source = out.command.source().unwrap_or(CommandSource::Stop);
-        *result.executed.entry(format!("{source:?}").to_lowercase()).or_default() += 1;
+        executed[out.command.source().unwrap_or(CommandSource::Stop).raw() as usize] += 1;
         let record = out.sample_record(frame, sim.time_ns(), sonar);
         if let (Some(record), Some((_, ep))) = (record, writer.as_mut()) {
             resize_depth_nearest(
@@ -131,6 +132,11 @@ pub fn run(scene: Scene, policy: Option<Policy>, opts: &EpisodeOptions) -> Resul
         result.episode =
             Some(ds.finish(ep).with_context(|| format!("closing {}", path.display()))?);
     }
+    result.executed = CommandSource::ALL
+        .iter()
+        .filter(|s| executed[s.raw() as usize] > 0)
+        .map(|s| (s.name().to_lowercase(), executed[s.raw() as usize]))
+        .collect();
     result.metrics = sim.metrics();
     Ok(result)
 }
