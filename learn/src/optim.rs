@@ -6,7 +6,7 @@
 //! being slower and faster than PyTorch per training step (see the README).
 
 use tch::nn::VarStore;
-use tch::{COptimizer, Kind, Tensor};
+use tch::{COptimizer, Tensor};
 
 pub struct Adam {
     params: Vec<Tensor>,
@@ -111,18 +111,17 @@ impl Adam {
     }
 }
 
-/// Used by the tests: a float scalar of `kind` for comparisons.
-#[doc(hidden)]
-pub fn max_abs_diff(a: &Tensor, b: &Tensor) -> f64 {
-    f64::try_from((a - b).abs().max().to_kind(Kind::Double)).expect("scalar")
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::nets::{Arch, NavNet};
+    use tch::Kind;
     use tch::nn::{self, OptimizerConfig};
     use tch::{Device, Reduction};
+
+    fn max_abs_diff(a: &Tensor, b: &Tensor) -> f64 {
+        f64::try_from((a - b).abs().max().to_kind(Kind::Double)).unwrap()
+    }
 
     #[test]
     fn matches_libtorchs_adam_step_for_step() {
@@ -139,14 +138,23 @@ mod tests {
             nn::Adam { wd: 1e-4, ..Default::default() }.build(&theirs_vs, 1e-3).unwrap();
         let before: Vec<(String, Tensor)> =
             ours_vs.variables().into_iter().map(|(k, v)| (k, v.detach().copy())).collect();
-        for _ in 0..5 {
-            let l = ours_net.forward_t(&x, false).0.mse_loss(&y, Reduction::Mean);
-            ours.backward_step(&l);
-            let l = theirs_net.forward_t(&x, false).0.mse_loss(&y, Reduction::Mean);
-            theirs.backward_step(&l);
-        }
         let theirs_vars = theirs_vs.variables();
         let ours_vars = ours_vs.variables();
+        for _ in 0..5 {
+            ours.zero_grad().unwrap();
+            ours_net.forward_t(&x, false).0.mse_loss(&y, Reduction::Mean).backward();
+            theirs.zero_grad();
+            theirs_net.forward_t(&x, false).0.mse_loss(&y, Reduction::Mean).backward();
+            // Both optimizers get the very same gradients: two backward passes may differ in the
+            // last bit, and Adam turns a sign flip of a near-zero gradient into a full-size step.
+            tch::no_grad(|| {
+                for (name, p) in &ours_vars {
+                    theirs_vars[name].grad().copy_(&p.grad());
+                }
+            });
+            ours.step();
+            theirs.step();
+        }
         for (name, p) in &ours_vars {
             let q = &theirs_vars[name];
             let scale = f64::try_from(q.abs().max()).unwrap().max(1e-3);
