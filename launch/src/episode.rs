@@ -106,7 +106,7 @@ pub fn run(scene: Scene, policy: Option<Policy>, opts: &EpisodeOptions) -> Resul
             takeover: false,
             base: sim.base_state(),
         };
-        let out = controller.step(&obs);
+        let out = controller.step(&obs)?;
         executed[out.command.source().unwrap_or(CommandSource::Stop).raw() as usize] += 1;
         let record = out.sample_record(frame, sim.time_ns(), sonar);
         if let (Some(record), Some((_, ep))) = (record, writer.as_mut()) {

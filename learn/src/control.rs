@@ -85,6 +85,35 @@ pub struct Observation<'a> {
     pub base: BaseState,
 }
 
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ControlError {
+    #[error("bad observation: {0}")]
+    BadObservation(String),
+}
+
+impl Observation<'_> {
+    fn check(&self) -> Result<(), ControlError> {
+        let bad = |why: String| Err(ControlError::BadObservation(why));
+        let (w, h) = self.rgb_size;
+        if w == 0 || h == 0 || self.rgb_stride < 3 * w {
+            return bad(format!("RGB {w}×{h} with a stride of {} bytes", self.rgb_stride));
+        }
+        let need = self.rgb_stride * (h - 1) + 3 * w;
+        if self.rgb.len() < need {
+            return bad(format!("RGB {w}×{h} needs {need} bytes, got {}", self.rgb.len()));
+        }
+        let (dw, dh) = self.depth_size;
+        if self.depth.len() != dw * dh {
+            return bad(format!(
+                "depth {dw}×{dh} needs {} values, got {}",
+                dw * dh,
+                self.depth.len()
+            ));
+        }
+        Ok(())
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Recovery {
     Reverse { from: (f64, f64), turn_sign: f32, frames: u32 },
@@ -212,7 +241,10 @@ impl Controller {
         resizer.resize(obs.rgb, obs.rgb_stride, &mut self.net_input);
     }
 
-    pub fn step(&mut self, obs: &Observation<'_>) -> StepOutput {
+    /// One decision. An observation whose buffers do not match their stated sizes (a bad image
+    /// header from another process) is an error, not a panic.
+    pub fn step(&mut self, obs: &Observation<'_>) -> Result<StepOutput, ControlError> {
+        obs.check()?;
         let start = Instant::now();
         self.prepare(obs);
         let prepared = Instant::now();
@@ -290,7 +322,7 @@ impl Controller {
         d.nav_us = us(prepared, nav_done);
         d.sensor_us = us(nav_done, sensor_done);
         d.total_us = us(start, Instant::now());
-        StepOutput { command: to_base(executed, source), decision: d, record: label, sensor }
+        Ok(StepOutput { command: to_base(executed, source), decision: d, record: label, sensor })
     }
 
     /// Advances the recovery manoeuvre; `Some(action)` while it drives.
@@ -387,13 +419,13 @@ mod tests {
     fn teleop_executes_and_records_the_human_and_stops_without_one() {
         let f = frame(5.0);
         let mut c = Controller::new(config(0.99), ControlMode::Teleop, None);
-        let out = c.step(&obs(&f, Some([0.5, -0.25]), BaseState::default()));
+        let out = c.step(&obs(&f, Some([0.5, -0.25]), BaseState::default())).unwrap();
         assert_eq!(out.command.source().unwrap(), CommandSource::Human);
         assert!((out.command.linear_mps - 0.25).abs() < 1e-6);
         assert!((out.command.angular_radps + 0.25 * 4.25).abs() < 1e-6);
         assert_eq!(out.record, Some(([0.5, -0.25], LabelSource::Human)));
         assert_eq!(c.net_input().len(), 128 * 128 * 3);
-        let out = c.step(&obs(&f, None, BaseState::default()));
+        let out = c.step(&obs(&f, None, BaseState::default())).unwrap();
         assert_eq!(out.command.source().unwrap(), CommandSource::Stop);
         assert_eq!((out.command.linear_mps, out.command.angular_radps), (0.0, 0.0));
         assert!(out.record.is_none());
@@ -403,7 +435,7 @@ mod tests {
     fn a_kept_step_becomes_a_dataset_record_and_modes_have_names() {
         let f = frame(5.0);
         let mut c = Controller::new(config(0.99), ControlMode::Teleop, None);
-        let out = c.step(&obs(&f, Some([0.5, -0.25]), BaseState::default()));
+        let out = c.step(&obs(&f, Some([0.5, -0.25]), BaseState::default())).unwrap();
         let r = out.sample_record(7, 99, (Some(1.2), None)).unwrap();
         assert_eq!((r.frame_seq, r.stamp_ns, r.mode.as_str()), (7, 99, "teleop"));
         assert_eq!((r.label, r.label_source), ([0.5, -0.25], LabelSource::Human));
@@ -411,7 +443,7 @@ mod tests {
         assert_eq!((r.executed_source.as_str(), r.nav, r.p_record), ("human", None, None));
         assert_eq!(r.sensor_state, "DepthForward");
         assert_eq!(r.sonar_m, [Some(1.2), None]);
-        let stopped = c.step(&obs(&f, None, BaseState::default()));
+        let stopped = c.step(&obs(&f, None, BaseState::default())).unwrap();
         assert!(stopped.sample_record(8, 100, (None, None)).is_none());
         for m in ControlMode::ALL {
             assert_eq!(parse_mode(mode_name(*m)), Some(*m));
@@ -420,10 +452,24 @@ mod tests {
     }
 
     #[test]
+    fn an_observation_that_lies_about_its_size_is_an_error() {
+        let f = frame(5.0);
+        let mut c = Controller::new(config(0.99), ControlMode::Sensor, None);
+        let mut o = obs(&f, None, BaseState::default());
+        o.rgb_size = (65, 48);
+        let e = c.step(&o).unwrap_err().to_string();
+        assert!(e.contains("RGB 65×48"), "{e}");
+        let mut o = obs(&f, None, BaseState::default());
+        o.depth_size = (64, 49);
+        assert!(c.step(&o).unwrap_err().to_string().contains("depth 64×49"));
+        assert!(c.step(&obs(&f, None, BaseState::default())).is_ok());
+    }
+
+    #[test]
     fn sensor_mode_executes_the_fsm() {
         let f = frame(5.0);
         let mut c = Controller::new(config(0.99), ControlMode::Sensor, Some(policy()));
-        let out = c.step(&obs(&f, None, BaseState::default()));
+        let out = c.step(&obs(&f, None, BaseState::default())).unwrap();
         assert_eq!(out.command.source().unwrap(), CommandSource::Sensor);
         assert_eq!(
             [out.decision.executed_v, out.decision.executed_omega],
@@ -438,12 +484,12 @@ mod tests {
         let f = frame(5.0);
         // One controller throughout: libtorch's generator is shared by the tests running in parallel.
         let mut c = Controller::new(config(0.99), ControlMode::Autonomous, Some(policy()));
-        let p = c.step(&obs(&f, None, BaseState::default())).decision.p_record;
+        let p = c.step(&obs(&f, None, BaseState::default())).unwrap().decision.p_record;
         assert!((0.0..=1.0).contains(&p));
         c.set_mode(ControlMode::SelfSupervised);
         for (beta, recorded) in [(p - 0.01, true), (p + 0.01, false)] {
             c.config.beta = beta;
-            let out = c.step(&obs(&f, None, BaseState::default()));
+            let out = c.step(&obs(&f, None, BaseState::default())).unwrap();
             assert_eq!(out.command.source().unwrap(), CommandSource::Nav);
             assert_eq!(out.record.is_some(), recorded, "beta {beta} p {p}");
             if let Some((label, source)) = out.record {
@@ -469,11 +515,13 @@ mod tests {
     fn dagger_drives_the_net_and_records_the_expert() {
         let f = frame(5.0);
         let mut c = Controller::new(config(0.99), ControlMode::Dagger, Some(policy()));
-        let out = c.step(&obs(&f, Some([1.0, 0.1]), BaseState::default()));
+        let out = c.step(&obs(&f, Some([1.0, 0.1]), BaseState::default())).unwrap();
         assert_eq!(out.command.source().unwrap(), CommandSource::Nav);
         assert_eq!(out.record, Some(([1.0, 0.1], LabelSource::Human)));
         let mut auto = Controller::new(config(0.0), ControlMode::Autonomous, Some(policy()));
-        assert!(auto.step(&obs(&f, Some([1.0, 0.1]), BaseState::default())).record.is_none());
+        assert!(
+            auto.step(&obs(&f, Some([1.0, 0.1]), BaseState::default())).unwrap().record.is_none()
+        );
     }
 
     #[test]
@@ -481,17 +529,17 @@ mod tests {
         let f = frame(5.0);
         let mut c = Controller::new(config(0.99), ControlMode::Autonomous, Some(policy()));
         let mut base = BaseState { bumpers: BaseState::BUMP_LEFT, ..Default::default() };
-        let out = c.step(&obs(&f, None, base));
+        let out = c.step(&obs(&f, None, base)).unwrap();
         assert_eq!(out.command.source().unwrap(), CommandSource::Recovery);
         assert!(out.command.linear_mps < 0.0);
         // Moved back 2 cm: now it turns right (away from the left bumper).
         base.bumpers = 0;
         base.x_m = -0.02;
-        let out = c.step(&obs(&f, None, base));
+        let out = c.step(&obs(&f, None, base)).unwrap();
         assert_eq!(out.command.source().unwrap(), CommandSource::Recovery);
         assert!(out.command.angular_radps < 0.0 && out.command.linear_mps == 0.0);
         base.theta_rad = -0.5; // beyond π/8
-        let out = c.step(&obs(&f, None, base));
+        let out = c.step(&obs(&f, None, base)).unwrap();
         assert_eq!(out.command.source().unwrap(), CommandSource::Nav);
     }
 
@@ -502,11 +550,11 @@ mod tests {
         let limit = RecoveryParams::code().max_phase_frames as usize;
         // The odometry never moves: reverse for the limit, then turn for the limit, then hand back.
         let mut c = Controller::new(config(0.99), ControlMode::Autonomous, Some(policy()));
-        c.step(&obs(&f, None, pinned));
+        c.step(&obs(&f, None, pinned)).unwrap();
         let mut reversing = 1;
         let mut turning = 0;
         loop {
-            let out = c.step(&obs(&f, None, BaseState { bumpers: 0, ..pinned }));
+            let out = c.step(&obs(&f, None, BaseState { bumpers: 0, ..pinned })).unwrap();
             match out.command.source().unwrap() {
                 CommandSource::Recovery if out.command.linear_mps < 0.0 => reversing += 1,
                 CommandSource::Recovery => turning += 1,
@@ -518,16 +566,16 @@ mod tests {
         // A bump starts recovery; the human holding take-over gets the robot at once.
         let mut c = Controller::new(config(0.99), ControlMode::Autonomous, Some(policy()));
         assert_eq!(
-            c.step(&obs(&f, None, pinned)).command.source().unwrap(),
+            c.step(&obs(&f, None, pinned)).unwrap().command.source().unwrap(),
             CommandSource::Recovery
         );
         let mut o = obs(&f, Some([0.1, 0.0]), BaseState::default());
         o.takeover = true;
-        assert_eq!(c.step(&o).command.source().unwrap(), CommandSource::Human);
+        assert_eq!(c.step(&o).unwrap().command.source().unwrap(), CommandSource::Human);
         o.takeover = false;
         o.human = None;
         assert_eq!(
-            c.step(&o).command.source().unwrap(),
+            c.step(&o).unwrap().command.source().unwrap(),
             CommandSource::Nav,
             "recovery was cancelled"
         );
@@ -539,7 +587,7 @@ mod tests {
         let mut c = Controller::new(config(0.0), ControlMode::SelfSupervised, Some(policy()));
         let mut o = obs(&f, Some([0.2, 0.3]), BaseState::default());
         o.takeover = true;
-        let out = c.step(&o);
+        let out = c.step(&o).unwrap();
         assert_eq!(out.command.source().unwrap(), CommandSource::Human);
         assert_eq!(out.record, Some(([0.2, 0.3], LabelSource::Human)));
     }

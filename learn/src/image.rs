@@ -63,7 +63,8 @@ impl Resizer {
         self.dst
     }
 
-    /// `src`: rows of `stride` bytes, RGB8; `dst`: packed dst width × height × 3.
+    /// `src`: rows of `stride` bytes, RGB8; `dst`: packed dst width × height × 3. Sizes are the
+    /// caller's to check (`Observation::check`, the dataset reader); a mismatch here is a bug.
     pub fn resize(&mut self, src: &[u8], stride: usize, dst: &mut [u8]) {
         let (sw, sh) = self.src;
         let (dw, dh) = self.dst;
