@@ -9,31 +9,66 @@ use tch::nn::VarStore;
 
 use crate::nets::Arch;
 
+/// Sidecar format this build writes and the only one it reads.
 pub const FORMAT_VERSION: u32 = 1;
 
+/// The JSON sidecar next to a weights file: what network it holds and where it came from.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CheckpointMeta {
+    /// Sidecar format; must equal `FORMAT_VERSION` to load.
     pub format: u32,
     /// `navigation` or `recording`.
     pub network: String,
+    /// The architecture the weights were built for.
     pub architecture: Arch,
+    /// The training profile's name (`paper`, `code`, `quick` or a custom one).
     pub preset: String,
+    /// Side of the square network input (px).
     pub input_size: i64,
+    /// MS3L iteration i that produced these weights.
     pub iteration: u32,
+    /// The dataset folders trained on (recording-only ones prefixed `record:`).
     pub datasets: Vec<String>,
+    /// Validation metrics of the kept epoch by name (`nav_mse`, `record_bce`, …); unmeasured
+    /// ones are left out.
     pub validation_losses: BTreeMap<String, f64>,
 }
 
+/// A checkpoint that could not be written or read; the model it was meant for is left as it was.
 #[derive(Debug, thiserror::Error)]
 pub enum CheckpointError {
+    /// Reading or writing a file failed.
     #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        /// The file concerned.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The sidecar does not parse, has another format version, or the path is not `.safetensors`.
     #[error("{path}: sidecar is not valid: {why}")]
-    BadSidecar { path: PathBuf, why: String },
+    BadSidecar {
+        /// The file concerned.
+        path: PathBuf,
+        /// What is wrong.
+        why: String,
+    },
+    /// libtorch failed on the weights: the file does not parse, or saving or copying them failed.
     #[error("{path}: weights are unreadable: {why}")]
-    Corrupt { path: PathBuf, why: String },
+    Corrupt {
+        /// The file concerned.
+        path: PathBuf,
+        /// libtorch's message.
+        why: String,
+    },
+    /// The file is sound but holds another network, architecture, input size or tensor set.
     #[error("{path}: does not fit this model: {why}")]
-    Mismatch { path: PathBuf, why: String },
+    Mismatch {
+        /// The file concerned.
+        path: PathBuf,
+        /// The first difference found.
+        why: String,
+    },
 }
 
 /// The sidecar of `weights.safetensors` is `weights.json`.
@@ -41,6 +76,7 @@ pub fn sidecar(weights: &Path) -> PathBuf {
     weights.with_extension("json")
 }
 
+/// Writes `vs` to `weights` (which must end in `.safetensors`) and `meta` to its sidecar.
 pub fn save(vs: &VarStore, meta: &CheckpointMeta, weights: &Path) -> Result<(), CheckpointError> {
     if weights.extension().and_then(|e| e.to_str()) != Some("safetensors") {
         return Err(CheckpointError::BadSidecar {
@@ -58,6 +94,7 @@ pub fn save(vs: &VarStore, meta: &CheckpointMeta, weights: &Path) -> Result<(), 
         .map_err(|source| CheckpointError::Io { path: sidecar(weights), source })
 }
 
+/// Reads and checks the sidecar of `weights` without touching the weights themselves.
 pub fn read_meta(weights: &Path) -> Result<CheckpointMeta, CheckpointError> {
     let path = sidecar(weights);
     let text = std::fs::read_to_string(&path)

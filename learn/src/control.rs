@@ -19,62 +19,25 @@ use std::time::Instant;
 use ms3l_schemas::limits::normalised::{OMEGA_SCALE_RADPS, V_SCALE_MPS};
 use ms3l_schemas::{BaseCmd, BaseState, CommandSource, ControlMode, PolicyDecision};
 
-use crate::dataset::{LabelSource, SampleRecord};
+pub use crate::config::{ControlConfig, RecoveryParams};
 use crate::image::Resizer;
-use crate::objectives::{Action, DeviationParams, deviation};
+use crate::objectives::{Action, deviation};
+use crate::sample::{LabelSource, SampleRecord};
 use crate::policy::Policy;
-use crate::sensor_policy::{SensorDecision, SensorPolicyParams, decide};
-
-/// The authors' bumper recovery (`commander.py`): reverse until moved `reverse_m`, then rotate at
-/// `turn_radps` until turned `turn_rad`.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct RecoveryParams {
-    pub reverse_mps: f32,
-    pub reverse_m: f64,
-    pub turn_radps: f32,
-    pub turn_rad: f64,
-    /// A phase that has not reached its goal after this many frames ends anyway (a pinned robot or
-    /// slipping wheels must not reverse blind for ever).
-    pub max_phase_frames: u32,
-}
-
-impl RecoveryParams {
-    pub const fn code() -> Self {
-        Self {
-            reverse_mps: -0.5,
-            reverse_m: 0.01,
-            turn_radps: 3.5,
-            turn_rad: std::f64::consts::PI / 8.0,
-            max_phase_frames: 45,
-        }
-    }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ControlConfig {
-    pub sensor: SensorPolicyParams,
-    pub deviation: DeviationParams,
-    /// Record a self-supervised frame when p_record > β (paper: 0.99).
-    pub beta: f32,
-    pub recovery: RecoveryParams,
-}
-
-impl ControlConfig {
-    /// A shipped profile's control rule (`launch/profiles/{paper,code,quick}.toml`).
-    pub fn preset(name: &str) -> Option<Self> {
-        crate::profile::Profile::builtin(name).map(|p| p.control_config())
-    }
-}
+use crate::sensor_policy::{SensorDecision, decide};
 
 /// One observation. Images are borrowed where they lie (shared memory in the inference process).
 #[derive(Debug, Clone, Copy)]
 pub struct Observation<'a> {
     /// RGB8 rows of `rgb_stride` bytes.
     pub rgb: &'a [u8],
+    /// RGB frame (width, height) in px.
     pub rgb_size: (usize, usize),
+    /// Bytes from one RGB row to the next; at least 3 × width.
     pub rgb_stride: usize,
     /// Metres, NaN/±∞ invalid, row-major.
     pub depth: &'a [f32],
+    /// Depth map (width, height) in px; `depth` holds exactly width × height values.
     pub depth_size: (usize, usize),
     /// Left and right sonar (m); `None` = no echo or fault.
     pub sonar: (Option<f32>, Option<f32>),
@@ -82,13 +45,22 @@ pub struct Observation<'a> {
     pub human: Option<Action>,
     /// The human holds the take-over button.
     pub takeover: bool,
+    /// Odometry and bumpers from the base; a bump starts the recovery manoeuvre.
     pub base: BaseState,
 }
 
+/// A step that could not be taken.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ControlError {
+    /// The observation's buffers do not match their stated sizes.
     #[error("bad observation: {0}")]
     BadObservation(String),
+    /// The image could not be brought to the network's input.
+    #[error("bad observation: {0}")]
+    Image(#[from] crate::image::ImageError),
+    /// The networks failed (libtorch).
+    #[error("networks: {0}")]
+    Nets(String),
 }
 
 impl Observation<'_> {
@@ -123,10 +95,13 @@ enum Recovery {
 /// What the step decided.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StepOutput {
+    /// The command for `base/cmd`, in m/s and rad/s, with the source that produced it.
     pub command: BaseCmd,
+    /// The `policy/decision` record: every policy's action, p_record, deviation, flags, timings.
     pub decision: PolicyDecision,
     /// The frame is kept for the dataset with this label.
     pub record: Option<(Action, LabelSource)>,
+    /// π_s's full decision on this frame, statistics included.
     pub sensor: SensorDecision,
 }
 
@@ -141,6 +116,7 @@ pub fn mode_name(mode: ControlMode) -> &'static str {
     }
 }
 
+/// The mode `mode_name` calls `name`; `None` for an unknown name.
 pub fn parse_mode(name: &str) -> Option<ControlMode> {
     ControlMode::ALL.iter().copied().find(|m| mode_name(*m) == name)
 }
@@ -177,8 +153,11 @@ impl StepOutput {
     }
 }
 
+/// The arbitration between π_h, π_θn, π_s and recovery, with the state it keeps between frames
+/// (mode, networks, resize tables, recovery phase).
 #[derive(Debug)]
 pub struct Controller {
+    /// Sensor-policy preset, β, γ/τ and the recovery parameters.
     pub config: ControlConfig,
     mode: ControlMode,
     policy: Option<Policy>,
@@ -193,19 +172,23 @@ fn to_base(a: Action, source: CommandSource) -> BaseCmd {
 }
 
 impl Controller {
+    /// A controller in `mode`; without a policy the modes that need π_θn run π_s instead.
     pub fn new(config: ControlConfig, mode: ControlMode, policy: Option<Policy>) -> Self {
         Self { config, mode, policy, resizer: None, net_input: Vec::new(), recovery: None }
     }
 
+    /// The current mode.
     pub fn mode(&self) -> ControlMode {
         self.mode
     }
 
+    /// Switches mode; a recovery manoeuvre in progress is abandoned.
     pub fn set_mode(&mut self, mode: ControlMode) {
         self.mode = mode;
         self.recovery = None;
     }
 
+    /// The networks in use, if any.
     pub fn policy(&self) -> Option<&Policy> {
         self.policy.as_ref()
     }
@@ -227,7 +210,7 @@ impl Controller {
 
     /// Resizes the frame to the network's input into `net_input` (also used without a policy, so
     /// tele-operated data is stored at the size the network will see).
-    fn prepare(&mut self, obs: &Observation<'_>) {
+    fn prepare(&mut self, obs: &Observation<'_>) -> Result<(), ControlError> {
         let side = self.input_side();
         if self
             .resizer
@@ -237,8 +220,10 @@ impl Controller {
             self.resizer = Some(Resizer::new(obs.rgb_size, (side, side)));
         }
         self.net_input.resize(side * side * 3, 0);
-        let resizer = self.resizer.as_mut().expect("just set");
-        resizer.resize(obs.rgb, obs.rgb_stride, &mut self.net_input);
+        if let Some(resizer) = self.resizer.as_mut() {
+            resizer.resize(obs.rgb, obs.rgb_stride, &mut self.net_input)?;
+        }
+        Ok(())
     }
 
     /// One decision. An observation whose buffers do not match their stated sizes (a bad image
@@ -246,9 +231,14 @@ impl Controller {
     pub fn step(&mut self, obs: &Observation<'_>) -> Result<StepOutput, ControlError> {
         obs.check()?;
         let start = Instant::now();
-        self.prepare(obs);
+        self.prepare(obs)?;
         let prepared = Instant::now();
-        let nav = self.policy.as_ref().map(|p| p.act_on_image(&self.net_input));
+        let nav = match self.policy.as_ref() {
+            Some(p) => {
+                Some(p.act_on_image(&self.net_input).map_err(|e| ControlError::Nets(e.to_string()))?)
+            }
+            None => None,
+        };
         let nav_done = Instant::now();
         let (dw, dh) = obs.depth_size;
         let sensor = decide(&self.config.sensor, obs.depth, dw, dh, obs.sonar.0, obs.sonar.1);
@@ -256,20 +246,20 @@ impl Controller {
         let sensor_action = [sensor.v, sensor.omega];
 
         let recovering = self.update_recovery(obs, &sensor);
-        let (executed, source, label) = match (self.mode, recovering) {
-            (ControlMode::Teleop, _) => match obs.human {
+        let takeover = if obs.takeover { obs.human } else { None };
+        let (executed, source, label) = match (self.mode, recovering, takeover) {
+            (ControlMode::Teleop, _, _) => match obs.human {
                 Some(h) => (h, CommandSource::Human, Some((h, LabelSource::Human))),
                 None => ([0.0, 0.0], CommandSource::Stop, None),
             },
             // The human's take-over wins over everything, recovery included.
-            (_, _) if obs.takeover && obs.human.is_some() => {
+            (_, _, Some(h)) => {
                 self.recovery = None;
-                let h = obs.human.expect("checked");
                 (h, CommandSource::Human, Some((h, LabelSource::Human)))
             }
-            (_, Some(a)) => (a, CommandSource::Recovery, None),
-            (ControlMode::Sensor, None) => (sensor_action, CommandSource::Sensor, None),
-            (mode, None) => match nav {
+            (_, Some(a), None) => (a, CommandSource::Recovery, None),
+            (ControlMode::Sensor, None, None) => (sensor_action, CommandSource::Sensor, None),
+            (mode, None, None) => match nav {
                 // Without networks there is nothing to run but the sensor policy.
                 None => (sensor_action, CommandSource::Sensor, None),
                 Some((a, p)) => {
@@ -412,7 +402,7 @@ mod tests {
     }
 
     fn config(beta: f32) -> ControlConfig {
-        ControlConfig { beta, ..ControlConfig::preset("code").unwrap() }
+        ControlConfig { beta, ..crate::profile::Profile::builtin("code").unwrap().control }
     }
 
     #[test]
@@ -547,7 +537,7 @@ mod tests {
     fn a_pinned_robot_gives_up_recovery_and_takeover_beats_recovery() {
         let f = frame(5.0);
         let pinned = BaseState { bumpers: BaseState::BUMP_RIGHT, ..Default::default() };
-        let limit = RecoveryParams::code().max_phase_frames as usize;
+        let limit = config(0.99).recovery.max_phase_frames as usize;
         // The odometry never moves: reverse for the limit, then turn for the limit, then hand back.
         let mut c = Controller::new(config(0.99), ControlMode::Autonomous, Some(policy()));
         c.step(&obs(&f, None, pinned)).unwrap();

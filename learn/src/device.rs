@@ -12,7 +12,9 @@ pub enum DeviceChoice {
     /// CUDA device 0 when one is visible, else the CPU.
     #[default]
     Auto,
+    /// The CPU, even when CUDA is available.
     Cpu,
+    /// CUDA device 0; an error when this libtorch has no CUDA or no device is visible.
     Cuda,
 }
 
@@ -88,6 +90,8 @@ pub fn tune_allocator() -> Vec<&'static str> {
     accepted
 }
 
+/// `dlopen`s `path` now and globally (`RTLD_NOW | RTLD_GLOBAL`) and never closes it; the error is
+/// `dlerror`'s text.
 pub fn load_library(path: &Path) -> Result<(), String> {
     let c = CString::new(path.as_os_str().as_encoded_bytes()).map_err(|e| e.to_string())?;
     // SAFETY: dlopen with a valid NUL-terminated path; the handle is kept for the process's life.

@@ -12,14 +12,18 @@
 use tch::Tensor;
 use tch::nn::{self, ModuleT};
 
+/// Which of the two network architectures; serialised as `"paper"` / `"code"`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Arch {
+    /// The text of §III: one max-pool, so fc5 sees 128·(input/2)² features; no dropout.
     Paper,
+    /// The authors' `tf_model.py`: a 2×2 pool after each conv, dropout 0.5 after fc5.
     Code,
 }
 
 impl Arch {
+    /// The architecture called `"paper"` or `"code"`; `None` for any other name.
     pub fn parse(name: &str) -> Option<Self> {
         match name {
             "paper" => Some(Arch::Paper),
@@ -66,7 +70,9 @@ fn conv(vs: nn::Path, i: i64, o: i64) -> nn::Conv2D {
 /// π_θn. Parameter names (`conv1.weight`, …, `fc5.bias`, `out.weight`) match `tests/parity.py`.
 #[derive(Debug)]
 pub struct NavNet {
+    /// The layer layout.
     pub arch: Arch,
+    /// Side of the square input image (px); fixes fc5's input width.
     pub input: i64,
     conv1: nn::Conv2D,
     conv2: nn::Conv2D,
@@ -77,6 +83,7 @@ pub struct NavNet {
 }
 
 impl NavNet {
+    /// Freshly initialised weights under `vs`, for `input`×`input` images.
     pub fn new(vs: &nn::Path, arch: Arch, input: i64) -> Self {
         Self {
             arch,
@@ -120,12 +127,14 @@ impl NavNet {
 /// π_θr: fc → ReLU → (dropout) → fc 1, a logit; p_record = sigmoid(logit).
 #[derive(Debug)]
 pub struct RecordHead {
+    /// Decides the hidden width (256 paper, 200 code) and the dropout.
     pub arch: Arch,
     hidden: nn::Linear,
     out: nn::Linear,
 }
 
 impl RecordHead {
+    /// Freshly initialised weights under `vs`, reading the 256 fc5 features of π_θn.
     pub fn new(vs: &nn::Path, arch: Arch) -> Self {
         Self {
             arch,

@@ -18,6 +18,7 @@ pub struct DeviationParams {
 }
 
 impl DeviationParams {
+    /// The paper's numbers: γ = 0.8, τ = 0.00025.
     pub const fn paper() -> Self {
         Self { gamma: 0.8, tau: 0.00025 }
     }

@@ -8,15 +8,20 @@
 use tch::nn::VarStore;
 use tch::{COptimizer, Tensor};
 
+/// Adam with L2 weight decay over one `VarStore`'s trainable variables (see the module doc).
 pub struct Adam {
     params: Vec<Tensor>,
     exp_avg: Vec<Tensor>,
     exp_avg_sq: Vec<Tensor>,
     denom: Vec<Tensor>,
     weight_decay: Tensor,
+    /// Learning rate; read at every step, so it may be changed between steps.
     pub lr: f64,
+    /// Decay rate of the first-moment (gradient mean) estimate; 0.9.
     pub beta1: f64,
+    /// Decay rate of the second-moment (squared gradient) estimate; 0.999.
     pub beta2: f64,
+    /// Added to the denominator outside the square root, for numerical stability; 1e-8.
     pub eps: f64,
     /// Fixed at construction (its tensor is cached).
     wd: f64,
@@ -61,6 +66,7 @@ impl Adam {
         })
     }
 
+    /// Clears the gradients by leaving them undefined (PyTorch's `set_to_none`), not by zeroing.
     pub fn zero_grad(&mut self) -> Result<(), tch::TchError> {
         self.zeroer.zero_grad()
     }
@@ -100,12 +106,14 @@ impl Adam {
     }
 
     /// zero_grad, backward, step.
-    pub fn backward_step(&mut self, loss: &Tensor) {
-        self.zero_grad().expect("zero_grad");
-        loss.backward();
+    pub fn backward_step(&mut self, loss: &Tensor) -> Result<(), tch::TchError> {
+        self.zero_grad()?;
+        loss.f_backward()?;
         self.step();
+        Ok(())
     }
 
+    /// Updates taken so far: Adam's t, which drives the bias correction.
     pub fn steps(&self) -> u64 {
         self.steps
     }

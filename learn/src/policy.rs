@@ -8,14 +8,21 @@ use tch::{Device, Kind, Tensor};
 use crate::checkpoint::{self, CheckpointError, CheckpointMeta};
 use crate::nets::{Arch, NavNet, RecordHead};
 
+/// π_θn's weights inside a checkpoint folder (sidecar `nav.json`).
 pub const NAV_FILE: &str = "nav.safetensors";
+/// π_θr's weights inside a checkpoint folder (sidecar `record.json`).
 pub const RECORD_FILE: &str = "record.safetensors";
 
+/// π_θn and π_θr, each in its own `VarStore` (so each has its own optimiser), on one device.
 #[derive(Debug)]
 pub struct Policy {
+    /// π_θn's variables.
     pub nav_vs: VarStore,
+    /// π_θn, the navigation CNN.
     pub nav: NavNet,
+    /// π_θr's variables.
     pub record_vs: VarStore,
+    /// π_θr, the recording head on π_θn's fc5 features.
     pub head: RecordHead,
 }
 
@@ -51,14 +58,17 @@ impl Policy {
         Self { nav_vs, nav, record_vs, head }
     }
 
+    /// The architecture of both networks.
     pub fn arch(&self) -> Arch {
         self.nav.arch
     }
 
+    /// Side of the square input image (px).
     pub fn input(&self) -> i64 {
         self.nav.input
     }
 
+    /// Where the weights live and the forward passes run.
     pub fn device(&self) -> Device {
         self.nav_vs.device()
     }
@@ -158,17 +168,18 @@ impl Policy {
     }
 
     /// One HWC RGB8 image of the input size → (v, ω, p_record).
-    pub fn act_on_image(&self, hwc: &[u8]) -> ([f32; 2], f32) {
+    /// An image that is not input × input × 3 bytes is an error.
+    pub fn act_on_image(&self, hwc: &[u8]) -> Result<([f32; 2], f32), tch::TchError> {
         let s = self.input();
         let x = Tensor::from_slice(hwc)
-            .view([1, s, s, 3])
+            .f_view([1, s, s, 3])?
             .permute([0, 3, 1, 2])
             .to_device(self.device())
             .to_kind(Kind::Float)
             / 255.0;
         let (a, p) = self.act(&x);
-        let a: Vec<f32> = Vec::try_from(a.view([2]).to_device(Device::Cpu)).expect("2 floats");
-        let p = f32::try_from(p.to_device(Device::Cpu).view([])).expect("one float");
-        ([a[0], a[1]], p)
+        let a: Vec<f32> = Vec::try_from(a.f_view([2])?.to_device(Device::Cpu))?;
+        let p = f32::try_from(p.to_device(Device::Cpu).f_view([])?)?;
+        Ok(([a[0], a[1]], p))
     }
 }

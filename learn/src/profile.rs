@@ -1,64 +1,99 @@
-//! Presets as data: `launch/profiles/<name>.toml` holds the training numbers and the control rule
-//! (sensor-policy preset, β). The three shipped profiles (`paper`, `code`, `quick`) are built into
-//! the binary from those files, so the files are the one source of the numbers; any other TOML file
-//! of the same shape can be given by path.
+//! Presets as data: `learn/profiles/<name>.toml` holds the training numbers, the control rule
+//! (sensor-policy preset, β) and the bumper recovery. The three shipped profiles (`paper`, `code`,
+//! `quick`) are built into the binary from those files, so the files are the one source of the
+//! numbers; any other TOML file of the same shape can be given by path.
 
 use std::path::Path;
 
-use crate::control::{ControlConfig, RecoveryParams};
+use crate::config::{ControlConfig, RecoveryParams, TrainConfig};
 use crate::sensor_policy::SensorPolicyParams;
-use crate::train::TrainConfig;
 
+/// The shipped profiles: (name, TOML text).
 pub const BUILTIN: [(&str, &str); 3] = [
-    ("paper", include_str!("../../launch/profiles/paper.toml")),
-    ("code", include_str!("../../launch/profiles/code.toml")),
-    ("quick", include_str!("../../launch/profiles/quick.toml")),
+    ("paper", include_str!("../profiles/paper.toml")),
+    ("code", include_str!("../profiles/code.toml")),
+    ("quick", include_str!("../profiles/quick.toml")),
 ];
 
+/// `[control]` as written in the file.
 #[derive(Debug, Clone, PartialEq, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct ControlSection {
+struct ControlSection {
     /// Sensor-policy preset: `paper` or `code`.
-    pub sensor: String,
-    pub beta: f32,
+    sensor: String,
+    beta: f32,
 }
 
+/// The file's shape.
 #[derive(Debug, Clone, PartialEq, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct Profile {
-    pub train: TrainConfig,
-    pub control: ControlSection,
+struct ProfileFile {
+    train: TrainConfig,
+    control: ControlSection,
+    recovery: RecoveryParams,
 }
 
+/// A loaded, validated profile.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Profile {
+    /// The training numbers (`[train]`).
+    pub train: TrainConfig,
+    /// The control rule: `[control]` with the sensor preset resolved, the deviation's γ and τ
+    /// from `[train]`, and `[recovery]`.
+    pub control: ControlConfig,
+    /// The sensor-policy preset's name (`paper` or `code`).
+    pub sensor_preset: String,
+}
+
+/// A profile that cannot be read, parsed or used.
 #[derive(Debug, thiserror::Error)]
 pub enum ProfileError {
+    /// The file could not be read.
     #[error("{path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Not TOML of the profile's shape.
     #[error("{path}: line {line}: {why}")]
-    Parse { path: String, line: usize, why: String },
+    Parse {
+        /// The file.
+        path: String,
+        /// 1-based line of the offending key or value (0: unknown).
+        line: usize,
+        /// What the parser said.
+        why: String,
+    },
+    /// A value out of its range.
     #[error("{path}: {why}")]
-    Invalid { path: String, why: String },
+    Invalid {
+        /// The file.
+        path: String,
+        /// Which value and its allowed range.
+        why: String,
+    },
+    /// Neither a shipped name nor a `.toml` path.
     #[error("unknown profile {0:?} (paper, code, quick, or a path to a .toml file)")]
     Unknown(String),
 }
 
 impl Profile {
-    /// Parses a profile; `origin` names it in errors and becomes the preset name.
+    /// Parses a profile; `origin` names it in errors, `name` becomes the preset name.
     pub fn parse(text: &str, origin: &str, name: &str) -> Result<Self, ProfileError> {
-        let mut p: Profile = toml::from_str(text).map_err(|e| {
+        let file: ProfileFile = toml::from_str(text).map_err(|e| {
             let line =
                 e.span().map_or(0, |s| text[..s.start.min(text.len())].matches('\n').count() + 1);
             ProfileError::Parse { path: origin.into(), line, why: e.message().to_string() }
         })?;
-        p.train.preset = name.to_string();
+        let ProfileFile { mut train, control, recovery } = file;
+        train.preset = name.to_string();
         let invalid = |why: String| ProfileError::Invalid { path: origin.into(), why };
-        if SensorPolicyParams::preset(&p.control.sensor).is_none() {
-            return Err(invalid(format!(
-                "control.sensor {:?} is not paper or code",
-                p.control.sensor
-            )));
-        }
-        let t = &p.train;
+        let Some(sensor) = SensorPolicyParams::preset(&control.sensor) else {
+            return Err(invalid(format!("control.sensor {:?} is not paper or code", control.sensor)));
+        };
+        let t = &train;
         if t.input < 16 || t.input % 16 != 0 {
             return Err(invalid(format!(
                 "train.input {} is not a multiple of 16 (four 2×2 pools)",
@@ -78,28 +113,48 @@ impl Profile {
                 "train.nav_lr and record_lr > 0, weight_decay ≥ 0, epochs ≥ 1".into(),
             ));
         }
-        if !(0.0..=1.0).contains(&p.control.beta)
+        if !(0.0..=1.0).contains(&control.beta)
             || !(0.0..=1.0).contains(&t.gamma)
             || t.tau.is_nan()
             || t.tau < 0.0
         {
             return Err(invalid("control.beta and train.gamma in [0, 1], train.tau ≥ 0".into()));
         }
-        Ok(p)
+        let r = &recovery;
+        if !(r.reverse_mps < 0.0
+            && r.reverse_m > 0.0
+            && r.turn_radps > 0.0
+            && r.turn_rad > 0.0
+            && r.max_phase_frames > 0)
+        {
+            return Err(invalid(
+                "recovery.reverse_mps < 0; reverse_m, turn_radps, turn_rad > 0; max_phase_frames ≥ 1"
+                    .into(),
+            ));
+        }
+        let sensor_preset = control.sensor.clone();
+        let control = ControlConfig {
+            sensor,
+            deviation: train.deviation(),
+            beta: control.beta,
+            recovery,
+        };
+        Ok(Profile { train, control, sensor_preset })
     }
 
-    /// A shipped profile by name (`None` for any other name).
-    pub fn builtin(name: &str) -> Option<Self> {
-        let (name, text) = BUILTIN.iter().find(|(n, _)| *n == name)?;
-        let origin = format!("launch/profiles/{name}.toml");
-        // The shipped files are parsed by the tests; failing here is a build defect.
-        Some(Self::parse(text, &origin, name).unwrap_or_else(|e| panic!("{e}")))
+    /// A shipped profile by name (`paper`, `code`, `quick`).
+    pub fn builtin(name: &str) -> Result<Self, ProfileError> {
+        let (name, text) = BUILTIN
+            .iter()
+            .find(|(n, _)| *n == name)
+            .ok_or_else(|| ProfileError::Unknown(name.into()))?;
+        Self::parse(text, &format!("learn/profiles/{name}.toml"), name)
     }
 
     /// A shipped profile by name, or a TOML file by path.
     pub fn load(name_or_path: &str) -> Result<Self, ProfileError> {
-        if let Some(profile) = Self::builtin(name_or_path) {
-            return Ok(profile);
+        if BUILTIN.iter().any(|(n, _)| *n == name_or_path) {
+            return Self::builtin(name_or_path);
         }
         let path = Path::new(name_or_path);
         if path.extension().is_some_and(|e| e == "toml") {
@@ -109,15 +164,6 @@ impl Profile {
             return Self::parse(&text, name_or_path, stem);
         }
         Err(ProfileError::Unknown(name_or_path.into()))
-    }
-
-    pub fn control_config(&self) -> ControlConfig {
-        ControlConfig {
-            sensor: SensorPolicyParams::preset(&self.control.sensor).expect("validated on load"),
-            deviation: self.train.deviation(),
-            beta: self.control.beta,
-            recovery: RecoveryParams::code(),
-        }
     }
 }
 
@@ -144,11 +190,21 @@ mod tests {
             (code.train.augment_fraction, code.train.tau, code.train.batch),
             (0.3, 0.0005, 128)
         );
-        assert_eq!(code.control_config().sensor, SensorPolicyParams::code());
+        assert_eq!(code.control.sensor, SensorPolicyParams::code());
         let quick = Profile::load("quick").unwrap();
         assert_eq!((quick.train.input, quick.train.patience), (64, Some(4)));
         assert_eq!(paper.train.weight_decay, 1e-4);
         assert!(matches!(Profile::load("fast"), Err(ProfileError::Unknown(_))));
+        assert!(matches!(Profile::builtin("fast"), Err(ProfileError::Unknown(_))));
+        // The authors' recovery (commander.py) is profile data like the rest.
+        let r = code.control.recovery;
+        assert_eq!((r.reverse_mps, r.reverse_m, r.turn_radps), (-0.5, 0.01, 3.5));
+        assert!((r.turn_rad - std::f64::consts::FRAC_PI_8).abs() < 1e-12);
+        assert_eq!(r.max_phase_frames, 45);
+        assert_eq!(code.sensor_preset, "code");
+        for (name, _) in BUILTIN {
+            assert_eq!(Profile::builtin(name).unwrap().train.preset, name);
+        }
     }
 
     #[test]
@@ -166,6 +222,8 @@ mod tests {
         assert!(e.contains("multiple of 16"), "{e}");
         let bad = good.replace("sensor = \"code\"", "sensor = \"lidar\"");
         assert!(Profile::parse(&bad, "m.toml", "m").unwrap_err().to_string().contains("lidar"));
+        let bad = good.replace("max_phase_frames = 45", "max_phase_frames = 0");
+        assert!(Profile::parse(&bad, "m.toml", "m").unwrap_err().to_string().contains("recovery"));
         let bad = good.replace("tau = 0.0005", "tau = nan");
         assert!(Profile::parse(&bad, "m.toml", "m").unwrap_err().to_string().contains("tau"));
     }

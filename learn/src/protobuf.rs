@@ -5,12 +5,19 @@
 /// A decoded `foxglove.RawImage` whose pixels borrow the message bytes.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RawImageRef<'a> {
+    /// Capture time (ns since the epoch); on the wire a `Timestamp` of seconds and nanoseconds.
     pub stamp_ns: u64,
+    /// Coordinate frame of the camera.
     pub frame_id: &'a str,
+    /// Image width (px).
     pub width: u32,
+    /// Image height (px).
     pub height: u32,
+    /// Pixel encoding: `rgb8` for the camera, `16UC1` (millimetres) for depth.
     pub encoding: &'a str,
+    /// Bytes per row.
     pub step: u32,
+    /// The pixels, row-major; at least `step × height` bytes.
     pub data: &'a [u8],
 }
 
@@ -72,6 +79,7 @@ pub fn encode_raw_image(out: &mut Vec<u8>, image: &RawImageRef<'_>) {
     bytes(out, 7, image.frame_id.as_bytes());
 }
 
+/// A message that is not a well-formed `foxglove.RawImage`; the string says what is wrong.
 #[derive(Debug, thiserror::Error, PartialEq)]
 #[error("foxglove.RawImage: {0}")]
 pub struct DecodeError(pub String);
@@ -112,6 +120,8 @@ fn text(b: &[u8]) -> Result<&str, DecodeError> {
     std::str::from_utf8(b).map_err(|_| err("string is not UTF-8"))
 }
 
+/// Decodes one message, borrowing strings and pixels from `buf`; unknown fields are skipped, and
+/// data shorter than `step × height` is an error.
 pub fn decode_raw_image(buf: &[u8]) -> Result<RawImageRef<'_>, DecodeError> {
     let mut r = Reader { buf, at: 0 };
     let mut image = RawImageRef {
@@ -144,7 +154,8 @@ pub fn decode_raw_image(buf: &[u8]) -> Result<RawImageRef<'_>, DecodeError> {
                     .ok_or_else(|| err("timestamp out of range"))?;
             }
             (2 | 3 | 5, 5) => {
-                let v = u32::from_le_bytes(r.take(4)?.try_into().expect("4 bytes"));
+                let b = r.take(4)?;
+                let v = u32::from_le_bytes([b[0], b[1], b[2], b[3]]);
                 match field {
                     2 => image.width = v,
                     3 => image.height = v,

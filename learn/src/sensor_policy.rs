@@ -24,8 +24,10 @@ pub enum Rules {
     Code,
 }
 
+/// The thresholds and speeds of π_s; `paper()` and `code()` are the two presets.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SensorPolicyParams {
+    /// Which statistics and avoidance rule apply.
     pub rules: Rules,
     /// Depth under which a pixel (code) or the middle mean (paper) counts as an obstacle (m).
     pub near_m: f32,
@@ -48,6 +50,7 @@ pub struct SensorPolicyParams {
 }
 
 impl SensorPolicyParams {
+    /// The `paper` preset (§III): whole-map statistics, avoid when the middle mean is under 0.8 m.
     pub const fn paper() -> Self {
         Self {
             rules: Rules::Paper,
@@ -63,10 +66,12 @@ impl SensorPolicyParams {
         }
     }
 
+    /// The `code` preset (the authors' `depth_control.py`): per-part statistics, near = 1.5 m.
     pub const fn code() -> Self {
         Self { rules: Rules::Code, near_m: 1.5, ..Self::paper() }
     }
 
+    /// The preset called `"paper"` or `"code"`; `None` for any other name.
     pub fn preset(name: &str) -> Option<Self> {
         match name {
             "paper" => Some(Self::paper()),
@@ -100,6 +105,7 @@ pub enum SensorState {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[repr(u8)]
 pub enum SensorReason {
+    /// Depth trusted and nothing near: no avoidance.
     Clear = 0,
     /// The middle part is near.
     MiddleNear = 1,
@@ -112,9 +118,13 @@ pub enum SensorReason {
 /// The decision: normalised action, state and reason, plus the statistics it was based on.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SensorDecision {
+    /// Linear speed, normalised (v/0.5 m/s) to [-1, 1].
     pub v: f32,
+    /// Turn rate, normalised (ω/4.25 rad/s) to [-1, 1]; positive is left (CCW).
     pub omega: f32,
+    /// The FSM state the decision leaves the machine in.
     pub state: SensorState,
+    /// What triggered that state.
     pub reason: SensorReason,
     /// Fraction of all pixels that are valid and not rejected.
     pub valid_fraction: f32,

@@ -9,13 +9,12 @@
 
 use std::time::Instant;
 
-use indicatif::{ProgressBar, ProgressStyle};
 use ms3l_schemas::{TrainerPhase, TrainerStatus};
 use tch::nn;
 use tch::{Device, Kind, Reduction, Tensor};
 
 use crate::dataset::{Batches, SampleSet};
-use crate::nets::Arch;
+pub use crate::config::TrainConfig;
 use crate::objectives::{DeviationParams, deviation};
 use crate::optim::Adam;
 use crate::policy::Policy;
@@ -23,49 +22,12 @@ use crate::policy::Policy;
 /// Frames per validation block (one second at 30 fps).
 pub const VAL_BLOCK: usize = 30;
 
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct TrainConfig {
-    /// The profile's name (set when it is loaded, not written in the file).
-    #[serde(skip_deserializing)]
-    pub preset: String,
-    pub arch: Arch,
-    /// Square input side (px).
-    pub input: i64,
-    pub epochs: u32,
-    pub record_epochs: u32,
-    pub batch: i64,
-    pub nav_lr: f64,
-    pub record_lr: f64,
-    pub weight_decay: f64,
-    pub val_fraction: f64,
-    /// Stop when the validation loss has not improved for this many epochs (and keep the best).
-    #[serde(default)]
-    pub patience: Option<u32>,
-    /// Weight of the code's "go forward" term MSE(v, 1).
-    pub forward_weight: f64,
-    /// Fraction of each batch colour-randomised.
-    pub augment_fraction: f64,
-    pub gamma: f32,
-    pub tau: f32,
-    pub seed: u64,
-}
-
-impl TrainConfig {
-    /// A shipped profile's numbers (`launch/profiles/{paper,code,quick}.toml`).
-    pub fn preset(name: &str) -> Option<Self> {
-        crate::profile::Profile::builtin(name).map(|p| p.train)
-    }
-
-    pub fn deviation(&self) -> DeviationParams {
-        DeviationParams { gamma: self.gamma, tau: self.tau }
-    }
-}
-
 /// One epoch of one network.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct EpochStats {
+    /// Epoch number, counted from 1.
     pub epoch: u32,
+    /// Mean training loss over the epoch's batches (imitation loss for π_θn, BCE for π_θr).
     pub train_loss: f64,
     /// NaN when nothing is held out.
     pub val_loss: f64,
@@ -81,19 +43,29 @@ pub fn kept(stats: &[EpochStats]) -> Option<&EpochStats> {
     stats.iter().find(|e| e.kept)
 }
 
+/// The outcome of `train`, written to `report.json`: sample counts and per-epoch losses of both
+/// networks.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TrainReport {
+    /// The device trained on, as tch prints it (`Cpu`, `Cuda(0)`).
     pub device: String,
+    /// Navigation samples trained on.
     pub nav_train_samples: usize,
+    /// Navigation samples held out for validation.
     pub nav_val_samples: usize,
+    /// π_θn, one entry per epoch run.
     pub nav: Vec<EpochStats>,
+    /// Recording samples trained on.
     pub record_train_samples: usize,
+    /// Recording samples held out for validation.
     pub record_val_samples: usize,
     /// Fraction of recording samples labelled ε = 1 by the new navigation net.
     pub epsilon_rate: f64,
+    /// π_θr, one entry per epoch run.
     pub record: Vec<EpochStats>,
     /// Accuracy of always answering the majority class on the validation set.
     pub record_chance_accuracy: Option<f64>,
+    /// Wall-clock time of both trainings (s).
     pub seconds: f64,
 }
 
@@ -108,12 +80,57 @@ impl TrainReport {
     }
 }
 
-/// Progress reporting: a bar on the terminal and a callback (the trainer publishes it).
+/// Training cannot go on: libtorch refused an operation or the data does not fit the networks.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// A libtorch operation failed (shapes, device, memory).
+    #[error("libtorch: {0}")]
+    Tch(#[from] tch::TchError),
+    /// The sample set's image side is not the networks' input side.
+    #[error("{what} data has {side}×{side} images; the networks take {input}×{input}")]
+    InputSize {
+        /// Which data set.
+        what: &'static str,
+        /// The data's side (px).
+        side: usize,
+        /// The networks' side (px).
+        input: i64,
+    },
+    /// Nothing to train on.
+    #[error("{0} data is empty")]
+    Empty(&'static str),
+}
+
+/// Progress reporting: the status callback gets a `TrainerStatus` after every batch (the trainer
+/// publishes it; the CLI draws a progress bar from it).
 #[derive(Default)]
 pub struct Hooks<'a> {
+    /// MS3L iteration, copied into every status.
     pub iteration: u32,
-    pub progress_bar: bool,
+    /// Called after every batch.
     pub status: Option<&'a mut dyn FnMut(&TrainerStatus)>,
+}
+
+/// What training one network produced.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NetworkTraining {
+    /// One entry per epoch run; the kept one is marked.
+    pub stats: Vec<EpochStats>,
+    /// Samples trained on.
+    pub train_samples: usize,
+    /// Samples held out for validation.
+    pub val_samples: usize,
+}
+
+/// What training the recording head produced, with its labels' statistics.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordTraining {
+    /// Epochs and sample counts.
+    pub network: NetworkTraining,
+    /// Fraction of recording samples labelled ε = 1 by the navigation net.
+    pub epsilon_rate: f64,
+    /// Accuracy of always answering the validation set's majority class (`None`: no validation).
+    pub chance_accuracy: Option<f64>,
 }
 
 impl Hooks<'_> {
@@ -263,39 +280,43 @@ fn restore(vs: &nn::VarStore, saved: &[(String, Tensor)]) {
     });
 }
 
-fn bar(hooks: &Hooks<'_>, len: u64, what: &str) -> ProgressBar {
-    if !hooks.progress_bar {
-        return ProgressBar::hidden();
-    }
-    let pb = ProgressBar::new(len);
-    pb.set_style(
-        ProgressStyle::with_template("{prefix:>10} [{bar:30}] {pos}/{len} {msg} ({eta})")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
-    pb.set_prefix(what.to_string());
-    pb
-}
-
 fn batches_of(indices: &[i64], batch: i64) -> impl Iterator<Item = &[i64]> {
     indices.chunks(batch.max(1) as usize)
 }
 
 /// Mean imitation MSE over `indices` in evaluation mode.
-fn nav_val_loss(policy: &Policy, data: &Batches, indices: &[i64], batch: i64) -> f64 {
+fn nav_val_loss(
+    policy: &Policy,
+    data: &Batches,
+    indices: &[i64],
+    batch: i64,
+) -> Result<f64, TrainError> {
     if indices.is_empty() {
-        return f64::NAN;
+        return Ok(f64::NAN);
     }
     let dev = policy.device();
     let mut sum = 0.0;
-    tch::no_grad(|| {
+    tch::no_grad(|| -> Result<(), TrainError> {
         for chunk in batches_of(indices, batch) {
-            let (x, y) = data.get(&Tensor::from_slice(chunk).to_device(dev));
+            let (x, y) = data.get(&Tensor::from_slice(chunk).to_device(dev))?;
             let pred = policy.nav.forward_t(&x, false).0;
-            sum += f64::try_from(pred.mse_loss(&y, Reduction::Sum)).expect("scalar") / 2.0;
+            sum += f64::try_from(pred.f_mse_loss(&y, Reduction::Sum)?)? / 2.0;
         }
-    });
-    sum / indices.len() as f64
+        Ok(())
+    })?;
+    Ok(sum / indices.len() as f64)
+}
+
+/// The data must exist and match the networks' input side (a forward on the wrong size would
+/// abort inside libtorch).
+fn check_set(what: &'static str, set: &SampleSet, policy: &Policy) -> Result<(), TrainError> {
+    if set.is_empty() {
+        return Err(TrainError::Empty(what));
+    }
+    if set.side as i64 != policy.input() {
+        return Err(TrainError::InputSize { what, side: set.side, input: policy.input() });
+    }
+    Ok(())
 }
 
 /// Trains π_θn on `set` (warm start: whatever weights `policy` holds).
@@ -304,29 +325,27 @@ pub fn train_nav(
     set: &SampleSet,
     cfg: &TrainConfig,
     hooks: &mut Hooks<'_>,
-) -> (Vec<EpochStats>, usize, usize) {
+) -> Result<NetworkTraining, TrainError> {
+    check_set("navigation", set, policy)?;
     let dev = policy.device();
-    let data = Batches::new(set, dev);
+    let data = Batches::new(set, dev)?;
     let (mut train, val) = split(set, cfg.val_fraction, cfg.seed);
     let mut rng = Rng(cfg.seed);
-    let mut opt = Adam::new(&policy.nav_vs, cfg.nav_lr, cfg.weight_decay).expect("Adam builds");
+    let mut opt = Adam::new(&policy.nav_vs, cfg.nav_lr, cfg.weight_decay)?;
     let steps = train.len().div_ceil(cfg.batch as usize) as u64;
-    let pb = bar(hooks, steps * cfg.epochs as u64, "nav");
     let mut stats = Vec::new();
     let mut early = EarlyStop::new("nav", cfg.patience, !val.is_empty());
     for epoch in 1..=cfg.epochs {
         rng.shuffle(&mut train);
         let (mut sum, mut n) = (0.0, 0usize);
         for (k, chunk) in batches_of(&train, cfg.batch).enumerate() {
-            let (x, y) = data.get(&Tensor::from_slice(chunk).to_device(dev));
+            let (x, y) = data.get(&Tensor::from_slice(chunk).to_device(dev))?;
             let x = augment(&x, cfg.augment_fraction);
             let pred = policy.nav.forward_t(&x, true).0;
             let loss = nav_loss(&pred, &y, cfg.forward_weight);
-            opt.backward_step(&loss);
-            sum += f64::try_from(&loss).expect("scalar") * chunk.len() as f64;
+            opt.backward_step(&loss)?;
+            sum += f64::try_from(&loss)? * chunk.len() as f64;
             n += chunk.len();
-            pb.inc(1);
-            pb.set_message(format!("epoch {epoch} loss {:.4}", sum / n as f64));
             hooks.emit(TrainerStatus {
                 iteration: hooks.iteration,
                 epoch,
@@ -340,7 +359,7 @@ pub fn train_nav(
                 ..Default::default()
             });
         }
-        let val_loss = nav_val_loss(policy, &data, &val, cfg.batch.max(64));
+        let val_loss = nav_val_loss(policy, &data, &val, cfg.batch.max(64))?;
         stats.push(EpochStats {
             epoch,
             train_loss: sum / n.max(1) as f64,
@@ -354,8 +373,7 @@ pub fn train_nav(
         }
     }
     early.finish(&policy.nav_vs, &mut stats);
-    pb.finish_and_clear();
-    (stats, train.len(), val.len())
+    Ok(NetworkTraining { stats, train_samples: train.len(), val_samples: val.len() })
 }
 
 /// The features and ε labels the recording head learns from, computed by the current π_θn.
@@ -363,17 +381,17 @@ pub fn record_targets(
     policy: &Policy,
     set: &SampleSet,
     params: &DeviationParams,
-) -> (Tensor, Tensor) {
+) -> Result<(Tensor, Tensor), TrainError> {
+    check_set("recording", set, policy)?;
     let dev = policy.device();
-    let data = Batches::new(set, dev);
+    let data = Batches::new(set, dev)?;
     let all: Vec<i64> = (0..set.len() as i64).collect();
     let (mut feats, mut eps) = (Vec::new(), Vec::with_capacity(set.len()));
-    tch::no_grad(|| {
+    tch::no_grad(|| -> Result<(), TrainError> {
         for chunk in batches_of(&all, 256) {
-            let (x, _) = data.get(&Tensor::from_slice(chunk).to_device(dev));
+            let (x, _) = data.get(&Tensor::from_slice(chunk).to_device(dev))?;
             let (action, fc5) = policy.nav.forward_t(&x, false);
-            let a: Vec<f32> =
-                Vec::try_from(action.to_device(Device::Cpu).view([-1])).expect("floats");
+            let a: Vec<f32> = Vec::try_from(action.to_device(Device::Cpu).f_view([-1])?)?;
             for (j, &i) in chunk.iter().enumerate() {
                 let i = i as usize;
                 let nav = [a[2 * j], a[2 * j + 1]];
@@ -382,8 +400,9 @@ pub fn record_targets(
             }
             feats.push(fc5);
         }
-    });
-    (Tensor::cat(&feats, 0), Tensor::from_slice(&eps).to_device(dev).view([-1, 1]))
+        Ok(())
+    })?;
+    Ok((Tensor::f_cat(&feats, 0)?, Tensor::from_slice(&eps).to_device(dev).f_view([-1, 1])?))
 }
 
 /// Trains π_θr on `set` with ε from the navigation net `policy` holds now.
@@ -392,21 +411,21 @@ pub fn train_record(
     set: &SampleSet,
     cfg: &TrainConfig,
     hooks: &mut Hooks<'_>,
-) -> (Vec<EpochStats>, usize, usize, f64, Option<f64>) {
+) -> Result<RecordTraining, TrainError> {
     let dev = policy.device();
-    let (feats, eps) = record_targets(policy, set, &cfg.deviation());
-    let epsilon_rate = f64::try_from(eps.mean(Kind::Float)).expect("scalar");
+    let (feats, eps) = record_targets(policy, set, &cfg.deviation())?;
+    let epsilon_rate = f64::try_from(eps.f_mean(Kind::Float)?)?;
     let (mut train, val) = split(set, cfg.val_fraction, cfg.seed.wrapping_add(1));
     let val_t = Tensor::from_slice(&val).to_device(dev);
-    let chance = (!val.is_empty()).then(|| {
-        let p = f64::try_from(eps.index_select(0, &val_t).mean(Kind::Float)).expect("scalar");
-        p.max(1.0 - p)
-    });
+    let chance = if val.is_empty() {
+        None
+    } else {
+        let p = f64::try_from(eps.f_index_select(0, &val_t)?.f_mean(Kind::Float)?)?;
+        Some(p.max(1.0 - p))
+    };
     let mut rng = Rng(cfg.seed.wrapping_add(2));
-    let mut opt =
-        Adam::new(&policy.record_vs, cfg.record_lr, cfg.weight_decay).expect("Adam builds");
+    let mut opt = Adam::new(&policy.record_vs, cfg.record_lr, cfg.weight_decay)?;
     let steps = train.len().div_ceil(cfg.batch as usize) as u64;
-    let pb = bar(hooks, steps * cfg.record_epochs as u64, "record");
     let mut stats = Vec::new();
     let mut early = EarlyStop::new("record", cfg.patience, !val.is_empty());
     for epoch in 1..=cfg.record_epochs {
@@ -421,10 +440,9 @@ pub fn train_record(
                 None,
                 Reduction::Mean,
             );
-            opt.backward_step(&loss);
-            sum += f64::try_from(&loss).expect("scalar") * chunk.len() as f64;
+            opt.backward_step(&loss)?;
+            sum += f64::try_from(&loss)? * chunk.len() as f64;
             n += chunk.len();
-            pb.inc(1);
             hooks.emit(TrainerStatus {
                 iteration: hooks.iteration,
                 epoch,
@@ -442,7 +460,7 @@ pub fn train_record(
         let (val_loss, acc) = if val.is_empty() {
             (f64::NAN, None)
         } else {
-            tch::no_grad(|| {
+            tch::no_grad(|| -> Result<_, TrainError> {
                 let logits = policy.head.forward_t(&feats.index_select(0, &val_t), false);
                 let target = eps.index_select(0, &val_t);
                 let loss = logits.binary_cross_entropy_with_logits::<Tensor>(
@@ -453,11 +471,8 @@ pub fn train_record(
                 );
                 let hit =
                     logits.gt(0.0).to_kind(Kind::Float).eq_tensor(&target).to_kind(Kind::Float);
-                (
-                    f64::try_from(loss).expect("scalar"),
-                    Some(f64::try_from(hit.mean(Kind::Float)).expect("scalar")),
-                )
-            })
+                Ok((f64::try_from(loss)?, Some(f64::try_from(hit.f_mean(Kind::Float)?)?)))
+            })?
         };
         stats.push(EpochStats {
             epoch,
@@ -471,8 +486,11 @@ pub fn train_record(
         }
     }
     early.finish(&policy.record_vs, &mut stats);
-    pb.finish_and_clear();
-    (stats, train.len(), val.len(), epsilon_rate, chance)
+    Ok(RecordTraining {
+        network: NetworkTraining { stats, train_samples: train.len(), val_samples: val.len() },
+        epsilon_rate,
+        chance_accuracy: chance,
+    })
 }
 
 /// Both networks in order: π_θn on `nav_set`, then π_θr on `record_set` with ε from the new π_θn.
@@ -482,22 +500,21 @@ pub fn train(
     record_set: &SampleSet,
     cfg: &TrainConfig,
     hooks: &mut Hooks<'_>,
-) -> TrainReport {
+) -> Result<TrainReport, TrainError> {
     let start = Instant::now();
     tch::manual_seed(cfg.seed as i64);
-    let (nav, nav_train, nav_val) = train_nav(policy, nav_set, cfg, hooks);
-    let (record, rec_train, rec_val, epsilon_rate, chance) =
-        train_record(policy, record_set, cfg, hooks);
-    TrainReport {
+    let nav = train_nav(policy, nav_set, cfg, hooks)?;
+    let record = train_record(policy, record_set, cfg, hooks)?;
+    Ok(TrainReport {
         device: format!("{:?}", policy.device()),
-        nav_train_samples: nav_train,
-        nav_val_samples: nav_val,
-        nav,
-        record_train_samples: rec_train,
-        record_val_samples: rec_val,
-        epsilon_rate,
-        record,
-        record_chance_accuracy: chance,
+        nav_train_samples: nav.train_samples,
+        nav_val_samples: nav.val_samples,
+        nav: nav.stats,
+        record_train_samples: record.network.train_samples,
+        record_val_samples: record.network.val_samples,
+        epsilon_rate: record.epsilon_rate,
+        record: record.network.stats,
+        record_chance_accuracy: record.chance_accuracy,
         seconds: start.elapsed().as_secs_f64(),
-    }
+    })
 }

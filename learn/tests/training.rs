@@ -1,9 +1,11 @@
 //! Training behaviour on small synthetic sets: the navigation net can fit a tiny dataset, the
 //! recording head learns ε better than chance, warm start and checkpoints carry the weights.
 
-use ms3l_learn::dataset::{LabelSource, SampleSet};
+use ms3l_learn::dataset::SampleSet;
+use ms3l_learn::sample::LabelSource;
 use ms3l_learn::nets::Arch;
 use ms3l_learn::policy::Policy;
+use ms3l_learn::profile::Profile;
 use ms3l_learn::train::{self, Hooks, TrainConfig};
 use tch::{Device, Kind, Tensor};
 
@@ -75,7 +77,7 @@ fn config() -> TrainConfig {
         forward_weight: 0.0,
         augment_fraction: 0.0,
         seed: 11,
-        ..TrainConfig::preset("code").unwrap()
+        ..Profile::builtin("code").unwrap().train
     }
 }
 
@@ -90,9 +92,9 @@ fn the_navigation_net_overfits_a_tiny_dataset() {
     let data = set(4, 8, 1, turn_label);
     tch::manual_seed(5);
     let mut policy = Policy::new(Arch::Code, SIDE as i64, Device::Cpu);
-    let (stats, n_train, n_val) =
-        train::train_nav(&mut policy, &data, &config(), &mut Hooks::default());
-    assert_eq!((n_train, n_val), (32, 0));
+    let nav = train::train_nav(&mut policy, &data, &config(), &mut Hooks::default()).unwrap();
+    let stats = nav.stats;
+    assert_eq!((nav.train_samples, nav.val_samples), (32, 0));
     let first = stats[0].train_loss;
     let last = stats.last().unwrap().train_loss;
     // Labels have variance ≈ 0.19 per component; fitting means far below that.
@@ -128,17 +130,20 @@ fn the_recording_head_learns_epsilon_better_than_chance() {
     let mut policy = Policy::new(Arch::Code, SIDE as i64, Device::Cpu);
     // τ well above what the fitted net misses by, so ε is exactly "the sensor policy disagrees".
     let cfg = TrainConfig { tau: 0.05, ..config() };
-    train::train_nav(&mut policy, &nav_data, &cfg, &mut Hooks::default());
+    train::train_nav(&mut policy, &nav_data, &cfg, &mut Hooks::default()).unwrap();
     // The sensor policy agrees on kind 0 and wants a hard turn on kind 1: ε = kind.
     let disagree =
         |kind: usize| (if kind == 0 { [0.6, 0.0] } else { [0.2, 0.9] }, LabelSource::Sensor);
     let record_data = set(6, 10, 3, disagree);
-    let (stats, ..) = train::train_record(&mut policy, &record_data, &cfg, &mut Hooks::default());
+    let stats = train::train_record(&mut policy, &record_data, &cfg, &mut Hooks::default())
+        .unwrap()
+        .network
+        .stats;
     assert!(stats.last().unwrap().train_loss < stats[0].train_loss);
 
     // Judge on fresh images: balanced, so chance is 50 %.
     let test = set(4, 10, 4, disagree);
-    let (feats, eps) = train::record_targets(&policy, &test, &cfg.deviation());
+    let (feats, eps) = train::record_targets(&policy, &test, &cfg.deviation()).unwrap();
     let eps_rate = f64::try_from(eps.mean(Kind::Float)).unwrap();
     assert!((eps_rate - 0.5).abs() < 1e-9, "ε is the kind: {eps_rate}");
     let p = tch::no_grad(|| policy.head.probability(&feats));
@@ -172,8 +177,9 @@ fn training_reports_validation_and_status_and_is_seeded() {
             &data,
             &data,
             &cfg,
-            &mut Hooks { iteration: 3, progress_bar: false, status: Some(&mut cb) },
-        );
+            &mut Hooks { iteration: 3, status: Some(&mut cb) },
+        )
+        .unwrap();
         (report, statuses)
     };
     let (report, statuses) = run();
@@ -199,7 +205,7 @@ fn warm_start_and_checkpoints_carry_the_weights() {
     tch::manual_seed(9);
     let mut policy = Policy::new(Arch::Code, SIDE as i64, Device::Cpu);
     let cfg = TrainConfig { epochs: 5, record_epochs: 2, ..config() };
-    let report = train::train(&mut policy, &data, &data, &cfg, &mut Hooks::default());
+    let report = train::train(&mut policy, &data, &data, &cfg, &mut Hooks::default()).unwrap();
     let dir = std::env::temp_dir().join(format!("ms3l-warm-{}", std::process::id()));
     let meta = ms3l_learn::checkpoint::CheckpointMeta {
         format: ms3l_learn::checkpoint::FORMAT_VERSION,
@@ -224,12 +230,14 @@ fn warm_start_and_checkpoints_carry_the_weights() {
     // Warm start: one more epoch from the loaded weights begins where the last run ended.
     let mut warm = Policy::new(Arch::Code, SIDE as i64, Device::Cpu);
     warm.load_weights(&dir).unwrap();
-    let (stats, ..) = train::train_nav(
+    let stats = train::train_nav(
         &mut warm,
         &data,
         &TrainConfig { epochs: 1, ..cfg.clone() },
         &mut Hooks::default(),
-    );
+    )
+    .unwrap()
+    .stats;
     let cold_first = report.nav[0].train_loss;
     assert!(
         stats[0].train_loss < cold_first,

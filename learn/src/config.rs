@@ -1,0 +1,85 @@
+//! Plain configuration structs, filled from a profile (`learn/profiles/*.toml`, see `profile`). A
+//! leaf module: the control step, training and the profile loader all depend on it, it on none of
+//! them.
+
+use crate::nets::Arch;
+use crate::objectives::DeviationParams;
+use crate::sensor_policy::SensorPolicyParams;
+
+/// The bumper recovery (the authors' `commander.py`): reverse at `reverse_mps` until moved
+/// `reverse_m`, then rotate at `turn_radps` until turned `turn_rad`.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecoveryParams {
+    /// Reverse speed (m/s, negative).
+    pub reverse_mps: f32,
+    /// Distance to back off (m).
+    pub reverse_m: f64,
+    /// Turn rate away from the bumped side (rad/s, positive).
+    pub turn_radps: f32,
+    /// Angle to turn (rad).
+    pub turn_rad: f64,
+    /// A phase that has not reached its goal after this many frames ends anyway (a pinned robot or
+    /// slipping wheels must not reverse blind for ever).
+    pub max_phase_frames: u32,
+}
+
+/// The control rule: what the control step needs besides the networks.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlConfig {
+    /// The sensor policy's thresholds.
+    pub sensor: SensorPolicyParams,
+    /// γ and τ of the deviation label.
+    pub deviation: DeviationParams,
+    /// Record a self-supervised frame when p_record > β (paper: 0.99).
+    pub beta: f32,
+    /// The bumper recovery manoeuvre.
+    pub recovery: RecoveryParams,
+}
+
+/// The training numbers of one profile (`[train]`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// The profile's name (set when it is loaded, not written in the file).
+    #[serde(skip_deserializing)]
+    pub preset: String,
+    /// Network architecture.
+    pub arch: Arch,
+    /// Square input side (px).
+    pub input: i64,
+    /// Epochs of the navigation net.
+    pub epochs: u32,
+    /// Epochs of the recording head.
+    pub record_epochs: u32,
+    /// Samples per batch.
+    pub batch: i64,
+    /// Adam learning rate of the navigation net.
+    pub nav_lr: f64,
+    /// Adam learning rate of the recording head.
+    pub record_lr: f64,
+    /// L2 weight decay, added to the gradient as `torch.optim.Adam` does.
+    pub weight_decay: f64,
+    /// Fraction of the data held out for validation (in one-second blocks).
+    pub val_fraction: f64,
+    /// Stop when the validation loss has not improved for this many epochs (and keep the best).
+    #[serde(default)]
+    pub patience: Option<u32>,
+    /// Weight of the code's "go forward" term MSE(v, 1).
+    pub forward_weight: f64,
+    /// Fraction of each batch colour-randomised.
+    pub augment_fraction: f64,
+    /// γ of the deviation e = γ‖π_n − π_h‖² + (1 − γ)‖π_n − π_s‖².
+    pub gamma: f32,
+    /// ε = [e > τ].
+    pub tau: f32,
+    /// Seed of shuffles, splits and initial weights.
+    pub seed: u64,
+}
+
+impl TrainConfig {
+    /// γ and τ as the deviation label takes them.
+    pub fn deviation(&self) -> DeviationParams {
+        DeviationParams { gamma: self.gamma, tau: self.tau }
+    }
+}
