@@ -1,17 +1,23 @@
 //! ms3l-drivers: device protocols and sensor processing, without processes. Today: stereo depth by
 //! OpenCV StereoSGBM, shared by the camera driver and the simulator's `sgbm` depth mode.
+#![warn(missing_docs)]
+#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used))]
 
 pub mod stereo;
 
-/// An OpenCV call failed.
+/// A driver operation failed.
 #[derive(Debug, thiserror::Error)]
 pub enum DriverError {
+    /// An OpenCV call failed.
     #[error("opencv: {context}: {source}")]
     OpenCv {
+        /// The call that failed.
         context: &'static str,
+        /// OpenCV's error.
         #[source]
         source: opencv::Error,
     },
+    /// The caller's data does not fit the operation (e.g. buffer sizes).
     #[error("{0}")]
     Input(String),
 }

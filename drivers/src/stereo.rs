@@ -22,9 +22,13 @@ pub struct SgbmParams {
     pub block_size: i32,
     /// Uniqueness margin in percent: how much better the best match must be than the second.
     pub uniqueness_ratio: i32,
+    /// Largest area (px) of a smooth-disparity blob still treated as speckle noise and invalidated.
     pub speckle_window: i32,
+    /// Largest disparity variation (px) within one speckle blob (OpenCV scales it by 16).
     pub speckle_range: i32,
+    /// Largest left-right consistency difference (px) before a match is rejected.
     pub disp12_max_diff: i32,
+    /// Clip of the prefiltered image derivatives (OpenCV's `preFilterCap`).
     pub prefilter_cap: i32,
 }
 
@@ -55,6 +59,8 @@ pub struct StereoMatcher {
 }
 
 impl StereoMatcher {
+    /// A matcher with `params` for a pair of focal length `fx_px` (px) and baseline `baseline_m`
+    /// (m), which turn disparities into metres.
     pub fn new(params: SgbmParams, fx_px: f32, baseline_m: f32) -> Result<Self, DriverError> {
         let channels = 1;
         let p1 = 8 * channels * params.block_size * params.block_size;
@@ -75,6 +81,7 @@ impl StereoMatcher {
         Ok(Self { sgbm, params, fx_px, baseline_m, disparity: Mat::default() })
     }
 
+    /// The parameters it was created with.
     pub fn params(&self) -> &SgbmParams {
         &self.params
     }

@@ -67,6 +67,7 @@ pub mod zed {
     }
 
     impl Mode {
+        /// Every mode, smallest first.
         pub const ALL: [Mode; 4] = [Mode::Vga, Mode::Hd720, Mode::Hd1080, Mode::Hd2k];
 
         /// Width and height of one eye (px).

@@ -17,6 +17,7 @@ macro_rules! wire_enum {
         pub enum $name { $($(#[$vmeta])* $variant = $value),+ }
 
         impl $name {
+            /// Every variant, in declaration order.
             pub const ALL: &'static [$name] = &[$($name::$variant),+];
 
             /// Converts the raw wire value; `field` names the field for the error message.
@@ -27,8 +28,10 @@ macro_rules! wire_enum {
                 }
             }
 
+            /// The value stored on the wire.
             pub const fn raw(self) -> $repr { self as $repr }
 
+            /// The variant's name, for logs and reports.
             pub const fn name(self) -> &'static str {
                 match self { $($name::$variant => stringify!($variant)),+ }
             }
@@ -54,6 +57,7 @@ pub struct Header {
     pub sim_time_ns: u64,
     /// `Header::HAS_FRAME | Header::SIMULATED`.
     pub flags: u32,
+    /// Zero; keeps the layout free of implicit padding.
     pub _reserved: u32,
 }
 
@@ -79,6 +83,7 @@ impl Header {
         }
     }
 
+    /// Simulated time of the data, if it comes from the simulator.
     pub fn sim_time_ns(&self) -> Option<u64> {
         (self.flags & Self::SIMULATED != 0).then_some(self.sim_time_ns)
     }
@@ -99,6 +104,7 @@ wire_enum! {
 }
 
 impl ImageEncoding {
+    /// Bytes one pixel takes.
     pub const fn bytes_per_pixel(self) -> u32 {
         match self {
             ImageEncoding::Rgb8 | ImageEncoding::Bgr8 => 3,
@@ -114,6 +120,7 @@ impl ImageEncoding {
 #[type_name("ms3l::ImageHeader")]
 #[repr(C)]
 pub struct ImageHeader {
+    /// Stamps and sequence number of the frame.
     pub header: Header,
     /// Pixels per row.
     pub width: u32,
@@ -137,6 +144,7 @@ impl ImageHeader {
         }
     }
 
+    /// The pixel encoding, checked.
     pub fn encoding(&self) -> Result<ImageEncoding, SchemaError> {
         ImageEncoding::from_raw(self.encoding, "ImageHeader.encoding")
     }
@@ -203,10 +211,12 @@ pub struct UltrasonicRanges {
     pub left_status: u8,
     /// `RangeStatus` of the right sensor.
     pub right_status: u8,
+    /// Zero; keeps the layout free of implicit padding.
     pub _pad: [u8; 6],
 }
 
 impl UltrasonicRanges {
+    /// The left range (m): `None` for no echo or a fault; an error for an invalid status.
     pub fn left(&self) -> Result<Option<f32>, SchemaError> {
         Ok(match RangeStatus::from_raw(self.left_status, "UltrasonicRanges.left_status")? {
             RangeStatus::Ok => Some(self.left_m),
@@ -214,6 +224,7 @@ impl UltrasonicRanges {
         })
     }
 
+    /// The right range (m): `None` for no echo or a fault; an error for an invalid status.
     pub fn right(&self) -> Result<Option<f32>, SchemaError> {
         Ok(match RangeStatus::from_raw(self.right_status, "UltrasonicRanges.right_status")? {
             RangeStatus::Ok => Some(self.right_m),
@@ -224,7 +235,16 @@ impl UltrasonicRanges {
 
 wire_enum! {
     /// Open Interface mode (packet 35).
-    OiMode: u8 { Off = 0, Passive = 1, Safe = 2, Full = 3 }
+    OiMode: u8 {
+        /// Listens only for Start (after power-on, a reset or Stop).
+        Off = 0,
+        /// Sensors readable, actuators not commandable; sleeps after 5 min idle.
+        Passive = 1,
+        /// Drivable; a cliff, a wheel drop or the charger stops the motors and reverts to Passive.
+        Safe = 2,
+        /// Drivable with the cliff, wheel-drop and charger safety disabled.
+        Full = 3,
+    }
 }
 
 /// `base/state`: odometry, safety sensors and battery of the Create 2.
@@ -232,23 +252,31 @@ wire_enum! {
 #[type_name("ms3l::BaseState")]
 #[repr(C)]
 pub struct BaseState {
-    /// Odometry pose in the start frame (m, m, rad; CCW positive).
+    /// Odometry x in the start frame (m).
     pub x_m: f64,
+    /// Odometry y in the start frame (m).
     pub y_m: f64,
+    /// Odometry heading relative to the start (rad, CCW positive).
     pub theta_rad: f64,
-    /// Measured forward speed (m/s) and turn rate (rad/s, CCW positive).
+    /// Measured forward speed (m/s).
     pub v_mps: f32,
+    /// Measured turn rate (rad/s, CCW positive).
     pub omega_radps: f32,
-    /// Raw wheel encoder counts (packets 43/44, wrap at 2¹⁶).
+    /// Raw left wheel encoder count (packet 43, wraps at 2¹⁶).
     pub left_encoder_counts: u16,
+    /// Raw right wheel encoder count (packet 44, wraps at 2¹⁶).
     pub right_encoder_counts: u16,
-    /// Last requested wheel speeds (mm/s, packets 42/41).
+    /// Last requested left wheel speed (mm/s, packet 42).
     pub requested_left_mmps: i16,
+    /// Last requested right wheel speed (mm/s, packet 41).
     pub requested_right_mmps: i16,
-    /// Battery voltage (mV), charge and capacity (mAh), current (mA, negative = discharging).
+    /// Battery voltage (mV).
     pub battery_mv: u16,
+    /// Battery charge (mAh).
     pub battery_charge_mah: u16,
+    /// Battery capacity (mAh).
     pub battery_capacity_mah: u16,
+    /// Battery current (mA, negative = discharging).
     pub battery_current_ma: i16,
     /// Battery temperature (°C).
     pub battery_temp_c: i8,
@@ -269,19 +297,29 @@ pub struct BaseState {
 }
 
 impl BaseState {
+    /// `bumpers` bit: the right bumper switch is pressed.
     pub const BUMP_RIGHT: u8 = 1 << 0;
+    /// `bumpers` bit: the left bumper switch is pressed.
     pub const BUMP_LEFT: u8 = 1 << 1;
+    /// `wheel_drops` bit: the right wheel hangs down.
     pub const WHEEL_DROP_RIGHT: u8 = 1 << 0;
+    /// `wheel_drops` bit: the left wheel hangs down.
     pub const WHEEL_DROP_LEFT: u8 = 1 << 1;
+    /// `cliffs` bit: the left cliff sensor sees no floor.
     pub const CLIFF_LEFT: u8 = 1 << 0;
+    /// `cliffs` bit: the front-left cliff sensor sees no floor.
     pub const CLIFF_FRONT_LEFT: u8 = 1 << 1;
+    /// `cliffs` bit: the front-right cliff sensor sees no floor.
     pub const CLIFF_FRONT_RIGHT: u8 = 1 << 2;
+    /// `cliffs` bit: the right cliff sensor sees no floor.
     pub const CLIFF_RIGHT: u8 = 1 << 3;
 
+    /// The OI mode, checked.
     pub fn oi_mode(&self) -> Result<OiMode, SchemaError> {
         OiMode::from_raw(self.oi_mode, "BaseState.oi_mode")
     }
 
+    /// Either bumper switch is pressed.
     pub fn bumped(&self) -> bool {
         self.bumpers != 0
     }
@@ -315,14 +353,17 @@ pub struct BaseCmd {
     pub angular_radps: f32,
     /// `CommandSource` raw value.
     pub source: u8,
+    /// Zero; keeps the layout free of implicit padding.
     pub _pad: [u8; 7],
 }
 
 impl BaseCmd {
+    /// A command of `linear_mps` (m/s) and `angular_radps` (rad/s, CCW) from `source`.
     pub fn new(linear_mps: f32, angular_radps: f32, source: CommandSource) -> Self {
         Self { linear_mps, angular_radps, source: source.raw(), _pad: [0; 7] }
     }
 
+    /// Who produced the command, checked.
     pub fn source(&self) -> Result<CommandSource, SchemaError> {
         CommandSource::from_raw(self.source, "BaseCmd.source")
     }
@@ -341,15 +382,21 @@ pub struct TeleopCmd {
     pub buttons: u32,
     /// 1 while the dead-man button is held; motion commands are ignored otherwise.
     pub deadman: u8,
+    /// Zero; keeps the layout free of implicit padding.
     pub _pad: [u8; 3],
 }
 
 impl TeleopCmd {
+    /// `buttons` bit: the record button is pressed.
     pub const BUTTON_RECORD: u32 = 1 << 0;
+    /// `buttons` bit: the next-mode button is pressed (cycles the control mode).
     pub const BUTTON_MODE_NEXT: u32 = 1 << 1;
+    /// `buttons` bit: the emergency-stop button is pressed (the base must stop).
     pub const BUTTON_ESTOP: u32 = 1 << 2;
+    /// `buttons` bit: the take-over button is held (the human's sticks override the policy).
     pub const BUTTON_TAKEOVER: u32 = 1 << 3;
 
+    /// The dead-man button is held, so motion commands count.
     pub fn deadman_held(&self) -> bool {
         self.deadman != 0
     }
@@ -357,7 +404,18 @@ impl TeleopCmd {
 
 wire_enum! {
     /// Control mode of the inference process (the control step).
-    ControlMode: u8 { Teleop = 0, SelfSupervised = 1, Autonomous = 2, Sensor = 3, Dagger = 4 }
+    ControlMode: u8 {
+        /// The human drives (π_h); frames are recorded as demonstrations.
+        Teleop = 0,
+        /// π_θn drives; π_θr decides what to record, labelled by π_s.
+        SelfSupervised = 1,
+        /// π_θn drives; nothing is recorded.
+        Autonomous = 2,
+        /// The sensor policy π_s drives (baseline).
+        Sensor = 3,
+        /// π_θn drives while the human's commands are recorded as labels.
+        Dagger = 4,
+    }
 }
 
 /// `policy/decision`: what every policy said about one frame and what was executed. Actions are
@@ -366,29 +424,37 @@ wire_enum! {
 #[type_name("ms3l::PolicyDecision")]
 #[repr(C)]
 pub struct PolicyDecision {
-    /// π_θn output (valid when `HAS_NAV`).
+    /// π_θn linear output (valid when `HAS_NAV`).
     pub nav_v: f32,
+    /// π_θn angular output (valid when `HAS_NAV`).
     pub nav_omega: f32,
-    /// π_s output.
+    /// π_s linear output.
     pub sensor_v: f32,
+    /// π_s angular output.
     pub sensor_omega: f32,
-    /// π_h (valid when `HAS_HUMAN`).
+    /// π_h linear (valid when `HAS_HUMAN`).
     pub human_v: f32,
+    /// π_h angular (valid when `HAS_HUMAN`).
     pub human_omega: f32,
-    /// The command sent to the base.
+    /// Linear part of the command sent to the base.
     pub executed_v: f32,
+    /// Angular part of the command sent to the base.
     pub executed_omega: f32,
     /// π_θr output: probability that this frame is worth recording.
     pub p_record: f32,
     /// Deviation e = γ‖π_n − π_h‖² + (1 − γ)‖π_n − π_s‖².
     pub deviation: f32,
-    /// Stage timings (µs): image preparation, network, sensor FSM, whole control step.
+    /// Time spent preparing the image (µs).
     pub preprocess_us: f32,
+    /// Time spent in the network (µs).
     pub nav_us: f32,
+    /// Time spent in the sensor FSM (µs).
     pub sensor_us: f32,
+    /// Time of the whole control step (µs).
     pub total_us: f32,
-    /// Sensor FSM state and the reason of its last decision (codes owned by `ms3l-learn`).
+    /// Sensor FSM state (codes owned by `ms3l-learn`).
     pub sensor_state: u8,
+    /// Reason of the sensor FSM's last decision (codes owned by `ms3l-learn`).
     pub sensor_reason: u8,
     /// `ControlMode` raw value.
     pub mode: u8,
@@ -396,21 +462,26 @@ pub struct PolicyDecision {
     pub executed_source: u8,
     /// `PolicyDecision::HAS_NAV | HAS_HUMAN | RECORDED | EPSILON`.
     pub flags: u8,
+    /// Zero; keeps the layout free of implicit padding.
     pub _pad: [u8; 3],
 }
 
 impl PolicyDecision {
+    /// `nav_v`/`nav_omega` hold a network output.
     pub const HAS_NAV: u8 = 1 << 0;
+    /// `human_v`/`human_omega` hold the human's command.
     pub const HAS_HUMAN: u8 = 1 << 1;
     /// The frame was kept for the dataset.
     pub const RECORDED: u8 = 1 << 2;
     /// The deviation label ε = [e > τ] is 1.
     pub const EPSILON: u8 = 1 << 3;
 
+    /// The control mode, checked.
     pub fn mode(&self) -> Result<ControlMode, SchemaError> {
         ControlMode::from_raw(self.mode, "PolicyDecision.mode")
     }
 
+    /// Who produced the executed command, checked.
     pub fn executed_source(&self) -> Result<CommandSource, SchemaError> {
         CommandSource::from_raw(self.executed_source, "PolicyDecision.executed_source")
     }
@@ -421,12 +492,15 @@ impl PolicyDecision {
 #[type_name("ms3l::FixedPath")]
 #[repr(C)]
 pub struct FixedPath {
+    /// The UTF-8 bytes, then NULs to the end.
     pub bytes: [u8; FixedPath::CAPACITY],
 }
 
 impl FixedPath {
+    /// Size of the buffer; a path holds at most one byte less.
     pub const CAPACITY: usize = 256;
 
+    /// `text` stored in place; an error when it is 256 bytes or longer or contains a NUL.
     pub fn new(text: &str) -> Result<Self, SchemaError> {
         if text.len() >= Self::CAPACITY || text.as_bytes().contains(&0) {
             return Err(SchemaError::PathTooLong { len: text.len(), max: Self::CAPACITY - 1 });
@@ -436,6 +510,7 @@ impl FixedPath {
         Ok(Self { bytes })
     }
 
+    /// The path up to the first NUL; an error when it is not UTF-8.
     pub fn as_str(&self) -> Result<&str, SchemaError> {
         let len = self.bytes.iter().position(|&b| b == 0).unwrap_or(Self::CAPACITY);
         std::str::from_utf8(&self.bytes[..len]).map_err(|_| SchemaError::NotUtf8)
@@ -466,6 +541,7 @@ pub struct ModelAnnounce {
     pub version: u64,
     /// MS3L iteration that produced the weights (0 = pre-training on human data).
     pub iteration: u32,
+    /// Zero; keeps the layout free of implicit padding.
     pub _pad: u32,
     /// Navigation network checkpoint (safetensors).
     pub nav_path: FixedPath,
@@ -475,7 +551,18 @@ pub struct ModelAnnounce {
 
 wire_enum! {
     /// What the trainer is doing.
-    TrainerPhase: u8 { Idle = 0, LoadingData = 1, TrainingNav = 2, TrainingRecord = 3, Saving = 4 }
+    TrainerPhase: u8 {
+        /// Waiting for data.
+        Idle = 0,
+        /// Reading the aggregated datasets.
+        LoadingData = 1,
+        /// Training the navigation network π_θn.
+        TrainingNav = 2,
+        /// Training the recording head π_θr.
+        TrainingRecord = 3,
+        /// Writing the checkpoints.
+        Saving = 4,
+    }
 }
 
 /// `trainer/status`: progress of the background trainer.
@@ -483,15 +570,21 @@ wire_enum! {
 #[type_name("ms3l::TrainerStatus")]
 #[repr(C)]
 pub struct TrainerStatus {
+    /// MS3L iteration being trained (0 = pre-training on human data).
     pub iteration: u32,
+    /// Current epoch of the phase (0-based).
     pub epoch: u32,
+    /// Epochs the phase runs at most.
     pub epochs: u32,
     /// `TrainerPhase` raw value.
     pub phase: u8,
+    /// Zero; keeps the layout free of implicit padding.
     pub _pad: [u8; 3],
     /// Fraction of the current phase done, in [0, 1].
     pub progress: f32,
+    /// Mean training loss of the last epoch.
     pub train_loss: f32,
+    /// Validation loss of the last epoch.
     pub val_loss: f32,
     /// Binary cross-entropy of the recording head.
     pub record_loss: f32,
@@ -500,6 +593,7 @@ pub struct TrainerStatus {
 }
 
 impl TrainerStatus {
+    /// The phase, checked.
     pub fn phase(&self) -> Result<TrainerPhase, SchemaError> {
         TrainerPhase::from_raw(self.phase, "TrainerStatus.phase")
     }
@@ -510,19 +604,23 @@ impl TrainerStatus {
 #[type_name("ms3l::SimTruth")]
 #[repr(C)]
 pub struct SimTruth {
-    /// True pose in the scene frame (m, m, rad).
+    /// True x in the scene frame (m).
     pub x_m: f64,
+    /// True y in the scene frame (m).
     pub y_m: f64,
+    /// True heading in the scene frame (rad, CCW from +x).
     pub theta_rad: f64,
     /// Odometry path length since the episode started (m).
     pub travelled_m: f64,
-    /// True forward speed (m/s) and turn rate (rad/s).
+    /// True forward speed (m/s).
     pub v_mps: f32,
+    /// True turn rate (rad/s, CCW positive).
     pub omega_radps: f32,
     /// Collisions since the episode started.
     pub collisions: u32,
     /// 1 while the robot touches an obstacle or a pedestrian.
     pub in_collision: u8,
+    /// Zero; keeps the layout free of implicit padding.
     pub _pad: [u8; 3],
 }
 

@@ -2,6 +2,7 @@
 //! clamp, acceleration limits, a round footprint colliding with walls, furniture legs and people,
 //! the front bumper's left/right/both by contact angle, and wheel-encoder odometry with slip.
 
+use ms3l_schemas::BaseCmd;
 use ms3l_schemas::limits::create2;
 
 use crate::geometry::{Shape, Vec2, wrap_angle};
@@ -14,6 +15,41 @@ pub const COLLISION_DEBOUNCE_S: f32 = 0.5;
 /// Contacts within ±this angle of straight ahead press both bumper switches.
 pub const BUMP_BOTH_RAD: f32 = 15.0 * std::f32::consts::PI / 180.0;
 
+/// A body velocity of the base: forward speed and turn rate. Commands to the simulator and the
+/// velocities it reports are twists.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct Twist {
+    /// Forward speed (m/s, negative = backwards).
+    pub linear_mps: f32,
+    /// Turn rate (rad/s, CCW positive).
+    pub angular_radps: f32,
+}
+
+impl Twist {
+    /// Standing still.
+    pub const ZERO: Twist = Twist { linear_mps: 0.0, angular_radps: 0.0 };
+
+    /// A twist of `linear_mps` (m/s) and `angular_radps` (rad/s, CCW positive).
+    pub const fn new(linear_mps: f32, angular_radps: f32) -> Self {
+        Self { linear_mps, angular_radps }
+    }
+
+    /// The same twist with NaN or ±∞ components replaced by 0 (commands from other processes
+    /// must not poison the world).
+    pub fn finite_or_zero(self) -> Self {
+        let finite = |x: f32| if x.is_finite() { x } else { 0.0 };
+        Self::new(finite(self.linear_mps), finite(self.angular_radps))
+    }
+}
+
+/// The velocity of a `base/cmd` message (its source is dropped).
+impl From<BaseCmd> for Twist {
+    fn from(cmd: BaseCmd) -> Self {
+        Self::new(cmd.linear_mps, cmd.angular_radps)
+    }
+}
+
+/// How the simulated base responds: acceleration, encoder slip and the ω-noise task.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BaseParams {
     /// Per-wheel acceleration limit (m/s²).
@@ -41,38 +77,52 @@ pub fn wheel_speeds(v_mps: f32, omega_radps: f32) -> (f32, f32) {
 /// A circular obstacle that moves (a pedestrian).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MovingObstacle {
+    /// Centre on the floor plan (m).
     pub position: Vec2,
+    /// Radius of its round footprint (m).
     pub radius: f32,
 }
 
+/// The front bumper's two switches, as the OI reports them (packet 7).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Bumpers {
+    /// Pressed by a contact on the left front (or straight ahead).
     pub left: bool,
+    /// Pressed by a contact on the right front (or straight ahead).
     pub right: bool,
 }
 
+/// The simulated Create 2: true pose and wheel speeds, odometry, encoders, bumpers, collisions.
 #[derive(Debug, Clone)]
 pub struct Base {
+    /// How it responds (fixed for an episode).
     pub params: BaseParams,
-    /// True pose.
+    /// True position of the centre on the floor plan (m).
     pub position: Vec2,
+    /// True heading (rad, CCW from +x).
     pub yaw: f32,
-    /// Actual wheel speeds (m/s).
+    /// Actual left wheel speed (m/s).
     pub wheel_left: f32,
+    /// Actual right wheel speed (m/s).
     pub wheel_right: f32,
-    /// Odometry pose from the encoders.
+    /// Odometry position from the encoders, in the start frame (m).
     pub odom_position: Vec2,
+    /// Odometry heading from the encoders, relative to the start (rad).
     pub odom_yaw: f32,
     /// Path length integrated from odometry (m).
     pub odom_travelled_m: f64,
-    /// Raw encoder counts, wrapping like packets 43/44.
+    /// Raw left encoder count, wrapping like packet 43.
     pub encoder_left: u16,
+    /// Raw right encoder count, wrapping like packet 44.
     pub encoder_right: u16,
     encoder_frac: (f64, f64),
+    /// Bumper switches after the last step.
     pub bumpers: Bumpers,
+    /// The footprint touches an obstacle or a person after the last step.
     pub in_contact: bool,
+    /// Collisions so far (contacts closer than `COLLISION_DEBOUNCE_S` count once).
     pub collisions: u32,
-    /// Requested wheel speeds of the last command (mm/s).
+    /// Requested wheel speeds (left, right) of the last command (mm/s).
     pub requested_mmps: (i16, i16),
     omega_noise: f32,
     noise_clock: f32,
@@ -80,6 +130,7 @@ pub struct Base {
 }
 
 impl Base {
+    /// A base standing still at `position` with heading `yaw` (rad); odometry starts at zero.
     pub fn new(position: Vec2, yaw: f32, params: BaseParams) -> Self {
         Self {
             params,
@@ -103,19 +154,20 @@ impl Base {
         }
     }
 
-    pub fn twist(&self) -> (f32, f32) {
-        (
+    /// The actual body velocity, from the wheel speeds.
+    pub fn twist(&self) -> Twist {
+        Twist::new(
             (self.wheel_left + self.wheel_right) / 2.0,
             (self.wheel_right - self.wheel_left) / create2::WHEEL_BASE_M,
         )
     }
 
-    /// Advances `dt` seconds under the command (v m/s, ω rad/s). Returns true when a new contact
-    /// began (a collision).
+    /// Advances `dt` seconds under `command`. Returns true when a new contact began (a
+    /// collision).
     pub fn step(
         &mut self,
         dt: f32,
-        command: (f32, f32),
+        command: Twist,
         solids: &[(Shape, f32)],
         moving: &[MovingObstacle],
         rng: &mut Rng,
@@ -127,7 +179,8 @@ impl Base {
                 self.noise_clock += 1.0 / 60.0;
             }
         }
-        let (target_l, target_r) = wheel_speeds(command.0, command.1 + self.omega_noise);
+        let (target_l, target_r) =
+            wheel_speeds(command.linear_mps, command.angular_radps + self.omega_noise);
         self.requested_mmps = ((target_l * 1000.0) as i16, (target_r * 1000.0) as i16);
         let dv = self.params.wheel_accel_mps2 * dt;
         self.wheel_left += (target_l - self.wheel_left).clamp(-dv, dv);
@@ -147,7 +200,7 @@ impl Base {
         self.odom_travelled_m += ds.abs() as f64;
 
         // True motion (no slip), then contact resolution.
-        let (v, w) = self.twist();
+        let Twist { linear_mps: v, angular_radps: w } = self.twist();
         let mid = self.yaw + w * dt / 2.0;
         let previous = self.position;
         self.position = self.position + Vec2::from_angle(mid) * (v * dt);
@@ -281,12 +334,12 @@ mod tests {
         let mut b =
             Base::new(Vec2::default(), 0.0, BaseParams { slip_sigma: 0.0, ..Default::default() });
         let mut rng = Rng::new(1);
-        b.step(0.1, (0.5, 0.0), &[], &[], &mut rng);
+        b.step(0.1, Twist::new(0.5, 0.0), &[], &[], &mut rng);
         assert!((b.wheel_left - 0.1).abs() < 1e-6);
         for _ in 0..100 {
-            b.step(0.01, (0.5, 0.0), &[], &[], &mut rng);
+            b.step(0.01, Twist::new(0.5, 0.0), &[], &[], &mut rng);
         }
-        assert!((b.twist().0 - 0.5).abs() < 1e-6);
+        assert!((b.twist().linear_mps - 0.5).abs() < 1e-6);
         assert!((b.odom_position.x - b.position.x).abs() < 1e-4);
         let counts = b.encoder_left as f32 * create2::METRES_PER_COUNT;
         assert!((counts - b.position.x).abs() < 0.001, "{counts} vs {}", b.position.x);
@@ -298,7 +351,7 @@ mod tests {
         let solids = [(wall, 0.0)];
         let mut hits = 0;
         for _ in 0..400 {
-            if b.step(1.0 / 60.0, (0.3, 0.0), &solids, &[], &mut rng) {
+            if b.step(1.0 / 60.0, Twist::new(0.3, 0.0), &solids, &[], &mut rng) {
                 hits += 1;
             }
         }
@@ -327,27 +380,106 @@ mod tests {
         let mut rng = Rng::new(3);
         let top = (Shape::rect(Vec2::new(0.6, 0.0), Vec2::new(0.3, 0.3), 0.0), 0.71);
         for _ in 0..60 {
-            assert!(!b.step(1.0 / 30.0, (0.3, 0.0), &[top], &[], &mut rng));
+            assert!(!b.step(1.0 / 30.0, Twist::new(0.3, 0.0), &[top], &[], &mut rng));
         }
         let person = MovingObstacle { position: b.position + Vec2::new(0.6, 0.0), radius: 0.25 };
         let mut hit = false;
         for _ in 0..60 {
-            hit |= b.step(1.0 / 30.0, (0.3, 0.0), &[top], &[person], &mut rng);
+            hit |= b.step(1.0 / 30.0, Twist::new(0.3, 0.0), &[top], &[person], &mut rng);
         }
         assert!(hit);
         assert!((b.position - person.position).length() >= 0.17 + 0.25 - 1e-3);
     }
 
+    /// The paper's ω noise as the base applies it: σ = 0.5 rad/s.
+    const SIGMA: f32 = 0.5;
+
+    fn noisy(seed: u64) -> (Base, Rng) {
+        let params = BaseParams { omega_noise_radps: SIGMA, ..Default::default() };
+        (Base::new(Vec2::default(), 0.0, params), Rng::new(seed))
+    }
+
+    /// The noise added to ω before the wheel clamp, after each of `steps` steps of `dt` under a
+    /// straight command.
+    fn noise_trace(seed: u64, dt: f32, steps: usize) -> Vec<f32> {
+        let (mut b, mut rng) = noisy(seed);
+        (0..steps)
+            .map(|_| {
+                b.step(dt, Twist::new(0.3, 0.0), &[], &[], &mut rng);
+                b.omega_noise
+            })
+            .collect()
+    }
+
     #[test]
     fn omega_noise_turns_a_straight_command() {
-        let params = BaseParams { omega_noise_radps: 0.5, ..Default::default() };
-        let mut b = Base::new(Vec2::default(), 0.0, params);
-        let mut rng = Rng::new(4);
-        let mut spread = 0.0f32;
+        let (mut b, mut rng) = noisy(4);
+        let mut max_turn = 0.0f32;
         for _ in 0..600 {
-            b.step(1.0 / 60.0, (0.3, 0.0), &[], &[], &mut rng);
-            spread = spread.max(b.twist().1.abs());
+            b.step(1.0 / 60.0, Twist::new(0.3, 0.0), &[], &[], &mut rng);
+            // The noise reaches the wheels: the requested wheel speeds differ by ω_noise · base
+            // (1 mm/s quantisation; no clamp at 0.3 m/s unless |ω_noise| > 1.7 rad/s).
+            let (l, r) = b.requested_mmps;
+            let implied = (r - l) as f32 / 1000.0 / create2::WHEEL_BASE_M;
+            if b.omega_noise.abs() < 1.7 {
+                assert!((implied - b.omega_noise).abs() < 0.01, "{implied} vs {}", b.omega_noise);
+            }
+            max_turn = max_turn.max(b.twist().angular_radps.abs());
         }
-        assert!(spread > 0.3, "{spread}");
+        assert!(max_turn > 0.3, "{max_turn}");
+        assert!(b.yaw.abs() > 1e-3 && b.position.y.abs() > 1e-4, "the path bends: {b:?}");
+
+        // Without the noise the same command drives exactly straight.
+        let mut quiet = Base::new(Vec2::default(), 0.0, BaseParams::default());
+        let mut rng = Rng::new(4);
+        for _ in 0..600 {
+            quiet.step(1.0 / 60.0, Twist::new(0.3, 0.0), &[], &[], &mut rng);
+            assert_eq!(quiet.omega_noise, 0.0);
+            assert_eq!(quiet.requested_mmps, (300, 300));
+            assert_eq!(quiet.twist().angular_radps, 0.0);
+        }
+        assert_eq!((quiet.yaw, quiet.position.y), (0.0, 0.0));
+    }
+
+    #[test]
+    fn omega_noise_is_zero_mean_normal_with_the_stated_sigma() {
+        let xs = noise_trace(5, 1.0 / 60.0, 6000);
+        let n = xs.len() as f32;
+        let mean = xs.iter().sum::<f32>() / n;
+        let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f32>() / n;
+        // 6000 draws: the mean's standard error is σ/√n ≈ 0.0065, the std's ≈ 0.9 %.
+        assert!(mean.abs() < 0.03, "mean {mean}");
+        assert!((var.sqrt() - SIGMA).abs() < 0.025, "std {}", var.sqrt());
+        // Normal, not merely the right spread: ≈ 68.3 % within 1σ and ≈ 95.4 % within 2σ (a
+        // uniform of that std would give 57.7 % and 100 %).
+        let within = |k: f32| xs.iter().filter(|x| x.abs() <= k * SIGMA).count() as f32 / n;
+        assert!((within(1.0) - 0.683).abs() < 0.03, "{}", within(1.0));
+        assert!((within(2.0) - 0.954).abs() < 0.015, "{}", within(2.0));
+        // Fresh draws, not a drifting or filtered signal: no lag-1 correlation.
+        let lag1 = xs.windows(2).map(|w| (w[0] - mean) * (w[1] - mean)).sum::<f32>() / n / var;
+        assert!(lag1.abs() < 0.05, "lag-1 correlation {lag1}");
+    }
+
+    #[test]
+    fn omega_noise_is_resampled_at_60_hz_whatever_the_step() {
+        // One new value per 1/60 s of simulated time: every step at 60 Hz (the simulator's
+        // physics rate, two substeps per 30 fps frame), every 2nd at 120 Hz, every 4th at 240 Hz.
+        for (dt, per_draw) in [(1.0 / 60.0, 1usize), (1.0 / 120.0, 2), (1.0 / 240.0, 4)] {
+            let steps = 1200;
+            let xs = noise_trace(6, dt, steps);
+            let changes = xs.windows(2).filter(|w| w[0] != w[1]).count() + 1;
+            let expected = steps / per_draw;
+            assert!(changes.abs_diff(expected) <= 1, "dt {dt}: {changes} draws, not {expected}");
+            // Between draws the value holds (a step within a period changes nothing).
+            let longest_hold = xs.chunk_by(|a, b| a == b).map(<[f32]>::len).max();
+            assert_eq!(longest_hold, Some(per_draw), "dt {dt}");
+        }
+    }
+
+    #[test]
+    fn omega_noise_is_deterministic_for_a_seed() {
+        let a = noise_trace(7, 1.0 / 60.0, 300);
+        assert_eq!(a, noise_trace(7, 1.0 / 60.0, 300));
+        assert_ne!(a, noise_trace(8, 1.0 / 60.0, 300));
     }
 }

@@ -29,10 +29,13 @@ static NORMAL: std::sync::LazyLock<[f32; 256]> = std::sync::LazyLock::new(|| {
 });
 use crate::scene::Material;
 
+/// How the simulator turns a rendered frame into the depth map the robot sees.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum DepthMode {
+    /// True depth with the ZED's noise, holes and outliers applied by a model (fast).
     Model,
+    /// StereoSGBM on the rendered left/right pair, as the camera driver does it (slow, real).
     Sgbm,
 }
 
@@ -103,6 +106,7 @@ pub struct SgbmDepth {
 }
 
 impl SgbmDepth {
+    /// A matcher sized for `camera`, with the driver's parameters for its width.
     pub fn new(camera: &CameraModel) -> Result<Self, ms3l_drivers::DriverError> {
         let n = camera.pixels();
         Ok(Self {
@@ -116,10 +120,12 @@ impl SgbmDepth {
         })
     }
 
+    /// The matcher's parameters.
     pub fn params(&self) -> &SgbmParams {
         self.matcher.params()
     }
 
+    /// Depth (m, NaN = invalid) of the left RGB8 image into `depth`, from the RGB8 pair.
     pub fn compute(
         &mut self,
         camera: &CameraModel,

@@ -29,6 +29,7 @@ const MARGIN_M: f32 = 0.04;
 /// The planner's cost-to-go field covers this radius around the robot (m).
 const FIELD_RADIUS_M: f32 = 7.0;
 
+/// The simulated human operator: route progress, the pending (delayed) decisions, the planner.
 #[derive(Debug, Clone)]
 pub struct Expert {
     route: Vec<Vec2>,
@@ -45,7 +46,9 @@ pub struct Expert {
 
 /// What the expert knows at one instant.
 pub struct ExpertView<'a> {
+    /// The robot's true position (m).
     pub position: Vec2,
+    /// The robot's true heading (rad, CCW from +x).
     pub yaw: f32,
     /// Static solids (shape, bottom height).
     pub solids: &'a [(Shape, f32)],
@@ -54,6 +57,7 @@ pub struct ExpertView<'a> {
 }
 
 impl Expert {
+    /// An expert driving `route` (a loop when `closed`), sticks centred, dead-man held.
     pub fn new(route: Vec<Vec2>, closed: bool) -> Self {
         Self {
             route,
@@ -146,7 +150,7 @@ impl Expert {
         // corridor is progress (the rollouts below also predict where they walk).
         grid.mark_people(view.people, view.position);
         grid.cost_to_go(target, view.position, &mut self.field);
-        let grid = self.grid.as_ref().expect("built above");
+        let grid: &Grid = grid;
         let field_at = |p: Vec2| grid.index(p).map(|i| self.field[i]).unwrap_or(f32::INFINITY);
         let start_cost = field_at(view.position);
         let near: Vec<(Shape, f32)> = view
@@ -450,8 +454,10 @@ mod tests {
             let view =
                 ExpertView { position: base.position, yaw: base.yaw, solids: &solids, people: &[] };
             let cmd = e.step(1.0 / 30.0, &view);
-            let twist =
-                (cmd.linear * normalised::V_SCALE_MPS, cmd.angular * normalised::OMEGA_SCALE_RADPS);
+            let twist = crate::base::Twist::new(
+                cmd.linear * normalised::V_SCALE_MPS,
+                cmd.angular * normalised::OMEGA_SCALE_RADPS,
+            );
             base.step(1.0 / 30.0, twist, &solids, &[], &mut rng);
         }
         assert_eq!(base.collisions, 0);

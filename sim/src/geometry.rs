@@ -2,29 +2,38 @@
 
 use std::ops::{Add, Mul, Neg, Sub};
 
+/// A point or direction on the floor plan (m; x east, y north, angles CCW from +x).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Vec2 {
+    /// First coordinate (m).
     pub x: f32,
+    /// Second coordinate (m).
     pub y: f32,
 }
 
 impl Vec2 {
+    /// The vector (x, y).
     pub const fn new(x: f32, y: f32) -> Self {
         Self { x, y }
     }
+    /// The unit vector at angle `a` (rad, CCW from +x).
     pub fn from_angle(a: f32) -> Self {
         let (s, c) = a.sin_cos();
         Self { x: c, y: s }
     }
+    /// Scalar product.
     pub fn dot(self, o: Self) -> f32 {
         self.x * o.x + self.y * o.y
     }
+    /// z of the 3-D cross product: > 0 when `o` is CCW of `self`.
     pub fn cross(self, o: Self) -> f32 {
         self.x * o.y - self.y * o.x
     }
+    /// Euclidean length.
     pub fn length(self) -> f32 {
         self.dot(self).sqrt()
     }
+    /// Unit vector in the same direction; the zero vector stays zero.
     pub fn normalized(self) -> Self {
         let l = self.length();
         if l > 0.0 { self * (1.0 / l) } else { self }
@@ -38,6 +47,7 @@ impl Vec2 {
     pub fn perp(self) -> Self {
         Self { x: -self.y, y: self.x }
     }
+    /// Direction (rad, CCW from +x, in (-π, π]).
     pub fn angle(self) -> f32 {
         self.y.atan2(self.x)
     }
@@ -84,17 +94,25 @@ pub fn wrap_angle(a: f32) -> f32 {
 pub enum Shape {
     /// A zero-thickness wall from `a` to `b`.
     Segment {
+        /// One end (m).
         a: Vec2,
+        /// The other end (m).
         b: Vec2,
     },
     /// An oriented rectangle: centre, half extents along its own axes, unit x axis.
     Rect {
+        /// Centre (m).
         c: Vec2,
+        /// Half the size along its own x and y axes (m).
         half: Vec2,
+        /// Its own x axis (unit vector).
         axis: Vec2,
     },
+    /// A disc (a column, a leg, a person).
     Circle {
+        /// Centre (m).
         c: Vec2,
+        /// Radius (m).
         r: f32,
     },
 }
@@ -103,17 +121,23 @@ pub enum Shape {
 /// origin side) and a coordinate along the surface for texturing (m).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RayHit {
+    /// Distance along the ray where it enters the shape (m).
     pub t_in: f32,
+    /// Distance where it leaves (m; = `t_in` for a segment).
     pub t_out: f32,
+    /// Unit normal of the entry side, facing the ray's origin.
     pub normal: Vec2,
+    /// Texture coordinate along the surface at the entry point (m).
     pub u: f32,
 }
 
 impl Shape {
+    /// A rectangle centred at `c` with half extents `half`, turned by `yaw` (rad, CCW).
     pub fn rect(c: Vec2, half: Vec2, yaw: f32) -> Self {
         Shape::Rect { c, half, axis: Vec2::from_angle(yaw) }
     }
 
+    /// Axis-aligned bounding box (min corner, max corner).
     pub fn bounds(&self) -> (Vec2, Vec2) {
         match *self {
             Shape::Segment { a, b } => {

@@ -1,6 +1,9 @@
 //! ms3l-sim: the robot without the robot. Scenes from TOML, a ZED-like stereo renderer, the two
 //! sonars, Create 2 kinematics with bumpers and odometry, pedestrians and an expert tele-operator.
-//! No tch here, so the simulator builds and tests fast.
+//! No tch here, so the simulator builds and tests fast. The tools built on it (snapshots, the
+//! simulation benchmark) live in the `ms3l` CLI crate.
+#![warn(missing_docs)]
+#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used))]
 
 pub mod base;
 pub mod depth;
@@ -13,8 +16,7 @@ pub mod scene;
 pub mod sonar;
 pub mod world;
 
+pub use base::Twist;
 pub use depth::DepthMode;
 pub use scene::{Direction, Scene};
 pub use world::{Metrics, Sim, SimConfig, SimError};
-pub mod bench;
-pub mod snapshot;

@@ -6,6 +6,7 @@ use crate::render::DynamicBody;
 use crate::rng::Rng;
 use crate::scene::PedestrianGroup;
 
+/// Radius of every person's round footprint (m), for collisions, sonar and rendering.
 pub const RADIUS_M: f32 = 0.25;
 /// Distance ahead at which a person slows for someone in the way.
 const LOOK_AHEAD_M: f32 = 1.2;
@@ -14,11 +15,16 @@ const STOP_GAP_M: f32 = 0.35;
 /// How long a person waits for the robot before squeezing past it.
 const PATIENCE_S: f32 = 2.0;
 
+/// One person walking a group's route.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Pedestrian {
+    /// Centre on the floor plan (m).
     pub position: Vec2,
+    /// Walking velocity of the last step (m/s).
     pub velocity: Vec2,
+    /// Body height (m), 1.55–1.9.
     pub height: f32,
+    /// Shirt colour, linear RGB in [0, 1].
     pub colour: [f32; 3],
     group: usize,
     target: usize,
@@ -31,8 +37,10 @@ pub struct Pedestrian {
     waited_s: f32,
 }
 
+/// Everyone in the scene, stepped together.
 #[derive(Debug, Clone)]
 pub struct Crowd {
+    /// The people, group by group.
     pub people: Vec<Pedestrian>,
     groups: Vec<PedestrianGroup>,
     /// Everyone's (position, velocity) at the start of a step, reused between steps.

@@ -17,12 +17,19 @@ const MAX_SPANS: usize = 16;
 /// Intrinsics and mounting of one eye (both eyes share them).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CameraModel {
+    /// Image width (px).
     pub width: u32,
+    /// Image height (px).
     pub height: u32,
+    /// Horizontal focal length (px).
     pub fx: f32,
+    /// Vertical focal length (px).
     pub fy: f32,
+    /// Principal point, column (px).
     pub cx: f32,
+    /// Principal point, row (px).
     pub cy: f32,
+    /// Distance between the two optical centres (m).
     pub baseline_m: f32,
     /// Optical centre height above the floor (m).
     pub height_m: f32,
@@ -51,6 +58,7 @@ impl CameraModel {
         }
     }
 
+    /// Pixels per image (width × height).
     pub fn pixels(&self) -> usize {
         self.width as usize * self.height as usize
     }
@@ -67,9 +75,13 @@ impl CameraModel {
 /// A moving prism (a pedestrian) for one frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DynamicBody {
+    /// Centre on the floor plan (m).
     pub position: Vec2,
+    /// Radius (m).
     pub radius: f32,
+    /// Top above the floor (m).
     pub height: f32,
+    /// Clothing colour, linear RGB in [0, 1].
     pub colour: [f32; 3],
 }
 
@@ -132,6 +144,7 @@ pub struct Renderer {
 const NOISE_LEN: usize = 1 << 12;
 
 impl Renderer {
+    /// Precomputes every pixel's ray for `camera` and the scene's light map.
     pub fn new(camera: CameraModel, scene: &Scene) -> Self {
         let (sin_t, cos_t) = camera.tilt_rad.sin_cos();
         let mut rays = Vec::with_capacity(camera.pixels());
@@ -194,6 +207,7 @@ impl Renderer {
         }
     }
 
+    /// The camera it renders for.
     pub fn camera(&self) -> &CameraModel {
         &self.camera
     }

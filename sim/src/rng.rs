@@ -1,10 +1,12 @@
 //! A small deterministic generator (SplitMix64): same seed, same stream, on every platform and
 //! every version of the dependencies — which lockstep determinism needs.
 
+/// A SplitMix64 stream.
 #[derive(Debug, Clone)]
 pub struct Rng(u64);
 
 impl Rng {
+    /// The stream for `seed`.
     pub fn new(seed: u64) -> Self {
         Self(seed ^ 0x6a09_e667_f3bc_c908)
     }
@@ -14,6 +16,7 @@ impl Rng {
         Self(self.next_u64() ^ tag.wrapping_mul(0x9e37_79b9_7f4a_7c15))
     }
 
+    /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
         self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
         let mut z = self.0;
@@ -27,10 +30,12 @@ impl Rng {
         (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
     }
 
+    /// Uniform in [lo, hi).
     pub fn range(&mut self, lo: f32, hi: f32) -> f32 {
         lo + (hi - lo) * self.uniform()
     }
 
+    /// True with probability `p`.
     pub fn chance(&mut self, p: f32) -> bool {
         self.uniform() < p
     }

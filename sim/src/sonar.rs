@@ -7,6 +7,7 @@ use ms3l_schemas::{RangeStatus, UltrasonicRanges};
 use crate::geometry::{Shape, Vec2};
 use crate::rng::Rng;
 
+/// Where one sonar sits on the robot and where it points.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SonarMount {
     /// Position in the robot frame (forward, left) (m).
@@ -15,13 +16,18 @@ pub struct SonarMount {
     pub yaw: f32,
 }
 
+/// The pair of sonars and how a reading is simulated.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SonarParams {
+    /// The front-left sensor.
     pub left: SonarMount,
+    /// The front-right sensor.
     pub right: SonarMount,
+    /// Height of both sensors above the floor (m).
     pub height_m: f32,
-    /// Rays across the cone horizontally and vertically.
+    /// Rays sampled across the cone horizontally.
     pub rays_h: usize,
+    /// Rays sampled across the cone vertically.
     pub rays_v: usize,
     /// Range noise (m, standard deviation).
     pub sigma_m: f32,
@@ -30,6 +36,8 @@ pub struct SonarParams {
 }
 
 impl SonarParams {
+    /// The robot's pair: 15 cm forward, ±8 cm to the side, turned ±20° outwards, at
+    /// `height_m`; 7 × 3 rays, 5 mm noise, no cross-talk.
     pub fn new(height_m: f32) -> Self {
         Self {
             left: SonarMount { offset: Vec2::new(0.15, 0.08), yaw: 20f32.to_radians() },

@@ -4,7 +4,7 @@
 use ms3l_schemas::limits::{create2, normalised, sonar as sonar_limits};
 use ms3l_schemas::{BaseState, Header, OiMode, SimTruth, TeleopCmd, UltrasonicRanges};
 
-use crate::base::{Base, BaseParams, MovingObstacle};
+use crate::base::{Base, BaseParams, MovingObstacle, Twist};
 use crate::depth::{DepthMode, SgbmDepth, apply_model};
 use crate::expert::{Expert, ExpertView};
 use crate::geometry::{Shape, Vec2};
@@ -21,14 +21,22 @@ pub const PHYSICS_SUBSTEPS: u32 = 2;
 /// Evaluation episodes are capped at 250 s.
 pub const EPISODE_CAP_S: f64 = 250.0;
 
+/// How an episode is set up; everything but the scene.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimConfig {
+    /// Seeds every random stream (people, base noise, sonar, depth noise).
     pub seed: u64,
+    /// Which way round the route the robot starts and the expert drives.
     pub direction: Direction,
+    /// Camera image width (px).
     pub width: u32,
+    /// Camera image height (px).
     pub height: u32,
+    /// How depth is made from the rendered frames.
     pub depth_mode: DepthMode,
+    /// The base's response (acceleration, slip, ω noise).
     pub base: BaseParams,
+    /// Chance per sonar reading that the two sensors' echoes swap.
     pub sonar_crosstalk: f32,
     /// Render the right eye every frame even when the depth mode does not use it.
     pub stereo: bool,
@@ -49,12 +57,38 @@ impl Default for SimConfig {
     }
 }
 
+/// An episode could not be set up or a frame not rendered.
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
+    /// The scene has no `[[starts]]` pose for the configured direction.
     #[error("scene {scene:?} has no start pose for the {direction:?} direction")]
-    NoStart { scene: String, direction: Direction },
+    NoStart {
+        /// The scene's name.
+        scene: String,
+        /// The direction asked for.
+        direction: Direction,
+    },
+    /// A hand-built scene breaks what the loader guarantees (routes of at least 2 points).
+    #[error("scene {scene:?}: {problem}")]
+    InvalidScene {
+        /// The scene's name.
+        scene: String,
+        /// What is wrong.
+        problem: String,
+    },
+    /// A caller's image or depth buffer does not match the camera size.
     #[error("buffer of {got} elements for a {width}×{height} frame (need {need})")]
-    Buffer { got: usize, need: usize, width: u32, height: u32 },
+    Buffer {
+        /// Elements the caller passed.
+        got: usize,
+        /// Elements the frame needs.
+        need: usize,
+        /// Frame width (px).
+        width: u32,
+        /// Frame height (px).
+        height: u32,
+    },
+    /// Stereo matching (the `sgbm` depth mode) failed.
     #[error(transparent)]
     Stereo(#[from] ms3l_drivers::DriverError),
 }
@@ -66,14 +100,21 @@ pub struct Metrics {
     pub travelled_m: f64,
     /// Seconds until the first collision, capped at 250 s.
     pub time_to_first_collision_s: f64,
+    /// Collisions (contacts closer together than 0.5 s count once).
     pub collisions: u32,
+    /// Simulated time so far (s).
     pub time_s: f64,
 }
 
+/// One episode: the world advanced frame by frame under velocity commands.
 pub struct Sim {
+    /// The scene being driven.
     pub scene: Scene,
+    /// The episode's set-up.
     pub config: SimConfig,
+    /// The robot's base (true pose, odometry, bumpers).
     pub base: Base,
+    /// The people walking the scene.
     pub crowd: Crowd,
     expert: Expert,
     expert_cmd: TeleopCmd,
@@ -102,7 +143,10 @@ pub struct Sim {
 }
 
 impl Sim {
+    /// Sets the episode up at the scene's first start pose for `config.direction`, with the
+    /// first sonar reading taken.
     pub fn new(scene: Scene, config: SimConfig) -> Result<Self, SimError> {
+        check_routes(&scene)?;
         let start = scene.start_for(config.direction).ok_or_else(|| SimError::NoStart {
             scene: scene.name.clone(),
             direction: config.direction,
@@ -160,14 +204,17 @@ impl Sim {
         })
     }
 
+    /// The camera's intrinsics and mounting (the image size of `render`'s buffers).
     pub fn camera(&self) -> &CameraModel {
         &self.camera
     }
 
+    /// Frames stepped so far.
     pub fn frame(&self) -> u64 {
         self.frame
     }
 
+    /// Simulated time since the episode started (ns).
     pub fn time_ns(&self) -> u64 {
         self.time_ns
     }
@@ -234,12 +281,11 @@ impl Sim {
         &self.renderer.materials
     }
 
-    /// Advances one frame period under the command (m/s, rad/s). Returns true on a new collision.
-    pub fn step(&mut self, command: (f32, f32)) -> bool {
+    /// Advances one frame period under `command`. Returns true on a new collision.
+    pub fn step(&mut self, command: Twist) -> bool {
         let dt = 1.0 / 30.0;
         // Commands come from other processes: a NaN or ∞ must not poison the world.
-        let finite = |x: f32| if x.is_finite() { x } else { 0.0 };
-        let command = (finite(command.0), finite(command.1));
+        let command = command.finite_or_zero();
         self.movers.clear();
         self.movers.extend(
             self.crowd
@@ -316,17 +362,19 @@ impl Sim {
         self.expert_cmd
     }
 
-    /// The expert's sticks as a velocity command (m/s, rad/s).
-    pub fn expert_twist(&self) -> (f32, f32) {
-        (
+    /// The expert's sticks as a velocity command.
+    pub fn expert_twist(&self) -> Twist {
+        Twist::new(
             self.expert_cmd.linear * normalised::V_SCALE_MPS,
             self.expert_cmd.angular * normalised::OMEGA_SCALE_RADPS,
         )
     }
 
+    /// `base/state` as the Create 2 driver would publish it now (odometry, bumpers, a fixed
+    /// healthy battery).
     pub fn base_state(&self) -> BaseState {
         let b = &self.base;
-        let (v, w) = b.twist();
+        let Twist { linear_mps: v, angular_radps: w } = b.twist();
         BaseState {
             x_m: b.odom_position.x as f64,
             y_m: b.odom_position.y as f64,
@@ -353,9 +401,10 @@ impl Sim {
         }
     }
 
+    /// `sim/truth`: the true pose and motion, for evaluation.
     pub fn truth(&self) -> SimTruth {
         let b = &self.base;
-        let (v, w) = b.twist();
+        let Twist { linear_mps: v, angular_radps: w } = b.twist();
         SimTruth {
             x_m: b.position.x as f64,
             y_m: b.position.y as f64,
@@ -369,6 +418,7 @@ impl Sim {
         }
     }
 
+    /// The evaluation metrics so far.
     pub fn metrics(&self) -> Metrics {
         let time_s = self.time_ns as f64 / 1e9;
         Metrics {
@@ -381,6 +431,19 @@ impl Sim {
             collisions: self.base.collisions,
             time_s,
         }
+    }
+}
+
+/// The expert and the people index their routes: a `Scene` built by hand (not by the loader,
+/// which checks this) must still have at least 2 points in every route.
+fn check_routes(scene: &Scene) -> Result<(), SimError> {
+    let invalid = |problem: String| SimError::InvalidScene { scene: scene.name.clone(), problem };
+    if scene.route.len() < 2 {
+        return Err(invalid("the route needs at least 2 waypoints".into()));
+    }
+    match scene.pedestrians.iter().position(|g| g.route.len() < 2) {
+        Some(i) => Err(invalid(format!("pedestrians[{i}].route needs at least 2 points"))),
+        None => Ok(()),
     }
 }
 
@@ -403,4 +466,42 @@ pub fn run_expert_episode(
         sim.step(cmd);
     }
     Ok(sim.metrics())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_hand_built_scene_with_a_short_route_is_an_error() {
+        let text = r#"
+[[walls]]
+points = [[0, 0], [4, 0]]
+material = "paint"
+[route]
+waypoints = [[1, 1], [3, 1]]
+[[starts]]
+pose = [1, 1, 0]
+direction = "normal"
+"#;
+        let good = crate::scene::from_str("s.toml", text).unwrap();
+        let small = SimConfig { width: 16, height: 16, ..SimConfig::default() };
+        assert!(Sim::new(good.clone(), small.clone()).is_ok());
+        let mut bad = good.clone();
+        bad.route.truncate(1);
+        let e = Sim::new(bad, small.clone()).err().unwrap().to_string();
+        assert!(e.contains("route needs at least 2"), "{e}");
+        let mut bad = good;
+        bad.pedestrians.push(crate::scene::PedestrianGroup {
+            route: vec![Vec2::default()],
+            closed: false,
+            count: 1,
+            speed_mps: [1.0, 1.0],
+            stop_rate_per_s: 0.0,
+            stop_s: [1.0, 1.0],
+            yield_probability: 0.0,
+        });
+        let e = Sim::new(bad, small).err().unwrap().to_string();
+        assert!(e.contains("pedestrians[0].route"), "{e}");
+    }
 }

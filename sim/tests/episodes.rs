@@ -2,7 +2,7 @@
 
 use ms3l_sim::scene;
 use ms3l_sim::world::{EPISODE_CAP_S, run_expert_episode};
-use ms3l_sim::{DepthMode, Sim, SimConfig};
+use ms3l_sim::{DepthMode, Sim, SimConfig, Twist};
 
 fn load(name: &str) -> ms3l_sim::Scene {
     scene::load(&scene::resolve(name).unwrap()).unwrap()
@@ -24,7 +24,7 @@ fn frames(seed: u64, n: usize) -> (Vec<Vec<u8>>, Vec<Vec<u32>>, ms3l_schemas::Si
         sim.render(&mut left, &mut depth).unwrap();
         images.push(left);
         depths.push(depth.iter().map(|d| d.to_bits()).collect());
-        sim.step((0.3, 0.4 * (k as f32 / 7.0).sin()));
+        sim.step(Twist::new(0.3, 0.4 * (k as f32 / 7.0).sin()));
     }
     (images, depths, sim.truth())
 }
@@ -64,11 +64,11 @@ fn metrics_count_collisions_and_cap_at_250_s() {
             .unwrap();
     // Turn left towards the inner wall and drive into it.
     for _ in 0..15 {
-        sim.step((0.0, 3.0));
+        sim.step(Twist::new(0.0, 3.0));
     }
     let mut frames = 0;
     while sim.metrics().collisions == 0 && frames < 300 {
-        sim.step((0.3, 0.0));
+        sim.step(Twist::new(0.3, 0.0));
         frames += 1;
     }
     let m = sim.metrics();
@@ -76,15 +76,15 @@ fn metrics_count_collisions_and_cap_at_250_s() {
     assert!(m.time_to_first_collision_s > 0.5 && m.time_to_first_collision_s < 10.0, "{m:?}");
     // Pressing on is the same collision; backing off and hitting again is a new one.
     for _ in 0..30 {
-        sim.step((0.3, 0.0));
+        sim.step(Twist::new(0.3, 0.0));
     }
     assert_eq!(sim.metrics().collisions, 1);
     assert!(sim.base_state().bumpers != 0);
     for _ in 0..45 {
-        sim.step((-0.2, 0.0));
+        sim.step(Twist::new(-0.2, 0.0));
     }
     for _ in 0..90 {
-        sim.step((0.3, 0.0));
+        sim.step(Twist::new(0.3, 0.0));
     }
     assert_eq!(sim.metrics().collisions, 2);
     let long = run_expert_episode(load("hallway"), 0, 300.0, false).unwrap();

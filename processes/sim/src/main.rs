@@ -17,7 +17,7 @@ use ms3l_ipc::{
 };
 use ms3l_schemas::limits::create2;
 use ms3l_schemas::*;
-use ms3l_sim::{DepthMode, Direction, Sim, SimConfig};
+use ms3l_sim::{DepthMode, Direction, Sim, SimConfig, Twist};
 
 #[derive(Parser)]
 #[command(name = "ms3l-sim", version, about = "The ms3l simulator process")]
@@ -158,10 +158,6 @@ fn main() -> Result<()> {
     Ok(())
 }
 
-fn command_of(cmd: &BaseCmd) -> (f32, f32) {
-    (cmd.linear_mps, cmd.angular_radps)
-}
-
 fn lockstep(sim: &mut Sim, topics: &Topics, args: &Args) -> Result<()> {
     let mut waited = Instant::now();
     loop {
@@ -180,7 +176,7 @@ fn lockstep(sim: &mut Sim, topics: &Topics, args: &Args) -> Result<()> {
                     // Only a command decided on this frame (or later) releases the next one.
                     Some((h, cmd)) if h.source_frame().is_some_and(|(seq, _)| seq >= frame.seq) => {
                         waited = Instant::now();
-                        break command_of(&cmd);
+                        break Twist::from(cmd);
                     }
                     Some(_) => continue,
                     None => {
@@ -207,7 +203,7 @@ fn realtime(sim: &mut Sim, topics: &Topics, ipc: &Ipc, args: &Args) -> Result<()
     let tick = waitset
         .attach_interval(Duration::from_nanos(ms3l_sim::world::FRAME_NS))
         .map_err(|e| anyhow::anyhow!("attach the frame clock: {e:?}"))?;
-    let mut last_cmd: Option<((f32, f32), Instant)> = None;
+    let mut last_cmd: Option<(Twist, Instant)> = None;
     let mut failure = None;
     topics.publish(sim)?;
     while !shutdown::requested() && failure.is_none() {
@@ -221,7 +217,7 @@ fn realtime(sim: &mut Sim, topics: &Topics, ipc: &Ipc, args: &Args) -> Result<()
                         sim.expert_twist()
                     } else {
                         if let Some((_, cmd)) = topics.cmd.receive()? {
-                            last_cmd = Some((command_of(&cmd), Instant::now()));
+                            last_cmd = Some((Twist::from(cmd), Instant::now()));
                         }
                         // The base driver's dead-man: no command for 250 ms means stop.
                         match last_cmd {
@@ -231,7 +227,7 @@ fn realtime(sim: &mut Sim, topics: &Topics, ipc: &Ipc, args: &Args) -> Result<()
                             {
                                 c
                             }
-                            _ => (0.0, 0.0),
+                            _ => Twist::ZERO,
                         }
                     };
                     sim.step(command);

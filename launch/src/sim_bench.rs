@@ -3,15 +3,18 @@
 
 use std::time::Instant;
 
-use crate::depth::DepthMode;
-use crate::scene::Scene;
-use crate::world::{Sim, SimConfig, SimError};
+use ms3l_sim::{DepthMode, Scene, Sim, SimConfig, SimError};
 
+/// The rate of one (size, depth mode, eyes) configuration.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct BenchResult {
+    /// Image width (px).
     pub width: u32,
+    /// Image height (px).
     pub height: u32,
+    /// How depth was made.
     pub depth_mode: DepthMode,
+    /// Full simulation steps per second (the median chunk's rate).
     pub steps_per_s: f64,
     /// Both eyes rendered every step (in `model` mode the right eye is otherwise skipped).
     pub stereo: bool,

@@ -4,20 +4,40 @@ use std::path::Path;
 
 use tiny_skia::{Color, FillRule, Paint, PathBuilder, Pixmap, Stroke, Transform};
 
-use crate::geometry::{Shape, Vec2};
-use crate::scene::Material;
-use crate::world::Sim;
+use ms3l_schemas::limits::{create2, sonar};
+use ms3l_sim::Sim;
+use ms3l_sim::geometry::{Shape, Vec2};
+use ms3l_sim::pedestrians::RADIUS_M;
+use ms3l_sim::scene::Material;
+use ms3l_sim::sonar::SonarParams;
 
+/// A snapshot could not be rendered or written.
 #[derive(Debug, thiserror::Error)]
 pub enum SnapshotError {
+    /// Creating the folder or a file failed.
     #[error("{path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        /// The folder or file.
+        path: String,
+        /// The I/O error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// Encoding a PNG failed.
     #[error("{path}: png: {source}")]
-    Png { path: String, source: png::EncodingError },
+    Png {
+        /// The file.
+        path: String,
+        /// The encoder's error.
+        #[source]
+        source: png::EncodingError,
+    },
+    /// The scene's bounds give a map canvas tiny-skia cannot allocate.
     #[error("map canvas {0}×{1} px is not drawable")]
     Canvas(u32, u32),
+    /// Rendering the frame failed.
     #[error(transparent)]
-    Sim(#[from] crate::SimError),
+    Sim(#[from] ms3l_sim::SimError),
 }
 
 /// Writes an 8-bit RGB or RGBA PNG.
@@ -92,9 +112,10 @@ pub fn draw_map(sim: &Sim) -> Result<Pixmap, SnapshotError> {
         };
     let circle = |c: Vec2, r: f32| PathBuilder::from_circle(c.x, c.y, r);
     let polygon = |pts: &[Vec2]| {
+        let (first, rest) = pts.split_first()?;
         let mut pb = PathBuilder::new();
-        pb.move_to(pts[0].x, pts[0].y);
-        for p in &pts[1..] {
+        pb.move_to(first.x, first.y);
+        for p in rest {
             pb.line_to(p.x, p.y);
         }
         pb.close();
@@ -135,20 +156,22 @@ pub fn draw_map(sim: &Sim) -> Result<Pixmap, SnapshotError> {
     }
     // Route.
     let route = sim.scene.route_for(sim.config.direction);
-    let mut pb = PathBuilder::new();
-    pb.move_to(route[0].x, route[0].y);
-    for p in &route[1..] {
-        pb.line_to(p.x, p.y);
-    }
-    if sim.scene.route_closed {
-        pb.close();
-    }
-    if let Some(p) = pb.finish() {
-        stroke(&mut pm, &p, Color::from_rgba8(40, 170, 60, 160), 0.05, &mut paint);
+    if let Some((first, rest)) = route.split_first() {
+        let mut pb = PathBuilder::new();
+        pb.move_to(first.x, first.y);
+        for p in rest {
+            pb.line_to(p.x, p.y);
+        }
+        if sim.scene.route_closed {
+            pb.close();
+        }
+        if let Some(p) = pb.finish() {
+            stroke(&mut pm, &p, Color::from_rgba8(40, 170, 60, 160), 0.05, &mut paint);
+        }
     }
     // People.
     for person in &sim.crowd.people {
-        if let Some(p) = circle(person.position, crate::pedestrians::RADIUS_M) {
+        if let Some(p) = circle(person.position, RADIUS_M) {
             fill(&mut pm, &p, colour(person.colour, 255), &mut paint);
             stroke(&mut pm, &p, Color::BLACK, 0.02, &mut paint);
         }
@@ -165,13 +188,13 @@ pub fn draw_map(sim: &Sim) -> Result<Pixmap, SnapshotError> {
     if let Some(p) = polygon(&fov) {
         fill(&mut pm, &p, Color::from_rgba8(250, 200, 60, 70), &mut paint);
     }
-    let sonar = crate::sonar::SonarParams::new(sim.scene.robot.sonar_height_m);
+    let mount = SonarParams::new(sim.scene.robot.sonar_height_m);
     let reading = sim.last_sonar_ranges();
-    for (mount, range) in [(sonar.left, reading.0), (sonar.right, reading.1)] {
+    for (mount, range) in [(mount.left, reading.0), (mount.right, reading.1)] {
         let o = pos + mount.offset.rotate(yaw);
         let axis = yaw + mount.yaw;
-        let half = ms3l_schemas::limits::sonar::CONE_RAD / 2.0;
-        let r = range.unwrap_or(ms3l_schemas::limits::sonar::MAX_RANGE_M);
+        let half = sonar::CONE_RAD / 2.0;
+        let r = range.unwrap_or(sonar::MAX_RANGE_M);
         let cone =
             [o, o + Vec2::from_angle(axis + half) * r, o + Vec2::from_angle(axis - half) * r];
         if let Some(p) = polygon(&cone) {
@@ -184,7 +207,7 @@ pub fn draw_map(sim: &Sim) -> Result<Pixmap, SnapshotError> {
         }
     }
     // Robot.
-    if let Some(p) = circle(pos, ms3l_schemas::limits::create2::FOOTPRINT_RADIUS_M) {
+    if let Some(p) = circle(pos, create2::FOOTPRINT_RADIUS_M) {
         fill(&mut pm, &p, Color::from_rgba8(60, 60, 70, 255), &mut paint);
     }
     let mut pb = PathBuilder::new();
@@ -212,4 +235,33 @@ pub fn write_snapshot(sim: &mut Sim, dir: &Path) -> Result<(), SnapshotError> {
     write_png(&dir.join("depth.png"), cam.width, cam.height, &colour_depth(&depth), false)?;
     let map = draw_map(sim)?;
     write_png(&dir.join("map.png"), map.width(), map.height(), map.data(), true)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn depth_colours_run_from_red_near_to_blue_far_and_black_invalid() {
+        let c = colour_depth(&[0.5, 10.0, f32::NAN, f32::INFINITY]);
+        assert_eq!(c.len(), 12);
+        let (near, far) = (&c[0..3], &c[3..6]);
+        assert!(near[0] > 100 && near[2] == 0, "near {near:?}");
+        assert!(far[2] > 100 && far[0] == 0, "far {far:?}");
+        assert_eq!(&c[6..12], &[0; 6]);
+    }
+
+    #[test]
+    fn a_snapshot_writes_the_four_images() {
+        let scene = ms3l_sim::scene::load(&ms3l_sim::scene::resolve("hallway").unwrap()).unwrap();
+        let config = ms3l_sim::SimConfig { width: 64, height: 48, ..Default::default() };
+        let mut sim = Sim::new(scene, config).unwrap();
+        let dir = std::env::temp_dir().join(format!("ms3l-snapshot-{}", std::process::id()));
+        write_snapshot(&mut sim, &dir).unwrap();
+        for name in ["left.png", "right.png", "depth.png", "map.png"] {
+            let bytes = std::fs::read(dir.join(name)).unwrap();
+            assert_eq!(&bytes[1..4], b"PNG", "{name}");
+        }
+        std::fs::remove_dir_all(dir).unwrap();
+    }
 }

@@ -1,0 +1,120 @@
+//! Finding scene files and reading them, `base` files included; the parsed files go to
+//! `compile`.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use super::file::Source;
+use super::{Scene, SceneError, compile};
+
+/// Most `base` files one scene may chain (a longer chain is taken for a cycle).
+const MAX_BASES: usize = 8;
+
+/// Finds a scene by name (`hallway`) or path: the path itself, `scenes/<name>.toml` under the
+/// current directory, under `$MS3L_SCENES`, then the repository's `scenes/`.
+pub fn resolve(name: &str) -> Result<PathBuf, SceneError> {
+    let direct = PathBuf::from(name);
+    if direct.is_file() {
+        return Ok(direct);
+    }
+    let file = if name.ends_with(".toml") { name.to_string() } else { format!("{name}.toml") };
+    let mut dirs = vec![PathBuf::from("scenes")];
+    if let Some(d) = std::env::var_os("MS3L_SCENES") {
+        dirs.push(PathBuf::from(d));
+    }
+    dirs.push(Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenes"));
+    for d in &dirs {
+        let p = d.join(&file);
+        if p.is_file() {
+            return Ok(p);
+        }
+    }
+    Err(SceneError {
+        file: direct,
+        line: 0,
+        field: "scene".into(),
+        message: format!(
+            "not found (looked in {})",
+            dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ")
+        ),
+    })
+}
+
+/// Loads `path`, following `base` files.
+pub fn load(path: &Path) -> Result<Scene, SceneError> {
+    let mut files = Vec::new();
+    let mut next = Some(path.to_path_buf());
+    while let Some(p) = next.take() {
+        if files.len() > MAX_BASES {
+            return Err(SceneError {
+                file: p,
+                line: 0,
+                field: "base".into(),
+                message: format!("more than {MAX_BASES} nested base files (a cycle?)"),
+            });
+        }
+        let text = std::fs::read_to_string(&p).map_err(|e| SceneError {
+            file: p.clone(),
+            line: 0,
+            field: "file".into(),
+            message: e.to_string(),
+        })?;
+        let source = Source { path: Arc::new(p.clone()), text };
+        let parsed = source.parse()?;
+        if let Some(base) = &parsed.base {
+            next = Some(p.parent().unwrap_or(Path::new(".")).join(base));
+        }
+        files.push((source, parsed));
+    }
+    compile::compile(&files)
+}
+
+/// Parses one scene from text (no `base`), for tests and tools.
+pub fn from_str(name: &str, text: &str) -> Result<Scene, SceneError> {
+    let source = Source { path: Arc::new(PathBuf::from(name)), text: text.to_string() };
+    let parsed = source.parse()?;
+    if parsed.base.is_some() {
+        return Err(source.err(0, "base", "base files need `load` with a path"));
+    }
+    compile::compile(&[(source, parsed)])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{Direction, MINIMAL};
+    use super::*;
+    use crate::geometry::Vec2;
+
+    #[test]
+    fn minimal_scene_loads() {
+        let s = from_str("mem.toml", MINIMAL).unwrap();
+        assert_eq!(s.solids.len(), 4);
+        assert_eq!(s.ceiling_height_m, 2.6);
+        assert_eq!(s.solids[0].z1, 2.6);
+        assert_eq!(s.start_for(Direction::Normal).unwrap().position, Vec2::new(1.0, 1.0));
+        assert_eq!(s.route_for(Direction::Reverse)[0], Vec2::new(3.0, 1.0));
+    }
+
+    fn err(text: &str) -> SceneError {
+        from_str("bad.toml", text).unwrap_err()
+    }
+
+    #[test]
+    fn unknown_material_names_line_and_field() {
+        let e = err(&MINIMAL.replace("\"paint\"", "\"marble\""));
+        assert_eq!(e.line, 6, "{e}");
+        assert!(e.message.contains("marble"), "{e}");
+        assert!(e.to_string().starts_with("bad.toml:6:"), "{e}");
+    }
+
+    #[test]
+    fn typos_and_missing_sections_are_errors() {
+        let e = err(&MINIMAL.replace("closed = true", "closd = true"));
+        assert!(e.message.contains("closd"), "{e}");
+        assert_eq!(e.line, 5);
+        let e = err(&MINIMAL.replace("[route]\nwaypoints = [[1, 1], [3, 1]]", ""));
+        assert_eq!(e.field, "route");
+        let e = err(&MINIMAL.replace("pose = [1, 1, 0]", "pose = [1, 1]"));
+        assert_eq!(e.line, 10, "{e}");
+    }
+}

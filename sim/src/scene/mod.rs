@@ -1,0 +1,285 @@
+//! Scenes are data: TOML files in `scenes/`. A file describes walls (segments with height and
+//! surface), furniture (boxes, cylinders, tables, chairs), pedestrians with routes, ceiling lights,
+//! the robot's route and start poses. `base = "other.toml"` inherits every section the file does
+//! not set itself. Errors name the file, the line and the field.
+//!
+//! The module is split by job: `file` is the TOML schema as serde reads it, `load` finds and reads
+//! files (following `base`), `compile` validates the parsed files and builds the [`Scene`], and
+//! `furniture` turns tables and chairs into their parts.
+
+use std::path::PathBuf;
+
+use serde::Deserialize;
+
+use crate::geometry::{Shape, Vec2};
+
+mod compile;
+mod file;
+mod furniture;
+mod load;
+
+pub use load::{from_str, load, resolve};
+
+/// What a surface is made of: decides its look, how stereo matching fares on it, and its echo.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Material {
+    /// Plain painted wall: no texture, stereo matching fails on it.
+    Paint,
+    /// Posters and notice boards: strong texture.
+    Poster,
+    /// Brick: regular texture.
+    Brick,
+    /// Glass: stereo sees through or fails; sonar reflects off it.
+    Glass,
+    /// Door: painted panel with a frame and a handle.
+    Door,
+    /// Wood grain (tables).
+    Wood,
+    /// Painted metal (legs).
+    Metal,
+    /// Upholstery (chairs).
+    Fabric,
+    /// Floor tiles with grout lines.
+    Tiles,
+    /// Speckled carpet.
+    Carpet,
+    /// Ceiling panels.
+    Ceiling,
+    /// Clothing of a pedestrian.
+    Clothing,
+}
+
+impl Material {
+    /// Every material, in discriminant order (`Material as u8` indexes this).
+    pub const ALL: [Material; 12] = [
+        Material::Paint,
+        Material::Poster,
+        Material::Brick,
+        Material::Glass,
+        Material::Door,
+        Material::Wood,
+        Material::Metal,
+        Material::Fabric,
+        Material::Tiles,
+        Material::Carpet,
+        Material::Ceiling,
+        Material::Clothing,
+    ];
+
+    /// The material whose discriminant is `i` (`Material as u8`), `None` past the last one.
+    pub fn from_index(i: u8) -> Option<Material> {
+        Self::ALL.get(i as usize).copied()
+    }
+
+    /// Default colour (linear RGB in [0, 1]).
+    pub fn default_colour(self) -> [f32; 3] {
+        match self {
+            Material::Paint => [0.82, 0.80, 0.74],
+            Material::Poster => [0.70, 0.55, 0.40],
+            Material::Brick => [0.62, 0.30, 0.22],
+            Material::Glass => [0.45, 0.55, 0.60],
+            Material::Door => [0.55, 0.38, 0.22],
+            Material::Wood => [0.60, 0.45, 0.28],
+            Material::Metal => [0.35, 0.35, 0.38],
+            Material::Fabric => [0.20, 0.28, 0.50],
+            Material::Tiles => [0.70, 0.70, 0.66],
+            Material::Carpet => [0.35, 0.33, 0.38],
+            Material::Ceiling => [0.92, 0.92, 0.90],
+            Material::Clothing => [0.30, 0.30, 0.45],
+        }
+    }
+
+    /// Fraction of pixels the `model` depth mode leaves invalid on this surface (SGBM finds no
+    /// unique match on plain or transparent surfaces).
+    pub fn depth_hole_fraction(self) -> f32 {
+        match self {
+            Material::Paint | Material::Ceiling => 0.6,
+            Material::Glass => 0.85,
+            Material::Door => 0.3,
+            Material::Metal => 0.15,
+            _ => 0.02,
+        }
+    }
+}
+
+/// A material with its colour.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Surface {
+    /// What it is made of (texture, stereo holes, echo).
+    pub material: Material,
+    /// Base colour, linear RGB in [0, 1].
+    pub colour: [f32; 3],
+}
+
+/// A static solid: a vertical prism from `z0` to `z1` over a 2-D shape.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Solid {
+    /// Footprint on the floor plan.
+    pub shape: Shape,
+    /// Bottom above the floor (m).
+    pub z0: f32,
+    /// Top above the floor (m), > `z0`.
+    pub z1: f32,
+    /// What every face of the prism looks like.
+    pub surface: Surface,
+}
+
+/// A ceiling light: brightens the floor plan around it (the renderer's light map).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Light {
+    /// Position on the floor plan (m); the light hangs at the ceiling.
+    pub position: Vec2,
+    /// Relative brightness (1 = a standard panel), ≥ 0.
+    pub intensity: f32,
+}
+
+/// People walking a route.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PedestrianGroup {
+    /// Waypoints (m), at least 2.
+    pub route: Vec<Vec2>,
+    /// Walk the route as a loop; otherwise there and back.
+    pub closed: bool,
+    /// How many people walk this route.
+    pub count: u32,
+    /// Range (min, max) of the walking speeds drawn per person (m/s).
+    pub speed_mps: [f32; 2],
+    /// Chance per second that a walking person stops.
+    pub stop_rate_per_s: f32,
+    /// Range (min, max) of how long a stop lasts (s).
+    pub stop_s: [f32; 2],
+    /// Chance that a person notices the robot and waits for it instead of walking into it.
+    pub yield_probability: f32,
+}
+
+/// Which way round the route the robot drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Direction {
+    /// The direction of the route: human data D_n⁰ and the self-supervised runs.
+    Normal,
+    /// The opposite direction: the recording-policy data D_r.
+    Reverse,
+}
+
+/// Where the robot starts an episode.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StartPose {
+    /// Robot centre on the floor plan (m).
+    pub position: Vec2,
+    /// Heading (rad, CCW from +x).
+    pub yaw_rad: f32,
+    /// The route direction this pose starts.
+    pub direction: Direction,
+}
+
+/// Where the sensors sit on the robot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobotMount {
+    /// Height of the camera's optical centres above the floor (m).
+    pub camera_height_m: f32,
+    /// Downward tilt of the camera (rad, positive = looking down).
+    pub camera_tilt_rad: f32,
+    /// Height of the two sonars above the floor (m).
+    pub sonar_height_m: f32,
+}
+
+impl Default for RobotMount {
+    fn default() -> Self {
+        Self { camera_height_m: 0.35, camera_tilt_rad: 0.0, sonar_height_m: 0.15 }
+    }
+}
+
+/// A loaded, validated scene.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scene {
+    /// `name` of the file, or its file stem.
+    pub name: String,
+    /// Free text for people (may be empty).
+    pub description: String,
+    /// Floor to ceiling (m), in (1, 20).
+    pub ceiling_height_m: f32,
+    /// The floor plane's look (default tiles).
+    pub floor: Surface,
+    /// The ceiling plane's look (default ceiling panels).
+    pub ceiling: Surface,
+    /// Light level everywhere before the ceiling lights add theirs (0–1).
+    pub ambient: f32,
+    /// Walls and furniture parts, in file order (walls, boxes, cylinders, tables, chairs).
+    pub solids: Vec<Solid>,
+    /// Ceiling lights.
+    pub lights: Vec<Light>,
+    /// The people and the routes they walk.
+    pub pedestrians: Vec<PedestrianGroup>,
+    /// The robot's route in the normal direction (m), at least 2 waypoints.
+    pub route: Vec<Vec2>,
+    /// The route is a loop (last waypoint back to the first).
+    pub route_closed: bool,
+    /// Start poses, at least one.
+    pub starts: Vec<StartPose>,
+    /// Where the sensors sit on the robot.
+    pub robot: RobotMount,
+}
+
+impl Scene {
+    /// The route the robot drives in `direction`.
+    pub fn route_for(&self, direction: Direction) -> Vec<Vec2> {
+        let mut r = self.route.clone();
+        if direction == Direction::Reverse {
+            r.reverse();
+        }
+        r
+    }
+
+    /// The first start pose for `direction`.
+    pub fn start_for(&self, direction: Direction) -> Option<StartPose> {
+        self.starts.iter().copied().find(|s| s.direction == direction)
+    }
+
+    /// Axis-aligned bounds of all solids and routes.
+    pub fn bounds(&self) -> (Vec2, Vec2) {
+        let mut lo = Vec2::new(f32::MAX, f32::MAX);
+        let mut hi = Vec2::new(f32::MIN, f32::MIN);
+        let mut add = |p: Vec2| {
+            lo = Vec2::new(lo.x.min(p.x), lo.y.min(p.y));
+            hi = Vec2::new(hi.x.max(p.x), hi.y.max(p.y));
+        };
+        for s in &self.solids {
+            let (a, b) = s.shape.bounds();
+            add(a);
+            add(b);
+        }
+        self.route.iter().copied().for_each(&mut add);
+        (lo, hi)
+    }
+}
+
+/// A scene file could not be used. `line` is 1-based; 0 when the problem is not on one line.
+#[derive(Debug, thiserror::Error)]
+#[error("{}:{line}: {field}: {message}", file.display())]
+pub struct SceneError {
+    /// The file the problem is in (the base file when the base is wrong).
+    pub file: PathBuf,
+    /// 1-based line of the offending item; 0 when not on one line.
+    pub line: usize,
+    /// Dotted path of the field, e.g. `pedestrians[0].speed_mps`.
+    pub field: String,
+    /// What is wrong.
+    pub message: String,
+}
+
+/// A small valid scene for the unit tests of the submodules.
+#[cfg(test)]
+const MINIMAL: &str = r#"
+name = "box"
+[[walls]]
+points = [[0, 0], [4, 0], [4, 3], [0, 3]]
+closed = true
+material = "paint"
+[route]
+waypoints = [[1, 1], [3, 1]]
+[[starts]]
+pose = [1, 1, 0]
+direction = "normal"
+"#;
