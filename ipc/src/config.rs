@@ -21,12 +21,19 @@ pub struct IpcConfig {
 impl IpcConfig {
     /// The prefix from `MS3L_IPC_PREFIX`, or `ms3l_`.
     pub fn from_env() -> Result<Self, IpcError> {
-        match std::env::var(PREFIX_ENV) {
-            Ok(p) => Self::with_prefix(&p),
-            Err(std::env::VarError::NotPresent) => Self::with_prefix(DEFAULT_PREFIX),
-            Err(std::env::VarError::NotUnicode(_)) => Err(IpcError::BadPrefix {
-                prefix: "<not unicode>".into(),
+        Self::from_env_value(std::env::var_os(PREFIX_ENV).as_deref())
+    }
+
+    /// The prefix a process gets when `MS3L_IPC_PREFIX` has `value` (`None`: not set): what
+    /// [`IpcConfig::from_env`] does with the variable it reads.
+    pub fn from_env_value(value: Option<&std::ffi::OsStr>) -> Result<Self, IpcError> {
+        match value.map(|v| v.to_str()) {
+            None => Self::with_prefix(DEFAULT_PREFIX),
+            Some(Some(p)) => Self::with_prefix(p),
+            Some(None) => Err(IpcError::BadPrefix {
+                prefix: value.map(|v| v.to_string_lossy().into_owned()).unwrap_or_default(),
                 why: format!("{PREFIX_ENV} is not valid UTF-8"),
+                source: None,
             }),
         }
     }
@@ -34,7 +41,11 @@ impl IpcConfig {
     /// A prefix of letters, digits, `_`, `-` and `.`, at most 64 bytes (it becomes part of file names
     /// in `/dev/shm` and `/tmp/iceoryx2`).
     pub fn with_prefix(prefix: &str) -> Result<Self, IpcError> {
-        let bad = |why: &str| IpcError::BadPrefix { prefix: prefix.into(), why: why.into() };
+        let bad = |why: &str| IpcError::BadPrefix {
+            prefix: prefix.into(),
+            why: why.into(),
+            source: None,
+        };
         if prefix.is_empty() || prefix.len() > 64 {
             return Err(bad("must be 1 to 64 bytes long"));
         }
@@ -53,6 +64,7 @@ impl IpcConfig {
         Self::with_prefix(&format!("{tag}_{}_{n}_", std::process::id()))
     }
 
+    /// The prefix: the start of every file name this domain's iceoryx2 resources get.
     pub fn prefix(&self) -> &str {
         &self.prefix
     }
@@ -60,9 +72,12 @@ impl IpcConfig {
     /// A hermetic iceoryx2 config (no config-file lookup) with this prefix.
     pub fn iceoryx2(&self) -> Result<Config, IpcError> {
         let mut config = Config::default();
-        config.global.prefix = FileName::new(self.prefix.as_bytes()).map_err(|e| {
-            IpcError::BadPrefix { prefix: self.prefix.clone(), why: format!("{e:?}") }
-        })?;
+        config.global.prefix =
+            FileName::new(self.prefix.as_bytes()).map_err(|e| IpcError::BadPrefix {
+                prefix: self.prefix.clone(),
+                why: "iceoryx2 refuses it as a file name".into(),
+                source: Some(Box::new(e)),
+            })?;
         Ok(config)
     }
 
@@ -120,6 +135,61 @@ mod tests {
         assert!(err.contains("'/'"), "{err}");
         assert!(IpcConfig::with_prefix("").is_err());
         assert!(IpcConfig::with_prefix(&"x".repeat(65)).is_err());
+    }
+
+    #[test]
+    fn the_environment_value_picks_the_prefix() {
+        use std::ffi::OsStr;
+        use std::os::unix::ffi::OsStrExt;
+        assert_eq!(IpcConfig::from_env_value(None).unwrap().prefix(), DEFAULT_PREFIX);
+        assert_eq!(IpcConfig::from_env_value(Some(OsStr::new("run7_"))).unwrap().prefix(), "run7_");
+        let err = IpcConfig::from_env_value(Some(OsStr::new("a b"))).unwrap_err().to_string();
+        assert!(err.contains("not allowed"), "{err}");
+        let err = IpcConfig::from_env_value(Some(OsStr::from_bytes(b"x\xff"))).unwrap_err();
+        assert!(err.to_string().contains("not valid UTF-8"), "{err}");
+    }
+
+    /// Env var that turns [`child_reads_the_prefix_from_the_environment`] into the child's side.
+    const CHILD_EXPECTS: &str = "MS3L_IPC_TEST_EXPECT_PREFIX";
+
+    #[test]
+    fn a_process_takes_its_prefix_from_the_environment() {
+        // Setting the variable in this (multi-threaded) test process is unsound; a child process
+        // (this test binary, running only the test below) gets it the way every ms3l process does.
+        let prefix = IpcConfig::unique("t_env").unwrap().prefix().to_string();
+        let out = std::process::Command::new(std::env::current_exe().unwrap())
+            .args(["--exact", "config::tests::child_reads_the_prefix_from_the_environment"])
+            .args(["--ignored", "--nocapture", "--test-threads=1"])
+            .env(PREFIX_ENV, &prefix)
+            .env(CHILD_EXPECTS, &prefix)
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
+        assert!(text.contains("1 passed"), "the child test did not run:\n{text}");
+        assert!(text.contains(&format!("child node in {prefix}")), "{text}");
+    }
+
+    #[test]
+    #[ignore = "the child side of a_process_takes_its_prefix_from_the_environment"]
+    fn child_reads_the_prefix_from_the_environment() {
+        let Ok(expected) = std::env::var(CHILD_EXPECTS) else {
+            return; // not started by the parent test: nothing to check
+        };
+        let ipc = crate::Ipc::new("env-child").unwrap();
+        assert_eq!(ipc.config().prefix(), expected);
+        // iceoryx2 itself runs in that domain: the node is listed there and nowhere else.
+        assert_eq!(ipc.node().config().global.prefix.as_bytes(), expected.as_bytes());
+        let other = crate::Ipc::with_config("env-other", IpcConfig::unique("t_env_other").unwrap())
+            .unwrap();
+        assert!(ipc.live_nodes().unwrap().iter().any(|n| n == "env-child"));
+        assert!(!other.live_nodes().unwrap().iter().any(|n| n == "env-child"));
+        println!("child node in {}", ipc.config().prefix());
+        let configs = [ipc.config().clone(), other.config().clone()];
+        drop((ipc, other));
+        for c in configs {
+            c.remove_leftover_files().unwrap();
+        }
     }
 
     #[test]

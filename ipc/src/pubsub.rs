@@ -14,6 +14,10 @@ use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 use iceoryx2::sample_mut_uninit::SampleMutUninit;
+use iceoryx2::service::builder::event::{EventCreateError, EventOpenError, EventOpenOrCreateError};
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeCreateError, PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
 use iceoryx2::service::header::publish_subscribe::Header as IoxHeader;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use ms3l_schemas::{Header, ImageEncoding, ImageHeader};
@@ -28,6 +32,20 @@ type Svc = ipc::Service;
 /// Image payloads start on a cache line, so a depth map can be read as `&[f32]` in place and SIMD
 /// code gets aligned rows.
 const IMAGE_ALIGNMENT: usize = 64;
+
+/// The element of an image payload: one cache line, so every frame starts 64-byte aligned. Not
+/// `[u8]` with `payload_alignment(64)`: iceoryx2 0.10 pads every *element* of a slice to the
+/// payload alignment, which reserves 64 bytes of shared memory per pixel byte.
+#[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable, ZeroCopySend)]
+#[type_name("ms3l::CacheLine")]
+#[repr(C)]
+#[repr(align(64))]
+struct CacheLine([u8; IMAGE_ALIGNMENT]);
+
+/// Cache lines a frame of `bytes` occupies.
+const fn cache_lines(bytes: usize) -> usize {
+    bytes.div_ceil(IMAGE_ALIGNMENT)
+}
 
 /// Attempts to open a service while another process may be creating or cleaning it up
 /// (iceoryx2 pitfall: `ServiceInCorruptedState` / `IsMarkedForDestruction` are transient).
@@ -56,26 +74,27 @@ impl Ipc {
         Self::with_config(name, IpcConfig::from_env()?)
     }
 
+    /// A node named `name` in the domain of `config` (tests and tools pick their own domain).
     pub fn with_config(name: &str, config: IpcConfig) -> Result<Self, IpcError> {
         let iox_config = config.iceoryx2()?;
-        let node_name = NodeName::new(name).map_err(|e| IpcError::Node {
-            name: name.into(),
-            detail: format!("bad node name: {e:?}"),
-        })?;
+        let node_err = |op, e| IpcError::Node { name: name.into(), op, source: e };
+        let node_name = NodeName::new(name).map_err(|e| node_err("name", Box::new(e)))?;
         let node = NodeBuilder::new()
             .name(&node_name)
             .config(&iox_config)
             // The process owns SIGINT/SIGTERM (launcher, ctrl-c handler); iceoryx2 must not.
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Svc>()
-            .map_err(|e| IpcError::Node { name: name.into(), detail: format!("{e:?}") })?;
+            .map_err(|e| node_err("create", Box::new(e)))?;
         Ok(Self { node, config })
     }
 
+    /// The domain this node lives in.
     pub fn config(&self) -> &IpcConfig {
         &self.config
     }
 
+    /// The iceoryx2 node, for what this crate does not wrap.
     pub fn node(&self) -> &Node<Svc> {
         &self.node
     }
@@ -95,10 +114,12 @@ impl Ipc {
         Ok(Publisher { inner, notifier, spec, seq: Cell::new(0) })
     }
 
+    /// A subscriber on `M`'s topic.
     pub fn subscriber<M: Message>(&self, delivery: Delivery) -> Result<Subscriber<M>, IpcError> {
         self.subscriber_on(M::TOPIC, delivery)
     }
 
+    /// A subscriber of `M` on another service (same QoS rules).
     pub fn subscriber_on<M: Message>(
         &self,
         spec: TopicSpec,
@@ -125,7 +146,7 @@ impl Ipc {
         let inner = self.create_publisher(&spec, || {
             service
                 .publisher_builder()
-                .initial_max_slice_len(max_bytes)
+                .initial_max_slice_len(cache_lines(max_bytes))
                 // Static: a re-allocating publisher can lose a sample when it exits right after
                 // growing (iceoryx2 FAQ); frames have a known maximum anyway.
                 .allocation_strategy(AllocationStrategy::Static)
@@ -136,6 +157,7 @@ impl Ipc {
         Ok(ImagePublisher { inner, notifier, spec, seq: Cell::new(0), max_bytes })
     }
 
+    /// An image subscriber on the image topic `spec`.
     pub fn image_subscriber(
         &self,
         spec: TopicSpec,
@@ -156,7 +178,7 @@ impl Ipc {
         WaitSetBuilder::new()
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Svc>()
-            .map_err(|e| IpcError::Node { name: "waitset".into(), detail: format!("{e:?}") })
+            .map_err(|e| IpcError::waitset("create", e))
     }
 
     /// Removes the resources of every dead node in this domain: samples a killed process held go
@@ -171,7 +193,7 @@ impl Ipc {
             }
             CallbackProgression::Continue
         })
-        .map_err(|e| IpcError::Node { name: "list".into(), detail: format!("{e:?}") })?;
+        .map_err(|e| self.node_err("list nodes", e))?;
         for view in dead {
             report.dead += 1;
             let id = *view.id();
@@ -203,8 +225,16 @@ impl Ipc {
             }
             CallbackProgression::Continue
         })
-        .map_err(|e| IpcError::Node { name: "list".into(), detail: format!("{e:?}") })?;
+        .map_err(|e| self.node_err("list nodes", e))?;
         Ok(names)
+    }
+
+    fn node_err(
+        &self,
+        op: &'static str,
+        e: impl std::error::Error + Send + Sync + 'static,
+    ) -> IpcError {
+        IpcError::Node { name: self.node.name().to_string(), op, source: Box::new(e) }
     }
 
     fn create_publisher<P>(
@@ -246,15 +276,13 @@ impl Ipc {
     fn image_pubsub(
         &self,
         spec: &TopicSpec,
-    ) -> Result<PubSubFactory<Svc, [u8], ImageHeader>, IpcError> {
+    ) -> Result<PubSubFactory<Svc, [CacheLine], ImageHeader>, IpcError> {
         let name = service_name(spec)?;
-        let alignment = Alignment::new(IMAGE_ALIGNMENT).expect("64 is a power of two");
         retry_open(spec, || {
             self.node
                 .service_builder(&name)
-                .publish_subscribe::<[u8]>()
+                .publish_subscribe::<[CacheLine]>()
                 .user_header::<ImageHeader>()
-                .payload_alignment(alignment)
                 .max_publishers(spec.max_publishers)
                 .max_subscribers(spec.max_subscribers)
                 .subscriber_max_buffer_size(spec.max_buffer)
@@ -300,11 +328,65 @@ fn service_name(spec: &TopicSpec) -> Result<ServiceName, IpcError> {
     ServiceName::new(spec.name).map_err(|e| port_err(spec, "service name", e))
 }
 
-fn port_err(spec: &TopicSpec, op: &'static str, e: impl std::fmt::Debug) -> IpcError {
-    IpcError::Port { topic: spec.name.to_string(), op, detail: format!("{e:?}") }
+fn port_err(
+    spec: &TopicSpec,
+    op: &'static str,
+    e: impl std::error::Error + Send + Sync + 'static,
+) -> IpcError {
+    IpcError::Port { topic: spec.name.to_string(), op, source: Box::new(e) }
 }
 
-fn retry_open<T, E: std::fmt::Debug>(
+/// Failures to open or create a service that heal by themselves: another process is creating
+/// or removing the same service right now (iceoryx2 pitfall). Incompatible QoS or types never heal.
+trait OpenRace {
+    fn is_transient(&self) -> bool;
+}
+
+impl OpenRace for PublishSubscribeOpenOrCreateError {
+    fn is_transient(&self) -> bool {
+        use PublishSubscribeCreateError as C;
+        use PublishSubscribeOpenError as O;
+        match self {
+            Self::PublishSubscribeOpenError(e) => matches!(
+                e,
+                O::DoesNotExist
+                    | O::ServiceInCorruptedState
+                    | O::HangsInCreation
+                    | O::IsMarkedForDestruction
+            ),
+            Self::PublishSubscribeCreateError(e) => matches!(
+                e,
+                C::ServiceInCorruptedState
+                    | C::HangsInCreation
+                    | C::IsBeingCreatedByAnotherInstance
+            ),
+            Self::SystemInFlux => true,
+        }
+    }
+}
+
+impl OpenRace for EventOpenOrCreateError {
+    fn is_transient(&self) -> bool {
+        use EventCreateError as C;
+        use EventOpenError as O;
+        match self {
+            Self::EventOpenError(e) => matches!(
+                e,
+                O::DoesNotExist
+                    | O::ServiceInCorruptedState
+                    | O::HangsInCreation
+                    | O::IsMarkedForDestruction
+            ),
+            Self::EventCreateError(e) => {
+                matches!(e, C::ServiceInCorruptedState | C::IsBeingCreatedByAnotherInstance)
+            }
+            Self::SystemInFlux => true,
+        }
+    }
+}
+
+/// Runs `open` until it succeeds, fails for good, or [`OPEN_ATTEMPTS`] transient failures passed.
+fn retry_open<T, E: OpenRace + std::error::Error + Send + Sync + 'static>(
     spec: &TopicSpec,
     mut open: impl FnMut() -> Result<T, E>,
 ) -> Result<T, IpcError> {
@@ -314,19 +396,8 @@ fn retry_open<T, E: std::fmt::Debug>(
             Ok(v) => return Ok(v),
             Err(e) => {
                 attempt += 1;
-                let detail = format!("{e:?}");
-                // Incompatible QoS or types never heal; only races with creation/cleanup do.
-                let transient = detail.contains("Corrupted")
-                    || detail.contains("MarkedForDestruction")
-                    || detail.contains("InCreation")
-                    || detail.contains("HangsInCreation")
-                    || detail.contains("DoesNotExist");
-                if !transient || attempt >= OPEN_ATTEMPTS {
-                    return Err(IpcError::Port {
-                        topic: spec.name.into(),
-                        op: "open service",
-                        detail,
-                    });
+                if !e.is_transient() || attempt >= OPEN_ATTEMPTS {
+                    return Err(port_err(spec, "open service", e));
                 }
                 std::thread::sleep(Duration::from_millis(5 * attempt as u64));
             }
@@ -338,10 +409,10 @@ fn buffer_size(spec: &TopicSpec, delivery: Delivery) -> Result<usize, IpcError> 
     match delivery {
         Delivery::LatestWins => Ok(1),
         Delivery::Buffered(n) if n >= 1 && n <= spec.max_buffer => Ok(n),
-        Delivery::Buffered(n) => Err(IpcError::Port {
+        Delivery::Buffered(n) => Err(IpcError::Refused {
             topic: spec.name.into(),
             op: "create subscriber",
-            detail: format!("buffer {n} outside 1..={}", spec.max_buffer),
+            reason: format!("buffer {n} outside 1..={}", spec.max_buffer),
         }),
     }
 }
@@ -424,6 +495,7 @@ impl<M: Message> Publisher<M> {
         self.inner.update_connections().map_err(|e| port_err(&self.spec, "update connections", e))
     }
 
+    /// The topic this port is on.
     pub fn topic(&self) -> &TopicSpec {
         &self.spec
     }
@@ -477,6 +549,7 @@ impl<M: Message> Subscriber<M> {
         self.gaps.borrow().dropped
     }
 
+    /// The topic this port is on.
     pub fn topic(&self) -> &TopicSpec {
         &self.spec
     }
@@ -484,7 +557,7 @@ impl<M: Message> Subscriber<M> {
 
 /// Publisher of images: the producer writes pixels straight into shared memory.
 pub struct ImagePublisher {
-    inner: IoxPublisher<Svc, [u8], ImageHeader>,
+    inner: IoxPublisher<Svc, [CacheLine], ImageHeader>,
     notifier: Notifier<Svc>,
     spec: TopicSpec,
     seq: Cell<u64>,
@@ -504,25 +577,29 @@ impl ImagePublisher {
         let image = ImageHeader::packed(header, width, height, encoding);
         let bytes = image.payload_bytes();
         if bytes > self.max_bytes {
-            return Err(IpcError::Port {
+            return Err(IpcError::Refused {
                 topic: self.spec.name.into(),
                 op: "loan",
-                detail: format!(
+                reason: format!(
                     "{width}×{height} {} frame needs {bytes} B, publisher max is {} B",
                     encoding.name(),
                     self.max_bytes
                 ),
             });
         }
-        let sample =
-            self.inner.loan_slice_uninit(bytes).map_err(|e| port_err(&self.spec, "loan", e))?;
-        Ok(ImageLoan { sample, image, publisher: self })
+        let sample = self
+            .inner
+            .loan_slice_uninit(cache_lines(bytes))
+            .map_err(|e| port_err(&self.spec, "loan", e))?;
+        Ok(ImageLoan { sample, image, bytes, publisher: self })
     }
 
+    /// Largest frame this publisher can loan (bytes), fixed at creation.
     pub fn max_bytes(&self) -> usize {
         self.max_bytes
     }
 
+    /// The topic this port is on.
     pub fn topic(&self) -> &TopicSpec {
         &self.spec
     }
@@ -530,8 +607,10 @@ impl ImagePublisher {
 
 /// A frame loaned from shared memory, not yet sent.
 pub struct ImageLoan<'a> {
-    sample: SampleMutUninit<Svc, [MaybeUninit<u8>], ImageHeader>,
+    sample: SampleMutUninit<Svc, [MaybeUninit<CacheLine>], ImageHeader>,
     image: ImageHeader,
+    /// The frame's size as loaned (the slot holds at least this many bytes).
+    bytes: usize,
     publisher: &'a ImagePublisher,
 }
 
@@ -539,10 +618,12 @@ impl ImageLoan<'_> {
     /// The frame's bytes in shared memory, `stride_bytes` per row.
     pub fn pixels_mut(&mut self) -> &mut [u8] {
         let slot = self.sample.payload_mut();
-        // SAFETY: the slice is backed by shared-memory pages that always hold initialised bytes
-        // (zero-filled by the kernel or left by an earlier frame); `u8` has no invalid values.
-        // Exposing it as `&mut [u8]` lets producers write in place instead of through a copy.
-        unsafe { std::slice::from_raw_parts_mut(slot.as_mut_ptr().cast::<u8>(), slot.len()) }
+        debug_assert!(slot.len() * IMAGE_ALIGNMENT >= self.bytes);
+        // SAFETY: the slot spans `cache_lines(bytes)` cache lines, so at least `bytes` bytes, of
+        // shared-memory pages that always hold initialised bytes (zero-filled by the kernel or
+        // left by an earlier frame); `u8` has no invalid values. Exposing it as `&mut [u8]` lets
+        // producers write in place instead of through a copy.
+        unsafe { std::slice::from_raw_parts_mut(slot.as_mut_ptr().cast::<u8>(), self.bytes) }
     }
 
     /// The frame as f32 (depth maps). Length is `bytes / 4`.
@@ -571,7 +652,7 @@ impl ImageLoan<'_> {
 
 /// Subscriber of images; frames are read in place.
 pub struct ImageSubscriber {
-    inner: IoxSubscriber<Svc, [u8], ImageHeader>,
+    inner: IoxSubscriber<Svc, [CacheLine], ImageHeader>,
     listener: Listener<Svc>,
     spec: TopicSpec,
     delivery: Delivery,
@@ -581,22 +662,26 @@ pub struct ImageSubscriber {
 
 /// A received frame, still in shared memory; dropping it returns the memory to the publisher.
 pub struct ImageSample {
-    sample: Sample<Svc, [u8], ImageHeader>,
+    sample: Sample<Svc, [CacheLine], ImageHeader>,
     encoding: ImageEncoding,
 }
 
 impl ImageSample {
+    /// The frame's header: stamps, sequence number, size and encoding.
     pub fn header(&self) -> &ImageHeader {
         self.sample.user_header()
     }
 
+    /// The pixel encoding (already validated against the payload).
     pub fn encoding(&self) -> ImageEncoding {
         self.encoding
     }
 
     /// The frame's bytes (`height` rows of `stride_bytes`).
     pub fn pixels(&self) -> &[u8] {
-        &self.sample.payload()[..self.header().payload_bytes()]
+        // `receive` validated that the header's size fits the payload.
+        &bytemuck::cast_slice::<CacheLine, u8>(self.sample.payload())
+            [..self.header().payload_bytes()]
     }
 
     /// The depth map in metres (NaN = invalid), if this is a `Depth32F` frame.
@@ -622,11 +707,12 @@ impl ImageSubscriber {
                 .borrow_mut()
                 .observe(sample.header().publisher_id(), sample.user_header().header.seq);
             let header = *sample.user_header();
-            let encoding = header.validate(sample.payload().len()).map_err(|e| IpcError::Port {
-                topic: self.spec.name.into(),
-                op: "receive",
-                detail: format!("frame seq {}: {e}", header.header.seq),
-            })?;
+            let encoding =
+                header.validate(size_of_val(sample.payload())).map_err(|e| IpcError::BadFrame {
+                    topic: self.spec.name.into(),
+                    seq: header.header.seq,
+                    source: e,
+                })?;
             newest = Some(ImageSample { sample, encoding });
             if self.delivery != Delivery::LatestWins {
                 break;
@@ -645,14 +731,17 @@ impl ImageSubscriber {
         drain_listener(&self.listener, &self.spec)
     }
 
+    /// The event port to attach to a WaitSet.
     pub fn listener(&self) -> &Listener<Svc> {
         &self.listener
     }
 
+    /// Frames published while this subscriber was connected that it never received.
     pub fn dropped(&self) -> u64 {
         self.gaps.borrow().dropped
     }
 
+    /// The topic this port is on.
     pub fn topic(&self) -> &TopicSpec {
         &self.spec
     }

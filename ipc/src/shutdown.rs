@@ -18,6 +18,7 @@ pub fn install() {
     }
 }
 
+/// Whether SIGINT/SIGTERM arrived (or [`request`] was called): loops should wind down.
 pub fn requested() -> bool {
     REQUESTED.load(Ordering::SeqCst)
 }

@@ -21,7 +21,9 @@ pub enum Delivery {
 pub struct TopicSpec {
     /// Service name, e.g. `camera/left`.
     pub name: &'static str,
+    /// Publishers the service admits at once.
     pub max_publishers: usize,
+    /// Subscribers the service admits at once.
     pub max_subscribers: usize,
     /// Deepest queue a subscriber may ask for.
     pub max_buffer: usize,
@@ -64,6 +66,7 @@ impl TopicSpec {
 pub trait Message:
     bytemuck::Pod + iceoryx2::prelude::ZeroCopySend + std::fmt::Debug + Send + 'static
 {
+    /// The topic this type travels on by default.
     const TOPIC: TopicSpec;
 }
 
@@ -73,7 +76,9 @@ pub const CAMERA_LEFT: TopicSpec =
 /// `camera/depth`: f32 metres on the left grid, NaN = invalid.
 pub const CAMERA_DEPTH: TopicSpec =
     TopicSpec { max_subscribers: 4, max_buffer: 4, ..TopicSpec::new("camera/depth") };
+/// `ultrasonic/ranges`: the front-left and front-right sonar ranges.
 pub const ULTRASONIC_RANGES: TopicSpec = TopicSpec::new("ultrasonic/ranges");
+/// `base/state`: odometry, wheel encoders and battery of the Create 2 base.
 pub const BASE_STATE: TopicSpec = TopicSpec::new("base/state");
 /// One publisher by design: only the inference process commands the base.
 pub const BASE_CMD: TopicSpec = TopicSpec::new("base/cmd");
@@ -82,8 +87,11 @@ pub const TELEOP_CMD: TopicSpec = TopicSpec { max_publishers: 2, ..TopicSpec::ne
 /// Per-frame decisions; the recorder keeps every one.
 pub const POLICY_DECISION: TopicSpec =
     TopicSpec { max_buffer: 16, ..TopicSpec::new("policy/decision") };
+/// `policy/model`: a new checkpoint of the networks is ready (version, paths).
 pub const POLICY_MODEL: TopicSpec = TopicSpec::new("policy/model");
+/// `trainer/status`: progress of the background trainer (iteration, epoch, phase).
 pub const TRAINER_STATUS: TopicSpec = TopicSpec::new("trainer/status");
+/// `sim/truth`: the simulator's ground truth, for metrics; every sample is kept.
 pub const SIM_TRUTH: TopicSpec = TopicSpec { max_buffer: 16, ..TopicSpec::new("sim/truth") };
 
 /// Image topics, in the order the doctor reports them.
@@ -111,11 +119,14 @@ message_topics! {
 /// Largest images the camera topics are sized for: the per-eye mode of the camera (or simulator).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ImageLimits {
+    /// Largest image width (pixels).
     pub width: u32,
+    /// Largest image height (pixels).
     pub height: u32,
 }
 
 impl ImageLimits {
+    /// The per-eye image size of a camera mode.
     pub const fn for_mode(mode: zed::Mode) -> Self {
         let (width, height) = mode.size();
         Self { width, height }
@@ -162,10 +173,68 @@ pub fn shared_memory_plan(limits: ImageLimits) -> Vec<(&'static str, usize)> {
 mod tests {
     use super::*;
 
+    use crate::{Ipc, IpcConfig};
+
+    /// Bytes of the data segment iceoryx2 creates for one image publisher on a service with
+    /// `spec`'s QoS whose frames can be up to `max_bytes`, in a domain of its own.
+    fn data_segment_bytes(spec: TopicSpec, max_bytes: usize) -> u64 {
+        let config = IpcConfig::unique("t_budget").unwrap();
+        let bytes = {
+            let ipc = Ipc::with_config("budget", config.clone()).unwrap();
+            let _publisher = ipc.image_publisher(spec, max_bytes).unwrap();
+            let segments: Vec<u64> = std::fs::read_dir("/dev/shm")
+                .unwrap()
+                .map(|e| e.unwrap())
+                .filter(|e| {
+                    let name = e.file_name().to_string_lossy().into_owned();
+                    name.starts_with(config.prefix()) && name.ends_with(".data")
+                })
+                .map(|e| e.metadata().unwrap().len())
+                .collect();
+            assert_eq!(segments.len(), 1, "{}: data segments {segments:?}", spec.name);
+            segments[0]
+        };
+        config.remove_leftover_files().unwrap();
+        bytes
+    }
+
     #[test]
     fn sample_budget_follows_iceoryx2_formula() {
+        // Ask iceoryx2 itself: when a publisher's maximum frame grows by Δ bytes, its data segment
+        // grows by Δ per pre-allocated sample (per-sample headers and management stay the same).
+        const DELTA: usize = 4096;
+        let mut specs: Vec<TopicSpec> = IMAGE_TOPICS.to_vec();
+        specs.extend(MESSAGE_TOPICS.iter().map(|(t, _)| *t));
+        for spec in specs {
+            let small = data_segment_bytes(spec, DELTA);
+            let large = data_segment_bytes(spec, 2 * DELTA);
+            let grown = (large - small) as usize;
+            assert_eq!(grown % DELTA, 0, "{}: grew by {grown} B", spec.name);
+            assert_eq!(
+                grown / DELTA,
+                spec.samples_per_publisher(),
+                "{}: iceoryx2 pre-allocates {} samples, our formula says {}",
+                spec.name,
+                grown / DELTA,
+                spec.samples_per_publisher()
+            );
+        }
         // 4 subscribers × (4 buffer + 2 borrowed) + 1 history + 2 loaned.
         assert_eq!(CAMERA_LEFT.samples_per_publisher(), 27);
+    }
+
+    #[test]
+    fn memory_plan_covers_what_iceoryx2_allocates() {
+        let limits = ImageLimits::for_mode(zed::Mode::Vga);
+        for (name, planned) in shared_memory_plan(limits) {
+            let Some(spec) = IMAGE_TOPICS.iter().find(|t| t.name == name) else { continue };
+            let actual = data_segment_bytes(*spec, limits.max_payload_bytes(spec));
+            assert!(actual as usize <= planned, "{name}: iceoryx2 {actual} B, plan {planned} B");
+            assert!(
+                actual as usize > planned * 9 / 10,
+                "{name}: iceoryx2 {actual} B, plan {planned} B"
+            );
+        }
     }
 
     #[test]

@@ -60,6 +60,35 @@ pub struct LearnBenchResult {
     /// Fastest iteration of each side (what the step costs when the VM is quiet).
     pub rust_min_ms: f64,
     pub torch_min_ms: f64,
+    /// Median of each run, in the order they ran (Rust runs = PyTorch runs + 1, alternating).
+    pub rust_run_ms: Vec<f64>,
+    pub torch_run_ms: Vec<f64>,
+    /// (slowest − fastest run median) / overall median, per side: the run-to-run noise.
+    pub rust_spread: f64,
+    pub torch_spread: f64,
+    /// A/A: PyTorch against PyTorch, the median of its odd-numbered runs over that of its
+    /// even-numbered ones (1.0 ± the noise a Rust/PyTorch ratio must beat to mean anything; NaN
+    /// with a single PyTorch run).
+    pub torch_aa_ratio: f64,
+}
+
+/// (slowest − fastest) / median of `runs` (each already a median).
+fn spread(runs: &[f64], overall: f64) -> f64 {
+    let lo = runs.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = runs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    (hi - lo) / overall
+}
+
+/// Median of the odd-numbered runs' samples over the even-numbered runs' samples.
+fn aa_ratio(runs: &[Vec<f64>]) -> f64 {
+    if runs.len() < 2 {
+        return f64::NAN;
+    }
+    let (mut odd, mut even) = (Vec::new(), Vec::new());
+    for (i, r) in runs.iter().enumerate() {
+        if i % 2 == 0 { odd.extend(r) } else { even.extend(r) }
+    }
+    median(&mut odd) / median(&mut even)
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -89,7 +118,7 @@ struct Cell {
 }
 
 impl Cell {
-    fn step(&mut self) {
+    fn step(&mut self) -> Result<()> {
         match &mut self.opt {
             None => {
                 tch::no_grad(|| {
@@ -99,19 +128,20 @@ impl Cell {
             Some(opt) => {
                 let pred = self.net.forward_t(&self.x, true).0;
                 let loss = nav_loss(&pred, &self.y, self.forward_weight);
-                opt.backward_step(&loss);
+                opt.backward_step(&loss).context("Adam step")?;
             }
         }
+        Ok(())
     }
 }
 
-fn time_iters(cell: &mut Cell, device: Device, iters: usize) -> Vec<f64> {
+fn time_iters(cell: &mut Cell, device: Device, iters: usize) -> Result<Vec<f64>> {
     (0..iters)
         .map(|_| {
             let t = Instant::now();
-            cell.step();
+            cell.step()?;
             sync(device);
-            t.elapsed().as_secs_f64() * 1e3
+            Ok(t.elapsed().as_secs_f64() * 1e3)
         })
         .collect()
 }
@@ -151,11 +181,11 @@ fn run_torch(
         .arg(weights)
         .arg("--io")
         .arg(io);
-    for (_, value, name) in ALLOCATOR_SETTINGS {
+    for setting in ALLOCATOR_SETTINGS {
         if cfg.tuned_allocator {
-            cmd.env(name, value.to_string());
+            cmd.env(setting.env, setting.env_value);
         } else {
-            cmd.env_remove(name);
+            cmd.env_remove(setting.env);
         }
     }
     let out = cmd.output().with_context(|| format!("running {}", cfg.python.display()))?;
@@ -209,7 +239,7 @@ fn run_cell(
     let mut cell = Cell { net, _vs: vs, opt, x, y, forward_weight };
 
     for _ in 0..cfg.warmup {
-        cell.step();
+        cell.step()?;
     }
     sync(cfg.device);
     // The first Rust half sets the iteration count for all three runs.
@@ -218,23 +248,23 @@ fn run_cell(
     while rust.len() < cfg.max_iters
         && (rust.len() < cfg.min_iters || start.elapsed().as_secs_f64() < cfg.seconds)
     {
-        rust.extend(time_iters(&mut cell, cfg.device, 1));
+        rust.extend(time_iters(&mut cell, cfg.device, 1)?);
     }
     let iters = rust.len();
 
-    let mut torch = Vec::new();
+    let mut rust_runs = vec![rust.clone()];
+    let mut torch_runs = Vec::new();
     for _ in 0..cfg.rounds {
-        torch.extend(run_torch(
-            cfg,
-            arch,
-            batch,
-            iters,
-            (lr, wd, forward_weight),
-            (&weights, &io),
-        )?);
-        rust.extend(time_iters(&mut cell, cfg.device, iters));
+        let t = run_torch(cfg, arch, batch, iters, (lr, wd, forward_weight), (&weights, &io))?;
+        torch_runs.push(t);
+        rust_runs.push(time_iters(&mut cell, cfg.device, iters)?);
     }
+    let mut torch: Vec<f64> = torch_runs.concat();
+    let mut rust: Vec<f64> = rust_runs.concat();
     let (rust_ms, torch_ms) = (median(&mut rust), median(&mut torch));
+    let run_medians =
+        |runs: &[Vec<f64>]| runs.iter().map(|r| median(&mut r.clone())).collect::<Vec<f64>>();
+    let (rust_run_ms, torch_run_ms) = (run_medians(&rust_runs), run_medians(&torch_runs));
     let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
     let (rust_min_ms, torch_min_ms) = (min(&rust), min(&torch));
     Ok(LearnBenchResult {
@@ -249,6 +279,11 @@ fn run_cell(
         ratio: rust_ms / torch_ms,
         rust_min_ms,
         torch_min_ms,
+        rust_spread: spread(&rust_run_ms, rust_ms),
+        torch_spread: spread(&torch_run_ms, torch_ms),
+        torch_aa_ratio: aa_ratio(&torch_runs),
+        rust_run_ms,
+        torch_run_ms,
     })
 }
 
@@ -298,7 +333,7 @@ pub fn json(results: &[LearnBenchResult]) -> String {
 
 pub fn table(results: &[LearnBenchResult]) -> String {
     let mut s = format!(
-        "{:>9} {:>5} {:>5} {:>5} {:>7} {:>6} {:>10} {:>10} {:>7} {:>10}\n",
+        "{:>9} {:>5} {:>5} {:>5} {:>7} {:>6} {:>10} {:>10} {:>7} {:>10} {:>8} {:>8} {:>6}\n",
         "what",
         "arch",
         "batch",
@@ -308,11 +343,14 @@ pub fn table(results: &[LearnBenchResult]) -> String {
         "rust ms",
         "torch ms",
         "ratio",
-        "min ratio"
+        "min ratio",
+        "R spread",
+        "P spread",
+        "P/P"
     );
     for r in results {
         s += &format!(
-            "{:>9} {:>5} {:>5} {:>5} {:>7} {:>6} {:>10.2} {:>10.2} {:>7.3} {:>10.3}\n",
+            "{:>9} {:>5} {:>5} {:>5} {:>7} {:>6} {:>10.2} {:>10.2} {:>7.3} {:>10.3} {:>7.1}% {:>7.1}% {:>6.3}\n",
             format!("{:?}", r.what).to_lowercase(),
             arch_name(r.arch),
             r.batch,
@@ -322,18 +360,33 @@ pub fn table(results: &[LearnBenchResult]) -> String {
             r.rust_ms,
             r.torch_ms,
             r.ratio,
-            r.rust_min_ms / r.torch_min_ms
+            r.rust_min_ms / r.torch_min_ms,
+            r.rust_spread * 100.0,
+            r.torch_spread * 100.0,
+            r.torch_aa_ratio
+        );
+    }
+    let runs = |v: &[f64]| v.iter().map(|m| format!("{m:.1}")).collect::<Vec<_>>().join(" ");
+    for r in results {
+        s += &format!(
+            "runs {:?} {} batch {}: Rust {} | PyTorch {} (ms, medians, in the order run)\n",
+            r.what,
+            arch_name(r.arch),
+            r.batch,
+            runs(&r.rust_run_ms),
+            runs(&r.torch_run_ms)
         );
     }
     for r in results {
         let ok = r.ratio <= 1.05;
         s += &format!(
-            "{} {:?} {} batch {}: Rust/PyTorch {:.3} (target ≤ 1.05)\n",
+            "{} {:?} {} batch {}: Rust/PyTorch {:.3} (target ≤ 1.05; PyTorch A/A {:.3})\n",
             if ok { "PASS" } else { "MISS" },
             r.what,
             arch_name(r.arch),
             r.batch,
-            r.ratio
+            r.ratio,
+            r.torch_aa_ratio
         );
     }
     s
@@ -347,5 +400,15 @@ mod tests {
     fn median_of_odd_and_even() {
         assert_eq!(median(&mut [3.0, 1.0, 2.0]), 2.0);
         assert_eq!(median(&mut [4.0, 1.0, 2.0, 3.0]), 2.5);
+    }
+
+    #[test]
+    fn spread_and_aa_measure_run_to_run_noise() {
+        assert!((spread(&[9.0, 10.0, 11.0], 10.0) - 0.2).abs() < 1e-12);
+        assert_eq!(spread(&[10.0, 10.0], 10.0), 0.0);
+        // Runs 1 and 3 at 10 ms, run 2 at 12.5 ms: odd/even = 0.8.
+        let runs = vec![vec![10.0, 10.0], vec![12.5, 12.5], vec![10.0, 10.0]];
+        assert!((aa_ratio(&runs) - 0.8).abs() < 1e-12);
+        assert!(aa_ratio(&runs[..1]).is_nan());
     }
 }

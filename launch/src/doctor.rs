@@ -101,9 +101,12 @@ pub fn check_iceoryx2() -> Check {
             let subscriber =
                 ipc.subscriber::<ms3l_schemas::BaseCmd>(ms3l_ipc::Delivery::LatestWins)?;
             publisher.publish_now(&ms3l_schemas::BaseCmd::default())?;
-            subscriber
-                .wait(std::time::Duration::from_secs(1))?
-                .ok_or_else(|| ms3l_ipc::IpcError::Bench("no sample came back".into()))?;
+            subscriber.wait(std::time::Duration::from_secs(1))?.ok_or_else(|| {
+                ms3l_ipc::IpcError::Io {
+                    context: "no sample came back".into(),
+                    source: std::io::ErrorKind::TimedOut.into(),
+                }
+            })?;
         }
         let _ = config.remove_leftover_files();
         Ok(())

@@ -11,7 +11,7 @@ use ms3l_learn::dataset::{DatasetWriter, EpisodeEntry, EpisodeMeta, Frame};
 use ms3l_learn::image::resize_depth_nearest;
 use ms3l_learn::policy::Policy;
 use ms3l_schemas::{CommandSource, ControlMode};
-use ms3l_sim::{Direction, Metrics, Scene, Sim, SimConfig};
+use ms3l_sim::{Direction, Metrics, Scene, Sim, SimConfig, Twist};
 
 #[derive(Debug)]
 pub struct EpisodeOptions {
@@ -115,7 +115,7 @@ pub fn run(scene: Scene, policy: Option<Policy>, opts: &EpisodeOptions) -> Resul
                 (width as usize, height as usize),
                 &mut small_depth,
                 (side, side),
-            );
+            )?;
             ep.write(&Frame {
                 image: controller.net_input(),
                 image_size: (side as u32, side as u32),
@@ -124,7 +124,7 @@ pub fn run(scene: Scene, policy: Option<Policy>, opts: &EpisodeOptions) -> Resul
             })?;
             result.recorded += 1;
         }
-        sim.step((out.command.linear_mps, out.command.angular_radps));
+        sim.step(Twist::from(out.command));
         result.frames += 1;
     }
     if let Some((mut ds, ep)) = writer {
@@ -144,7 +144,8 @@ pub fn run(scene: Scene, policy: Option<Policy>, opts: &EpisodeOptions) -> Resul
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ms3l_learn::dataset::{LabelSource, SampleSet};
+    use ms3l_learn::dataset::SampleSet;
+    use ms3l_learn::sample::LabelSource;
 
     fn hallway() -> Scene {
         ms3l_sim::scene::load(&ms3l_sim::scene::resolve("hallway").unwrap()).unwrap()
@@ -158,7 +159,7 @@ mod tests {
             direction: Direction::Normal,
             mode,
             camera: (128, 96),
-            control: ControlConfig::preset("code").unwrap(),
+            control: ms3l_learn::profile::Profile::builtin("code").unwrap().control,
             record: None,
             scene_name: "hallway".into(),
             preset: "code".into(),

@@ -68,7 +68,7 @@ pub fn measure(ipc: &Ipc, window: Duration) -> Result<Vec<TopicStats>, IpcError>
     let truth = ipc.subscriber::<SimTruth>(Delivery::Buffered(16))?;
     let mut tallies: Vec<Tally> = (0..6).map(|_| Tally::default()).collect();
     let waitset = ipc.waitset()?;
-    let attach_err = |e| IpcError::Bench(format!("waitset: {e:?}"));
+    let attach_err = |e| IpcError::waitset("attach", e);
     let guards = [
         waitset.attach_notification(left.listener()).map_err(attach_err)?,
         waitset.attach_notification(depth.listener()).map_err(attach_err)?,
@@ -121,7 +121,7 @@ pub fn measure(ipc: &Ipc, window: Duration) -> Result<Vec<TopicStats>, IpcError>
                 },
                 left_time.max(Duration::from_millis(1)),
             )
-            .map_err(|e| IpcError::Bench(format!("waitset: {e:?}")))?;
+            .map_err(|e| IpcError::waitset("wait", e))?;
     }
     if let Some(e) = failure {
         return Err(e);

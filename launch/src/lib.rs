@@ -5,4 +5,6 @@ pub mod bench_learn;
 pub mod doctor;
 pub mod episode;
 pub mod ipc_stats;
+pub mod sim_bench;
+pub mod sim_snapshot;
 pub mod train_cmd;

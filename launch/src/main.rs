@@ -4,9 +4,9 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
+use ms3l::bench_ipc::{BenchConfig, Transport, Wake};
 use ms3l::{bench_ipc, doctor};
 use ms3l_ipc::ImageLimits;
-use ms3l_ipc::bench::{self, BenchConfig, Transport, Wake};
 use ms3l_schemas::limits::zed;
 
 #[derive(Parser)]
@@ -107,10 +107,10 @@ enum BenchCommand {
         payloads: Vec<usize>,
         /// Transports to measure (default both).
         #[arg(long, value_enum, value_delimiter = ',')]
-        transport: Vec<TransportArg>,
+        transport: Vec<Transport>,
         /// Wake-up styles to measure (default both).
         #[arg(long, value_enum, value_delimiter = ',')]
-        wake: Vec<WakeArg>,
+        wake: Vec<Wake>,
         /// Do not pin the two processes to CPUs 0 and 1.
         #[arg(long)]
         no_pin: bool,
@@ -263,18 +263,6 @@ enum CameraMode {
     Hd2k,
 }
 
-#[derive(Clone, Copy, ValueEnum)]
-enum TransportArg {
-    Iceoryx2,
-    Uds,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-enum WakeArg {
-    Event,
-    Poll,
-}
-
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -388,7 +376,7 @@ fn run(cli: Cli) -> Result<ExitCode> {
             learn_bench(ms3l::bench_learn::What::Training, args)
         }
         Command::Bench { what: BenchCommand::IpcPeer } => {
-            bench::run_peer_from_env().context("benchmark peer")?;
+            bench_ipc::run_peer_from_env().context("benchmark peer")?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Bench {
@@ -400,27 +388,15 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 config.payloads = payloads;
             }
             if !transport.is_empty() {
-                config.transports = transport
-                    .iter()
-                    .map(|t| match t {
-                        TransportArg::Iceoryx2 => Transport::Iceoryx2,
-                        TransportArg::Uds => Transport::Uds,
-                    })
-                    .collect();
+                config.transports = transport;
             }
             if !wake.is_empty() {
-                config.wakes = wake
-                    .iter()
-                    .map(|w| match w {
-                        WakeArg::Event => Wake::Event,
-                        WakeArg::Poll => Wake::Poll,
-                    })
-                    .collect();
+                config.wakes = wake;
             }
             let exe = std::env::current_exe().context("locate the ms3l executable")?;
             let mut peer = std::process::Command::new(exe);
             peer.args(["bench", "ipc-peer"]);
-            let results = bench::run(&config, peer, |cell| {
+            let results = bench_ipc::run(&config, peer, |cell| {
                 tracing::info!(
                     transport = ?cell.transport,
                     wake = ?cell.wake,
@@ -435,8 +411,8 @@ fn run(cli: Cli) -> Result<ExitCode> {
                 println!("{}", bench_ipc::json(&results));
             } else {
                 print!("{}", bench_ipc::table(&results));
-                for (line, ok) in bench_ipc::targets(&results) {
-                    println!("{} {line}", if ok { "PASS" } else { "MISS" });
+                for target in bench_ipc::targets(&results) {
+                    println!("{target}");
                 }
             }
             Ok(ExitCode::SUCCESS)
@@ -503,14 +479,14 @@ fn sim_command(what: SimCommand) -> Result<ExitCode> {
             for _ in 0..steps {
                 sim.step(sim.expert_twist());
             }
-            ms3l_sim::snapshot::write_snapshot(&mut sim, &out)
+            ms3l::sim_snapshot::write_snapshot(&mut sim, &out)
                 .with_context(|| format!("snapshot into {}", out.display()))?;
             println!("wrote left.png right.png depth.png map.png to {}", out.display());
         }
         SimCommand::Bench { json, scene, steps } => {
             let scene = load_scene(&scene)?;
             use ms3l_sim::DepthMode::{Model, Sgbm};
-            let results = ms3l_sim::bench::run(
+            let results = ms3l::sim_bench::run(
                 &scene,
                 steps,
                 &[(672, 376), (128, 128)],
@@ -568,7 +544,7 @@ fn sim_command(what: SimCommand) -> Result<ExitCode> {
                     "unknown mode {mode:?} (teleop, self_supervised, autonomous, sensor, dagger)"
                 )
             })?;
-            let mut control = ms3l_learn::profile::Profile::load(&preset)?.control_config();
+            let mut control = ms3l_learn::profile::Profile::load(&preset)?.control;
             if let Some(beta) = beta {
                 control.beta = beta;
             }

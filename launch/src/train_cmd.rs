@@ -10,6 +10,7 @@ use ms3l_learn::dataset::SampleSet;
 use ms3l_learn::device::{DeviceChoice, pick};
 use ms3l_learn::policy::Policy;
 use ms3l_learn::train::{self, Hooks, TrainConfig, TrainReport};
+use ms3l_schemas::{TrainerPhase, TrainerStatus};
 
 #[derive(Debug, Clone)]
 pub struct TrainArgs {
@@ -50,14 +51,18 @@ pub fn run(args: &TrainArgs) -> Result<TrainReport> {
             .with_context(|| format!("warm start from {}", init.display()))?;
         tracing::info!(from = %init.display(), iteration = meta.iteration, "warm start");
     }
-    let mut hooks = Hooks { iteration: args.iteration, progress_bar: true, status: None };
+    let mut bar = TrainBar::new();
+    let mut on_status = |status: &TrainerStatus| bar.update(status);
+    let mut hooks = Hooks { iteration: args.iteration, status: Some(&mut on_status) };
     let report = train::train(
         &mut policy,
         &nav_set,
         record_set.as_ref().unwrap_or(&nav_set),
         cfg,
         &mut hooks,
-    );
+    )
+    .context("training")?;
+    bar.finish();
     // The weights about to be saved must come from a finite epoch (a diverged net could otherwise
     // be hot-reloaded onto the robot). A loss not measured (no validation split) is NaN by design.
     let checks = [
@@ -106,4 +111,47 @@ pub fn run(args: &TrainArgs) -> Result<TrainReport> {
     std::fs::write(&report_path, text)
         .with_context(|| format!("writing {}", report_path.display()))?;
     Ok(report)
+}
+
+/// A progress bar per network, drawn from the trainer's status reports (hidden off a terminal).
+struct TrainBar {
+    bar: Option<(TrainerPhase, indicatif::ProgressBar)>,
+}
+
+impl TrainBar {
+    const STEPS: u64 = 1000;
+
+    fn new() -> Self {
+        Self { bar: None }
+    }
+
+    fn update(&mut self, s: &TrainerStatus) {
+        let Ok(phase) = s.phase() else { return };
+        if self.bar.as_ref().is_none_or(|(p, _)| *p != phase) {
+            self.finish();
+            let bar = indicatif::ProgressBar::new(Self::STEPS);
+            if let Ok(style) = indicatif::ProgressStyle::with_template(
+                "{prefix:>10} [{bar:30}] {percent:>3}% {msg} ({eta})",
+            ) {
+                bar.set_style(style.progress_chars("=> "));
+            }
+            bar.set_prefix(match phase {
+                TrainerPhase::TrainingRecord => "record",
+                _ => "nav",
+            });
+            self.bar = Some((phase, bar));
+        }
+        if let Some((_, bar)) = &self.bar {
+            bar.set_position((s.progress.clamp(0.0, 1.0) * Self::STEPS as f32) as u64);
+            let loss =
+                if phase == TrainerPhase::TrainingRecord { s.record_loss } else { s.train_loss };
+            bar.set_message(format!("epoch {}/{} loss {loss:.4}", s.epoch, s.epochs));
+        }
+    }
+
+    fn finish(&mut self) {
+        if let Some((_, bar)) = self.bar.take() {
+            bar.finish_and_clear();
+        }
+    }
 }

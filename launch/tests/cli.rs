@@ -36,7 +36,8 @@ fn bench_ipc_json_has_every_cell_and_field() {
 fn bench_ipc_table_reports_ratios_and_targets() {
     let out = ms3l()
         .args(["bench", "ipc", "--samples", "200", "--warmup", "20", "--no-pin", "--wake", "event"])
-        .args(["--payloads", "1516032"])
+        // The frame payload of DESIGN.md §7 and the 64 B wake-up its p99 is compared with.
+        .args(["--payloads", "64,1516032"])
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -49,6 +50,7 @@ fn bench_ipc_table_reports_ratios_and_targets() {
         2,
         "{text}"
     );
+    assert!(text.contains("× uds event p99 at 64 B"), "{text}");
 }
 
 #[test]
@@ -269,9 +271,12 @@ fn network_modes_without_a_model_and_bad_datasets_are_refused() {
     );
     // A profile file of one's own: a misspelt key is reported with the file and line.
     let profile = empty.join("mine.toml");
-    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/profiles/quick.toml"))
-        .unwrap()
-        .replace("record_lr", "recording_lr");
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../learn/profiles/quick.toml"
+    ))
+    .unwrap()
+    .replace("record_lr", "recording_lr");
     std::fs::write(&profile, text).unwrap();
     let out = ms3l()
         .args(["train", "--out", "/tmp/unused", "--data"])

@@ -67,31 +67,59 @@ pub fn pick(choice: DeviceChoice) -> Result<Device, String> {
     }
 }
 
-/// glibc malloc settings for tensor work, as (`mallopt` parameter, value, environment variable).
-/// By default glibc maps every block over 128 KiB–32 MiB afresh and unmaps it on free, so each
-/// activation of a CNN costs page faults on every step; keeping freed blocks (and not trimming the
-/// heap) makes steps reuse warm memory. Measured on `ms3l bench training` (code net, batch 64,
-/// 2 threads): ≈ 1.6 s → ≈ 0.85 s per step, for Rust and PyTorch alike.
-pub const ALLOCATOR_SETTINGS: [(i32, i32, &str); 2] = [
-    (libc::M_MMAP_THRESHOLD, 1 << 30, "MALLOC_MMAP_THRESHOLD_"),
-    (libc::M_TRIM_THRESHOLD, 1 << 30, "MALLOC_TRIM_THRESHOLD_"),
+/// One glibc malloc setting, as `mallopt` takes it and as the environment variable spells it (for
+/// a process we start, such as the PyTorch side of the benchmark).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MallocSetting {
+    /// The `mallopt` parameter.
+    pub param: i32,
+    /// Its value for `mallopt`.
+    pub value: i32,
+    /// The glibc environment variable with the same effect.
+    pub env: &'static str,
+    /// Its value in the environment.
+    pub env_value: &'static str,
+}
+
+/// glibc malloc settings for tensor work. By default glibc maps every block over 128 KiB–32 MiB
+/// afresh and unmaps it on free, so each activation of a CNN costs page faults on every step;
+/// serving blocks up to 1 GiB from the heap and never trimming it makes steps reuse warm memory.
+/// Trimming must be off, not merely high: the paper net's batch-64 forward frees 1.0–1.3 GB at
+/// once (five 134–268 MB activations), so with a 1 GiB trim threshold glibc returned the heap top
+/// to the kernel after every forward and faulted ≈ 1.1 GB back in on the next (280 k minor faults
+/// per forward; that alone made Rust 1.2× PyTorch, whose interleaved small Python objects happened
+/// to pin the heap top). Measured on `ms3l bench training` (code net, batch 64, 2 threads): ≈ 1.6 s
+/// → ≈ 0.85 s per step, for Rust and PyTorch alike.
+pub const ALLOCATOR_SETTINGS: [MallocSetting; 2] = [
+    MallocSetting {
+        param: libc::M_MMAP_THRESHOLD,
+        value: 1 << 30,
+        env: "MALLOC_MMAP_THRESHOLD_",
+        env_value: "1073741824",
+    },
+    // -1: never trim (glibc takes the value as size_t, so -1 is SIZE_MAX; the variable likewise).
+    MallocSetting {
+        param: libc::M_TRIM_THRESHOLD,
+        value: -1,
+        env: "MALLOC_TRIM_THRESHOLD_",
+        env_value: "18446744073709551615",
+    },
 ];
 
 /// Applies `ALLOCATOR_SETTINGS` to this process (training, inference and the benchmarks call it
 /// first). Returns the settings glibc accepted.
 pub fn tune_allocator() -> Vec<&'static str> {
     let mut accepted = Vec::new();
-    for (param, value, name) in ALLOCATOR_SETTINGS {
+    for s in ALLOCATOR_SETTINGS {
         // SAFETY: mallopt only adjusts allocator parameters; it is safe to call at any time.
-        if unsafe { libc::mallopt(param, value) } == 1 {
-            accepted.push(name);
+        if unsafe { libc::mallopt(s.param, s.value) } == 1 {
+            accepted.push(s.env);
         }
     }
     accepted
 }
 
-/// `dlopen`s `path` now and globally (`RTLD_NOW | RTLD_GLOBAL`) and never closes it; the error is
-/// `dlerror`'s text.
+/// Loads a shared library globally (`RTLD_NOW | RTLD_GLOBAL`) and keeps it for the process's life.
 pub fn load_library(path: &Path) -> Result<(), String> {
     let c = CString::new(path.as_os_str().as_encoded_bytes()).map_err(|e| e.to_string())?;
     // SAFETY: dlopen with a valid NUL-terminated path; the handle is kept for the process's life.

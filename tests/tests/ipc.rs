@@ -4,7 +4,7 @@
 use std::time::Duration;
 
 use ms3l_ipc::topics::{self, Delivery, Message};
-use ms3l_ipc::{Ipc, IpcConfig, Subscriber};
+use ms3l_ipc::{Ipc, Subscriber};
 use ms3l_schemas::*;
 use ms3l_tests::{Domain, Peer, all_topics, echo_topic};
 
@@ -312,29 +312,32 @@ fn oversized_frames_and_bad_buffers_are_refused_with_the_topic_named() {
 
 #[test]
 fn the_prefix_comes_from_the_environment() {
-    // Children get their domain from MS3L_IPC_PREFIX; a bad one is refused with a reason.
-    let err = IpcConfig::with_prefix("bad prefix").unwrap_err();
-    assert!(err.to_string().contains("not allowed"));
-    assert_eq!(all_topics().len(), 10);
-}
+    // A child finds its domain through MS3L_IPC_PREFIX alone (`Peer::spawn` sets nothing else):
+    // its node shows up in that domain and not in another one.
+    let domain = Domain::new("t_env");
+    let elsewhere = Domain::new("t_env_other");
+    let ipc = Ipc::with_config("test-env", domain.config.clone()).unwrap();
+    let other = Ipc::with_config("test-env-other", elsewhere.config.clone()).unwrap();
+    let peer = Peer::spawn(PEER, "echo", &domain.config, &[]).unwrap();
+    assert!(ipc.live_nodes().unwrap().iter().any(|n| n == "test-echo"));
+    assert!(!other.live_nodes().unwrap().iter().any(|n| n == "test-echo"));
+    // And it talks on that domain's services.
+    let echo = echo_sub::<BaseCmd>(&ipc);
+    let cmd = ipc.publisher::<BaseCmd>().unwrap();
+    cmd.publish_now(&BaseCmd::new(0.25, 0.0, CommandSource::Nav)).unwrap();
+    let (_, got) = echo.wait(WAIT).unwrap().expect("echo through the child's domain");
+    assert_eq!(got.linear_mps, 0.25);
+    peer.finish().unwrap();
 
-#[test]
-fn ipc_benchmark_runs_across_two_processes() {
-    let config = ms3l_ipc::bench::BenchConfig {
-        payloads: vec![64, 672 * 376 * 3],
-        samples: 300,
-        warmup: 30,
-        pin: false,
-        ..Default::default()
-    };
-    let mut peer = std::process::Command::new(PEER);
-    peer.arg("bench-peer");
-    let results = ms3l_ipc::bench::run(&config, peer, |_| {}).unwrap();
-    assert_eq!(results.len(), 2 * 2 * 2);
-    for r in &results {
-        assert_eq!(r.samples, 300);
-        assert!(r.p50_us > 0.0 && r.p50_us <= r.p90_us && r.p90_us <= r.p99_us);
-        assert!(r.p99_us <= r.p999_us && r.p999_us <= r.max_us);
-    }
-    assert_eq!(ms3l_ipc::bench::p50_ratios(&results).len(), 4);
+    // A bad prefix in the environment stops the child with the reason.
+    let out = std::process::Command::new(PEER)
+        .arg("echo")
+        .env(ms3l_ipc::config::PREFIX_ENV, "bad prefix")
+        .stdin(std::process::Stdio::null())
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("\"bad prefix\"") && stderr.contains("not allowed"), "{stderr}");
+    assert_eq!(all_topics().len(), 10);
 }

@@ -1,8 +1,9 @@
 //! The other process of ms3l's multi-process tests. Roles:
 //! - `echo`: republishes every sample of every topic on `echo/<topic>`, waking on a WaitSet;
 //! - `hold`: takes one `camera/left` frame and holds it until killed;
-//! - `recv-image`: prints the sequence number and size of the next `camera/left` frame;
-//! - `bench-peer`: the ponger of `ms3l bench ipc`.
+//! - `recv-image`: prints the sequence number and size of the next `camera/left` frame.
+//!
+//! (The ponger of `ms3l bench ipc` is `ms3l bench ipc-peer`; its test is in `launch/tests/`.)
 //!
 //! Prints `ready` once its ports exist; exits when stdin closes or gets a line.
 
@@ -178,7 +179,6 @@ fn main() -> Result<()> {
         }
         Some("hold") => hold(),
         Some("recv-image") => recv_image(),
-        Some("bench-peer") => Ok(ms3l_ipc::bench::run_peer_from_env()?),
-        other => bail!("unknown role {other:?}; use echo | hold | recv-image | bench-peer"),
+        other => bail!("unknown role {other:?}; use echo | hold | recv-image"),
     }
 }

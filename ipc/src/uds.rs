@@ -1,0 +1,484 @@
+//! The copying baseline: frames over a Unix stream socket.
+//!
+//! A frame is a [`Header`] plus a payload of bytes, the same shape as a sample on an iceoryx2
+//! topic, but the payload lies in the sender's memory: the sender writes it into the socket and the
+//! receiver reads every byte into a buffer of its own. Latency harnesses measure the zero-copy
+//! topics against this (`ms3l bench ipc`).
+//!
+//! ```no_run
+//! # use ms3l_ipc::uds::{UdsConnection, UdsListener};
+//! # use std::time::Duration;
+//! # fn main() -> Result<(), ms3l_ipc::IpcError> {
+//! let listener = UdsListener::bind("/tmp/frames.sock")?;              // process A
+//! let mut b = UdsConnection::connect("/tmp/frames.sock", 1 << 20)?;    // process B
+//! let mut a = listener.accept(Duration::from_secs(1), 1 << 20)?.expect("B connected");
+//! a.sender.send(Default::default(), &[1, 2, 3])?;                     // seq assigned, bytes copied
+//! let frame = b.receiver.wait(Duration::from_secs(1))?.expect("a frame");  // sleeps until it is in
+//! assert_eq!(frame.payload, &[1, 2, 3]);
+//! # Ok(()) }
+//! ```
+//!
+//! Wire format (one host, native byte order): the header's bytes, the payload length as a `u64`,
+//! the payload. Wake-up styles: [`UdsReceiver::wait`] sleeps in the kernel (a blocking read, the
+//! counterpart of an iceoryx2 event), [`UdsReceiver::receive`] never sleeps (the counterpart of
+//! busy-polling a subscriber); [`UdsSender::send`] sleeps while the socket buffer is full,
+//! [`UdsSender::send_spinning`] spins. Both styles work on the same connection at any time: the
+//! socket stays in blocking mode and the non-blocking calls pass `MSG_DONTWAIT`.
+//!
+//! After an error (peer gone, a frame larger than the receiver's maximum) the byte stream is out
+//! of step; drop the connection.
+
+use std::io::{self, ErrorKind, IoSlice};
+use std::os::fd::{AsRawFd, RawFd};
+use std::os::unix::net::{UnixListener, UnixStream};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use ms3l_schemas::Header;
+
+use crate::IpcError;
+
+/// Bytes in front of every payload on the wire: the [`Header`] and the payload length (`u64`).
+pub const FRAME_PREFIX_BYTES: usize = size_of::<Header>() + size_of::<u64>();
+
+/// How often [`UdsListener::accept`] looks for a connection while it waits (start-up only).
+const ACCEPT_POLL: Duration = Duration::from_millis(1);
+
+fn io_err(context: impl Into<String>, source: io::Error) -> IpcError {
+    IpcError::Io { context: context.into(), source }
+}
+
+/// A socket file that peers connect to; the file is removed when the listener is dropped.
+#[derive(Debug)]
+pub struct UdsListener {
+    inner: UnixListener,
+    path: PathBuf,
+}
+
+impl UdsListener {
+    /// Listens on `path`, replacing a stale socket file left there.
+    pub fn bind(path: impl AsRef<Path>) -> Result<Self, IpcError> {
+        let path = path.as_ref().to_path_buf();
+        match std::fs::remove_file(&path) {
+            Ok(()) => {}
+            Err(e) if e.kind() == ErrorKind::NotFound => {}
+            Err(e) => return Err(io_err(format!("uds: remove stale {}", path.display()), e)),
+        }
+        let inner = UnixListener::bind(&path)
+            .map_err(|e| io_err(format!("uds: bind {}", path.display()), e))?;
+        inner.set_nonblocking(true).map_err(|e| io_err("uds: listener mode", e))?;
+        Ok(Self { inner, path })
+    }
+
+    /// The socket file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Waits up to `timeout` for one peer to connect (checking every millisecond: start-up only,
+    /// not a measured path). Frames it receives may carry up to `max_payload` bytes.
+    pub fn accept(
+        &self,
+        timeout: Duration,
+        max_payload: usize,
+    ) -> Result<Option<UdsConnection>, IpcError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            match self.inner.accept() {
+                Ok((stream, _)) => {
+                    stream.set_nonblocking(false).map_err(|e| io_err("uds: socket mode", e))?;
+                    return UdsConnection::from_stream(stream, max_payload).map(Some);
+                }
+                Err(e) if e.kind() == ErrorKind::WouldBlock => {
+                    if Instant::now() >= deadline {
+                        return Ok(None);
+                    }
+                    std::thread::sleep(ACCEPT_POLL);
+                }
+                Err(e) if e.kind() == ErrorKind::Interrupted => {}
+                Err(e) => return Err(io_err("uds: accept", e)),
+            }
+        }
+    }
+}
+
+impl Drop for UdsListener {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+/// Both directions of one connected socket.
+#[derive(Debug)]
+pub struct UdsConnection {
+    /// Frames to the peer.
+    pub sender: UdsSender,
+    /// Frames from the peer, copied into a buffer of `max_payload` bytes.
+    pub receiver: UdsReceiver,
+}
+
+impl UdsConnection {
+    /// Connects to a [`UdsListener`] at `path`. Frames it receives may carry up to `max_payload`
+    /// bytes.
+    pub fn connect(path: impl AsRef<Path>, max_payload: usize) -> Result<Self, IpcError> {
+        let path = path.as_ref();
+        let stream = UnixStream::connect(path)
+            .map_err(|e| io_err(format!("uds: connect {}", path.display()), e))?;
+        Self::from_stream(stream, max_payload)
+    }
+
+    /// Two connected ends in this process (threads, tests).
+    pub fn pair(max_payload: usize) -> Result<(Self, Self), IpcError> {
+        let (a, b) = UnixStream::pair().map_err(|e| io_err("uds: socketpair", e))?;
+        Ok((Self::from_stream(a, max_payload)?, Self::from_stream(b, max_payload)?))
+    }
+
+    fn from_stream(stream: UnixStream, max_payload: usize) -> Result<Self, IpcError> {
+        let reader = stream.try_clone().map_err(|e| io_err("uds: duplicate socket", e))?;
+        Ok(Self {
+            sender: UdsSender { stream, seq: 0 },
+            receiver: UdsReceiver::new(reader, max_payload),
+        })
+    }
+}
+
+/// Sends frames; numbers them like a [`Publisher`](crate::Publisher) does (`seq` +1 per frame).
+#[derive(Debug)]
+pub struct UdsSender {
+    stream: UnixStream,
+    seq: u64,
+}
+
+impl UdsSender {
+    /// Sends `header` (its `seq` is assigned here) and `payload`, sleeping while the socket
+    /// buffer is full; returns the header as sent. Blocks for as long as the peer does not read.
+    pub fn send(&mut self, header: Header, payload: &[u8]) -> Result<Header, IpcError> {
+        self.send_with(header, payload, Wait::Sleep)
+    }
+
+    /// Like [`UdsSender::send`], but never sleeps: spins while the socket buffer is full (the
+    /// busy-poll style).
+    pub fn send_spinning(&mut self, header: Header, payload: &[u8]) -> Result<Header, IpcError> {
+        self.send_with(header, payload, Wait::Spin)
+    }
+
+    fn send_with(
+        &mut self,
+        mut header: Header,
+        payload: &[u8],
+        wait: Wait,
+    ) -> Result<Header, IpcError> {
+        header.seq = self.seq;
+        let mut prefix = [0u8; FRAME_PREFIX_BYTES];
+        prefix[..size_of::<Header>()].copy_from_slice(bytemuck::bytes_of(&header));
+        prefix[size_of::<Header>()..].copy_from_slice(&(payload.len() as u64).to_ne_bytes());
+        let mut parts = [IoSlice::new(&prefix), IoSlice::new(payload)];
+        let mut parts = &mut parts[..];
+        while !parts.is_empty() {
+            match send_vectored(self.stream.as_raw_fd(), parts, wait) {
+                Ok(0) => {
+                    return Err(io_err("uds: send", io::Error::from(ErrorKind::WriteZero)));
+                }
+                Ok(n) => IoSlice::advance_slices(&mut parts, n),
+                Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::Interrupted) => {}
+                Err(e) => return Err(io_err("uds: send", e)),
+            }
+        }
+        self.seq += 1;
+        Ok(header)
+    }
+}
+
+/// How a call behaves when the socket is not ready.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Wait {
+    /// Block in the kernel.
+    Sleep,
+    /// Return `WouldBlock` at once (`MSG_DONTWAIT`).
+    Spin,
+}
+
+impl Wait {
+    fn flags(self) -> libc::c_int {
+        match self {
+            Wait::Sleep => 0,
+            Wait::Spin => libc::MSG_DONTWAIT,
+        }
+    }
+}
+
+/// `sendmsg(2)` of `parts`; never raises SIGPIPE (a gone peer is an `EPIPE` error).
+fn send_vectored(fd: RawFd, parts: &[IoSlice<'_>], wait: Wait) -> io::Result<usize> {
+    // SAFETY: a zeroed msghdr is valid (no name, no control data); `IoSlice` is guaranteed to be
+    // ABI-compatible with `iovec`, and `parts` outlives the call, which only reads it.
+    let sent = unsafe {
+        let mut msg: libc::msghdr = std::mem::zeroed();
+        msg.msg_iov = parts.as_ptr() as *mut libc::iovec;
+        msg.msg_iovlen = parts.len() as _;
+        libc::sendmsg(fd, &msg, wait.flags() | libc::MSG_NOSIGNAL)
+    };
+    if sent < 0 { Err(io::Error::last_os_error()) } else { Ok(sent as usize) }
+}
+
+/// `recv(2)` into `buf`.
+fn recv(fd: RawFd, buf: &mut [u8], wait: Wait) -> io::Result<usize> {
+    // SAFETY: `buf` is valid for writes of `buf.len()` bytes for the duration of the call.
+    let got = unsafe { libc::recv(fd, buf.as_mut_ptr().cast(), buf.len(), wait.flags()) };
+    if got < 0 { Err(io::Error::last_os_error()) } else { Ok(got as usize) }
+}
+
+/// A received frame; its payload lies in the receiver's buffer until the next receive.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct UdsFrame<'a> {
+    /// The header as the sender sent it (with the sender's `seq`).
+    pub header: Header,
+    /// The payload, copied out of the socket.
+    pub payload: &'a [u8],
+}
+
+/// Receives frames into a buffer of its own. A frame that arrives in pieces is assembled across
+/// calls: a call that returns `None` keeps what it read so far.
+#[derive(Debug)]
+pub struct UdsReceiver {
+    stream: UnixStream,
+    prefix: [u8; FRAME_PREFIX_BYTES],
+    buf: Vec<u8>,
+    /// Bytes of the current frame read so far, prefix included.
+    got: usize,
+    /// Payload length of the current frame, once its prefix is in.
+    len: Option<usize>,
+    /// The `SO_RCVTIMEO` last set, so a steady timeout costs no system call.
+    read_timeout: Option<Duration>,
+}
+
+impl UdsReceiver {
+    fn new(stream: UnixStream, max_payload: usize) -> Self {
+        Self {
+            stream,
+            prefix: [0; FRAME_PREFIX_BYTES],
+            buf: vec![0; max_payload],
+            got: 0,
+            len: None,
+            read_timeout: None,
+        }
+    }
+
+    /// Largest payload this receiver accepts (bytes); a larger frame is an error.
+    pub fn max_payload(&self) -> usize {
+        self.buf.len()
+    }
+
+    /// Sleeps in the kernel until a whole frame is in; returns `None` when no byte arrived for
+    /// `timeout` (a zero timeout only takes what is there, like [`UdsReceiver::receive`]).
+    pub fn wait(&mut self, timeout: Duration) -> Result<Option<UdsFrame<'_>>, IpcError> {
+        if timeout.is_zero() {
+            return self.receive();
+        }
+        if self.read_timeout != Some(timeout) {
+            self.stream
+                .set_read_timeout(Some(timeout))
+                .map_err(|e| io_err("uds: set read timeout", e))?;
+            self.read_timeout = Some(timeout);
+        }
+        self.read(Wait::Sleep)
+    }
+
+    /// Takes whatever has arrived without sleeping; returns the frame once all of it is in,
+    /// `None` until then (call again: the busy-poll style).
+    pub fn receive(&mut self) -> Result<Option<UdsFrame<'_>>, IpcError> {
+        self.read(Wait::Spin)
+    }
+
+    fn read(&mut self, wait: Wait) -> Result<Option<UdsFrame<'_>>, IpcError> {
+        let fd = self.stream.as_raw_fd();
+        loop {
+            let target = match self.len {
+                None => &mut self.prefix[self.got..],
+                Some(len) => &mut self.buf[self.got - FRAME_PREFIX_BYTES..len],
+            };
+            if target.is_empty() {
+                // `len` is set here: an empty prefix slice means the prefix was parsed.
+                let len = self.len.unwrap_or(0);
+                self.got = 0;
+                self.len = None;
+                let header = bytemuck::pod_read_unaligned(&self.prefix[..size_of::<Header>()]);
+                return Ok(Some(UdsFrame { header, payload: &self.buf[..len] }));
+            }
+            match recv(fd, target, wait) {
+                Ok(0) => {
+                    let e = io::Error::new(ErrorKind::UnexpectedEof, "the peer closed the socket");
+                    return Err(io_err("uds: receive", e));
+                }
+                Ok(n) => {
+                    self.got += n;
+                    if self.len.is_none() && self.got == FRAME_PREFIX_BYTES {
+                        self.len = Some(self.payload_len()?);
+                    }
+                }
+                Err(e) if e.kind() == ErrorKind::Interrupted => {}
+                // Spin: nothing more now. Sleep: SO_RCVTIMEO passed without a byte.
+                Err(e) if e.kind() == ErrorKind::WouldBlock => return Ok(None),
+                Err(e) => return Err(io_err("uds: receive", e)),
+            }
+        }
+    }
+
+    fn payload_len(&self) -> Result<usize, IpcError> {
+        let mut raw = [0u8; size_of::<u64>()];
+        raw.copy_from_slice(&self.prefix[size_of::<Header>()..]);
+        let len = u64::from_ne_bytes(raw);
+        match usize::try_from(len) {
+            Ok(len) if len <= self.buf.len() => Ok(len),
+            _ => Err(io_err(
+                "uds: receive",
+                io::Error::new(
+                    ErrorKind::InvalidData,
+                    format!("frame of {len} B exceeds the receiver's maximum {} B", self.buf.len()),
+                ),
+            )),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::io::Write;
+
+    use super::*;
+
+    const WAIT: Duration = Duration::from_secs(10);
+
+    fn header(stamp_ns: u64) -> Header {
+        Header { stamp_ns, frame_seq: 7, flags: Header::HAS_FRAME, ..Header::default() }
+    }
+
+    fn pattern(len: usize, seed: u8) -> Vec<u8> {
+        (0..len).map(|i| (i as u8).wrapping_mul(31).wrapping_add(seed)).collect()
+    }
+
+    #[test]
+    fn frames_arrive_whole_and_numbered() {
+        let (mut a, mut b) = UdsConnection::pair(64).unwrap();
+        for (i, len) in [0usize, 1, 64].into_iter().enumerate() {
+            let sent = a.sender.send(header(100 + i as u64), &pattern(len, i as u8)).unwrap();
+            assert_eq!(sent.seq, i as u64);
+            let frame = b.receiver.wait(WAIT).unwrap().expect("a frame");
+            assert_eq!(frame.header, sent);
+            assert_eq!(frame.payload, pattern(len, i as u8));
+        }
+        // The other direction of the same connection is independent.
+        b.sender.send(header(5), b"ack").unwrap();
+        let frame = a.receiver.receive().unwrap().expect("already in");
+        assert_eq!((frame.header.seq, frame.payload), (0, &b"ack"[..]));
+    }
+
+    #[test]
+    fn a_frame_larger_than_the_socket_buffer_is_copied_whole() {
+        // 2×672×376×3: several socket buffers, so the sender blocks until the reader drains.
+        const BYTES: usize = 2 * 672 * 376 * 3;
+        let (mut a, mut b) = UdsConnection::pair(BYTES).unwrap();
+        let sender = std::thread::spawn(move || {
+            a.sender.send(header(1), &pattern(BYTES, 3)).unwrap();
+            a.sender.send_spinning(header(2), &pattern(BYTES, 4)).unwrap();
+        });
+        let frame = b.receiver.wait(WAIT).unwrap().expect("event-style frame");
+        assert_eq!(frame.header.stamp_ns, 1);
+        assert!(frame.payload == pattern(BYTES, 3));
+        let deadline = Instant::now() + WAIT;
+        let frame = loop {
+            if let Some(f) = b.receiver.receive().unwrap() {
+                break f;
+            }
+            assert!(Instant::now() < deadline, "no poll-style frame");
+        };
+        assert_eq!((frame.header.stamp_ns, frame.header.seq), (2, 1));
+        assert!(frame.payload == pattern(BYTES, 4));
+        sender.join().unwrap();
+    }
+
+    /// A receiver over one end of a raw socket pair, so a test can write partial frames.
+    fn raw_pair(max: usize) -> (UnixStream, UdsReceiver) {
+        let (raw, end) = UnixStream::pair().unwrap();
+        (raw, UdsReceiver::new(end, max))
+    }
+
+    fn wire(header: Header, payload: &[u8]) -> Vec<u8> {
+        let mut v = bytemuck::bytes_of(&header).to_vec();
+        v.extend_from_slice(&(payload.len() as u64).to_ne_bytes());
+        v.extend_from_slice(payload);
+        v
+    }
+
+    #[test]
+    fn a_frame_in_pieces_is_assembled_across_calls() {
+        let (mut raw, mut rx) = raw_pair(16);
+        let bytes = wire(header(9), b"0123456789");
+        assert_eq!(rx.receive().unwrap(), None, "nothing sent yet");
+        raw.write_all(&bytes[..10]).unwrap(); // part of the header
+        assert_eq!(rx.receive().unwrap(), None);
+        raw.write_all(&bytes[10..FRAME_PREFIX_BYTES + 4]).unwrap(); // the rest and 4 bytes
+        assert_eq!(rx.receive().unwrap(), None);
+        // A sleeping wait that times out keeps the progress, too.
+        assert_eq!(rx.wait(Duration::from_millis(5)).unwrap(), None);
+        raw.write_all(&bytes[FRAME_PREFIX_BYTES + 4..]).unwrap();
+        let frame = rx.wait(WAIT).unwrap().expect("completed");
+        assert_eq!(frame.header, header(9));
+        assert_eq!(frame.payload, b"0123456789");
+        // And the next frame starts clean.
+        raw.write_all(&wire(header(10), b"x")).unwrap();
+        assert_eq!(rx.receive().unwrap().unwrap().payload, b"x");
+    }
+
+    #[test]
+    fn wait_sleeps_for_the_timeout_when_nothing_comes() {
+        let (_a, mut b) = UdsConnection::pair(8).unwrap();
+        let start = Instant::now();
+        assert_eq!(b.receiver.wait(Duration::from_millis(30)).unwrap(), None);
+        assert!(start.elapsed() >= Duration::from_millis(25), "{:?}", start.elapsed());
+        assert_eq!(b.receiver.wait(Duration::ZERO).unwrap(), None);
+    }
+
+    #[test]
+    fn oversized_frames_and_a_closed_peer_are_errors() {
+        let (mut a, mut b) = UdsConnection::pair(4).unwrap();
+        a.sender.send(header(1), b"12345").unwrap();
+        let err = b.receiver.wait(WAIT).unwrap_err();
+        let cause = std::error::Error::source(&err).map(|e| e.to_string()).unwrap_or_default();
+        assert!(cause.contains("exceeds the receiver's maximum 4 B"), "{err}: {cause}");
+
+        let (a, mut b) = UdsConnection::pair(4).unwrap();
+        drop(a);
+        let err = b.receiver.wait(WAIT).unwrap_err();
+        assert!(
+            matches!(&err, IpcError::Io { source, .. } if source.kind() == ErrorKind::UnexpectedEof)
+        );
+        let (a, mut b) = UdsConnection::pair(4).unwrap();
+        drop(a);
+        assert!(b.sender.send(header(1), b"1").is_err(), "EPIPE, not SIGPIPE");
+    }
+
+    #[test]
+    fn a_listener_accepts_a_peer_by_path_and_removes_its_file() {
+        let path = std::env::temp_dir().join(format!("ms3l-uds-test-{}.sock", std::process::id()));
+        let listener = UdsListener::bind(&path).unwrap();
+        assert!(listener.accept(Duration::from_millis(5), 8).unwrap().is_none());
+        let peer = {
+            let path = path.clone();
+            std::thread::spawn(move || {
+                let mut c = UdsConnection::connect(&path, 8).unwrap();
+                let ping = c.receiver.wait(WAIT).unwrap().expect("ping");
+                let mut ack = Header::default();
+                ack.derive_from_frame(&ping.header);
+                c.sender.send(ack, ping.payload).unwrap();
+            })
+        };
+        let mut c = listener.accept(WAIT, 8).unwrap().expect("the peer connects");
+        let ping = c.sender.send(header(77), b"ping").unwrap();
+        let ack = c.receiver.wait(WAIT).unwrap().expect("ack");
+        assert_eq!(ack.header.source_frame(), Some((ping.seq, 77)));
+        assert_eq!(ack.payload, b"ping");
+        peer.join().unwrap();
+        drop(listener);
+        assert!(!path.exists());
+    }
+}
