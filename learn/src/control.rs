@@ -22,8 +22,8 @@ use ms3l_schemas::{BaseCmd, BaseState, CommandSource, ControlMode, PolicyDecisio
 pub use crate::config::{ControlConfig, RecoveryParams};
 use crate::image::Resizer;
 use crate::objectives::{Action, deviation};
-use crate::sample::{LabelSource, SampleRecord};
 use crate::policy::Policy;
+use crate::sample::{LabelSource, SampleRecord};
 use crate::sensor_policy::{SensorDecision, decide};
 
 /// One observation. Images are borrowed where they lie (shared memory in the inference process).
@@ -234,9 +234,9 @@ impl Controller {
         self.prepare(obs)?;
         let prepared = Instant::now();
         let nav = match self.policy.as_ref() {
-            Some(p) => {
-                Some(p.act_on_image(&self.net_input).map_err(|e| ControlError::Nets(e.to_string()))?)
-            }
+            Some(p) => Some(
+                p.act_on_image(&self.net_input).map_err(|e| ControlError::Nets(e.to_string()))?,
+            ),
             None => None,
         };
         let nav_done = Instant::now();

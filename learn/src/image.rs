@@ -6,7 +6,9 @@
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum ImageError {
     /// The source is shorter than its rows need, or a row is shorter than its pixels.
-    #[error("source {width}×{height} with a stride of {stride} bytes needs {need} bytes, got {got}")]
+    #[error(
+        "source {width}×{height} with a stride of {stride} bytes needs {need} bytes, got {got}"
+    )]
     Source {
         /// Width (px).
         width: usize,
@@ -152,7 +154,12 @@ pub fn resize_depth_nearest(
         return Err(ImageError::Source { width: sw, height: sh, stride: sw * 4, need, got });
     }
     if dst.len() != dw * dh {
-        return Err(ImageError::Destination { width: dw, height: dh, need: dw * dh, got: dst.len() });
+        return Err(ImageError::Destination {
+            width: dw,
+            height: dh,
+            need: dw * dh,
+            got: dst.len(),
+        });
     }
     for y in 0..dh {
         let sy = ((y as f64 + 0.5) * sh as f64 / dh as f64) as usize;

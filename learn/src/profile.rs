@@ -91,7 +91,10 @@ impl Profile {
         train.preset = name.to_string();
         let invalid = |why: String| ProfileError::Invalid { path: origin.into(), why };
         let Some(sensor) = SensorPolicyParams::preset(&control.sensor) else {
-            return Err(invalid(format!("control.sensor {:?} is not paper or code", control.sensor)));
+            return Err(invalid(format!(
+                "control.sensor {:?} is not paper or code",
+                control.sensor
+            )));
         };
         let t = &train;
         if t.input < 16 || t.input % 16 != 0 {
@@ -133,12 +136,8 @@ impl Profile {
             ));
         }
         let sensor_preset = control.sensor.clone();
-        let control = ControlConfig {
-            sensor,
-            deviation: train.deviation(),
-            beta: control.beta,
-            recovery,
-        };
+        let control =
+            ControlConfig { sensor, deviation: train.deviation(), beta: control.beta, recovery };
         Ok(Profile { train, control, sensor_preset })
     }
 

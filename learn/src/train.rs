@@ -13,8 +13,8 @@ use ms3l_schemas::{TrainerPhase, TrainerStatus};
 use tch::nn;
 use tch::{Device, Kind, Reduction, Tensor};
 
-use crate::dataset::{Batches, SampleSet};
 pub use crate::config::TrainConfig;
+use crate::dataset::{Batches, SampleSet};
 use crate::objectives::{DeviationParams, deviation};
 use crate::optim::Adam;
 use crate::policy::Policy;

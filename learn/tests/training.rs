@@ -2,10 +2,10 @@
 //! recording head learns ε better than chance, warm start and checkpoints carry the weights.
 
 use ms3l_learn::dataset::SampleSet;
-use ms3l_learn::sample::LabelSource;
 use ms3l_learn::nets::Arch;
 use ms3l_learn::policy::Policy;
 use ms3l_learn::profile::Profile;
+use ms3l_learn::sample::LabelSource;
 use ms3l_learn::train::{self, Hooks, TrainConfig};
 use tch::{Device, Kind, Tensor};
 

@@ -164,10 +164,8 @@ fn depth_is_stored_in_millimetres_with_zero_for_invalid() {
 fn bad_index_names_file_and_line() {
     let d = dir("badidx");
     std::fs::create_dir_all(&d).unwrap();
-    std::fs::write(d.join(INDEX_FILE), "{\n  \"format\": 1,\n  \"episodes\": [ oops ]\n}")
-        .unwrap();
+    std::fs::write(d.join(INDEX_FILE), "{\n  \"format\": 1,\n  \"episodes\": [ oops ]\n}").unwrap();
     let e = SampleSet::load(std::slice::from_ref(&d), 8).unwrap_err().to_string();
     assert!(e.contains("index.json") && e.contains("line 3"), "{e}");
     std::fs::remove_dir_all(d).unwrap();
 }
-
