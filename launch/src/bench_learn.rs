@@ -146,13 +146,6 @@ fn time_iters(cell: &mut Cell, device: Device, iters: usize) -> Result<Vec<f64>>
         .collect()
 }
 
-fn arch_name(arch: Arch) -> &'static str {
-    match arch {
-        Arch::Paper => "paper",
-        Arch::Code => "code",
-    }
-}
-
 fn run_torch(
     cfg: &LearnBenchConfig,
     arch: Arch,
@@ -171,7 +164,7 @@ fn run_torch(
     };
     let mut cmd = Command::new(&cfg.python);
     cmd.arg(&cfg.script)
-        .args(["--what", what, "--arch", arch_name(arch), "--device", device])
+        .args(["--what", what, "--arch", arch.name(), "--device", device])
         .args(["--input", &cfg.input.to_string(), "--batch", &batch.to_string()])
         .args(["--threads", &cfg.threads.to_string(), "--iters", &iters.to_string()])
         .args(["--warmup", &cfg.warmup.to_string()])
@@ -225,8 +218,8 @@ fn run_cell(
     tch::manual_seed(0);
     let vs = VarStore::new(cfg.device);
     let net = NavNet::new(&vs.root(), arch, cfg.input);
-    let weights = dir.join(format!("{}-{batch}-weights.safetensors", arch_name(arch)));
-    let io = dir.join(format!("{}-{batch}-io.safetensors", arch_name(arch)));
+    let weights = dir.join(format!("{}-{batch}-weights.safetensors", arch.name()));
+    let io = dir.join(format!("{}-{batch}-io.safetensors", arch.name()));
     vs.save(&weights).with_context(|| format!("writing {}", weights.display()))?;
     let x = Tensor::rand([batch, 3, cfg.input, cfg.input], (Kind::Float, cfg.device));
     let y = Tensor::rand([batch, 2], (Kind::Float, cfg.device)) * 2.0 - 1.0;
@@ -352,7 +345,7 @@ pub fn table(results: &[LearnBenchResult]) -> String {
         s += &format!(
             "{:>9} {:>5} {:>5} {:>5} {:>7} {:>6} {:>10.2} {:>10.2} {:>7.3} {:>10.3} {:>7.1}% {:>7.1}% {:>6.3}\n",
             format!("{:?}", r.what).to_lowercase(),
-            arch_name(r.arch),
+            r.arch.name(),
             r.batch,
             r.input,
             r.threads,
@@ -371,7 +364,7 @@ pub fn table(results: &[LearnBenchResult]) -> String {
         s += &format!(
             "runs {:?} {} batch {}: Rust {} | PyTorch {} (ms, medians, in the order run)\n",
             r.what,
-            arch_name(r.arch),
+            r.arch.name(),
             r.batch,
             runs(&r.rust_run_ms),
             runs(&r.torch_run_ms)
@@ -383,7 +376,7 @@ pub fn table(results: &[LearnBenchResult]) -> String {
             "{} {:?} {} batch {}: Rust/PyTorch {:.3} (target ≤ 1.05; PyTorch A/A {:.3})\n",
             if ok { "PASS" } else { "MISS" },
             r.what,
-            arch_name(r.arch),
+            r.arch.name(),
             r.batch,
             r.ratio,
             r.torch_aa_ratio

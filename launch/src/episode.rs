@@ -6,7 +6,7 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use ms3l_learn::control::{ControlConfig, Controller, Observation, mode_name};
+use ms3l_learn::control::{ControlConfig, Controller, Observation};
 use ms3l_learn::dataset::{DatasetWriter, EpisodeEntry, EpisodeMeta, Frame};
 use ms3l_learn::image::resize_depth_nearest;
 use ms3l_learn::policy::Policy;
@@ -64,7 +64,7 @@ pub fn run(scene: Scene, policy: Option<Policy>, opts: &EpisodeOptions) -> Resul
         Some(dir) => {
             let mut ds = DatasetWriter::open(dir)?;
             let meta = EpisodeMeta {
-                mode: mode_name(opts.mode).into(),
+                mode: opts.mode.as_str().into(),
                 iteration: opts.iteration,
                 scene: Some(opts.scene_name.clone()),
                 seed: Some(opts.seed),

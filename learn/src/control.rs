@@ -105,22 +105,6 @@ pub struct StepOutput {
     pub sensor: SensorDecision,
 }
 
-/// The name a mode has on the command line and in datasets.
-pub fn mode_name(mode: ControlMode) -> &'static str {
-    match mode {
-        ControlMode::Teleop => "teleop",
-        ControlMode::SelfSupervised => "self_supervised",
-        ControlMode::Autonomous => "autonomous",
-        ControlMode::Sensor => "sensor",
-        ControlMode::Dagger => "dagger",
-    }
-}
-
-/// The mode `mode_name` calls `name`; `None` for an unknown name.
-pub fn parse_mode(name: &str) -> Option<ControlMode> {
-    ControlMode::ALL.iter().copied().find(|m| mode_name(*m) == name)
-}
-
 impl StepOutput {
     /// The dataset record of this step, when the step keeps the frame. `sonar` is what the step saw.
     pub fn sample_record(
@@ -136,7 +120,7 @@ impl StepOutput {
         Some(SampleRecord {
             frame_seq,
             stamp_ns,
-            mode: d.mode().map_or("unknown", mode_name).into(),
+            mode: d.mode().map_or("unknown", ControlMode::as_str).into(),
             label,
             label_source,
             human: has(PolicyDecision::HAS_HUMAN).then_some([d.human_v, d.human_omega]),
@@ -436,9 +420,9 @@ mod tests {
         let stopped = c.step(&obs(&f, None, BaseState::default())).unwrap();
         assert!(stopped.sample_record(8, 100, (None, None)).is_none());
         for m in ControlMode::ALL {
-            assert_eq!(parse_mode(mode_name(*m)), Some(*m));
+            assert_eq!(m.as_str().parse::<ControlMode>(), Ok(*m));
         }
-        assert_eq!(parse_mode("manual"), None);
+        assert!("manual".parse::<ControlMode>().unwrap_err().contains("manual"));
     }
 
     #[test]

@@ -22,13 +22,23 @@ pub enum Arch {
     Code,
 }
 
-impl Arch {
-    /// The architecture called `"paper"` or `"code"`; `None` for any other name.
-    pub fn parse(name: &str) -> Option<Self> {
+impl std::str::FromStr for Arch {
+    type Err = String;
+    fn from_str(name: &str) -> Result<Self, String> {
         match name {
-            "paper" => Some(Arch::Paper),
-            "code" => Some(Arch::Code),
-            _ => None,
+            "paper" => Ok(Arch::Paper),
+            "code" => Ok(Arch::Code),
+            _ => Err(format!("unknown arch {name:?} (code, paper)")),
+        }
+    }
+}
+
+impl Arch {
+    /// `"paper"` or `"code"`, as profiles and the command line spell it.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Arch::Paper => "paper",
+            Arch::Code => "code",
         }
     }
 

@@ -70,6 +70,16 @@ pub mod zed {
         /// Every mode, smallest first.
         pub const ALL: [Mode; 4] = [Mode::Vga, Mode::Hd720, Mode::Hd1080, Mode::Hd2k];
 
+        /// The mode's name on command lines and in files: `vga`, `hd720`, `hd1080`, `hd2k`.
+        pub const fn name(self) -> &'static str {
+            match self {
+                Mode::Vga => "vga",
+                Mode::Hd720 => "hd720",
+                Mode::Hd1080 => "hd1080",
+                Mode::Hd2k => "hd2k",
+            }
+        }
+
         /// Width and height of one eye (px).
         pub const fn size(self) -> (u32, u32) {
             match self {
@@ -101,6 +111,22 @@ pub mod zed {
         }
     }
 
+    impl std::fmt::Display for Mode {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            f.write_str(self.name())
+        }
+    }
+
+    impl std::str::FromStr for Mode {
+        type Err = String;
+        fn from_str(s: &str) -> Result<Self, String> {
+            Mode::ALL
+                .into_iter()
+                .find(|m| m.name() == s)
+                .ok_or_else(|| format!("unknown camera mode {s:?} (vga, hd720, hd1080, hd2k)"))
+        }
+    }
+
     /// Focal length (px) of a pinhole camera with the ZED's field of view at `width` px.
     pub fn fx_for_width(width: u32) -> f32 {
         FX_VGA_PX * width as f32 / 672.0
@@ -125,6 +151,15 @@ mod tests {
     fn spin_limit_matches_wheel_limit_and_base() {
         let spin = 2.0 * create2::MAX_WHEEL_SPEED_MPS / create2::WHEEL_BASE_M;
         assert!((spin - create2::MAX_ANGULAR_SPEED_RADPS).abs() < 0.01, "{spin}");
+    }
+
+    #[test]
+    fn camera_modes_parse_from_their_names() {
+        for m in zed::Mode::ALL {
+            assert_eq!(m.name().parse::<zed::Mode>(), Ok(m));
+            assert_eq!(m.to_string(), m.name());
+        }
+        assert!("hd4k".parse::<zed::Mode>().unwrap_err().contains("hd4k"));
     }
 
     #[test]

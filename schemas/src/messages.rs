@@ -418,6 +418,35 @@ wire_enum! {
     }
 }
 
+impl ControlMode {
+    /// The mode's name on the command line and in datasets: `teleop`, `self_supervised`,
+    /// `autonomous`, `sensor`, `dagger`.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            ControlMode::Teleop => "teleop",
+            ControlMode::SelfSupervised => "self_supervised",
+            ControlMode::Autonomous => "autonomous",
+            ControlMode::Sensor => "sensor",
+            ControlMode::Dagger => "dagger",
+        }
+    }
+}
+
+impl std::fmt::Display for ControlMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for ControlMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        ControlMode::ALL.iter().copied().find(|m| m.as_str() == s).ok_or_else(|| {
+            format!("unknown mode {s:?} (teleop, self_supervised, autonomous, sensor, dagger)")
+        })
+    }
+}
+
 /// `policy/decision`: what every policy said about one frame and what was executed. Actions are
 /// normalised (v/0.5 m/s, ω/4.25 rad/s). The header's source frame is the frame decided on.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable, ZeroCopySend)]

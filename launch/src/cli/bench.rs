@@ -1,0 +1,164 @@
+//! `ms3l bench ipc|inference|training` (and the hidden peer of `bench ipc`).
+
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::Subcommand;
+use ms3l::bench_ipc::{self, BenchConfig, Transport, Wake};
+use ms3l::bench_learn::What;
+
+/// Benchmarks (results as ratios against a baseline measured in the same run).
+#[derive(Subcommand)]
+pub enum Command {
+    /// Process-to-process frame latency: iceoryx2 zero-copy against a Unix socket.
+    Ipc {
+        /// Print one JSON object instead of the table.
+        #[arg(long)]
+        json: bool,
+        /// Measured round trips per cell.
+        #[arg(long, default_value_t = 10_000)]
+        samples: usize,
+        /// Round trips before measuring.
+        #[arg(long, default_value_t = 1_000)]
+        warmup: usize,
+        /// Payload sizes in bytes (default: 64, 128×128×3, 672×376×3, 2×672×376×3, 1280×720×3).
+        #[arg(long, value_delimiter = ',')]
+        payloads: Vec<usize>,
+        /// Transports to measure (default both).
+        #[arg(long, value_enum, value_delimiter = ',')]
+        transport: Vec<Transport>,
+        /// Wake-up styles to measure (default both).
+        #[arg(long, value_enum, value_delimiter = ',')]
+        wake: Vec<Wake>,
+        /// Do not pin the two processes to CPUs 0 and 1.
+        #[arg(long)]
+        no_pin: bool,
+    },
+    /// Forward pass: Rust (tch) against PyTorch eager on the same network, threads and inputs.
+    Inference {
+        #[command(flatten)]
+        args: LearnBenchArgs,
+    },
+    /// Training step (forward, loss, backward, Adam): Rust against PyTorch eager.
+    Training {
+        #[command(flatten)]
+        args: LearnBenchArgs,
+    },
+    /// The second process of `bench ipc` (started by it).
+    #[command(hide = true)]
+    IpcPeer,
+}
+
+#[derive(clap::Args)]
+pub struct LearnBenchArgs {
+    #[arg(long)]
+    pub json: bool,
+    /// Architectures (default both).
+    #[arg(long, value_delimiter = ',', default_value = "code,paper")]
+    pub arch: Vec<ms3l_learn::nets::Arch>,
+    #[arg(long, value_delimiter = ',', default_value = "1,64")]
+    pub batch: Vec<i64>,
+    /// Square input side (px).
+    #[arg(long, default_value_t = 128)]
+    pub input: i64,
+    /// Threads for both sides (default: all cores).
+    #[arg(long)]
+    pub threads: Option<i32>,
+    /// Rust measuring time per cell that sets the iteration count (s).
+    #[arg(long, default_value_t = 3.0)]
+    pub seconds: f64,
+    #[arg(long, default_value_t = 5)]
+    pub min_iters: usize,
+    #[arg(long, default_value_t = 200)]
+    pub max_iters: usize,
+    #[arg(long, default_value_t = 2)]
+    pub warmup: usize,
+    /// `cpu`, `cuda` or `auto`.
+    #[arg(long, default_value = "cpu")]
+    pub device: ms3l_learn::device::DeviceChoice,
+    /// PyTorch runs, each between two Rust runs.
+    #[arg(long, default_value_t = 3)]
+    pub rounds: usize,
+    /// Both sides with glibc's default malloc settings instead of ms3l's (see the README).
+    #[arg(long)]
+    pub default_allocator: bool,
+}
+
+/// Runs one `ms3l bench` subcommand.
+pub fn run(what: Command) -> Result<ExitCode> {
+    match what {
+        Command::Inference { args } => learn_bench(What::Inference, args),
+        Command::Training { args } => learn_bench(What::Training, args),
+        Command::IpcPeer => {
+            bench_ipc::run_peer_from_env().context("benchmark peer")?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Ipc { json, samples, warmup, payloads, transport, wake, no_pin } => {
+            let mut config =
+                BenchConfig { samples, warmup, pin: !no_pin, ..BenchConfig::default() };
+            if !payloads.is_empty() {
+                config.payloads = payloads;
+            }
+            if !transport.is_empty() {
+                config.transports = transport;
+            }
+            if !wake.is_empty() {
+                config.wakes = wake;
+            }
+            let exe = std::env::current_exe().context("locate the ms3l executable")?;
+            let mut peer = std::process::Command::new(exe);
+            peer.args(["bench", "ipc-peer"]);
+            let results = bench_ipc::run(&config, peer, |cell| {
+                tracing::info!(
+                    transport = ?cell.transport,
+                    wake = ?cell.wake,
+                    payload = cell.payload_bytes,
+                    p50_us = cell.p50_us,
+                    p99_us = cell.p99_us,
+                    "cell done"
+                );
+            })
+            .context("ipc benchmark")?;
+            if json {
+                println!("{}", bench_ipc::json(&results));
+            } else {
+                print!("{}", bench_ipc::table(&results));
+                for target in bench_ipc::targets(&results) {
+                    println!("{target}");
+                }
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn learn_bench(what: What, args: LearnBenchArgs) -> Result<ExitCode> {
+    let archs = args.arch;
+    let device = ms3l_learn::device::pick(args.device).map_err(anyhow::Error::msg)?;
+    let root = ms3l::bench_learn::repo_root();
+    let config = ms3l::bench_learn::LearnBenchConfig {
+        what,
+        archs,
+        batches: args.batch,
+        input: args.input,
+        threads: args.threads.unwrap_or_else(super::cores),
+        seconds: args.seconds,
+        min_iters: args.min_iters,
+        max_iters: args.max_iters,
+        warmup: args.warmup,
+        device,
+        python: root.join(".venv/bin/python"),
+        script: root.join("scripts/bench_torch.py"),
+        rounds: args.rounds.max(1),
+        tuned_allocator: !args.default_allocator,
+    };
+    let results = ms3l::bench_learn::run(&config, |r| {
+        tracing::info!(arch = ?r.arch, batch = r.batch, rust_ms = r.rust_ms, torch_ms = r.torch_ms, ratio = r.ratio, "cell done");
+    })?;
+    if args.json {
+        println!("{}", ms3l::bench_learn::json(&results));
+    } else {
+        print!("{}", ms3l::bench_learn::table(&results));
+    }
+    Ok(ExitCode::SUCCESS)
+}

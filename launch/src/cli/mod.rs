@@ -1,0 +1,63 @@
+//! The command line: one module per subcommand, each with its arguments and its `run`.
+
+pub mod bench;
+pub mod doctor;
+pub mod ipc;
+pub mod sim;
+pub mod train;
+
+use std::process::ExitCode;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+/// The `ms3l` command line.
+#[derive(Parser)]
+#[command(
+    name = "ms3l",
+    version,
+    about = "ms3l: a robot that learns to navigate from one demonstration"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Benchmarks (results as ratios against a baseline measured in the same run).
+    Bench {
+        #[command(subcommand)]
+        what: bench::Command,
+    },
+    /// The simulator: snapshots, benchmarks and episodes (the process itself is `ms3l-sim`).
+    Sim {
+        #[command(subcommand)]
+        what: sim::Command,
+    },
+    /// Looks at the running pipeline's topics.
+    Ipc {
+        #[command(subcommand)]
+        what: ipc::Command,
+    },
+    /// Trains π_θn and then π_θr from MCAP datasets into a checkpoint folder.
+    Train(train::Args),
+    /// Checks shared memory, iceoryx2, libtorch, OpenCV, serial ports and real-time priority.
+    Doctor(doctor::Args),
+}
+
+/// Runs the parsed command line.
+pub fn run(cli: Cli) -> Result<ExitCode> {
+    match cli.command {
+        Command::Bench { what } => bench::run(what),
+        Command::Sim { what } => sim::run(what),
+        Command::Ipc { what } => ipc::run(what),
+        Command::Train(args) => train::run(args),
+        Command::Doctor(args) => doctor::run(args),
+    }
+}
+
+/// Cores of this machine (the default thread count).
+fn cores() -> i32 {
+    std::thread::available_parallelism().map_or(1, |n| n.get() as i32)
+}
