@@ -182,7 +182,8 @@ impl Controller {
         self.policy = Some(policy);
     }
 
-    /// The image the network saw on the last step (HWC RGB8, input × input), empty without a policy.
+    /// The image the network saw (or, without a policy, would see) on the last step: HWC RGB8,
+    /// input × input; what the recorder stores.
     pub fn net_input(&self) -> &[u8] {
         &self.net_input
     }

@@ -169,3 +169,34 @@ fn bad_index_names_file_and_line() {
     assert!(e.contains("index.json") && e.contains("line 3"), "{e}");
     std::fs::remove_dir_all(d).unwrap();
 }
+
+#[test]
+fn a_refused_frame_writes_nothing() {
+    let d = dir("refused");
+    let mut ds = DatasetWriter::open(&d).unwrap();
+    let mut ep = ds.begin(EpisodeMeta::default()).unwrap();
+    let img = image(0, 4, 4);
+    let depth = vec![1.0f32; 4];
+    let r = record(0, LabelSource::Human);
+    let good = Frame { image: &img, image_size: (4, 4), depth: Some((&depth, (2, 2))), record: &r };
+    ep.write(&good).unwrap();
+    // A depth map that lies about its size, then one of another size: both refused.
+    let short = Frame { depth: Some((&depth[..3], (2, 2))), ..good };
+    assert!(ep.write(&short).unwrap_err().to_string().contains("depth size does not match"));
+    let big = vec![1.0f32; 9];
+    let other = Frame { depth: Some((&big, (3, 3))), ..good };
+    assert!(ep.write(&other).unwrap_err().to_string().contains("depth size changed"));
+    ep.write(&good).unwrap();
+    ds.finish(ep).unwrap();
+    // Exactly two frames of each channel, with contiguous sequences.
+    let bytes = std::fs::read(d.join("episode-0000.mcap")).unwrap();
+    let messages: Vec<_> = mcap::MessageStream::new(&bytes).unwrap().map(|m| m.unwrap()).collect();
+    for topic in [IMAGE_TOPIC, DEPTH_TOPIC, SAMPLE_TOPIC] {
+        let seqs: Vec<u32> =
+            messages.iter().filter(|m| m.channel.topic == topic).map(|m| m.sequence).collect();
+        assert_eq!(seqs, [0, 1], "{topic}");
+    }
+    let set = SampleSet::load(std::slice::from_ref(&d), 4).unwrap();
+    assert_eq!((set.len(), set.lost_frames), (2, 0));
+    std::fs::remove_dir_all(d).unwrap();
+}

@@ -197,13 +197,24 @@ impl EpisodeWriter {
                 self.frame_err(&format!("image of {} bytes is not {w}×{h}×3", frame.image.len()))
             );
         }
-        if *self.image_size.get_or_insert((w, h)) != (w, h) {
-            return Err(self.frame_err("image size changed within the episode"));
-        }
         let r = frame.record;
         if !(r.label.iter().chain(&r.sensor).chain(&r.executed).all(|x| x.is_finite())) {
             return Err(self.frame_err("a label is not finite"));
         }
+        // Everything is checked before the first message is written, so a refused frame leaves
+        // nothing behind (no image without its sample under this frame's sequence).
+        if let Some((depth, (dw, dh))) = frame.depth {
+            if depth.len() != (dw * dh) as usize {
+                return Err(self.frame_err("depth size does not match its dimensions"));
+            }
+            if self.depth_size.is_some_and(|s| s != (dw, dh)) {
+                return Err(self.frame_err("depth size changed within the episode"));
+            }
+        }
+        if self.image_size.is_some_and(|s| s != (w, h)) {
+            return Err(self.frame_err("image size changed within the episode"));
+        }
+        self.image_size = Some((w, h));
         let stamp = r.stamp_ns;
         let header = |channel_id| mcap::records::MessageHeader {
             channel_id,
@@ -228,12 +239,7 @@ impl EpisodeWriter {
             .write_to_known_channel(&header(self.image_channel), &self.buf)
             .map_err(mcap_err)?;
         if let Some((depth, (dw, dh))) = frame.depth {
-            if depth.len() != (dw * dh) as usize {
-                return Err(self.frame_err("depth size does not match its dimensions"));
-            }
-            if *self.depth_size.get_or_insert((dw, dh)) != (dw, dh) {
-                return Err(self.frame_err("depth size changed within the episode"));
-            }
+            self.depth_size = Some((dw, dh));
             self.depth_mm.clear();
             self.depth_mm.extend(depth.iter().map(|&d| depth_to_mm(d)));
             let depth_image = RawImageRef {
