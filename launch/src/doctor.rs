@@ -113,9 +113,10 @@ pub fn check_iceoryx2() -> Check {
     };
     match run() {
         Ok(()) => Check::ok("iceoryx2", "publish/subscribe through shared memory works"),
+        // `{:#}` prints the whole chain: the iceoryx2 error is the source of ours.
         Err(e) => Check::fail(
             "iceoryx2",
-            e.to_string(),
+            format!("{:#}", anyhow::Error::from(e)),
             "check that /dev/shm and /tmp/iceoryx2 are writable by this user, and under systemd set RemoveIPC=no",
         ),
     }
