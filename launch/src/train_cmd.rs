@@ -53,7 +53,7 @@ pub fn run(args: &TrainArgs) -> Result<TrainReport> {
     }
     let mut bar = TrainBar::new();
     let mut on_status = |status: &TrainerStatus| bar.update(status);
-    let mut hooks = Hooks { iteration: args.iteration, status: Some(&mut on_status) };
+    let mut hooks = Hooks { iteration: args.iteration, status: Some(&mut on_status), stop: None };
     let report = train::train(
         &mut policy,
         &nav_set,

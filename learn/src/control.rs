@@ -17,7 +17,7 @@
 use std::time::Instant;
 
 use ms3l_schemas::limits::normalised::{OMEGA_SCALE_RADPS, V_SCALE_MPS};
-use ms3l_schemas::{BaseCmd, BaseState, CommandSource, ControlMode, PolicyDecision};
+use ms3l_schemas::{BaseCmd, BaseState, CommandSource, ControlMode, LabelOrigin, PolicyDecision};
 
 pub use crate::config::{ControlConfig, RecoveryParams};
 use crate::image::Resizer;
@@ -289,8 +289,12 @@ impl Controller {
                 d.flags |= PolicyDecision::EPSILON;
             }
         }
-        if label.is_some() {
+        // The decision carries the label itself, so a recorder writes exactly what was decided.
+        if let Some((l, origin)) = label {
             d.flags |= PolicyDecision::RECORDED;
+            d.label_v = l[0];
+            d.label_omega = l[1];
+            d.label_source = LabelOrigin::from(origin).raw();
         }
         let us = |a: Instant, b: Instant| (b - a).as_secs_f32() * 1e6;
         d.preprocess_us = us(start, prepared);
@@ -399,6 +403,8 @@ mod tests {
         assert!((out.command.linear_mps - 0.25).abs() < 1e-6);
         assert!((out.command.angular_radps + 0.25 * 4.25).abs() < 1e-6);
         assert_eq!(out.record, Some(([0.5, -0.25], LabelSource::Human)));
+        assert_eq!(out.decision.label(), Some([0.5, -0.25]));
+        assert_eq!(out.decision.label_source(), Ok(LabelOrigin::Human));
         assert_eq!(c.net_input().len(), 128 * 128 * 3);
         let out = c.step(&obs(&f, None, BaseState::default())).unwrap();
         assert_eq!(out.command.source().unwrap(), CommandSource::Stop);
@@ -471,6 +477,10 @@ mod tests {
                 assert_eq!(source, LabelSource::Sensor);
                 assert_eq!(label, [out.sensor.v, out.sensor.omega]);
             }
+            // The published decision says the same, and nothing when the frame is not kept.
+            assert_eq!(out.decision.label(), out.record.map(|(l, _)| l));
+            let origin = if recorded { LabelOrigin::Sensor } else { LabelOrigin::None };
+            assert_eq!(out.decision.label_source(), Ok(origin));
             let e = out.decision.deviation;
             let want = deviation(
                 &config(beta).deviation,

@@ -149,12 +149,15 @@ impl Policy {
         checkpoint::save(&self.nav_vs, &nav_meta, &partial.join(NAV_FILE))?;
         checkpoint::save(&self.record_vs, &record_meta, &partial.join(RECORD_FILE))?;
         if dir.exists() {
-            let old = dir.with_file_name(format!(".{name}.old-{}", std::process::id()));
-            std::fs::rename(dir, &old).map_err(io(dir))?;
-            std::fs::rename(&partial, dir).map_err(io(dir))?;
-            let _ = std::fs::remove_dir_all(&old);
+            // One atomic exchange: at every instant `dir` holds the complete old pair or the
+            // complete new one (two renames left a moment with no folder at all).
+            exchange(&partial, dir).map_err(io(dir))?;
+            let _ = std::fs::remove_dir_all(&partial);
         } else {
             std::fs::rename(&partial, dir).map_err(io(dir))?;
+        }
+        if let Some(parent) = dir.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::File::open(parent).and_then(|d| d.sync_all()).map_err(io(parent))?;
         }
         Ok((dir.join(NAV_FILE), dir.join(RECORD_FILE)))
     }
@@ -181,5 +184,80 @@ impl Policy {
         let a: Vec<f32> = Vec::try_from(a.f_view([2])?.to_device(Device::Cpu))?;
         let p = f32::try_from(p.to_device(Device::Cpu).f_view([])?)?;
         Ok(([a[0], a[1]], p))
+    }
+}
+
+/// Swaps two paths atomically (`renameat2(RENAME_EXCHANGE)`, Linux ≥ 3.15).
+fn exchange(a: &Path, b: &Path) -> std::io::Result<()> {
+    use std::os::unix::ffi::OsStrExt;
+    let c = |p: &Path| {
+        std::ffi::CString::new(p.as_os_str().as_bytes())
+            .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, e))
+    };
+    let (a, b) = (c(a)?, c(b)?);
+    // SAFETY: both are valid NUL-terminated paths; renameat2 only reads them.
+    let rc = unsafe {
+        libc::renameat2(
+            libc::AT_FDCWD,
+            a.as_ptr(),
+            libc::AT_FDCWD,
+            b.as_ptr(),
+            libc::RENAME_EXCHANGE,
+        )
+    };
+    if rc == 0 { Ok(()) } else { Err(std::io::Error::last_os_error()) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    #[test]
+    fn a_reader_always_finds_a_complete_pair_while_the_folder_is_replaced() {
+        let root = std::env::temp_dir().join(format!("ms3l-swap-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        std::fs::create_dir_all(&root).unwrap();
+        let dir = root.join("model");
+        let policy = Policy::new(Arch::Code, 16, Device::Cpu);
+        let meta = |iteration| CheckpointMeta {
+            format: checkpoint::FORMAT_VERSION,
+            network: String::new(),
+            architecture: Arch::Code,
+            preset: "code".into(),
+            input_size: 16,
+            iteration,
+            datasets: Vec::new(),
+            validation_losses: Default::default(),
+        };
+        policy.save(&dir, &meta(0)).unwrap();
+        let done = AtomicBool::new(false);
+        std::thread::scope(|s| {
+            let reader = s.spawn(|| {
+                let mut looks = 0u32;
+                while !done.load(Ordering::Relaxed) {
+                    // Both sidecars must be there and name the same iteration.
+                    let nav = checkpoint::read_meta(&dir.join(NAV_FILE));
+                    let rec = checkpoint::read_meta(&dir.join(RECORD_FILE));
+                    match (nav, rec) {
+                        (Ok(n), Ok(r)) => assert!(r.iteration >= n.iteration, "{n:?} {r:?}"),
+                        (n, r) => panic!("look {looks}: incomplete folder: {n:?} {r:?}"),
+                    }
+                    looks += 1;
+                }
+                looks
+            });
+            for i in 1..=40 {
+                policy.save(&dir, &meta(i)).unwrap();
+            }
+            done.store(true, Ordering::Relaxed);
+            assert!(reader.join().unwrap() > 0);
+        });
+        assert_eq!(checkpoint::read_meta(&dir.join(NAV_FILE)).unwrap().iteration, 40);
+        // Nothing left behind but the model folder.
+        let names: Vec<_> =
+            std::fs::read_dir(&root).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(names, ["model"]);
+        std::fs::remove_dir_all(root).unwrap();
     }
 }

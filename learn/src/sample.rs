@@ -5,6 +5,7 @@
 use ms3l_schemas::limits::normalised::{OMEGA_SCALE_RADPS, V_SCALE_MPS};
 
 use crate::objectives::Action;
+use ms3l_schemas::LabelOrigin;
 
 /// Where a training label comes from.
 #[derive(
@@ -60,4 +61,13 @@ pub struct SampleRecord {
     pub deviation: Option<f32>,
     /// Sonar (left, right) in metres; `None` = no echo.
     pub sonar_m: [Option<f32>; 2],
+}
+
+impl From<LabelSource> for LabelOrigin {
+    fn from(source: LabelSource) -> Self {
+        match source {
+            LabelSource::Human => LabelOrigin::Human,
+            LabelSource::Sensor => LabelOrigin::Sensor,
+        }
+    }
 }

@@ -99,6 +99,9 @@ pub enum TrainError {
     /// Nothing to train on.
     #[error("{0} data is empty")]
     Empty(&'static str),
+    /// `Hooks::stop` was set.
+    #[error("stopped on request")]
+    Stopped,
 }
 
 /// Progress reporting: the status callback gets a `TrainerStatus` after every batch (the trainer
@@ -109,6 +112,9 @@ pub struct Hooks<'a> {
     pub iteration: u32,
     /// Called after every batch.
     pub status: Option<&'a mut dyn FnMut(&TrainerStatus)>,
+    /// Set (by a signal handler, say) to stop between two batches with `TrainError::Stopped`; the
+    /// networks keep the weights of the last optimizer step and nothing is saved.
+    pub stop: Option<&'a std::sync::atomic::AtomicBool>,
 }
 
 /// What training one network produced.
@@ -134,6 +140,15 @@ pub struct RecordTraining {
 }
 
 impl Hooks<'_> {
+    fn check_stop(&self) -> Result<(), TrainError> {
+        match self.stop {
+            Some(flag) if flag.load(std::sync::atomic::Ordering::Relaxed) => {
+                Err(TrainError::Stopped)
+            }
+            _ => Ok(()),
+        }
+    }
+
     fn emit(&mut self, s: TrainerStatus) {
         if let Some(cb) = self.status.as_mut() {
             cb(&s);
@@ -358,6 +373,7 @@ pub fn train_nav(
                 samples: set.len() as u64,
                 ..Default::default()
             });
+            hooks.check_stop()?;
         }
         let val_loss = nav_val_loss(policy, &data, &val, cfg.batch.max(64))?;
         stats.push(EpochStats {
@@ -456,6 +472,7 @@ pub fn train_record(
                 samples: set.len() as u64,
                 ..Default::default()
             });
+            hooks.check_stop()?;
         }
         let (val_loss, acc) = if val.is_empty() {
             (f64::NAN, None)

@@ -177,7 +177,7 @@ fn training_reports_validation_and_status_and_is_seeded() {
             &data,
             &data,
             &cfg,
-            &mut Hooks { iteration: 3, status: Some(&mut cb) },
+            &mut Hooks { iteration: 3, status: Some(&mut cb), stop: None },
         )
         .unwrap();
         (report, statuses)
@@ -257,4 +257,30 @@ fn warm_start_and_checkpoints_carry_the_weights() {
     policy.save(&dir, &meta).unwrap();
     assert!(Policy::load(&dir, Device::Cpu).is_ok());
     std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn a_stop_request_ends_training_after_the_current_batch_and_bad_data_is_an_error() {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let _turn = torch_turn();
+    tch::set_num_threads(1);
+    let data = set(4, 40, 11, turn_label);
+    let cfg = TrainConfig { epochs: 3, batch: 16, ..config() };
+    let stop = AtomicBool::new(false);
+    let mut batches = 0;
+    let mut cb = |_: &ms3l_schemas::TrainerStatus| {
+        batches += 1;
+        if batches == 3 {
+            stop.store(true, Ordering::Relaxed);
+        }
+    };
+    let mut policy = Policy::new(Arch::Code, SIDE as i64, Device::Cpu);
+    let mut hooks = Hooks { iteration: 0, status: Some(&mut cb), stop: Some(&stop) };
+    let e = train::train(&mut policy, &data, &data, &cfg, &mut hooks).unwrap_err();
+    assert!(matches!(e, train::TrainError::Stopped), "{e}");
+    assert_eq!(batches, 3, "no batch after the request");
+    // Images of another side than the networks' input: an error, not an abort inside libtorch.
+    let mut wrong = Policy::new(Arch::Code, 2 * SIDE as i64, Device::Cpu);
+    let e = train::train_nav(&mut wrong, &data, &cfg, &mut Hooks::default()).unwrap_err();
+    assert!(e.to_string().contains("the networks take"), "{e}");
 }

@@ -341,6 +341,18 @@ wire_enum! {
     }
 }
 
+wire_enum! {
+    /// Where the training label of a recorded frame comes from (`PolicyDecision::label_source`).
+    LabelOrigin: u8 {
+        /// No label: the frame is not recorded.
+        None = 0,
+        /// The human (gamepad or the simulated operator): demonstrations, DAgger, take-over.
+        Human = 1,
+        /// The sensor policy π_s: self-supervised samples.
+        Sensor = 2,
+    }
+}
+
 /// `base/cmd`: the velocity the base must execute. The header's source frame names the camera frame
 /// the decision was made on.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable, ZeroCopySend)]
@@ -481,6 +493,10 @@ pub struct PolicyDecision {
     pub sensor_us: f32,
     /// Time of the whole control step (µs).
     pub total_us: f32,
+    /// Linear part of the training label the frame was recorded with (valid when `RECORDED`).
+    pub label_v: f32,
+    /// Angular part of that label (valid when `RECORDED`).
+    pub label_omega: f32,
     /// Sensor FSM state (codes owned by `ms3l-learn`).
     pub sensor_state: u8,
     /// Reason of the sensor FSM's last decision (codes owned by `ms3l-learn`).
@@ -491,8 +507,10 @@ pub struct PolicyDecision {
     pub executed_source: u8,
     /// `PolicyDecision::HAS_NAV | HAS_HUMAN | RECORDED | EPSILON`.
     pub flags: u8,
+    /// `LabelOrigin` raw value: where the label comes from (`None` unless `RECORDED`).
+    pub label_source: u8,
     /// Zero; keeps the layout free of implicit padding.
-    pub _pad: [u8; 3],
+    pub _pad: [u8; 2],
 }
 
 impl PolicyDecision {
@@ -508,6 +526,16 @@ impl PolicyDecision {
     /// The control mode, checked.
     pub fn mode(&self) -> Result<ControlMode, SchemaError> {
         ControlMode::from_raw(self.mode, "PolicyDecision.mode")
+    }
+
+    /// Where the recorded label comes from, checked.
+    pub fn label_source(&self) -> Result<LabelOrigin, SchemaError> {
+        LabelOrigin::from_raw(self.label_source, "PolicyDecision.label_source")
+    }
+
+    /// The label the frame was recorded with, `None` when it was not recorded.
+    pub fn label(&self) -> Option<[f32; 2]> {
+        (self.flags & Self::RECORDED != 0).then_some([self.label_v, self.label_omega])
     }
 
     /// Who produced the executed command, checked.
@@ -670,7 +698,7 @@ assert_layout! {
     BaseState => (56, 8),
     BaseCmd => (16, 4),
     TeleopCmd => (16, 4),
-    PolicyDecision => (64, 4),
+    PolicyDecision => (72, 4),
     FixedPath => (256, 1),
     ModelAnnounce => (528, 8),
     TrainerStatus => (40, 8),
