@@ -234,29 +234,16 @@ pub fn check_serial_ports(ports: &[PathBuf]) -> Check {
     }
 }
 
-/// Tries SCHED_FIFO on a scratch thread, so the caller's scheduling is never changed.
+/// Whether SCHED_FIFO is permitted (tried on a scratch thread by `ms3l_runtime::priority`).
 pub fn check_realtime() -> Check {
-    let granted = std::thread::spawn(|| {
-        let param = libc::sched_param { sched_priority: 1 };
-        // SAFETY: changes only this short-lived thread's policy.
-        unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) == 0 }
-    })
-    .join()
-    .unwrap_or(false);
-    let mut rl = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
-    // SAFETY: getrlimit writes into `rl`.
-    unsafe { libc::getrlimit(libc::RLIMIT_RTPRIO, &mut rl) };
-    if granted {
-        Check::ok(
-            "real-time priority",
-            format!("SCHED_FIFO permitted (RLIMIT_RTPRIO {})", rl.rlim_cur),
-        )
+    let limit = ms3l_runtime::priority::rtprio_limit();
+    if ms3l_runtime::priority::fifo_permitted() {
+        Check::ok("real-time priority", format!("SCHED_FIFO permitted (RLIMIT_RTPRIO {limit})"))
     } else {
         Check::warn(
             "real-time priority",
             format!(
-                "SCHED_FIFO not permitted (RLIMIT_RTPRIO {}); inference and drivers fall back to normal priority",
-                rl.rlim_cur
+                "SCHED_FIFO not permitted (RLIMIT_RTPRIO {limit}); inference and drivers fall back to normal priority"
             ),
             "add '@realtime - rtprio 99' and '@realtime - memlock unlimited' to /etc/security/limits.conf and \
              join the group (sudo groupadd -f realtime && sudo usermod -aG realtime $USER), or grant CAP_SYS_NICE; \

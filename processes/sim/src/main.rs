@@ -115,13 +115,7 @@ impl Topics {
 }
 
 fn main() -> Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    ms3l_runtime::logging::init();
     let args = Args::parse();
     shutdown::install();
     let path = ms3l_sim::scene::resolve(&args.scene)?;

@@ -1,0 +1,410 @@
+//! The launch-file model: what `ms3l launch FILE` starts, with which arguments, environment and
+//! priority class, how it is restarted, and what "ready" means before its dependants start. This
+//! module parses and checks a file; it starts nothing.
+//!
+//! ```toml
+//! [launch]
+//! name = "sim"                 # the run folder is runs/<name>-<time>/
+//! # prefix = "ms3l_sim_"       # iceoryx2 prefix; default: generated per launch
+//!
+//! [[process]]
+//! name = "sim"
+//! command = "ms3l-sim"         # next to the ms3l binary, else on PATH
+//! args = ["--realtime", "--drive", "expert"]
+//! env = { RUST_LOG = "info" }
+//! priority = "realtime"        # realtime | normal | background
+//! restart = "on-failure"       # never | on-failure | always
+//! backoff_ms = 500             # first restart delay, doubled each time
+//! max_restarts = 3
+//! ready = { topic = "camera/left" }   # its first sample; or { event = "name" }; absent: started
+//!
+//! [[process]]
+//! name = "inference"
+//! command = "ms3l-inference"
+//! after = ["sim"]              # starts once `sim` is ready
+//! ```
+
+use std::collections::BTreeMap;
+
+use crate::priority::PriorityClass;
+
+/// When a process that ended is started again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Restart {
+    /// Never: its end is reported (and ends the launch when it failed).
+    #[default]
+    Never,
+    /// After a non-zero exit or a signal.
+    OnFailure,
+    /// After any exit.
+    Always,
+}
+
+/// What makes a process ready, so that the processes `after` it may start.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Deserialize)]
+#[serde(rename_all = "lowercase", deny_unknown_fields)]
+pub enum Ready {
+    /// The first sample on this topic of the launch's domain.
+    Topic(String),
+    /// The process notifies this iceoryx2 event.
+    Event(String),
+}
+
+/// One process of a launch.
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProcessSpec {
+    /// Unique within the file: `[a-z0-9_-]+`; prefixes the process's output.
+    pub name: String,
+    /// The program: a bare name is looked up next to the `ms3l` binary, then on `PATH`.
+    pub command: String,
+    /// Its arguments.
+    #[serde(default)]
+    pub args: Vec<String>,
+    /// Variables added to the launcher's environment (`MS3L_IPC_PREFIX` is set by the launcher).
+    #[serde(default)]
+    pub env: BTreeMap<String, String>,
+    /// Scheduling class of the whole process.
+    #[serde(default)]
+    pub priority: PriorityClass,
+    /// Restart policy.
+    #[serde(default)]
+    pub restart: Restart,
+    /// Delay before the first restart (ms), doubled for each further one.
+    #[serde(default = "default_backoff_ms")]
+    pub backoff_ms: u64,
+    /// Restarts allowed before the process counts as failed.
+    #[serde(default = "default_max_restarts")]
+    pub max_restarts: u32,
+    /// Readiness; `None`: ready once started.
+    #[serde(default)]
+    pub ready: Option<Ready>,
+    /// Processes that must be ready before this one starts.
+    #[serde(default)]
+    pub after: Vec<String>,
+}
+
+fn default_backoff_ms() -> u64 {
+    500
+}
+
+fn default_max_restarts() -> u32 {
+    3
+}
+
+/// `[launch]`.
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LaunchSection {
+    /// Name of the launch (run folder, logs).
+    pub name: String,
+    /// iceoryx2 prefix; `None`: one is generated per launch.
+    #[serde(default)]
+    pub prefix: Option<String>,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LaunchToml {
+    launch: LaunchSection,
+    process: Vec<ProcessSpec>,
+}
+
+/// A parsed, checked launch file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LaunchFile {
+    /// `[launch]`.
+    pub launch: LaunchSection,
+    /// The processes, in file order.
+    pub processes: Vec<ProcessSpec>,
+    /// Indices into `processes` in start order: every process after those it names in `after`,
+    /// otherwise in file order. Stopping goes the other way.
+    pub start_order: Vec<usize>,
+}
+
+/// A launch file that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum LaunchFileError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Not TOML of the launch file's shape, or a value out of range.
+    #[error("{path}: line {line}: {why}")]
+    Invalid {
+        /// The file.
+        path: String,
+        /// 1-based line (0: the file as a whole).
+        line: usize,
+        /// What is wrong.
+        why: String,
+    },
+}
+
+/// 1-based line of byte `offset` in `text`.
+fn line_of(text: &str, offset: usize) -> usize {
+    text[..offset.min(text.len())].matches('\n').count() + 1
+}
+
+/// 1-based line where `[[process]]` number `index` (0-based) starts, for errors about it.
+fn process_line(text: &str, index: usize) -> usize {
+    text.match_indices("[[process]]").nth(index).map_or(0, |(at, _)| line_of(text, at))
+}
+
+fn valid_name(name: &str) -> bool {
+    !name.is_empty()
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_' || b == b'-')
+}
+
+impl LaunchFile {
+    /// Reads and checks a launch file.
+    pub fn load(path: &std::path::Path) -> Result<Self, LaunchFileError> {
+        let origin = path.display().to_string();
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| LaunchFileError::Io { path: origin.clone(), source })?;
+        Self::parse(&text, &origin)
+    }
+
+    /// Parses and checks `text`; `origin` names it in errors.
+    pub fn parse(text: &str, origin: &str) -> Result<Self, LaunchFileError> {
+        let invalid = |line: usize, why: String| LaunchFileError::Invalid {
+            path: origin.to_string(),
+            line,
+            why,
+        };
+        let file: LaunchToml = toml::from_str(text).map_err(|e| {
+            invalid(e.span().map_or(0, |s| line_of(text, s.start)), e.message().to_string())
+        })?;
+        if file.process.is_empty() {
+            return Err(invalid(0, "no [[process]]".into()));
+        }
+        if !valid_name(&file.launch.name) {
+            return Err(invalid(
+                0,
+                format!("launch.name {:?} is not [a-z0-9_-]+", file.launch.name),
+            ));
+        }
+        let known_topics: Vec<&str> = ms3l_ipc::topics::IMAGE_TOPICS
+            .iter()
+            .map(|t| t.name)
+            .chain(ms3l_ipc::topics::MESSAGE_TOPICS.iter().map(|(t, _)| t.name))
+            .collect();
+        let mut index: BTreeMap<&str, usize> = BTreeMap::new();
+        for (i, p) in file.process.iter().enumerate() {
+            let line = process_line(text, i);
+            if !valid_name(&p.name) {
+                return Err(invalid(line, format!("process name {:?} is not [a-z0-9_-]+", p.name)));
+            }
+            if index.insert(&p.name, i).is_some() {
+                return Err(invalid(line, format!("a second process named {:?}", p.name)));
+            }
+            if p.command.trim().is_empty() {
+                return Err(invalid(line, format!("process {:?} has no command", p.name)));
+            }
+            if let Some(Ready::Topic(topic)) = &p.ready
+                && !known_topics.contains(&topic.as_str())
+            {
+                return Err(invalid(
+                    line,
+                    format!(
+                        "process {:?} waits for topic {topic:?}, which is none of {}",
+                        p.name,
+                        known_topics.join(", ")
+                    ),
+                ));
+            }
+            if p.env.contains_key("MS3L_IPC_PREFIX") {
+                return Err(invalid(
+                    line,
+                    format!(
+                        "process {:?} sets MS3L_IPC_PREFIX: set [launch] prefix instead",
+                        p.name
+                    ),
+                ));
+            }
+        }
+        for (i, p) in file.process.iter().enumerate() {
+            for dep in &p.after {
+                if !index.contains_key(dep.as_str()) {
+                    return Err(invalid(
+                        process_line(text, i),
+                        format!(
+                            "process {:?} starts after {dep:?}, which is not in the file",
+                            p.name
+                        ),
+                    ));
+                }
+            }
+        }
+        let start_order = start_order(&file.process, &index).map_err(|cycle| {
+            let first = index.get(cycle[0].as_str()).copied().unwrap_or(0);
+            invalid(
+                process_line(text, first),
+                format!("`after` forms a cycle: {}", cycle.join(" → ")),
+            )
+        })?;
+        Ok(LaunchFile { launch: file.launch, processes: file.process, start_order })
+    }
+}
+
+/// Kahn's algorithm, taking the earliest ready process in file order each time; a cycle comes back
+/// as the names on it.
+fn start_order(
+    processes: &[ProcessSpec],
+    index: &BTreeMap<&str, usize>,
+) -> Result<Vec<usize>, Vec<String>> {
+    let deps: Vec<Vec<usize>> = processes
+        .iter()
+        .map(|p| p.after.iter().filter_map(|d| index.get(d.as_str()).copied()).collect())
+        .collect();
+    let mut started = vec![false; processes.len()];
+    let mut order = Vec::with_capacity(processes.len());
+    while order.len() < processes.len() {
+        let next =
+            (0..processes.len()).find(|&i| !started[i] && deps[i].iter().all(|&d| started[d]));
+        match next {
+            Some(i) => {
+                started[i] = true;
+                order.push(i);
+            }
+            None => {
+                // Walk unmet dependencies from any waiting process until one repeats.
+                let mut at = (0..processes.len()).find(|&i| !started[i]).unwrap_or(0);
+                let mut path: Vec<usize> = Vec::new();
+                while !path.contains(&at) {
+                    path.push(at);
+                    at = deps[at].iter().copied().find(|&d| !started[d]).unwrap_or(at);
+                }
+                let from = path.iter().position(|&p| p == at).unwrap_or(0);
+                let mut cycle: Vec<String> =
+                    path[from..].iter().map(|&i| processes[i].name.clone()).collect();
+                cycle.push(processes[at].name.clone());
+                return Err(cycle);
+            }
+        }
+    }
+    Ok(order)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SIM: &str = r#"
+[launch]
+name = "sim"
+
+[[process]]
+name = "inference"
+command = "ms3l-inference"
+priority = "realtime"
+after = ["sim"]
+
+[[process]]
+name = "sim"
+command = "ms3l-sim"
+args = ["--realtime", "--drive", "expert"]
+env = { RUST_LOG = "info" }
+restart = "on-failure"
+ready = { topic = "camera/left" }
+
+[[process]]
+name = "trainer"
+command = "ms3l-trainer"
+priority = "background"
+restart = "always"
+backoff_ms = 100
+max_restarts = 10
+after = ["inference"]
+"#;
+
+    #[test]
+    fn a_launch_file_parses_with_defaults_and_a_dependency_order() {
+        let f = LaunchFile::parse(SIM, "sim.toml").unwrap();
+        assert_eq!(f.launch.name, "sim");
+        assert_eq!(f.launch.prefix, None);
+        let names: Vec<&str> =
+            f.start_order.iter().map(|&i| f.processes[i].name.as_str()).collect();
+        assert_eq!(names, ["sim", "inference", "trainer"]);
+        let sim = &f.processes[1];
+        assert_eq!(sim.ready, Some(Ready::Topic("camera/left".into())));
+        assert_eq!((sim.restart, sim.backoff_ms, sim.max_restarts), (Restart::OnFailure, 500, 3));
+        assert_eq!(sim.env["RUST_LOG"], "info");
+        assert_eq!(sim.priority, PriorityClass::Normal);
+        assert_eq!(f.processes[0].priority, PriorityClass::Realtime);
+        let trainer = &f.processes[2];
+        assert_eq!(
+            (trainer.priority, trainer.restart),
+            (PriorityClass::Background, Restart::Always)
+        );
+        assert_eq!((trainer.backoff_ms, trainer.max_restarts), (100, 10));
+    }
+
+    #[test]
+    fn without_dependencies_the_file_order_is_the_start_order() {
+        let text = "[launch]\nname = \"x\"\n[[process]]\nname = \"b\"\ncommand = \"b\"\n\
+                    [[process]]\nname = \"a\"\ncommand = \"a\"\nready = { event = \"a-up\" }\n";
+        let f = LaunchFile::parse(text, "x.toml").unwrap();
+        assert_eq!(f.start_order, [0, 1]);
+        assert_eq!(f.processes[1].ready, Some(Ready::Event("a-up".into())));
+    }
+
+    fn error(text: &str) -> String {
+        LaunchFile::parse(text, "bad.toml").unwrap_err().to_string()
+    }
+
+    #[test]
+    fn each_mistake_is_named_with_its_line() {
+        let typo = SIM.replace("restart = \"on-failure\"", "restart = \"sometimes\"");
+        let line = SIM.lines().position(|l| l.starts_with("restart = \"on-failure\"")).unwrap() + 1;
+        let e = error(&typo);
+        assert!(
+            e.starts_with(&format!("bad.toml: line {line}: ")) && e.contains("sometimes"),
+            "{e}"
+        );
+        let e = error(&SIM.replace("priority = \"background\"", "nice = 19"));
+        assert!(e.contains("nice"), "{e}");
+        // Errors about one process name the line of its [[process]] (the second starts on line 11).
+        assert_eq!(SIM.lines().nth(10), Some("[[process]]"));
+        let e = error(&SIM.replace("\"camera/left\"", "\"camera/right\""));
+        assert!(
+            e.contains("line 11:") && e.contains("camera/right") && e.contains("camera/depth"),
+            "{e}"
+        );
+        let e = error(&SIM.replace("after = [\"sim\"]", "after = [\"simulator\"]"));
+        assert!(
+            e.contains("line 5:") && e.contains("\"simulator\", which is not in the file"),
+            "{e}"
+        );
+        let e = error(&SIM.replace("name = \"trainer\"", "name = \"sim\""));
+        assert!(e.contains("a second process named \"sim\""), "{e}");
+        let e = error(&SIM.replace("name = \"trainer\"", "name = \"Trainer\""));
+        assert!(e.contains("not [a-z0-9_-]+"), "{e}");
+        let e = error(
+            &SIM.replace("env = { RUST_LOG = \"info\" }", "env = { MS3L_IPC_PREFIX = \"x_\" }"),
+        );
+        assert!(e.contains("[launch] prefix"), "{e}");
+        assert!(error("process = []\n[launch]\nname = \"x\"\n").contains("no [[process]]"));
+        assert!(error("[launch]\nname = \"x\"\n").contains("process"));
+    }
+
+    #[test]
+    fn a_dependency_cycle_is_named() {
+        let cyclic =
+            SIM.replace("command = \"ms3l-sim\"", "command = \"ms3l-sim\"\nafter = [\"trainer\"]");
+        let e = error(&cyclic);
+        assert!(e.contains("cycle"), "{e}");
+        for name in ["sim", "inference", "trainer"] {
+            assert!(e.contains(name), "{e}");
+        }
+        let own = SIM.replace("after = [\"sim\"]", "after = [\"inference\"]");
+        assert!(error(&own).contains("inference → inference"));
+    }
+}

@@ -1,0 +1,11 @@
+//! ms3l-runtime: what every ms3l process shares, so process crates stay thin — priority classes
+//! (SCHED_FIFO for the control path, SCHED_IDLE for the trainer, with fallbacks that say what they
+//! got), logging set-up (colour only on a terminal), freshness of the latest reading of a topic, and
+//! the launch-file model that `ms3l launch` supervises.
+#![warn(missing_docs)]
+#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used))]
+
+pub mod freshness;
+pub mod launchfile;
+pub mod logging;
+pub mod priority;

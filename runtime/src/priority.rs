@@ -1,0 +1,213 @@
+//! Priority classes (DESIGN.md §6): `realtime` — SCHED_FIFO for the control path and the drivers,
+//! where the OS permits it; `normal`; `background` — SCHED_IDLE for the trainer, nice 19 where
+//! SCHED_IDLE is refused. Applied per thread, so a process can run its control loop at SCHED_FIFO
+//! while libtorch's worker threads stay at normal priority and cannot starve the machine. A class
+//! that cannot be had falls back and says so: the caller logs the `Outcome`, nothing fails.
+
+use std::io;
+
+/// What a process or thread asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PriorityClass {
+    /// SCHED_FIFO (inference's control thread, the drivers).
+    Realtime,
+    /// The default time-sharing policy.
+    #[default]
+    Normal,
+    /// SCHED_IDLE, else nice 19 (the trainer): runs only on otherwise idle CPU time.
+    Background,
+}
+
+impl PriorityClass {
+    /// `realtime`, `normal` or `background`, as launch files spell it.
+    pub const fn name(self) -> &'static str {
+        match self {
+            PriorityClass::Realtime => "realtime",
+            PriorityClass::Normal => "normal",
+            PriorityClass::Background => "background",
+        }
+    }
+}
+
+impl std::str::FromStr for PriorityClass {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        [PriorityClass::Realtime, PriorityClass::Normal, PriorityClass::Background]
+            .into_iter()
+            .find(|c| c.name() == s)
+            .ok_or_else(|| format!("unknown priority class {s:?} (realtime, normal, background)"))
+    }
+}
+
+/// The scheduling a thread has.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Scheduling {
+    /// SCHED_FIFO at this priority (1–99).
+    Fifo(i32),
+    /// SCHED_OTHER at this nice value.
+    Other(i32),
+    /// SCHED_IDLE.
+    Idle,
+    /// Any other policy (raw `sched_getscheduler` value).
+    Unknown(i32),
+}
+
+/// What `apply_to_current_thread` asked for and got.
+#[derive(Debug)]
+pub struct Outcome {
+    /// The class asked for.
+    pub wanted: PriorityClass,
+    /// The scheduling the thread has now.
+    pub granted: Scheduling,
+    /// Why the class could not be had as asked (`None`: it was).
+    pub fallback: Option<String>,
+}
+
+impl Outcome {
+    /// Logs the outcome: info when granted, a warning naming the fallback otherwise.
+    pub fn log(&self, what: &str) {
+        match &self.fallback {
+            None => tracing::info!(class = self.wanted.name(), granted = ?self.granted, "{what}"),
+            Some(why) => tracing::warn!(
+                class = self.wanted.name(),
+                granted = ?self.granted,
+                "{what}: {why}"
+            ),
+        }
+    }
+}
+
+/// SCHED_FIFO priority of the control path: above the drivers' default threads, below the
+/// kernel's own real-time threads (which use 50 and up).
+pub const CONTROL_FIFO_PRIORITY: i32 = 40;
+
+/// The calling thread's kernel id.
+fn tid() -> libc::pid_t {
+    // SAFETY: gettid has no preconditions.
+    unsafe { libc::gettid() }
+}
+
+/// The calling thread's scheduling.
+pub fn current_thread() -> Scheduling {
+    // SAFETY: 0 names the calling thread; the calls only read.
+    let policy = unsafe { libc::sched_getscheduler(0) };
+    match policy {
+        libc::SCHED_FIFO => {
+            let mut param = libc::sched_param { sched_priority: 0 };
+            // SAFETY: writes into `param`, which we own.
+            unsafe { libc::sched_getparam(0, &mut param) };
+            Scheduling::Fifo(param.sched_priority)
+        }
+        libc::SCHED_IDLE => Scheduling::Idle,
+        libc::SCHED_OTHER => {
+            // SAFETY: reads the calling thread's nice value (by its tid, as Linux allows).
+            let nice = unsafe { libc::getpriority(libc::PRIO_PROCESS, tid() as libc::id_t) };
+            Scheduling::Other(nice)
+        }
+        other => Scheduling::Unknown(other),
+    }
+}
+
+fn set_policy(policy: libc::c_int, priority: i32) -> io::Result<()> {
+    let param = libc::sched_param { sched_priority: priority };
+    // SAFETY: 0 names the calling thread (Linux schedules threads individually).
+    if unsafe { libc::sched_setscheduler(0, policy, &param) } == 0 {
+        Ok(())
+    } else {
+        Err(io::Error::last_os_error())
+    }
+}
+
+/// Puts the calling thread in `class`. `fifo_priority` is used for `Realtime` (1–99).
+pub fn apply_to_current_thread(class: PriorityClass, fifo_priority: i32) -> Outcome {
+    let fallback = match class {
+        PriorityClass::Normal => None,
+        PriorityClass::Realtime => {
+            set_policy(libc::SCHED_FIFO, fifo_priority.clamp(1, 99)).err().map(|e| {
+                format!(
+                    "SCHED_FIFO refused ({e}; RLIMIT_RTPRIO {}): running at normal priority \
+                     (`ms3l doctor` says how to permit it)",
+                    rtprio_limit()
+                )
+            })
+        }
+        PriorityClass::Background => match set_policy(libc::SCHED_IDLE, 0) {
+            Ok(()) => None,
+            Err(e) => {
+                // SAFETY: sets the calling thread's nice value (by its tid).
+                let niced =
+                    unsafe { libc::setpriority(libc::PRIO_PROCESS, tid() as libc::id_t, 19) } == 0;
+                Some(if niced {
+                    format!("SCHED_IDLE refused ({e}): running at nice 19")
+                } else {
+                    format!(
+                        "SCHED_IDLE refused ({e}) and so was nice 19: running at normal priority"
+                    )
+                })
+            }
+        },
+    };
+    Outcome { wanted: class, granted: current_thread(), fallback }
+}
+
+/// The soft RLIMIT_RTPRIO: the highest SCHED_FIFO priority an unprivileged process may take.
+pub fn rtprio_limit() -> u64 {
+    let mut rl = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+    // SAFETY: getrlimit writes into `rl`, which we own.
+    unsafe { libc::getrlimit(libc::RLIMIT_RTPRIO, &mut rl) };
+    rl.rlim_cur
+}
+
+/// Whether this process may use SCHED_FIFO, tried on a scratch thread so the caller's own
+/// scheduling is never changed.
+pub fn fifo_permitted() -> bool {
+    std::thread::spawn(|| set_policy(libc::SCHED_FIFO, 1).is_ok()).join().unwrap_or(false)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn on_a_thread<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> T {
+        std::thread::spawn(f).join().unwrap()
+    }
+
+    #[test]
+    fn background_threads_run_idle_or_niced_and_others_are_untouched() {
+        let before = current_thread();
+        let (outcome, now) = on_a_thread(|| {
+            let o = apply_to_current_thread(PriorityClass::Background, 0);
+            (o, current_thread())
+        });
+        assert_eq!(outcome.granted, now);
+        match outcome.fallback {
+            None => assert_eq!(now, Scheduling::Idle),
+            Some(why) => assert!(matches!(now, Scheduling::Other(19)), "{why}: {now:?}"),
+        }
+        assert_eq!(current_thread(), before, "only the thread that asked changed");
+    }
+
+    #[test]
+    fn realtime_is_fifo_where_permitted_and_a_named_fallback_elsewhere() {
+        let permitted = fifo_permitted();
+        let outcome = on_a_thread(|| apply_to_current_thread(PriorityClass::Realtime, 7));
+        if permitted {
+            assert_eq!(outcome.granted, Scheduling::Fifo(7));
+            assert!(outcome.fallback.is_none());
+        } else {
+            assert!(matches!(outcome.granted, Scheduling::Other(_)));
+            assert!(outcome.fallback.unwrap().contains("SCHED_FIFO refused"));
+        }
+        let normal = on_a_thread(|| apply_to_current_thread(PriorityClass::Normal, 7));
+        assert!(matches!(normal.granted, Scheduling::Other(_)) && normal.fallback.is_none());
+    }
+
+    #[test]
+    fn classes_parse_from_their_names() {
+        for c in [PriorityClass::Realtime, PriorityClass::Normal, PriorityClass::Background] {
+            assert_eq!(c.name().parse::<PriorityClass>(), Ok(c));
+        }
+        assert!("rt".parse::<PriorityClass>().unwrap_err().contains("realtime"));
+    }
+}
