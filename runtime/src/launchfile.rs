@@ -127,7 +127,7 @@ pub struct LaunchFile {
 #[derive(Debug, thiserror::Error)]
 pub enum LaunchFileError {
     /// The file could not be read.
-    #[error("{path}: {source}")]
+    #[error("{path}: cannot read")]
     Io {
         /// The file.
         path: String,

@@ -9,3 +9,4 @@ pub mod freshness;
 pub mod launchfile;
 pub mod logging;
 pub mod priority;
+pub mod supervisor;

@@ -3,6 +3,7 @@
 pub mod bench;
 pub mod doctor;
 pub mod ipc;
+pub mod launch;
 pub mod sim;
 pub mod train;
 
@@ -44,6 +45,8 @@ enum Command {
     Train(train::Args),
     /// Checks shared memory, iceoryx2, libtorch, OpenCV, serial ports and real-time priority.
     Doctor(doctor::Args),
+    /// Starts, supervises and stops a process set from a launch file.
+    Launch(launch::Args),
 }
 
 /// Runs the parsed command line.
@@ -54,6 +57,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Ipc { what } => ipc::run(what),
         Command::Train(args) => train::run(args),
         Command::Doctor(args) => doctor::run(args),
+        Command::Launch(args) => launch::run(args),
     }
 }
 

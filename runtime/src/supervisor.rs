@@ -1,0 +1,464 @@
+//! The supervisor behind `ms3l launch`: starts a launch file's processes in dependency order, each
+//! only once those it starts `after` are ready, prefixes their output with their names (and keeps a
+//! log per process in the run folder), restarts them per their policy, and stops the set in reverse
+//! order on SIGINT/SIGTERM or when a process fails for good. One iceoryx2 prefix per launch, given to
+//! every child as `MS3L_IPC_PREFIX`; when the set is down, nodes of dead children are cleaned and the
+//! prefix's files removed.
+//!
+//! Priority classes: `background` is applied by the supervisor to the whole child (SCHED_IDLE, else
+//! nice 19, before `exec`); `realtime` is passed as `MS3L_PRIORITY_CLASS=realtime`, for the process
+//! to apply to its control thread only (its libtorch or worker threads must stay at normal priority).
+
+use std::io::{BufRead, BufReader, Write};
+use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use ms3l_ipc::{Delivery, Ipc, IpcConfig, IpcError, topics};
+
+use crate::launchfile::{LaunchFile, ProcessSpec, Ready, Restart};
+use crate::priority::PriorityClass;
+
+/// How long a stopping child gets between SIGTERM and SIGKILL.
+pub const STOP_GRACE: Duration = Duration::from_secs(5);
+
+/// Where and how a launch runs.
+#[derive(Debug, Clone)]
+pub struct LaunchOptions {
+    /// The run folder (created): `launch.toml`, `prefix`, `logs/<name>.log`.
+    pub run_dir: PathBuf,
+    /// Folder searched first for bare command names (the `ms3l` binary's own folder).
+    pub bin_dir: Option<PathBuf>,
+    /// The iceoryx2 prefix of the launch.
+    pub ipc: IpcConfig,
+    /// How long a process may take to become ready.
+    pub ready_timeout: Duration,
+}
+
+/// Why a launch ended other than by request.
+#[derive(Debug, thiserror::Error)]
+pub enum SupervisorError {
+    /// The run folder or a log could not be written.
+    #[error("{path}")]
+    Io {
+        /// The file or folder.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// A command could not be started.
+    #[error("process {name:?}: cannot start {command:?}")]
+    Spawn {
+        /// The process.
+        name: String,
+        /// The command as resolved.
+        command: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// A process did not become ready in time.
+    #[error("process {name:?} was not ready after {seconds:.1} s ({what})")]
+    NotReady {
+        /// The process.
+        name: String,
+        /// The timeout (s).
+        seconds: f64,
+        /// What was awaited.
+        what: String,
+    },
+    /// A process ended before it was ready.
+    #[error("process {name:?} exited before it was ready ({status})")]
+    DiedStarting {
+        /// The process.
+        name: String,
+        /// How it ended.
+        status: String,
+    },
+    /// A process failed and its restart policy gave up.
+    #[error("process {name:?} failed ({status}) after {restarts} restart(s)")]
+    Failed {
+        /// The process.
+        name: String,
+        /// How it last ended.
+        status: String,
+        /// Restarts made.
+        restarts: u32,
+    },
+    /// The readiness probe could not be set up.
+    #[error("process {name:?}: readiness on {topic:?}")]
+    Probe {
+        /// The process.
+        name: String,
+        /// The topic.
+        topic: String,
+        /// Why.
+        source: IpcError,
+    },
+}
+
+/// How an exit reads in messages: `exit 3`, `signal 9`.
+pub fn describe(status: ExitStatus) -> String {
+    match (status.code(), status.signal()) {
+        (Some(code), _) => format!("exit {code}"),
+        (None, Some(sig)) => format!("signal {sig}"),
+        _ => "unknown".into(),
+    }
+}
+
+/// Resolves a bare command name: `bin_dir/<name>` when it exists, else the name (for `PATH`).
+pub fn resolve_command(command: &str, bin_dir: Option<&Path>) -> PathBuf {
+    if !command.contains('/')
+        && let Some(candidate) = bin_dir.map(|d| d.join(command)).filter(|p| p.is_file())
+    {
+        return candidate;
+    }
+    PathBuf::from(command)
+}
+
+/// Something that receives a topic's first sample.
+trait FirstSample {
+    fn arrived(&self, timeout: Duration) -> Result<bool, IpcError>;
+}
+
+impl<M: ms3l_ipc::Message> FirstSample for ms3l_ipc::Subscriber<M> {
+    fn arrived(&self, timeout: Duration) -> Result<bool, IpcError> {
+        Ok(self.wait(timeout)?.is_some())
+    }
+}
+
+impl FirstSample for ms3l_ipc::ImageSubscriber {
+    fn arrived(&self, timeout: Duration) -> Result<bool, IpcError> {
+        Ok(self.wait(timeout)?.is_some())
+    }
+}
+
+/// A subscriber on `topic`, created before the process starts so its first sample is not missed.
+fn probe(ipc: &Ipc, topic: &str) -> Result<Box<dyn FirstSample>, IpcError> {
+    use ms3l_schemas::*;
+    let d = Delivery::LatestWins;
+    Ok(match topic {
+        t if t == topics::CAMERA_LEFT.name => {
+            Box::new(ipc.image_subscriber(topics::CAMERA_LEFT, d)?)
+        }
+        t if t == topics::CAMERA_DEPTH.name => {
+            Box::new(ipc.image_subscriber(topics::CAMERA_DEPTH, d)?)
+        }
+        t if t == topics::ULTRASONIC_RANGES.name => {
+            Box::new(ipc.subscriber::<UltrasonicRanges>(d)?)
+        }
+        t if t == topics::BASE_STATE.name => Box::new(ipc.subscriber::<BaseState>(d)?),
+        t if t == topics::BASE_CMD.name => Box::new(ipc.subscriber::<BaseCmd>(d)?),
+        t if t == topics::TELEOP_CMD.name => Box::new(ipc.subscriber::<TeleopCmd>(d)?),
+        t if t == topics::POLICY_DECISION.name => Box::new(ipc.subscriber::<PolicyDecision>(d)?),
+        t if t == topics::POLICY_MODEL.name => Box::new(ipc.subscriber::<ModelAnnounce>(d)?),
+        t if t == topics::TRAINER_STATUS.name => Box::new(ipc.subscriber::<TrainerStatus>(d)?),
+        t if t == topics::SIM_TRUTH.name => Box::new(ipc.subscriber::<SimTruth>(d)?),
+        other => {
+            return Err(IpcError::Refused {
+                topic: other.to_string(),
+                op: "readiness probe",
+                reason: "not a topic of this stack".into(),
+            });
+        }
+    })
+}
+
+/// An event from a child's waiter thread.
+struct Exited {
+    index: usize,
+    generation: u32,
+    status: std::io::Result<ExitStatus>,
+}
+
+struct Running {
+    pid: u32,
+    generation: u32,
+    restarts: u32,
+    started: Instant,
+    /// Still running (no `Exited` received for this generation).
+    alive: bool,
+}
+
+/// Copies a child's output line by line to our stream and its log, prefixed with its name.
+fn pump(
+    name: String,
+    source: impl std::io::Read + Send + 'static,
+    log: Option<std::fs::File>,
+    to_stderr: bool,
+) {
+    std::thread::spawn(move || {
+        let mut log = log;
+        for line in BufReader::new(source).lines() {
+            let Ok(line) = line else { break };
+            let text = format!("[{name}] {line}\n");
+            if to_stderr {
+                let _ = std::io::stderr().write_all(text.as_bytes());
+            } else {
+                let _ = std::io::stdout().write_all(text.as_bytes());
+            }
+            if let Some(f) = log.as_mut() {
+                let _ = f.write_all(line.as_bytes()).and_then(|()| f.write_all(b"\n"));
+            }
+        }
+    });
+}
+
+/// A running launch.
+pub struct Supervisor<'a> {
+    file: &'a LaunchFile,
+    options: LaunchOptions,
+    running: Vec<Option<Running>>,
+    events_tx: mpsc::Sender<Exited>,
+    events: mpsc::Receiver<Exited>,
+}
+
+impl<'a> Supervisor<'a> {
+    /// Prepares the run folder (the launch file as given, the prefix, `logs/`).
+    pub fn new(
+        file: &'a LaunchFile,
+        text: &str,
+        options: LaunchOptions,
+    ) -> Result<Self, SupervisorError> {
+        let io = |path: &Path| {
+            let path = path.to_path_buf();
+            move |source| SupervisorError::Io { path, source }
+        };
+        let logs = options.run_dir.join("logs");
+        std::fs::create_dir_all(&logs).map_err(io(&logs))?;
+        let launch = options.run_dir.join("launch.toml");
+        std::fs::write(&launch, text).map_err(io(&launch))?;
+        let prefix = options.run_dir.join("prefix");
+        std::fs::write(&prefix, format!("{}\n", options.ipc.prefix())).map_err(io(&prefix))?;
+        let (events_tx, events) = mpsc::channel();
+        let running = file.processes.iter().map(|_| None).collect();
+        Ok(Self { file, options, running, events_tx, events })
+    }
+
+    fn spawn(&mut self, index: usize, restarts: u32) -> Result<(), SupervisorError> {
+        let spec: &ProcessSpec = &self.file.processes[index];
+        let program = resolve_command(&spec.command, self.options.bin_dir.as_deref());
+        let mut cmd = Command::new(&program);
+        cmd.args(&spec.args)
+            .envs(&spec.env)
+            .env("MS3L_IPC_PREFIX", self.options.ipc.prefix())
+            .env("MS3L_RUN_DIR", &self.options.run_dir)
+            .env("MS3L_PRIORITY_CLASS", spec.priority.name())
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        if spec.priority == PriorityClass::Background {
+            // SAFETY: only async-signal-safe calls between fork and exec.
+            unsafe {
+                cmd.pre_exec(|| {
+                    let param = libc::sched_param { sched_priority: 0 };
+                    if libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) != 0 {
+                        libc::setpriority(libc::PRIO_PROCESS, 0, 19);
+                    }
+                    Ok(())
+                });
+            }
+        }
+        let mut child: Child = cmd.spawn().map_err(|source| SupervisorError::Spawn {
+            name: spec.name.clone(),
+            command: program.display().to_string(),
+            source,
+        })?;
+        let log_path = self.options.run_dir.join("logs").join(format!("{}.log", spec.name));
+        let log = std::fs::OpenOptions::new().create(true).append(true).open(&log_path).ok();
+        if let Some(out) = child.stdout.take() {
+            pump(spec.name.clone(), out, log.as_ref().and_then(|f| f.try_clone().ok()), false);
+        }
+        if let Some(err) = child.stderr.take() {
+            pump(spec.name.clone(), err, log, true);
+        }
+        let generation = self.running[index].as_ref().map_or(0, |r| r.generation + 1);
+        let pid = child.id();
+        let tx = self.events_tx.clone();
+        std::thread::spawn(move || {
+            let status = child.wait();
+            let _ = tx.send(Exited { index, generation, status });
+        });
+        tracing::info!(process = %spec.name, pid, restarts, "started");
+        self.running[index] =
+            Some(Running { pid, generation, restarts, started: Instant::now(), alive: true });
+        Ok(())
+    }
+
+    /// Starts process `index` and waits until it is ready.
+    fn start(&mut self, index: usize, ipc: &Ipc) -> Result<(), SupervisorError> {
+        let spec = &self.file.processes[index];
+        let name = spec.name.clone();
+        let first_sample = match &spec.ready {
+            Some(Ready::Topic(topic)) => Some((
+                topic.clone(),
+                probe(ipc, topic).map_err(|source| SupervisorError::Probe {
+                    name: name.clone(),
+                    topic: topic.clone(),
+                    source,
+                })?,
+            )),
+            _ => None,
+        };
+        self.spawn(index, 0)?;
+        let Some((topic, probe)) = first_sample else { return Ok(()) };
+        let deadline = Instant::now() + self.options.ready_timeout;
+        loop {
+            // Wake at least every 100 ms to see a child that died or a stop request.
+            let arrived = probe.arrived(Duration::from_millis(100)).map_err(|source| {
+                SupervisorError::Probe { name: name.clone(), topic: topic.clone(), source }
+            })?;
+            if arrived {
+                tracing::info!(process = %name, topic, "ready");
+                return Ok(());
+            }
+            if let Ok(ev) = self.events.try_recv() {
+                self.mark_exited(&ev);
+                if ev.index == index {
+                    let status = ev.status.map_or_else(|e| e.to_string(), describe);
+                    return Err(SupervisorError::DiedStarting { name, status });
+                }
+            }
+            if ms3l_ipc::shutdown::requested() {
+                return Ok(());
+            }
+            if Instant::now() > deadline {
+                return Err(SupervisorError::NotReady {
+                    name,
+                    seconds: self.options.ready_timeout.as_secs_f64(),
+                    what: format!("no sample on {topic}"),
+                });
+            }
+        }
+    }
+
+    fn mark_exited(&mut self, ev: &Exited) {
+        if let Some(r) = self.running[ev.index].as_mut()
+            && r.generation == ev.generation
+        {
+            r.alive = false;
+        }
+    }
+
+    /// Runs the launch until SIGINT/SIGTERM (`Ok`) or a failure (`Err`); the set is stopped either
+    /// way and the prefix's iceoryx2 files are removed.
+    pub fn run(mut self) -> Result<(), SupervisorError> {
+        let ipc = Ipc::with_config("ms3l-launch", self.options.ipc.clone()).map_err(|source| {
+            SupervisorError::Probe { name: "launch".into(), topic: String::new(), source }
+        })?;
+        let mut result = Ok(());
+        for &index in &self.file.start_order.clone() {
+            if ms3l_ipc::shutdown::requested() {
+                break;
+            }
+            if let Err(e) = self.start(index, &ipc) {
+                result = Err(e);
+                break;
+            }
+        }
+        if result.is_ok() {
+            result = self.watch();
+        }
+        self.stop_all();
+        drop(ipc);
+        self.clean_ipc();
+        result
+    }
+
+    /// Waits for exits and restarts per policy until a stop request or a final failure.
+    fn watch(&mut self) -> Result<(), SupervisorError> {
+        while !ms3l_ipc::shutdown::requested() {
+            let Ok(ev) = self.events.recv_timeout(Duration::from_millis(100)) else { continue };
+            let Some(r) = self.running[ev.index].as_ref() else { continue };
+            if r.generation != ev.generation {
+                continue;
+            }
+            let restarts = r.restarts;
+            self.mark_exited(&ev);
+            let spec = &self.file.processes[ev.index];
+            let name = spec.name.clone();
+            let (ok, status) = match &ev.status {
+                Ok(s) => (s.success(), describe(*s)),
+                Err(e) => (false, e.to_string()),
+            };
+            let again = match spec.restart {
+                Restart::Never => false,
+                Restart::OnFailure => !ok,
+                Restart::Always => true,
+            };
+            if !again {
+                if ok {
+                    tracing::info!(process = %name, "exited ({status})");
+                    continue;
+                }
+                return Err(SupervisorError::Failed { name, status, restarts });
+            }
+            if restarts >= spec.max_restarts {
+                return Err(SupervisorError::Failed { name, status, restarts });
+            }
+            let delay =
+                Duration::from_millis(spec.backoff_ms.saturating_mul(1 << restarts.min(16)));
+            tracing::warn!(process = %name, "{status}; restart {} in {delay:?}", restarts + 1);
+            let until = Instant::now() + delay;
+            while Instant::now() < until && !ms3l_ipc::shutdown::requested() {
+                std::thread::sleep(Duration::from_millis(20).min(until - Instant::now()));
+            }
+            if ms3l_ipc::shutdown::requested() {
+                break;
+            }
+            self.spawn(ev.index, restarts + 1)?;
+        }
+        Ok(())
+    }
+
+    /// SIGTERM to every live child in reverse start order, each given `STOP_GRACE` before SIGKILL.
+    fn stop_all(&mut self) {
+        for &index in self.file.start_order.clone().iter().rev() {
+            let Some(r) = self.running[index].as_ref() else { continue };
+            if !r.alive {
+                continue;
+            }
+            let (pid, generation) = (r.pid as libc::pid_t, r.generation);
+            let name = self.file.processes[index].name.clone();
+            // SAFETY: signals a child we started and have not reaped (its waiter thread reaps it).
+            unsafe { libc::kill(pid, libc::SIGTERM) };
+            let deadline = Instant::now() + STOP_GRACE;
+            let mut stopped = false;
+            while let Ok(ev) =
+                self.events.recv_timeout(deadline.saturating_duration_since(Instant::now()))
+            {
+                self.mark_exited(&ev);
+                if ev.index == index && ev.generation == generation {
+                    stopped = true;
+                    break;
+                }
+            }
+            if !stopped {
+                tracing::warn!(process = %name, "did not stop within {STOP_GRACE:?}: SIGKILL");
+                // SAFETY: as above.
+                unsafe { libc::kill(pid, libc::SIGKILL) };
+                let _ = self.events.recv_timeout(Duration::from_secs(2));
+            }
+            tracing::info!(process = %name, "stopped");
+        }
+    }
+
+    /// Returns what dead children held and removes the prefix's files.
+    fn clean_ipc(&self) {
+        if let Ok(ipc) = Ipc::with_config("ms3l-launch-cleanup", self.options.ipc.clone()) {
+            let _ = ipc.cleanup_dead_nodes();
+        }
+        match self.options.ipc.remove_leftover_files() {
+            Ok(n) if n > 0 => tracing::debug!(files = n, "removed the launch's iceoryx2 files"),
+            Ok(_) => {}
+            Err(e) => tracing::warn!("removing the launch's iceoryx2 files: {e}"),
+        }
+    }
+
+    /// Seconds process `name` has been running in its current generation (tests, status lines).
+    pub fn uptime(&self, name: &str) -> Option<f64> {
+        let i = self.file.processes.iter().position(|p| p.name == name)?;
+        self.running[i].as_ref().map(|r| r.started.elapsed().as_secs_f64())
+    }
+}
