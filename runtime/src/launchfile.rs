@@ -16,7 +16,7 @@
 //! restart = "on-failure"       # never | on-failure | always
 //! backoff_ms = 500             # first restart delay, doubled each time
 //! max_restarts = 3
-//! ready = { topic = "camera/left" }   # its first sample; or { event = "name" }; absent: started
+//! ready = { topic = "camera/left" }   # its first sample; absent: ready once started
 //!
 //! [[process]]
 //! name = "inference"
@@ -45,10 +45,9 @@ pub enum Restart {
 #[derive(Debug, Clone, PartialEq, Eq, serde::Deserialize)]
 #[serde(rename_all = "lowercase", deny_unknown_fields)]
 pub enum Ready {
-    /// The first sample on this topic of the launch's domain.
+    /// The first sample on this topic of the launch's domain. (A process-defined ready event is
+    /// still to come, with the processes that need it.)
     Topic(String),
-    /// The process notifies this iceoryx2 event.
-    Event(String),
 }
 
 /// One process of a launch.
@@ -350,10 +349,18 @@ after = ["inference"]
     #[test]
     fn without_dependencies_the_file_order_is_the_start_order() {
         let text = "[launch]\nname = \"x\"\n[[process]]\nname = \"b\"\ncommand = \"b\"\n\
-                    [[process]]\nname = \"a\"\ncommand = \"a\"\nready = { event = \"a-up\" }\n";
+                    [[process]]\nname = \"a\"\ncommand = \"a\"\n";
         let f = LaunchFile::parse(text, "x.toml").unwrap();
         assert_eq!(f.start_order, [0, 1]);
-        assert_eq!(f.processes[1].ready, Some(Ready::Event("a-up".into())));
+        assert_eq!(f.processes[1].ready, None);
+        let e = LaunchFile::parse(
+            &text.replace("command = \"a\"", "command = \"a\"\nready = { event = \"up\" }"),
+            "x.toml",
+        );
+        assert!(
+            e.unwrap_err().to_string().contains("event"),
+            "an unsupported readiness is refused"
+        );
     }
 
     fn error(text: &str) -> String {

@@ -299,7 +299,7 @@ impl<'a> Supervisor<'a> {
                     source,
                 })?,
             )),
-            _ => None,
+            None => None,
         };
         self.spawn(index, 0)?;
         let Some((topic, probe)) = first_sample else { return Ok(()) };
