@@ -3,6 +3,7 @@
 //! - [`topics`]: the topics of DESIGN.md §3 with their QoS, and the shared-memory plan.
 //! - [`pubsub`]: publishers that write in place and notify, subscribers that wake on events,
 //!   latest-wins or buffered delivery with exact drop counts, dead-node cleanup.
+//! - [`image`]: image topics, frames written and read in place in shared memory.
 //! - [`config`]: isolation by prefix (`MS3L_IPC_PREFIX`).
 //! - [`uds`]: the copying baseline, frames over a Unix stream socket, for latency comparisons.
 //!
@@ -13,6 +14,7 @@
 
 pub mod clock;
 pub mod config;
+pub mod image;
 pub mod pubsub;
 pub mod shutdown;
 pub mod topics;
@@ -22,10 +24,8 @@ pub use clock::monotonic_ns;
 pub use config::IpcConfig;
 /// What a WaitSet callback returns.
 pub use iceoryx2::prelude::CallbackProgression;
-pub use pubsub::{
-    CleanupReport, ImageLoan, ImagePublisher, ImageSample, ImageSubscriber, Ipc, Publisher,
-    Subscriber,
-};
+pub use image::{ImageLoan, ImagePublisher, ImageSample, ImageSubscriber};
+pub use pubsub::{CleanupReport, Ipc, Publisher, Subscriber};
 pub use topics::{Delivery, ImageLimits, Message, TopicSpec};
 
 /// The underlying error of a failed iceoryx2 call (an iceoryx2 error type such as
