@@ -119,6 +119,33 @@ fn set_policy(policy: libc::c_int, priority: i32) -> io::Result<()> {
     }
 }
 
+/// What `enter_background` got.
+#[derive(Debug)]
+pub enum Background {
+    /// SCHED_IDLE.
+    Idle,
+    /// SCHED_IDLE was refused (why); nice 19 instead.
+    Niced(io::Error),
+    /// Both were refused (why SCHED_IDLE was); normal priority.
+    Refused(io::Error),
+}
+
+/// SCHED_IDLE for the calling thread, else nice 19. Allocation-free (only system calls), so a
+/// launcher can also call it in a child between `fork` and `exec`, where it covers the whole
+/// process and every thread it starts.
+pub fn enter_background() -> Background {
+    match set_policy(libc::SCHED_IDLE, 0) {
+        Ok(()) => Background::Idle,
+        // SAFETY: sets the calling thread's nice value (by its tid).
+        Err(e)
+            if unsafe { libc::setpriority(libc::PRIO_PROCESS, tid() as libc::id_t, 19) } == 0 =>
+        {
+            Background::Niced(e)
+        }
+        Err(e) => Background::Refused(e),
+    }
+}
+
 /// Puts the calling thread in `class`. `fifo_priority` is used for `Realtime` (1–99).
 pub fn apply_to_current_thread(class: PriorityClass, fifo_priority: i32) -> Outcome {
     let fallback = match class {
@@ -132,20 +159,12 @@ pub fn apply_to_current_thread(class: PriorityClass, fifo_priority: i32) -> Outc
                 )
             })
         }
-        PriorityClass::Background => match set_policy(libc::SCHED_IDLE, 0) {
-            Ok(()) => None,
-            Err(e) => {
-                // SAFETY: sets the calling thread's nice value (by its tid).
-                let niced =
-                    unsafe { libc::setpriority(libc::PRIO_PROCESS, tid() as libc::id_t, 19) } == 0;
-                Some(if niced {
-                    format!("SCHED_IDLE refused ({e}): running at nice 19")
-                } else {
-                    format!(
-                        "SCHED_IDLE refused ({e}) and so was nice 19: running at normal priority"
-                    )
-                })
-            }
+        PriorityClass::Background => match enter_background() {
+            Background::Idle => None,
+            Background::Niced(e) => Some(format!("SCHED_IDLE refused ({e}): running at nice 19")),
+            Background::Refused(e) => Some(format!(
+                "SCHED_IDLE refused ({e}) and so was nice 19: running at normal priority"
+            )),
         },
     };
     Outcome { wanted: class, granted: current_thread(), fallback }

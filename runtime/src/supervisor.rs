@@ -176,7 +176,6 @@ struct Running {
     pid: u32,
     generation: u32,
     restarts: u32,
-    started: Instant,
     /// Still running (no `Exited` received for this generation).
     alive: bool,
 }
@@ -249,13 +248,11 @@ impl<'a> Supervisor<'a> {
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
         if spec.priority == PriorityClass::Background {
-            // SAFETY: only async-signal-safe calls between fork and exec.
+            // SAFETY: `enter_background` makes only system calls (no allocation, no locks), which
+            // is what may run between fork and exec.
             unsafe {
                 cmd.pre_exec(|| {
-                    let param = libc::sched_param { sched_priority: 0 };
-                    if libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) != 0 {
-                        libc::setpriority(libc::PRIO_PROCESS, 0, 19);
-                    }
+                    crate::priority::enter_background();
                     Ok(())
                 });
             }
@@ -281,8 +278,7 @@ impl<'a> Supervisor<'a> {
             let _ = tx.send(Exited { index, generation, status });
         });
         tracing::info!(process = %spec.name, pid, restarts, "started");
-        self.running[index] =
-            Some(Running { pid, generation, restarts, started: Instant::now(), alive: true });
+        self.running[index] = Some(Running { pid, generation, restarts, alive: true });
         Ok(())
     }
 
@@ -454,11 +450,5 @@ impl<'a> Supervisor<'a> {
             Ok(_) => {}
             Err(e) => tracing::warn!("removing the launch's iceoryx2 files: {e}"),
         }
-    }
-
-    /// Seconds process `name` has been running in its current generation (tests, status lines).
-    pub fn uptime(&self, name: &str) -> Option<f64> {
-        let i = self.file.processes.iter().position(|p| p.name == name)?;
-        self.running[i].as_ref().map(|r| r.started.elapsed().as_secs_f64())
     }
 }
