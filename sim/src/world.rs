@@ -474,17 +474,7 @@ mod tests {
 
     #[test]
     fn a_hand_built_scene_with_a_short_route_is_an_error() {
-        let text = r#"
-[[walls]]
-points = [[0, 0], [4, 0]]
-material = "paint"
-[route]
-waypoints = [[1, 1], [3, 1]]
-[[starts]]
-pose = [1, 1, 0]
-direction = "normal"
-"#;
-        let good = crate::scene::from_str("s.toml", text).unwrap();
+        let good = crate::scene::from_str("s.toml", crate::scene::MINIMAL).unwrap();
         let small = SimConfig { width: 16, height: 16, ..SimConfig::default() };
         assert!(Sim::new(good.clone(), small.clone()).is_ok());
         let mut bad = good.clone();

@@ -271,7 +271,7 @@ pub struct SceneError {
 
 /// A small valid scene for the unit tests of the submodules.
 #[cfg(test)]
-const MINIMAL: &str = r#"
+pub(crate) const MINIMAL: &str = r#"
 name = "box"
 [[walls]]
 points = [[0, 0], [4, 0], [4, 3], [0, 3]]
