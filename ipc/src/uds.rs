@@ -41,9 +41,6 @@ use crate::IpcError;
 /// Bytes in front of every payload on the wire: the [`Header`] and the payload length (`u64`).
 pub const FRAME_PREFIX_BYTES: usize = size_of::<Header>() + size_of::<u64>();
 
-/// How often [`UdsListener::accept`] looks for a connection while it waits (start-up only).
-const ACCEPT_POLL: Duration = Duration::from_millis(1);
-
 fn io_err(context: impl Into<String>, source: io::Error) -> IpcError {
     IpcError::Io { context: context.into(), source }
 }
@@ -75,8 +72,8 @@ impl UdsListener {
         &self.path
     }
 
-    /// Waits up to `timeout` for one peer to connect (checking every millisecond: start-up only,
-    /// not a measured path). Frames it receives may carry up to `max_payload` bytes.
+    /// Waits up to `timeout` for one peer to connect, sleeping in `poll(2)` on the listening
+    /// socket. Frames it receives may carry up to `max_payload` bytes.
     pub fn accept(
         &self,
         timeout: Duration,
@@ -90,10 +87,24 @@ impl UdsListener {
                     return UdsConnection::from_stream(stream, max_payload).map(Some);
                 }
                 Err(e) if e.kind() == ErrorKind::WouldBlock => {
-                    if Instant::now() >= deadline {
+                    let left = deadline.saturating_duration_since(Instant::now());
+                    if left.is_zero() {
                         return Ok(None);
                     }
-                    std::thread::sleep(ACCEPT_POLL);
+                    let mut fd = libc::pollfd {
+                        fd: self.inner.as_raw_fd(),
+                        events: libc::POLLIN,
+                        revents: 0,
+                    };
+                    let ms =
+                        libc::c_int::try_from(left.as_millis().max(1)).unwrap_or(libc::c_int::MAX);
+                    // SAFETY: one valid pollfd for the listener we own; poll only writes `revents`.
+                    if unsafe { libc::poll(&mut fd, 1, ms) } < 0 {
+                        let e = io::Error::last_os_error();
+                        if e.kind() != ErrorKind::Interrupted {
+                            return Err(io_err("uds: poll", e));
+                        }
+                    }
                 }
                 Err(e) if e.kind() == ErrorKind::Interrupted => {}
                 Err(e) => return Err(io_err("uds: accept", e)),
