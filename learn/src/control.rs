@@ -50,17 +50,17 @@ pub struct Observation<'a> {
 }
 
 /// A step that could not be taken.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, thiserror::Error)]
 pub enum ControlError {
     /// The observation's buffers do not match their stated sizes.
     #[error("bad observation: {0}")]
     BadObservation(String),
     /// The image could not be brought to the network's input.
-    #[error("bad observation: {0}")]
+    #[error("bad observation")]
     Image(#[from] crate::image::ImageError),
     /// The networks failed (libtorch).
-    #[error("networks: {0}")]
-    Nets(String),
+    #[error("networks")]
+    Nets(#[from] tch::TchError),
 }
 
 impl Observation<'_> {
@@ -219,9 +219,7 @@ impl Controller {
         self.prepare(obs)?;
         let prepared = Instant::now();
         let nav = match self.policy.as_ref() {
-            Some(p) => Some(
-                p.act_on_image(&self.net_input).map_err(|e| ControlError::Nets(e.to_string()))?,
-            ),
+            Some(p) => Some(p.act_on_image(&self.net_input)?),
             None => None,
         };
         let nav_done = Instant::now();
