@@ -6,7 +6,7 @@ use std::cell::{Cell, RefCell};
 use std::time::{Duration, Instant};
 
 use iceoryx2::node::NodeView;
-use iceoryx2::port::listener::Listener;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::{Publisher as IoxPublisher, PublisherCreateError};
 use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
@@ -418,7 +418,8 @@ impl SeqGaps {
     }
 }
 
-/// Receives, or sleeps on the topic's event until something arrives or `timeout` passes.
+/// Receives, or sleeps on the topic's event until something arrives, `timeout` passes or a signal
+/// arrives (then the caller's loop checks `shutdown::requested`).
 pub(crate) fn wait_on<T>(
     listener: &Listener<Svc>,
     spec: &TopicSpec,
@@ -434,7 +435,12 @@ pub(crate) fn wait_on<T>(
         if left.is_zero() {
             return Ok(None);
         }
-        listener.timed_wait(|_| {}, left).map_err(|e| port_err(spec, "wait", e))?;
+        match listener.timed_wait(|_| {}, left) {
+            Ok(_) => {}
+            // A signal (SIGTERM, SIGINT) woke the wait: return so the caller sees the request.
+            Err(ListenerWaitError::InterruptSignal) => return receive(),
+            Err(e) => return Err(port_err(spec, "wait", e)),
+        }
     }
 }
 

@@ -23,6 +23,11 @@ pub fn requested() -> bool {
     REQUESTED.load(Ordering::SeqCst)
 }
 
+/// The flag itself, for code that takes an `&AtomicBool` to stop on (the training loop's hooks).
+pub fn flag() -> &'static AtomicBool {
+    &REQUESTED
+}
+
 /// Asks the loops of this process to stop (tests, and a process ending itself).
 pub fn request() {
     REQUESTED.store(true, Ordering::SeqCst);

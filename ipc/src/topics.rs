@@ -70,12 +70,23 @@ pub trait Message:
     const TOPIC: TopicSpec;
 }
 
+/// Subscribers the image topics admit: the set's inference, recorder and visualizer, plus two
+/// attached tools (`ms3l ipc hz`, the latency harness or a second recorder). Each one costs
+/// `max_buffer + max_borrowed` frames of shared memory per publisher, so this is the budget knob.
+pub const IMAGE_SUBSCRIBERS: usize = 5;
+
 /// `camera/left`: RGB8 frames. Recorder needs a buffer ≥ 4; inference takes the latest.
-pub const CAMERA_LEFT: TopicSpec =
-    TopicSpec { max_subscribers: 4, max_buffer: 4, ..TopicSpec::new("camera/left") };
+pub const CAMERA_LEFT: TopicSpec = TopicSpec {
+    max_subscribers: IMAGE_SUBSCRIBERS,
+    max_buffer: 4,
+    ..TopicSpec::new("camera/left")
+};
 /// `camera/depth`: f32 metres on the left grid, NaN = invalid.
-pub const CAMERA_DEPTH: TopicSpec =
-    TopicSpec { max_subscribers: 4, max_buffer: 4, ..TopicSpec::new("camera/depth") };
+pub const CAMERA_DEPTH: TopicSpec = TopicSpec {
+    max_subscribers: IMAGE_SUBSCRIBERS,
+    max_buffer: 4,
+    ..TopicSpec::new("camera/depth")
+};
 /// `ultrasonic/ranges`: the front-left and front-right sonar ranges.
 pub const ULTRASONIC_RANGES: TopicSpec = TopicSpec::new("ultrasonic/ranges");
 /// `base/state`: odometry, wheel encoders and battery of the Create 2 base.
@@ -93,6 +104,14 @@ pub const POLICY_MODEL: TopicSpec = TopicSpec::new("policy/model");
 pub const TRAINER_STATUS: TopicSpec = TopicSpec::new("trainer/status");
 /// `sim/truth`: the simulator's ground truth, for metrics; every sample is kept.
 pub const SIM_TRUTH: TopicSpec = TopicSpec { max_buffer: 16, ..TopicSpec::new("sim/truth") };
+
+/// `run/control`: phase switches from the executor (and one operator tool); every command is kept,
+/// and a process that (re)starts late gets the last one.
+pub const RUN_CONTROL: TopicSpec =
+    TopicSpec { max_publishers: 2, max_buffer: 16, ..TopicSpec::new("run/control") };
+/// `recorder/status`: episodes opened and closed by the recorder; every report is kept.
+pub const RECORDER_STATUS: TopicSpec =
+    TopicSpec { max_buffer: 16, ..TopicSpec::new("recorder/status") };
 
 /// Image topics, in the order the doctor reports them.
 pub const IMAGE_TOPICS: [TopicSpec; 2] = [CAMERA_LEFT, CAMERA_DEPTH];
@@ -114,6 +133,8 @@ message_topics! {
     ModelAnnounce => POLICY_MODEL,
     TrainerStatus => TRAINER_STATUS,
     SimTruth => SIM_TRUTH,
+    RunControl => RUN_CONTROL,
+    RecorderStatus => RECORDER_STATUS,
 }
 
 /// Largest images the camera topics are sized for: the per-eye mode of the camera (or simulator).

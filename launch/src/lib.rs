@@ -4,6 +4,7 @@ pub mod bench_ipc;
 pub mod bench_learn;
 pub mod doctor;
 pub mod episode;
+pub mod executor;
 pub mod ipc_stats;
 pub mod sim_bench;
 pub mod sim_snapshot;

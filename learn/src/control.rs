@@ -265,6 +265,8 @@ impl Controller {
             executed_omega: executed[1],
             p_record: f32::NAN,
             deviation: f32::NAN,
+            sonar_left_m: obs.sonar.0.unwrap_or(f32::NAN),
+            sonar_right_m: obs.sonar.1.unwrap_or(f32::NAN),
             sensor_state: sensor.state as u8,
             sensor_reason: sensor.reason as u8,
             mode: self.mode.raw(),

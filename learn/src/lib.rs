@@ -20,6 +20,8 @@ pub mod optim;
 pub mod policy;
 pub mod profile;
 pub mod protobuf;
+pub mod protocol;
+pub mod retrain;
 pub mod sample;
 pub mod sensor_policy;
 pub mod train;

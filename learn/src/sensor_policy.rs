@@ -101,6 +101,24 @@ pub enum SensorState {
     SonarBackUp = 6,
 }
 
+impl SensorState {
+    /// Every state, by code.
+    pub const ALL: [SensorState; 7] = [
+        SensorState::DepthForward,
+        SensorState::DepthTurnLeft,
+        SensorState::DepthTurnRight,
+        SensorState::SonarForward,
+        SensorState::SonarTurnLeft,
+        SensorState::SonarTurnRight,
+        SensorState::SonarBackUp,
+    ];
+
+    /// The state of a `PolicyDecision::sensor_state` code; `None` for an unknown code.
+    pub fn from_code(code: u8) -> Option<Self> {
+        Self::ALL.get(code as usize).copied()
+    }
+}
+
 /// Why the machine decided what it did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 #[repr(u8)]
@@ -113,6 +131,21 @@ pub enum SensorReason {
     SideNear = 2,
     /// Too few valid pixels after rejection.
     DepthUntrusted = 3,
+}
+
+impl SensorReason {
+    /// Every reason, by code.
+    pub const ALL: [SensorReason; 4] = [
+        SensorReason::Clear,
+        SensorReason::MiddleNear,
+        SensorReason::SideNear,
+        SensorReason::DepthUntrusted,
+    ];
+
+    /// The reason of a `PolicyDecision::sensor_reason` code; `None` for an unknown code.
+    pub fn from_code(code: u8) -> Option<Self> {
+        Self::ALL.get(code as usize).copied()
+    }
 }
 
 /// The decision: normalised action, state and reason, plus the statistics it was based on.
@@ -348,6 +381,17 @@ mod tests {
         });
         let d = run(&p, &mirrored, None, None);
         assert_eq!((d.state, d.omega), (SensorState::DepthTurnRight, -1.0));
+    }
+
+    #[test]
+    fn state_and_reason_codes_round_trip() {
+        for s in SensorState::ALL {
+            assert_eq!(SensorState::from_code(s as u8), Some(s));
+        }
+        for r in SensorReason::ALL {
+            assert_eq!(SensorReason::from_code(r as u8), Some(r));
+        }
+        assert_eq!(SensorState::from_code(7), None);
     }
 
     #[test]

@@ -22,6 +22,7 @@
 //! name = "inference"
 //! command = "ms3l-inference"
 //! after = ["sim"]              # starts once `sim` is ready
+//! # ends_launch = true         # its exit ends the launch (with its status)
 //! ```
 
 use std::collections::BTreeMap;
@@ -82,6 +83,10 @@ pub struct ProcessSpec {
     /// Processes that must be ready before this one starts.
     #[serde(default)]
     pub after: Vec<String>,
+    /// When this process ends, the launch ends: the rest of the set is stopped and the launch
+    /// exits with this process's status (an executor that runs a protocol to its end).
+    #[serde(default)]
+    pub ends_launch: bool,
 }
 
 fn default_backoff_ms() -> u64 {

@@ -6,6 +6,7 @@
 #![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used))]
 
 pub mod freshness;
+pub mod inputs;
 pub mod join;
 pub mod launchfile;
 pub mod logging;

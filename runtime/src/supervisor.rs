@@ -155,6 +155,8 @@ fn probe(ipc: &Ipc, topic: &str) -> Result<Box<dyn FirstSample>, IpcError> {
         t if t == topics::POLICY_MODEL.name => Box::new(ipc.subscriber::<ModelAnnounce>(d)?),
         t if t == topics::TRAINER_STATUS.name => Box::new(ipc.subscriber::<TrainerStatus>(d)?),
         t if t == topics::SIM_TRUTH.name => Box::new(ipc.subscriber::<SimTruth>(d)?),
+        t if t == topics::RUN_CONTROL.name => Box::new(ipc.subscriber::<RunControl>(d)?),
+        t if t == topics::RECORDER_STATUS.name => Box::new(ipc.subscriber::<RecorderStatus>(d)?),
         other => {
             return Err(IpcError::Refused {
                 topic: other.to_string(),
@@ -354,7 +356,7 @@ impl<'a> Supervisor<'a> {
             }
         }
         if result.is_ok() {
-            result = self.watch();
+            result = self.watch(&ipc);
         }
         self.stop_all();
         drop(ipc);
@@ -363,7 +365,7 @@ impl<'a> Supervisor<'a> {
     }
 
     /// Waits for exits and restarts per policy until a stop request or a final failure.
-    fn watch(&mut self) -> Result<(), SupervisorError> {
+    fn watch(&mut self, ipc: &Ipc) -> Result<(), SupervisorError> {
         while !ms3l_ipc::shutdown::requested() {
             let Ok(ev) = self.events.recv_timeout(Duration::from_millis(100)) else { continue };
             let Some(r) = self.running[ev.index].as_ref() else { continue };
@@ -378,6 +380,22 @@ impl<'a> Supervisor<'a> {
                 Ok(s) => (s.success(), describe(*s)),
                 Err(e) => (false, e.to_string()),
             };
+            // What the dead child held in shared memory is reclaimed now, so a restarted one (or a
+            // tool) can take its place in the services' publisher and subscriber slots.
+            match ipc.cleanup_dead_nodes() {
+                Ok(report) if report.cleaned > 0 => {
+                    tracing::debug!(process = %name, nodes = report.cleaned, "dead nodes cleaned")
+                }
+                Ok(_) => {}
+                Err(e) => tracing::warn!(process = %name, "cleaning dead nodes: {e}"),
+            }
+            if spec.ends_launch {
+                if ok {
+                    tracing::info!(process = %name, "exited ({status}): the launch ends");
+                    return Ok(());
+                }
+                return Err(SupervisorError::Failed { name, status, restarts });
+            }
             let again = match spec.restart {
                 Restart::Never => false,
                 Restart::OnFailure => !ok,

@@ -497,6 +497,13 @@ pub struct PolicyDecision {
     pub label_v: f32,
     /// Angular part of that label (valid when `RECORDED`).
     pub label_omega: f32,
+    /// `ModelAnnounce::version` of the networks that ran (0 = none loaded, or the weights given at
+    /// start-up without an announcement).
+    pub model_version: u32,
+    /// Left sonar range the step saw (m); NaN = no echo, fault or no fresh reading.
+    pub sonar_left_m: f32,
+    /// Right sonar range the step saw (m); NaN as for the left.
+    pub sonar_right_m: f32,
     /// Sensor FSM state (codes owned by `ms3l-learn`).
     pub sensor_state: u8,
     /// Reason of the sensor FSM's last decision (codes owned by `ms3l-learn`).
@@ -536,6 +543,12 @@ impl PolicyDecision {
     /// The label the frame was recorded with, `None` when it was not recorded.
     pub fn label(&self) -> Option<[f32; 2]> {
         (self.flags & Self::RECORDED != 0).then_some([self.label_v, self.label_omega])
+    }
+
+    /// The sonar ranges the step saw, `None` where there was no reading.
+    pub fn sonar(&self) -> (Option<f32>, Option<f32>) {
+        let some = |m: f32| (!m.is_nan()).then_some(m);
+        (some(self.sonar_left_m), some(self.sonar_right_m))
     }
 
     /// Who produced the executed command, checked.
@@ -679,6 +692,110 @@ pub struct SimTruth {
     pub in_collision: u8,
     /// Zero; keeps the layout free of implicit padding.
     pub _pad: [u8; 3],
+    /// `RunControl::episode` of the episode this truth belongs to (0 before any).
+    pub episode: u32,
+    /// Zero; keeps the layout free of implicit padding.
+    pub _reserved: u32,
+}
+
+wire_enum! {
+    /// What a `run/control` message asks of the process set.
+    RunCommand: u8 {
+        /// Switch the control mode (inference) and what the simulated operator does; no episode
+        /// boundary.
+        SetMode = 0,
+        /// A new episode starts: the simulator resets to `seed`/`direction`, inference switches to
+        /// `mode`, the recorder opens an episode file in `dataset` (when it is not empty).
+        EpisodeStart = 1,
+        /// The episode ends: the simulator holds still, the recorder closes the episode file and
+        /// reports it on `recorder/status`.
+        EpisodeStop = 2,
+        /// The datasets of `iteration` are complete: the trainer trains on them.
+        DatasetClosed = 3,
+    }
+}
+
+/// `run/control`: the executor of a protocol (or an operator's tool) switching phases. Every
+/// process of the set reads the commands that concern it; nobody polls files or sleeps for a phase.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("ms3l::RunControl")]
+#[repr(C)]
+pub struct RunControl {
+    /// Episode seed (simulator: pedestrians, start jitter, noise).
+    pub seed: u64,
+    /// MS3L iteration the command belongs to (0 = pre-training).
+    pub iteration: u32,
+    /// Episode number within the run (+1 per `EpisodeStart`).
+    pub episode: u32,
+    /// Episode length the executor intends (frames; 0 = until `EpisodeStop`).
+    pub frames: u64,
+    /// `RunCommand` raw value.
+    pub command: u8,
+    /// `ControlMode` raw value.
+    pub mode: u8,
+    /// Route direction in simulation: 0 = normal, 1 = reverse (the recording data D_r).
+    pub reverse: u8,
+    /// Zero; keeps the layout free of implicit padding.
+    pub _pad: [u8; 5],
+    /// Dataset folder of the episode (`EpisodeStart`: empty = do not record) or of the iteration
+    /// (`DatasetClosed`).
+    pub dataset: FixedPath,
+}
+
+impl RunControl {
+    /// The command, checked.
+    pub fn command(&self) -> Result<RunCommand, SchemaError> {
+        RunCommand::from_raw(self.command, "RunControl.command")
+    }
+
+    /// The mode, checked.
+    pub fn mode(&self) -> Result<ControlMode, SchemaError> {
+        ControlMode::from_raw(self.mode, "RunControl.mode")
+    }
+}
+
+wire_enum! {
+    /// What the recorder is doing.
+    RecorderState: u8 {
+        /// No episode open.
+        Idle = 0,
+        /// An episode file is open and frames are being written.
+        Recording = 1,
+        /// The episode `episode` was closed and is in its dataset's index.
+        Closed = 2,
+        /// The last episode could not be written (see the recorder's log).
+        Failed = 3,
+    }
+}
+
+/// `recorder/status`: what the recorder wrote; an executor waits for `Closed` before training.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("ms3l::RecorderStatus")]
+#[repr(C)]
+pub struct RecorderStatus {
+    /// Frames written into the current (or just closed) episode.
+    pub frames_written: u64,
+    /// Decisions seen in the episode (recorded or not).
+    pub decisions: u64,
+    /// Recorded decisions whose frame was gone before it could be written.
+    pub frames_missed: u64,
+    /// Samples lost on `camera/left`, `camera/depth` and `policy/decision` (publisher overran).
+    pub dropped: [u64; 3],
+    /// Episode number (as in `RunControl::episode`).
+    pub episode: u32,
+    /// `RecorderState` raw value.
+    pub state: u8,
+    /// Zero; keeps the layout free of implicit padding.
+    pub _pad: [u8; 3],
+    /// The episode file.
+    pub path: FixedPath,
+}
+
+impl RecorderStatus {
+    /// The state, checked.
+    pub fn state(&self) -> Result<RecorderState, SchemaError> {
+        RecorderState::from_raw(self.state, "RecorderStatus.state")
+    }
 }
 
 // Layout is part of the wire format: a change here must be deliberate.
@@ -698,11 +815,13 @@ assert_layout! {
     BaseState => (56, 8),
     BaseCmd => (16, 4),
     TeleopCmd => (16, 4),
-    PolicyDecision => (72, 4),
+    PolicyDecision => (84, 4),
     FixedPath => (256, 1),
     ModelAnnounce => (528, 8),
     TrainerStatus => (40, 8),
-    SimTruth => (48, 8),
+    SimTruth => (56, 8),
+    RunControl => (288, 8),
+    RecorderStatus => (312, 8),
 }
 
 #[cfg(test)]

@@ -415,6 +415,8 @@ impl Sim {
             collisions: b.collisions,
             in_collision: u8::from(b.in_contact),
             _pad: [0; 3],
+            episode: 0,
+            _reserved: 0,
         }
     }
 

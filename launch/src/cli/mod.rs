@@ -4,6 +4,7 @@ pub mod bench;
 pub mod doctor;
 pub mod ipc;
 pub mod launch;
+pub mod protocol;
 pub mod sim;
 pub mod train;
 
@@ -47,6 +48,8 @@ enum Command {
     Doctor(doctor::Args),
     /// Starts, supervises and stops a process set from a launch file.
     Launch(launch::Args),
+    /// Runs the MS3L protocol over a launched process set (the executor of `launch/train.toml`).
+    Protocol(protocol::Args),
 }
 
 /// Runs the parsed command line.
@@ -58,6 +61,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Train(args) => train::run(args),
         Command::Doctor(args) => doctor::run(args),
         Command::Launch(args) => launch::run(args),
+        Command::Protocol(args) => protocol::run(args),
     }
 }
 

@@ -43,6 +43,9 @@ pub struct EpisodeEntry {
     pub labels: BTreeMap<LabelSource, u64>,
     /// What the episode was.
     pub meta: EpisodeMeta,
+    /// Samples lost per live topic while recording (the recorder fell behind its publisher).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub dropped: BTreeMap<String, u64>,
 }
 
 /// `index.json`: the episodes of one dataset folder, in the order they were finished.

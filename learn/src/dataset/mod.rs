@@ -78,6 +78,9 @@ pub enum DatasetError {
     /// The folders given hold no frames at all; the string names them.
     #[error("no samples in {0}")]
     Empty(String),
+    /// Another writer holds the dataset folder (its `.lock`).
+    #[error("{0}: another writer (pid in its .lock) is writing this dataset")]
+    Busy(PathBuf),
 }
 
 pub(crate) fn io(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {

@@ -2,8 +2,11 @@
 
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{Seek, Write};
+use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::objectives::Action;
 use crate::protobuf::{RawImageRef, encode_raw_image};
@@ -29,24 +32,54 @@ pub struct Frame<'a> {
     pub record: &'a SampleRecord,
 }
 
-/// Appends episodes to a dataset folder.
+/// Appends episodes to a dataset folder. One writer owns a folder at a time (an advisory lock on
+/// `dir/.lock`, held while the writer lives), so two writers cannot lose each other's index entries.
 #[derive(Debug)]
 pub struct DatasetWriter {
     dir: PathBuf,
     index: DatasetIndex,
     chunk_bytes: u64,
+    _lock: File,
+}
+
+/// Name of the lock file in a dataset folder.
+pub const LOCK_FILE: &str = ".lock";
+
+fn lock_folder(dir: &Path) -> Result<File, DatasetError> {
+    let path = dir.join(LOCK_FILE);
+    let mut file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .read(true)
+        .write(true)
+        .open(&path)
+        .map_err(io(&path))?;
+    // SAFETY: flock on a descriptor we own; released when the file is closed (or the process dies).
+    if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+        let e = std::io::Error::last_os_error();
+        return Err(if e.raw_os_error() == Some(libc::EWOULDBLOCK) {
+            DatasetError::Busy(dir.to_path_buf())
+        } else {
+            DatasetError::Io { path, source: e }
+        });
+    }
+    // The owner's pid, for the person who finds the folder busy.
+    let _ = file.set_len(0).and_then(|()| writeln!(file, "{}", std::process::id()));
+    Ok(file)
 }
 
 impl DatasetWriter {
-    /// Opens (or creates) the dataset in `dir`; new episodes are appended to its index.
+    /// Opens (or creates) the dataset in `dir`; new episodes are appended to its index. Fails with
+    /// `DatasetError::Busy` while another writer has the folder.
     pub fn open(dir: &Path) -> Result<Self, DatasetError> {
         std::fs::create_dir_all(dir).map_err(io(dir))?;
+        let lock = lock_folder(dir)?;
         let index = if dir.join(INDEX_FILE).exists() {
             DatasetIndex::read(dir)?
         } else {
             DatasetIndex { format: INDEX_FORMAT, episodes: Vec::new() }
         };
-        Ok(Self { dir: dir.to_path_buf(), index, chunk_bytes: CHUNK_BYTES })
+        Ok(Self { dir: dir.to_path_buf(), index, chunk_bytes: CHUNK_BYTES, _lock: lock })
     }
 
     /// The index as it stands: the episodes already in the folder plus those finished here.
@@ -82,11 +115,43 @@ impl DatasetWriter {
     }
 }
 
+/// The episode file under the MCAP writer, counting the bytes that reach it: with buffered chunks,
+/// bytes reach the file only when a chunk is complete, so a change in the count is a chunk boundary.
+struct CountingFile {
+    file: File,
+    written: Arc<AtomicU64>,
+}
+
+impl Write for CountingFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let n = self.file.write(buf)?;
+        self.written.fetch_add(n as u64, Ordering::Relaxed);
+        Ok(n)
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.file.flush()
+    }
+}
+
+impl Seek for CountingFile {
+    fn seek(&mut self, pos: std::io::SeekFrom) -> std::io::Result<u64> {
+        self.file.seek(pos)
+    }
+}
+
 /// One episode's MCAP file being written; hand it to `DatasetWriter::finish` to close it.
+///
+/// Chunks are assembled in memory and written whole, then the file is synced: a writer killed at
+/// any moment leaves every chunk before the current one on disk, readable, and loses at most the
+/// chunk being assembled.
 pub struct EpisodeWriter {
     path: PathBuf,
     file: String,
-    mcap: mcap::Writer<BufWriter<File>>,
+    mcap: mcap::Writer<CountingFile>,
+    sync: File,
+    written: Arc<AtomicU64>,
+    synced: u64,
     image_channel: u16,
     depth_channel: u16,
     sample_channel: u16,
@@ -97,6 +162,7 @@ pub struct EpisodeWriter {
     depth_size: Option<(u32, u32)>,
     labels: BTreeMap<LabelSource, u64>,
     meta: EpisodeMeta,
+    dropped: BTreeMap<String, u64>,
 }
 
 impl std::fmt::Debug for EpisodeWriter {
@@ -129,12 +195,16 @@ impl EpisodeWriter {
         let mcap_err =
             |e: mcap::McapError| DatasetError::Mcap { path: path.clone(), why: e.to_string() };
         let out = File::create_new(&path).map_err(io(&path))?;
+        let sync = out.try_clone().map_err(io(&path))?;
+        let written = Arc::new(AtomicU64::new(0));
         let mut mcap = mcap::WriteOptions::new()
             .profile("")
             .library(concat!("ms3l ", env!("CARGO_PKG_VERSION")))
             .compression(Some(mcap::Compression::Lz4))
             .chunk_size(Some(chunk_bytes))
-            .create(BufWriter::new(out))
+            // Whole chunks, written once complete (no placeholder header patched later).
+            .disable_seeking(true)
+            .create(CountingFile { file: out, written: written.clone() })
             .map_err(mcap_err)?;
         let raw = foxglove::schemas::RawImage::get_schema().ok_or_else(|| DatasetError::Mcap {
             path: path.clone(),
@@ -159,10 +229,13 @@ impl EpisodeWriter {
             metadata: BTreeMap::from([("json".to_string(), json)]),
         })
         .map_err(mcap_err)?;
-        Ok(Self {
+        let mut writer = Self {
             path,
             file,
             mcap,
+            sync,
+            written,
+            synced: 0,
             image_channel,
             depth_channel,
             sample_channel,
@@ -173,7 +246,21 @@ impl EpisodeWriter {
             depth_size: None,
             labels: BTreeMap::new(),
             meta,
-        })
+            dropped: BTreeMap::new(),
+        };
+        // The header, schemas, channels and metadata are on disk before the first frame.
+        writer.sync_new_bytes()?;
+        Ok(writer)
+    }
+
+    /// fsync when bytes reached the file since the last sync (a chunk was completed).
+    fn sync_new_bytes(&mut self) -> Result<(), DatasetError> {
+        let written = self.written.load(Ordering::Relaxed);
+        if written != self.synced {
+            self.sync.sync_data().map_err(io(&self.path))?;
+            self.synced = written;
+        }
+        Ok(())
     }
 
     /// The episode file.
@@ -184,6 +271,11 @@ impl EpisodeWriter {
     /// Frames written so far.
     pub fn frames(&self) -> u64 {
         self.frames
+    }
+
+    /// Records how many samples each live topic lost during the episode (kept in the index).
+    pub fn set_dropped(&mut self, dropped: BTreeMap<String, u64>) {
+        self.dropped = dropped;
     }
 
     /// Appends one frame: image, depth (when given) and sample, all with the frame's index as
@@ -275,7 +367,7 @@ impl EpisodeWriter {
             .map_err(mcap_err)?;
         *self.labels.entry(r.label_source).or_default() += 1;
         self.frames += 1;
-        Ok(())
+        self.sync_new_bytes()
     }
 
     fn frame_err(&self, why: &str) -> DatasetError {
@@ -285,6 +377,7 @@ impl EpisodeWriter {
     fn close(mut self) -> Result<EpisodeEntry, DatasetError> {
         let path = self.path.clone();
         self.mcap.finish().map_err(|e| DatasetError::Mcap { path, why: e.to_string() })?;
+        self.sync.sync_all().map_err(io(&self.path))?;
         let (w, h) = self.image_size.unwrap_or((0, 0));
         Ok(EpisodeEntry {
             file: self.file,
@@ -293,6 +386,7 @@ impl EpisodeWriter {
             depth_size: self.depth_size.map(|(w, h)| [w, h]),
             labels: self.labels,
             meta: self.meta,
+            dropped: self.dropped,
         })
     }
 }

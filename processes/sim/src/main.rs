@@ -2,6 +2,12 @@
 //! ultrasonic and base drivers (plus `sim/truth` and the expert's `teleop/cmd`) and consumes
 //! `base/cmd`, so the rest of the pipeline cannot tell it from the robot.
 //!
+//! The simulated operator holds the dead-man (so its sticks count as π_h) only while it drives or
+//! labels: in `teleop` and `dagger` mode (`--mode`, then `run/control`). In every other mode the
+//! inference process gets no human command, so no hidden human label reaches a self-supervised run.
+//! `run/control` also starts episodes (reset to a seed and direction) and stops them (the world
+//! holds still and nothing is published until the next start).
+//!
 //! Clocks: `--realtime` produces 30 frames per wall-clock second (a WaitSet interval, no sleeps);
 //! `--lockstep` produces frame N+1 only once the command for frame N has arrived, which makes a
 //! run deterministic for a given scene, seed and command sequence.
@@ -53,6 +59,26 @@ struct Args {
     /// Stop after this many frames (0 = run until SIGINT/SIGTERM).
     #[arg(long, default_value_t = 0)]
     frames: u64,
+    /// The control mode at start, for the simulated operator (`run/control` changes it): it holds
+    /// the dead-man only in `teleop` and `dagger`.
+    #[arg(long, default_value = "teleop")]
+    mode: ControlMode,
+}
+
+/// The episode state that `run/control` changes.
+struct Episode {
+    mode: ControlMode,
+    number: u32,
+    /// Frames left before the episode holds by itself (`None`: until `EpisodeStop`).
+    frames_left: Option<u64>,
+    paused: bool,
+}
+
+impl Episode {
+    /// The operator drives (teleop) or labels (DAgger): only then is its dead-man held.
+    fn operator_active(&self) -> bool {
+        matches!(self.mode, ControlMode::Teleop | ControlMode::Dagger)
+    }
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -69,6 +95,7 @@ struct Topics {
     truth: Publisher<SimTruth>,
     teleop: Publisher<TeleopCmd>,
     cmd: Subscriber<BaseCmd>,
+    control: Subscriber<RunControl>,
 }
 
 impl Topics {
@@ -88,11 +115,12 @@ impl Topics {
             truth: ipc.publisher()?,
             teleop: ipc.publisher()?,
             cmd: ipc.subscriber(Delivery::LatestWins)?,
+            control: ipc.subscriber(Delivery::Buffered(16))?,
         })
     }
 
     /// Renders the current state straight into loaned shared memory and publishes every sensor.
-    fn publish(&self, sim: &mut Sim) -> Result<Header> {
+    fn publish(&self, sim: &mut Sim, episode: &Episode) -> Result<Header> {
         let cam = *sim.camera();
         let mut born = sim.header();
         born.stamp_ns = monotonic_ns();
@@ -105,8 +133,10 @@ impl Topics {
         let mut derived = born;
         derived.derive_from_frame(&frame);
         self.state.publish(derived, &sim.base_state())?;
-        self.truth.publish(derived, &sim.truth())?;
-        self.teleop.publish(born, &sim.expert_command())?;
+        self.truth.publish(derived, &SimTruth { episode: episode.number, ..sim.truth() })?;
+        let mut operator = sim.expert_command();
+        operator.deadman = u8::from(episode.operator_active());
+        self.teleop.publish(born, &operator)?;
         if let Some(r) = sim.take_sonar() {
             self.ranges.publish(born, &r)?;
         }
@@ -131,7 +161,9 @@ fn main() -> Result<()> {
     if args.omega_noise {
         config.base.omega_noise_radps = 0.5;
     }
-    let mut sim = Sim::new(scene, config)?;
+    let mut sim = Sim::new(scene.clone(), config.clone())?;
+    let mut episode = Episode { mode: args.mode, number: 0, frames_left: None, paused: false };
+    let world = World { scene, config };
     let ipc = Ipc::new("sim").context("join the iceoryx2 domain")?;
     let topics = Topics::new(&ipc, args.width, args.height)?;
     tracing::info!(
@@ -142,9 +174,9 @@ fn main() -> Result<()> {
         "simulator up"
     );
     if args.lockstep {
-        lockstep(&mut sim, &topics, &args)?;
+        lockstep(&mut sim, &mut episode, &world, &topics, &args)?;
     } else {
-        realtime(&mut sim, &topics, &ipc, &args)?;
+        realtime(&mut sim, &mut episode, &world, &topics, &ipc, &args)?;
     }
     let metrics = sim.metrics();
     tracing::info!(?metrics, "simulator done");
@@ -152,25 +184,122 @@ fn main() -> Result<()> {
     Ok(())
 }
 
-fn lockstep(sim: &mut Sim, topics: &Topics, args: &Args) -> Result<()> {
+/// What an episode starts from.
+struct World {
+    scene: ms3l_sim::Scene,
+    config: SimConfig,
+}
+
+/// Applies the `run/control` commands that arrived. Returns whether the world was reset.
+fn handle_control(
+    sim: &mut Sim,
+    episode: &mut Episode,
+    world: &World,
+    topics: &Topics,
+) -> Result<bool> {
+    let mut reset = false;
+    while let Some((_, c)) = topics.control.receive()? {
+        reset |= apply_control(sim, episode, world, &c)?;
+    }
+    Ok(reset)
+}
+
+/// One `run/control` command; returns whether it reset the world.
+fn apply_control(
+    sim: &mut Sim,
+    episode: &mut Episode,
+    world: &World,
+    c: &RunControl,
+) -> Result<bool> {
+    let (Ok(command), Ok(mode)) = (c.command(), c.mode()) else {
+        tracing::warn!(?c, "run/control: ignored");
+        return Ok(false);
+    };
+    match command {
+        RunCommand::SetMode => episode.mode = mode,
+        RunCommand::EpisodeStart => {
+            let config = SimConfig {
+                seed: c.seed,
+                direction: if c.reverse != 0 { Direction::Reverse } else { Direction::Normal },
+                ..world.config.clone()
+            };
+            *sim = Sim::new(world.scene.clone(), config)?;
+            *episode = Episode {
+                mode,
+                number: c.episode,
+                frames_left: (c.frames > 0).then_some(c.frames),
+                paused: false,
+            };
+            tracing::info!(
+                episode = c.episode,
+                seed = c.seed,
+                %mode,
+                reverse = c.reverse != 0,
+                "episode"
+            );
+            return Ok(true);
+        }
+        RunCommand::EpisodeStop => episode.paused = true,
+        RunCommand::DatasetClosed => {}
+    }
+    Ok(false)
+}
+
+/// Publishes a frame unless the episode holds; counts the episode's frames down.
+fn publish_frame(sim: &mut Sim, episode: &mut Episode, topics: &Topics) -> Result<Option<Header>> {
+    if episode.paused {
+        return Ok(None);
+    }
+    let frame = topics.publish(sim, episode)?;
+    if let Some(left) = episode.frames_left.as_mut() {
+        *left -= 1;
+        if *left == 0 {
+            episode.paused = true;
+            tracing::info!(episode = episode.number, metrics = ?sim.metrics(), "episode done");
+        }
+    }
+    Ok(Some(frame))
+}
+
+fn lockstep(
+    sim: &mut Sim,
+    episode: &mut Episode,
+    world: &World,
+    topics: &Topics,
+    args: &Args,
+) -> Result<()> {
     let mut waited = Instant::now();
     loop {
-        let frame = topics.publish(sim)?;
+        handle_control(sim, episode, world, topics)?;
+        let Some(frame) = publish_frame(sim, episode, topics)? else {
+            // Held between episodes: wake on the next control message (or shutdown).
+            if shutdown::requested() {
+                return Ok(());
+            }
+            if let Some((_, c)) = topics.control.wait(Duration::from_millis(100))? {
+                apply_control(sim, episode, world, &c)?;
+            }
+            continue;
+        };
         if args.frames > 0 && frame.seq + 1 >= args.frames {
             return Ok(());
         }
         let command = if args.drive == Drive::Expert {
-            sim.expert_twist()
+            Some(sim.expert_twist())
         } else {
             loop {
                 if shutdown::requested() {
                     return Ok(());
                 }
+                // A new episode (or a stop) while waiting abandons this frame's step.
+                if handle_control(sim, episode, world, topics)? || episode.paused {
+                    break None;
+                }
                 match topics.cmd.wait(Duration::from_millis(100))? {
                     // Only a command decided on this frame (or later) releases the next one.
                     Some((h, cmd)) if h.source_frame().is_some_and(|(seq, _)| seq >= frame.seq) => {
                         waited = Instant::now();
-                        break Twist::from(cmd);
+                        break Some(Twist::from(cmd));
                     }
                     Some(_) => continue,
                     None => {
@@ -185,21 +314,30 @@ fn lockstep(sim: &mut Sim, topics: &Topics, args: &Args) -> Result<()> {
                 }
             }
         };
-        sim.step(command);
+        if let Some(command) = command {
+            sim.step(command);
+        }
         if shutdown::requested() {
             return Ok(());
         }
     }
 }
 
-fn realtime(sim: &mut Sim, topics: &Topics, ipc: &Ipc, args: &Args) -> Result<()> {
+fn realtime(
+    sim: &mut Sim,
+    episode: &mut Episode,
+    world: &World,
+    topics: &Topics,
+    ipc: &Ipc,
+    args: &Args,
+) -> Result<()> {
     let waitset = ipc.waitset()?;
     let tick = waitset
         .attach_interval(Duration::from_nanos(ms3l_sim::world::FRAME_NS))
         .map_err(|e| anyhow::anyhow!("attach the frame clock: {e:?}"))?;
     let mut last_cmd: Option<(Twist, Instant)> = None;
     let mut failure = None;
-    topics.publish(sim)?;
+    publish_frame(sim, episode, topics)?;
     while !shutdown::requested() && failure.is_none() {
         let result = waitset.wait_and_process_once_with_timeout(
             |id| {
@@ -207,6 +345,15 @@ fn realtime(sim: &mut Sim, topics: &Topics, ipc: &Ipc, args: &Args) -> Result<()
                     return CallbackProgression::Continue;
                 }
                 let step = (|| -> Result<bool> {
+                    if handle_control(sim, episode, world, topics)? {
+                        let frame = publish_frame(sim, episode, topics)?;
+                        return Ok(
+                            args.frames > 0 && frame.is_some_and(|f| f.seq + 1 >= args.frames)
+                        );
+                    }
+                    if episode.paused {
+                        return Ok(false);
+                    }
                     let command = if args.drive == Drive::Expert {
                         sim.expert_twist()
                     } else {
@@ -225,8 +372,8 @@ fn realtime(sim: &mut Sim, topics: &Topics, ipc: &Ipc, args: &Args) -> Result<()
                         }
                     };
                     sim.step(command);
-                    let frame = topics.publish(sim)?;
-                    Ok(args.frames > 0 && frame.seq + 1 >= args.frames)
+                    let frame = publish_frame(sim, episode, topics)?;
+                    Ok(args.frames > 0 && frame.is_some_and(|f| f.seq + 1 >= args.frames))
                 })();
                 match step {
                     Ok(false) => CallbackProgression::Continue,

@@ -1,0 +1,201 @@
+//! One training job end to end, as `ms3l train` and the trainer process both run it: load the
+//! datasets, train π_θn then π_θr (optionally warm-started), refuse diverged weights, and write a
+//! complete checkpoint folder (`nav.safetensors`, `record.safetensors`, sidecars, `report.json`).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use crate::checkpoint::{CheckpointError, CheckpointMeta, FORMAT_VERSION};
+use crate::dataset::{DatasetError, SampleSet};
+use crate::device::{DeviceChoice, pick};
+use crate::policy::Policy;
+use crate::train::{self, EpochStats, Hooks, TrainConfig, TrainError, TrainReport};
+
+/// What to train on and where to write.
+#[derive(Debug, Clone)]
+pub struct TrainJob {
+    /// Navigation data: D_n⁰ ∪ … ∪ D_nⁱ.
+    pub data: Vec<PathBuf>,
+    /// Recording data (the paper's D_r ∪ D_n); empty = the navigation data.
+    pub record_data: Vec<PathBuf>,
+    /// Hyper-parameters (from a profile).
+    pub config: TrainConfig,
+    /// The checkpoint folder written.
+    pub out: PathBuf,
+    /// Warm start from this checkpoint folder.
+    pub init: Option<PathBuf>,
+    /// CPU or CUDA.
+    pub device: DeviceChoice,
+    /// MS3L iteration, recorded in the checkpoint.
+    pub iteration: u32,
+}
+
+/// A job that produced no checkpoint.
+#[derive(Debug, thiserror::Error)]
+pub enum RetrainError {
+    /// No usable device.
+    #[error("choosing the device: {0}")]
+    Device(String),
+    /// A dataset could not be read.
+    #[error("loading the {what} data")]
+    Data {
+        /// `navigation` or `recording`.
+        what: &'static str,
+        /// Why.
+        source: DatasetError,
+    },
+    /// The warm-start checkpoint could not be loaded.
+    #[error("warm start from {path}")]
+    Init {
+        /// The folder.
+        path: PathBuf,
+        /// Why.
+        source: CheckpointError,
+    },
+    /// Training failed or was stopped.
+    #[error("training")]
+    Train(#[from] TrainError),
+    /// A network's kept epoch is not finite: nothing was saved.
+    #[error(
+        "{network} network diverged at epoch {epoch}: train loss {train_loss}, validation loss {val_loss}; nothing saved"
+    )]
+    Diverged {
+        /// `navigation` or `recording`.
+        network: &'static str,
+        /// The kept epoch.
+        epoch: u32,
+        /// Its training loss.
+        train_loss: f64,
+        /// Its validation loss.
+        val_loss: f64,
+    },
+    /// A network trained no epoch at all.
+    #[error("{0} network: no epoch trained")]
+    NoEpoch(&'static str),
+    /// The checkpoint could not be written.
+    #[error("saving into {path}")]
+    Save {
+        /// The folder.
+        path: PathBuf,
+        /// Why.
+        source: CheckpointError,
+    },
+    /// `report.json` could not be written.
+    #[error("writing {path}")]
+    Report {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+}
+
+/// Samples in the job's datasets, read before training starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct JobData {
+    /// Navigation samples.
+    pub nav: usize,
+    /// Recording samples.
+    pub record: usize,
+    /// Frames of cut files that could not be read.
+    pub lost: u64,
+}
+
+/// Runs `job`; `on_data` is told the sample counts once the datasets are read.
+pub fn run(
+    job: &TrainJob,
+    hooks: &mut Hooks<'_>,
+    on_data: impl FnOnce(JobData),
+) -> Result<TrainReport, RetrainError> {
+    let cfg = &job.config;
+    let device = pick(job.device).map_err(RetrainError::Device)?;
+    tracing::info!(?device, preset = %cfg.preset, arch = ?cfg.arch, input = cfg.input, "training");
+    let side = cfg.input as usize;
+    let nav_set = SampleSet::load(&job.data, side)
+        .map_err(|source| RetrainError::Data { what: "navigation", source })?;
+    let record_set = if job.record_data.is_empty() {
+        None
+    } else {
+        Some(
+            SampleSet::load(&job.record_data, side)
+                .map_err(|source| RetrainError::Data { what: "recording", source })?,
+        )
+    };
+    on_data(JobData {
+        nav: nav_set.len(),
+        record: record_set.as_ref().map_or(nav_set.len(), |s| s.len()),
+        lost: nav_set.lost_frames,
+    });
+    tch::manual_seed(cfg.seed as i64);
+    let mut policy = Policy::new(cfg.arch, cfg.input, device);
+    if let Some(init) = &job.init {
+        let meta = policy
+            .load_weights(init)
+            .map_err(|source| RetrainError::Init { path: init.clone(), source })?;
+        tracing::info!(from = %init.display(), iteration = meta.iteration, "warm start");
+    }
+    let report =
+        train::train(&mut policy, &nav_set, record_set.as_ref().unwrap_or(&nav_set), cfg, hooks)?;
+    check_finite("navigation", report.nav_kept(), report.nav_val_samples > 0)?;
+    check_finite("recording", report.record_kept(), report.record_val_samples > 0)?;
+    let meta = checkpoint_meta(job, &report);
+    policy
+        .save(&job.out, &meta)
+        .map_err(|source| RetrainError::Save { path: job.out.clone(), source })?;
+    write_report(&job.out, cfg, &report)?;
+    Ok(report)
+}
+
+/// The weights about to be saved must come from a finite epoch (a diverged net could otherwise be
+/// hot-reloaded onto the robot). A loss not measured (no validation split) is NaN by design.
+fn check_finite(
+    network: &'static str,
+    kept: Option<&EpochStats>,
+    validated: bool,
+) -> Result<(), RetrainError> {
+    let e = kept.ok_or(RetrainError::NoEpoch(network))?;
+    if !e.train_loss.is_finite() || (validated && !e.val_loss.is_finite()) {
+        return Err(RetrainError::Diverged {
+            network,
+            epoch: e.epoch,
+            train_loss: e.train_loss,
+            val_loss: e.val_loss,
+        });
+    }
+    Ok(())
+}
+
+/// The sidecar: architecture, preset, iteration, the data used and the kept validation losses.
+fn checkpoint_meta(job: &TrainJob, report: &TrainReport) -> CheckpointMeta {
+    let cfg = &job.config;
+    let mut datasets: Vec<String> = job.data.iter().map(|d| d.display().to_string()).collect();
+    datasets.extend(job.record_data.iter().map(|d| format!("record:{}", d.display())));
+    let kept_val = |e: Option<&EpochStats>| e.map_or(f64::NAN, |e| e.val_loss);
+    let mut losses = BTreeMap::from([
+        ("nav_mse".to_string(), kept_val(report.nav_kept())),
+        ("record_bce".to_string(), kept_val(report.record_kept())),
+    ]);
+    if let Some(acc) = report.record_kept().and_then(|e| e.val_accuracy) {
+        losses.insert("record_accuracy".into(), acc);
+    }
+    // JSON has no NaN: a loss that was not measured (no validation split) is left out.
+    losses.retain(|_, v| v.is_finite());
+    CheckpointMeta {
+        format: FORMAT_VERSION,
+        network: String::new(),
+        architecture: cfg.arch,
+        preset: cfg.preset.clone(),
+        input_size: cfg.input,
+        iteration: job.iteration,
+        datasets,
+        validation_losses: losses,
+    }
+}
+
+fn write_report(out: &Path, cfg: &TrainConfig, report: &TrainReport) -> Result<(), RetrainError> {
+    let path = out.join("report.json");
+    let text =
+        serde_json::to_string_pretty(&serde_json::json!({ "config": cfg, "report": report }))
+            .map_err(|e| RetrainError::Report { path: path.clone(), source: e.into() })?;
+    std::fs::write(&path, text).map_err(|source| RetrainError::Report { path, source })
+}

@@ -1,0 +1,175 @@
+//! The logic of `ms3l-inference` that is not wiring: loading announced weights off the control
+//! thread, and the operator's overrides applied to what the control step decided.
+#![warn(missing_docs)]
+#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used))]
+
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
+
+use ms3l_learn::policy::Policy;
+use ms3l_runtime::logging::error_chain;
+use ms3l_schemas::{BaseCmd, CommandSource, LabelOrigin, ModelAnnounce, PolicyDecision};
+
+/// Networks loaded in the background, ready to be swapped in between two frames.
+pub struct LoadedModel {
+    /// `ModelAnnounce::version`.
+    pub version: u64,
+    /// MS3L iteration that trained them.
+    pub iteration: u32,
+    /// The checkpoint folder.
+    pub dir: PathBuf,
+    /// The networks.
+    pub policy: Policy,
+}
+
+/// Loads announced checkpoints on a thread of its own, so the control loop never waits for disk
+/// or for libtorch to build a network. Announcements are handled in order; when several queue up
+/// only the newest is loaded.
+pub struct ModelLoader {
+    requests: mpsc::Sender<ModelAnnounce>,
+    loaded: mpsc::Receiver<Result<LoadedModel, String>>,
+}
+
+/// The checkpoint folder an announcement names (the navigation net's folder; both files of a
+/// checkpoint live side by side).
+pub fn checkpoint_dir(announce: &ModelAnnounce) -> Result<PathBuf, String> {
+    let nav = announce.nav_path.as_str().map_err(|e| format!("nav_path: {e}"))?;
+    let record = announce.record_path.as_str().map_err(|e| format!("record_path: {e}"))?;
+    let dir = Path::new(nav).parent().unwrap_or(Path::new("."));
+    if Path::new(record).parent() != Some(dir) {
+        return Err(format!("nav {nav:?} and record {record:?} are not one checkpoint"));
+    }
+    Ok(dir.to_path_buf())
+}
+
+impl ModelLoader {
+    /// Starts the loading thread (at the caller's scheduling class: start it before the control
+    /// thread takes SCHED_FIFO, so loading never competes with the loop at real-time priority).
+    pub fn spawn(device: tch::Device) -> std::io::Result<Self> {
+        let (requests, inbox) = mpsc::channel::<ModelAnnounce>();
+        let (done, loaded) = mpsc::channel();
+        std::thread::Builder::new().name("model-loader".into()).spawn(move || {
+            while let Ok(mut announce) = inbox.recv() {
+                // Only the newest of what queued up is worth loading.
+                while let Ok(newer) = inbox.try_recv() {
+                    announce = newer;
+                }
+                let result = checkpoint_dir(&announce).and_then(|dir| {
+                    Policy::load(&dir, device)
+                        .map(|(policy, meta)| LoadedModel {
+                            version: announce.version,
+                            iteration: meta.iteration,
+                            dir: dir.clone(),
+                            policy,
+                        })
+                        .map_err(|e| format!("{}: {}", dir.display(), error_chain(&e)))
+                });
+                if done.send(result).is_err() {
+                    return;
+                }
+            }
+        })?;
+        Ok(Self { requests, loaded })
+    }
+
+    /// Asks for `announce` to be loaded.
+    pub fn request(&self, announce: ModelAnnounce) {
+        // The thread only ends when this loader is dropped, so a send cannot fail before.
+        let _ = self.requests.send(announce);
+    }
+
+    /// A model that finished loading (or failed to), without waiting.
+    pub fn poll(&self) -> Option<Result<LoadedModel, String>> {
+        self.loaded.try_recv().ok()
+    }
+
+    /// Waits for the next loaded model (start-up, tests).
+    pub fn wait(&self) -> Option<Result<LoadedModel, String>> {
+        self.loaded.recv().ok()
+    }
+}
+
+/// What the operator's buttons impose on a decision.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Overrides {
+    /// E-stop held: zero velocity, source `Stop`, and the frame is not recorded.
+    pub estop: bool,
+    /// Recording switched off with the record button: the frame is not recorded.
+    pub recording_off: bool,
+}
+
+/// Applies `overrides` to the step's command and decision, so `base/cmd`, `policy/decision` and
+/// the recorder agree on what happened.
+pub fn apply_overrides(cmd: &mut BaseCmd, decision: &mut PolicyDecision, overrides: Overrides) {
+    if overrides.estop {
+        *cmd = BaseCmd::new(0.0, 0.0, CommandSource::Stop);
+        decision.executed_v = 0.0;
+        decision.executed_omega = 0.0;
+        decision.executed_source = CommandSource::Stop.raw();
+    }
+    if overrides.estop || overrides.recording_off {
+        decision.flags &= !PolicyDecision::RECORDED;
+        decision.label_v = 0.0;
+        decision.label_omega = 0.0;
+        decision.label_source = LabelOrigin::None.raw();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ms3l_schemas::FixedPath;
+
+    #[test]
+    fn the_estop_stops_and_unrecords_whatever_was_decided() {
+        let mut cmd = BaseCmd::new(0.4, 1.0, CommandSource::Nav);
+        let mut d = PolicyDecision {
+            executed_v: 0.8,
+            executed_omega: 0.2,
+            executed_source: CommandSource::Nav.raw(),
+            flags: PolicyDecision::RECORDED | PolicyDecision::HAS_NAV,
+            label_v: 0.5,
+            label_source: LabelOrigin::Sensor.raw(),
+            ..Default::default()
+        };
+        apply_overrides(&mut cmd, &mut d, Overrides { estop: true, recording_off: false });
+        assert_eq!(cmd, BaseCmd::new(0.0, 0.0, CommandSource::Stop));
+        assert_eq!((d.executed_v, d.executed_source), (0.0, CommandSource::Stop.raw()));
+        assert_eq!((d.label(), d.flags), (None, PolicyDecision::HAS_NAV));
+        assert_eq!(d.label_source().unwrap(), LabelOrigin::None);
+    }
+
+    #[test]
+    fn recording_off_keeps_the_command_and_drops_the_label() {
+        let mut cmd = BaseCmd::new(0.4, 1.0, CommandSource::Human);
+        let mut d = PolicyDecision { flags: PolicyDecision::RECORDED, ..Default::default() };
+        apply_overrides(&mut cmd, &mut d, Overrides { estop: false, recording_off: true });
+        assert_eq!(cmd, BaseCmd::new(0.4, 1.0, CommandSource::Human));
+        assert_eq!(d.label(), None);
+    }
+
+    #[test]
+    fn an_announcement_names_one_checkpoint_folder() {
+        let mut a = ModelAnnounce {
+            nav_path: FixedPath::new("runs/x/model-0002/nav.safetensors").unwrap(),
+            record_path: FixedPath::new("runs/x/model-0002/record.safetensors").unwrap(),
+            ..Default::default()
+        };
+        assert_eq!(checkpoint_dir(&a).unwrap(), Path::new("runs/x/model-0002"));
+        a.record_path = FixedPath::new("runs/x/model-0001/record.safetensors").unwrap();
+        assert!(checkpoint_dir(&a).unwrap_err().contains("not one checkpoint"));
+    }
+
+    #[test]
+    fn a_missing_checkpoint_is_reported_not_fatal() {
+        let loader = ModelLoader::spawn(tch::Device::Cpu).unwrap();
+        loader.request(ModelAnnounce {
+            version: 3,
+            nav_path: FixedPath::new("/nonexistent/m/nav.safetensors").unwrap(),
+            record_path: FixedPath::new("/nonexistent/m/record.safetensors").unwrap(),
+            ..Default::default()
+        });
+        let err = loader.wait().unwrap().err().unwrap();
+        assert!(err.contains("/nonexistent/m"), "{err}");
+    }
+}

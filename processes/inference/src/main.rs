@@ -1,0 +1,331 @@
+//! `ms3l-inference`: woken by each `camera/left` frame, joins the depth map of that frame (bounded
+//! wait) and the newest fresh sonar, base state and tele-op command, runs the control step in the
+//! current mode and publishes `base/cmd` and `policy/decision`. Reads `run/control` (mode, episode
+//! boundaries) and the gamepad's buttons; hot-reloads weights announced on `policy/model` between
+//! two frames. Never waits on a consumer: every publish is a non-blocking loan-and-send.
+
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use ms3l_inference::{ModelLoader, Overrides, apply_overrides};
+use ms3l_ipc::topics::{self, Delivery};
+use ms3l_ipc::{Ipc, monotonic_ns, shutdown};
+use ms3l_learn::control::{Controller, Observation};
+use ms3l_learn::device::{DeviceChoice, pick};
+use ms3l_learn::policy::Policy;
+use ms3l_learn::profile::Profile;
+use ms3l_runtime::inputs::{FrameInputs, Inputs, MaxAges, next_mode};
+use ms3l_runtime::join::{FrameJoin, Missing};
+use ms3l_runtime::logging::error_chain;
+use ms3l_runtime::priority::{self, PriorityClass};
+use ms3l_schemas::*;
+
+#[derive(Parser)]
+#[command(name = "ms3l-inference", version, about = "The ms3l real-time control loop")]
+struct Args {
+    /// Profile (`paper`, `code`, `quick` or a TOML path): sensor policy preset, β, γ, τ, recovery.
+    #[arg(long, default_value = "code")]
+    preset: String,
+    /// Mode at start: teleop, self_supervised, autonomous, sensor, dagger (`run/control` and the
+    /// gamepad's mode button change it).
+    #[arg(long, default_value = "teleop")]
+    mode: ControlMode,
+    /// Checkpoint folder to start with (else the network modes run π_s until one is announced).
+    #[arg(long)]
+    model: Option<std::path::PathBuf>,
+    /// Recording threshold β of the self-supervised mode (default: the profile's).
+    #[arg(long)]
+    beta: Option<f32>,
+    /// libtorch intra-op threads.
+    #[arg(long, default_value_t = 1)]
+    threads: i32,
+    /// cpu or auto (CUDA when present).
+    #[arg(long, default_value = "cpu")]
+    device: DeviceChoice,
+    /// Longest wait for the depth map of a frame (ms); without it π_s falls back to the sonars.
+    #[arg(long, default_value_t = 20)]
+    depth_wait_ms: u64,
+}
+
+struct Topics {
+    left: ms3l_ipc::ImageSubscriber,
+    depth: FrameJoin<ms3l_ipc::ImageSubscriber>,
+    teleop: ms3l_ipc::Subscriber<TeleopCmd>,
+    sonar: ms3l_ipc::Subscriber<UltrasonicRanges>,
+    base: ms3l_ipc::Subscriber<BaseState>,
+    control: ms3l_ipc::Subscriber<RunControl>,
+    model: ms3l_ipc::Subscriber<ModelAnnounce>,
+    cmd: ms3l_ipc::Publisher<BaseCmd>,
+    decision: ms3l_ipc::Publisher<PolicyDecision>,
+}
+
+impl Topics {
+    fn new(ipc: &Ipc) -> Result<Self> {
+        Ok(Self {
+            left: ipc.image_subscriber(topics::CAMERA_LEFT, Delivery::LatestWins)?,
+            depth: FrameJoin::new(
+                ipc.image_subscriber(topics::CAMERA_DEPTH, Delivery::Buffered(4))?,
+                topics::CAMERA_DEPTH.max_borrowed,
+            ),
+            // Every tele-op sample, so no button press between two frames is missed.
+            teleop: ipc.subscriber(Delivery::Buffered(4))?,
+            sonar: ipc.subscriber(Delivery::LatestWins)?,
+            base: ipc.subscriber(Delivery::LatestWins)?,
+            control: ipc.subscriber(Delivery::Buffered(16))?,
+            model: ipc.subscriber(Delivery::Buffered(4))?,
+            cmd: ipc.publisher()?,
+            decision: ipc.publisher()?,
+        })
+    }
+}
+
+/// The loop's state besides the controller.
+struct Loop {
+    controller: Controller,
+    inputs: Inputs,
+    loader: ModelLoader,
+    model_version: u64,
+    recording_off: bool,
+    no_depth: Vec<f32>,
+    depth_missing: u64,
+    depth_wait: Duration,
+}
+
+fn main() -> Result<()> {
+    // libtorch's OpenMP workers must sleep when idle instead of spinning: on two cores a spinning
+    // pool would starve the other processes of the set. Set before libtorch starts its pool.
+    if std::env::var_os("OMP_WAIT_POLICY").is_none() {
+        // SAFETY: no other thread exists yet.
+        unsafe { std::env::set_var("OMP_WAIT_POLICY", "PASSIVE") };
+    }
+    ms3l_runtime::logging::init();
+    let args = Args::parse();
+    shutdown::install();
+    tch::set_num_threads(args.threads.max(1));
+    let mut profile = Profile::load(&args.preset).context("loading the profile")?;
+    if let Some(beta) = args.beta {
+        anyhow::ensure!((0.0..=1.0).contains(&beta), "--beta {beta} is not in [0, 1]");
+        profile.control.beta = beta;
+    }
+    let device = pick(args.device).map_err(anyhow::Error::msg).context("choosing the device")?;
+    let policy = match &args.model {
+        None => None,
+        Some(dir) => Some(
+            Policy::load(dir, device)
+                .with_context(|| format!("loading the networks from {}", dir.display()))?
+                .0,
+        ),
+    };
+    let ipc = Ipc::new("inference").context("join the iceoryx2 domain")?;
+    let mut topics = Topics::new(&ipc)?;
+    let mut state = Loop {
+        controller: Controller::new(profile.control, args.mode, policy),
+        inputs: Inputs::new(MaxAges::default()),
+        loader: ModelLoader::spawn(device).context("starting the model loader")?,
+        model_version: 0,
+        recording_off: false,
+        no_depth: Vec::new(),
+        depth_missing: 0,
+        depth_wait: Duration::from_millis(args.depth_wait_ms),
+    };
+    warm_up(&mut state.controller)?;
+    // Only now, with libtorch's thread pool and the loader thread started at normal priority, may
+    // the control thread take SCHED_FIFO (threads inherit their creator's class).
+    if std::env::var("MS3L_PRIORITY_CLASS").as_deref() == Ok("realtime") {
+        priority::apply_to_current_thread(PriorityClass::Realtime, priority::CONTROL_FIFO_PRIORITY)
+            .log("control thread");
+        lock_memory();
+    }
+    tracing::info!(
+        prefix = ipc.config().prefix(),
+        mode = %state.controller.mode(),
+        preset = %args.preset,
+        networks = state.controller.policy().is_some(),
+        "inference up"
+    );
+    let mut frames = 0u64;
+    while !shutdown::requested() {
+        let Some(frame) = topics.left.wait(Duration::from_millis(100))? else {
+            drain_side_topics(&topics, &mut state)?;
+            continue;
+        };
+        drain_side_topics(&topics, &mut state)?;
+        swap_in_loaded_model(&mut state);
+        step(&mut topics, &mut state, &frame)?;
+        frames += 1;
+    }
+    tracing::info!(
+        frames,
+        dropped_frames = topics.left.dropped(),
+        depth_missing = state.depth_missing,
+        "inference done"
+    );
+    Ok(())
+}
+
+/// One step on a dummy frame: builds the resize tables and libtorch's pool before the loop, so the
+/// first real frame costs what every other one does.
+fn warm_up(controller: &mut Controller) -> Result<()> {
+    let (w, h) = (64, 48);
+    let rgb = vec![0u8; w * h * 3];
+    let depth = vec![f32::NAN; w * h];
+    let obs = Observation {
+        rgb: &rgb,
+        rgb_size: (w, h),
+        rgb_stride: w * 3,
+        depth: &depth,
+        depth_size: (w, h),
+        sonar: (None, None),
+        human: None,
+        takeover: false,
+        base: BaseState::default(),
+    };
+    let mode = controller.mode();
+    controller.set_mode(ControlMode::Autonomous);
+    controller.step(&obs).context("warm-up step")?;
+    controller.set_mode(mode);
+    Ok(())
+}
+
+/// mlockall(MCL_CURRENT) once the buffers exist: a page fault on the control path costs more than
+/// the step. Not MCL_FUTURE: under a small RLIMIT_MEMLOCK it would make libtorch's later
+/// allocations fail instead of only this call.
+fn lock_memory() {
+    // SAFETY: mlockall only changes this process's paging.
+    if unsafe { libc::mlockall(libc::MCL_CURRENT) } != 0 {
+        tracing::warn!(
+            error = %std::io::Error::last_os_error(),
+            "memory not locked (raise RLIMIT_MEMLOCK to lock it): page faults may delay frames"
+        );
+    }
+}
+
+fn drain_side_topics(topics: &Topics, state: &mut Loop) -> Result<()> {
+    while let Some((h, t)) = topics.teleop.receive()? {
+        state.inputs.teleop(&h, t);
+    }
+    if let Some((h, s)) = topics.sonar.receive()? {
+        state.inputs.sonar(&h, s);
+    }
+    if let Some((h, b)) = topics.base.receive()? {
+        state.inputs.base(&h, b);
+    }
+    while let Some((_, c)) = topics.control.receive()? {
+        let mode = match c.command() {
+            Ok(RunCommand::SetMode | RunCommand::EpisodeStart) => c.mode(),
+            Ok(_) => continue,
+            Err(e) => Err(e),
+        };
+        match mode {
+            Ok(mode) => {
+                if mode != state.controller.mode() {
+                    tracing::info!(%mode, episode = c.episode, "mode");
+                }
+                state.controller.set_mode(mode);
+                state.recording_off = false;
+            }
+            Err(e) => tracing::warn!(%e, "run/control: ignored"),
+        }
+    }
+    while let Some((_, announce)) = topics.model.receive()? {
+        if announce.version > state.model_version {
+            state.loader.request(announce);
+        }
+    }
+    let presses = state.inputs.take_presses();
+    for _ in 0..presses.mode_next {
+        let mode = next_mode(state.controller.mode());
+        tracing::info!(%mode, "mode (gamepad)");
+        state.controller.set_mode(mode);
+    }
+    if presses.record % 2 == 1 {
+        state.recording_off = !state.recording_off;
+        tracing::info!(recording = !state.recording_off, "record button");
+    }
+    Ok(())
+}
+
+fn swap_in_loaded_model(state: &mut Loop) {
+    while let Some(loaded) = state.loader.poll() {
+        match loaded {
+            Ok(m) if m.version > state.model_version => {
+                tracing::info!(
+                    version = m.version,
+                    iteration = m.iteration,
+                    dir = %m.dir.display(),
+                    "networks swapped in"
+                );
+                state.model_version = m.version;
+                state.controller.set_policy(m.policy);
+            }
+            Ok(m) => tracing::debug!(version = m.version, "older model ignored"),
+            // The networks in use stay: a bad checkpoint must not take the robot's control away.
+            Err(e) => {
+                tracing::error!(error = %e, "announced model not loaded; keeping the current one")
+            }
+        }
+    }
+}
+
+fn step(topics: &mut Topics, state: &mut Loop, frame: &ms3l_ipc::ImageSample) -> Result<()> {
+    let image = *frame.header();
+    image.validate(frame.pixels().len()).context("camera/left header")?;
+    let (w, h) = (image.width as usize, image.height as usize);
+    let depth = match topics.depth.take(image.header.seq, state.depth_wait)? {
+        Ok(d) => Some(d),
+        Err(missing) => {
+            state.depth_missing += 1;
+            if state.depth_missing.is_power_of_two() {
+                let why = match missing {
+                    Missing::Timeout => "not in time".to_string(),
+                    Missing::Skipped { later } => format!("lost (frame {later} came first)"),
+                };
+                tracing::warn!(
+                    frame = image.header.seq,
+                    total = state.depth_missing,
+                    "depth {why}"
+                );
+            }
+            None
+        }
+    };
+    let (depth_values, depth_size) = match depth.as_ref().and_then(|d| d.depth().map(|v| (d, v))) {
+        Some((d, values)) => (values, (d.header().width as usize, d.header().height as usize)),
+        None => {
+            // No depth: an all-invalid map, so π_s distrusts the camera and uses the sonars.
+            state.no_depth.resize(w * h, f32::NAN);
+            (&state.no_depth[..w * h], (w, h))
+        }
+    };
+    let inputs: FrameInputs = state.inputs.for_frame(&image.header);
+    let obs = Observation {
+        rgb: frame.pixels(),
+        rgb_size: (w, h),
+        rgb_stride: image.stride_bytes as usize,
+        depth: depth_values,
+        depth_size,
+        sonar: inputs.sonar,
+        human: inputs.human,
+        takeover: inputs.takeover,
+        base: inputs.base,
+    };
+    let out = match state.controller.step(&obs) {
+        Ok(out) => out,
+        Err(e) => {
+            // A bad frame from another process is skipped, not fatal; the base driver's own
+            // timeout stops the robot if bad frames persist.
+            tracing::warn!(frame = image.header.seq, error = %error_chain(&e), "frame skipped");
+            return Ok(());
+        }
+    };
+    let (mut cmd, mut decision) = (out.command, out.decision);
+    let overrides = Overrides { estop: inputs.estop, recording_off: state.recording_off };
+    apply_overrides(&mut cmd, &mut decision, overrides);
+    decision.model_version = state.model_version as u32;
+    let mut header = Header { stamp_ns: monotonic_ns(), ..Default::default() };
+    header.derive_from_frame(&image.header);
+    topics.cmd.publish(header, &cmd)?;
+    topics.decision.publish(header, &decision)?;
+    Ok(())
+}

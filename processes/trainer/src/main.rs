@@ -1,0 +1,147 @@
+//! `ms3l-trainer`: the lowest-priority process of the set. When `run/control` says an iteration's
+//! data is closed, it trains π_θn on the aggregated D_n, then π_θr on D_r ∪ D_n with ε from the new
+//! π_θn, into the next versioned folder (`models/model-0001/`, …), complete before it is announced
+//! on `policy/model`. Progress goes to `trainer/status`. SIGTERM stops it between two batches; the
+//! last announced model stays the active one.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use ms3l_ipc::topics::Delivery;
+use ms3l_ipc::{Ipc, shutdown};
+use ms3l_learn::device::DeviceChoice;
+use ms3l_learn::profile::Profile;
+use ms3l_learn::protocol::RunLayout;
+use ms3l_learn::retrain::{self, RetrainError};
+use ms3l_learn::train::{Hooks, TrainError};
+use ms3l_runtime::priority;
+use ms3l_schemas::*;
+use ms3l_trainer::{announcement, job_for};
+
+#[derive(Parser)]
+#[command(name = "ms3l-trainer", version, about = "Retrains the networks from recorded data")]
+struct Args {
+    /// Profile with the training hyper-parameters (`quick`, `code`, `paper`, a path).
+    #[arg(long, default_value = "code")]
+    preset: String,
+    /// The run folder (datasets/, models/); default: `$MS3L_RUN_DIR` (set by `ms3l launch`).
+    #[arg(long)]
+    run_dir: Option<PathBuf>,
+    /// libtorch threads (default: every core; the trainer runs at SCHED_IDLE, so it only gets
+    /// what the real-time set leaves).
+    #[arg(long)]
+    threads: Option<i32>,
+    /// cpu or auto (CUDA when present).
+    #[arg(long, default_value = "auto")]
+    device: DeviceChoice,
+}
+
+fn main() -> Result<()> {
+    ms3l_runtime::logging::init();
+    let args = Args::parse();
+    shutdown::install();
+    // Background before libtorch starts its threads, so they inherit SCHED_IDLE (the launcher
+    // already did this for the whole process when it started us as `background`).
+    let outcome = priority::apply_to_current_thread(priority::PriorityClass::Background, 0);
+    outcome.log("trainer");
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get() as i32));
+    tch::set_num_threads(threads.max(1));
+    ms3l_learn::device::tune_allocator();
+    let profile = Profile::load(&args.preset).context("loading the profile")?;
+    let root = match args
+        .run_dir
+        .clone()
+        .or_else(|| std::env::var_os("MS3L_RUN_DIR").map(PathBuf::from))
+    {
+        Some(r) => r,
+        None => anyhow::bail!("no run folder: pass --run-dir or start under `ms3l launch`"),
+    };
+    let layout = RunLayout::new(&root);
+    let ipc = Ipc::new("trainer").context("join the iceoryx2 domain")?;
+    let control = ipc.subscriber::<RunControl>(Delivery::Buffered(16))?;
+    let status = ipc.publisher::<TrainerStatus>()?;
+    let model = ipc.publisher::<ModelAnnounce>()?;
+    tracing::info!(prefix = ipc.config().prefix(), run = %root.display(), threads, "trainer up");
+    status.publish_now(&TrainerStatus::default())?;
+    while !shutdown::requested() {
+        let Some((_, c)) = control.wait(Duration::from_millis(200))? else { continue };
+        match c.command() {
+            Ok(RunCommand::DatasetClosed) => {}
+            Ok(_) => continue,
+            Err(e) => {
+                tracing::warn!(%e, "run/control: ignored");
+                continue;
+            }
+        }
+        let (version, job) = job_for(&layout, c.iteration, &profile.train, args.device);
+        tracing::info!(
+            iteration = c.iteration,
+            version,
+            nav = ?job.data,
+            record = ?job.record_data,
+            "training"
+        );
+        let started = Instant::now();
+        let mut last_status = Instant::now() - Duration::from_secs(1);
+        let mut on_status = |s: &TrainerStatus| {
+            // At most 10 reports a second: the visualizer wants progress, not every batch.
+            if last_status.elapsed() >= Duration::from_millis(100) {
+                let _ = status.publish_now(s);
+                last_status = Instant::now();
+            }
+        };
+        let mut hooks = Hooks {
+            iteration: c.iteration,
+            status: Some(&mut on_status),
+            stop: Some(shutdown::flag()),
+        };
+        let result = retrain::run(&job, &mut hooks, |data| {
+            tracing::info!(
+                nav = data.nav,
+                record = data.record,
+                lost = data.lost,
+                "samples loaded"
+            );
+        });
+        match result {
+            Ok(report) => {
+                let idle = TrainerStatus {
+                    iteration: c.iteration,
+                    phase: TrainerPhase::Idle.raw(),
+                    progress: 1.0,
+                    samples: report.nav_train_samples as u64,
+                    train_loss: report.nav_kept().map_or(f32::NAN, |e| e.train_loss as f32),
+                    val_loss: report.nav_kept().map_or(f32::NAN, |e| e.val_loss as f32),
+                    record_loss: report.record_kept().map_or(f32::NAN, |e| e.val_loss as f32),
+                    ..Default::default()
+                };
+                // The final status goes first, so whoever waits for the model finds it current.
+                status.publish_now(&idle)?;
+                let announce =
+                    announcement(version, c.iteration, &job.out).context("naming the new model")?;
+                model.publish_now(&announce)?;
+                tracing::info!(
+                    version,
+                    dir = %job.out.display(),
+                    seconds = started.elapsed().as_secs_f64(),
+                    epsilon_rate = report.epsilon_rate,
+                    "model announced"
+                );
+            }
+            Err(RetrainError::Train(TrainError::Stopped)) => {
+                tracing::info!("stopped between two batches; the last announced model stays");
+                break;
+            }
+            // A failed iteration leaves the active model in place; the executor sees no
+            // announcement and reports it.
+            Err(e) => {
+                tracing::error!(error = %ms3l_runtime::logging::error_chain(&e), "training failed")
+            }
+        }
+    }
+    Ok(())
+}
