@@ -46,11 +46,15 @@ deb:
 	fi
 	@command -v cargo >/dev/null || { echo "cargo not found: install Rust >= 1.89 (https://rustup.rs)"; exit 1; }
 
-venv: $(VENV)/.torch-$(TORCH_VERSION)
+# The stamp names what is installed, so adding a package re-runs pip once on existing machines.
+# mcap: the tests read recordings with the Python reader, as a user of the datasets would.
+VENV_STAMP := $(VENV)/.torch-$(TORCH_VERSION)-mcap
 
-$(VENV)/.torch-$(TORCH_VERSION):
+venv: $(VENV_STAMP)
+
+$(VENV_STAMP):
 	python3 -m venv $(VENV)
-	$(VENV)/bin/pip install --quiet --disable-pip-version-check torch==$(TORCH_VERSION) numpy safetensors
+	$(VENV)/bin/pip install --quiet --disable-pip-version-check torch==$(TORCH_VERSION) numpy safetensors mcap
 	touch $@
 
 lint:

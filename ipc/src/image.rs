@@ -78,6 +78,17 @@ impl ImagePublisher {
         Ok(ImageLoan { sample, image, bytes, publisher: self })
     }
 
+    /// Connects to subscribers that appeared since the last send and delivers the topic's history
+    /// to them, then wakes them: a publisher that is waiting (the lockstep simulator, waiting for
+    /// the command of a frame nobody has yet) calls this so late subscribers get that frame.
+    pub fn update_connections(&self) -> Result<(), IpcError> {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        self.inner
+            .update_connections()
+            .map_err(|e| port_err(&self.spec, "update connections", e))?;
+        self.notifier.notify().map(|_| ()).map_err(|e| port_err(&self.spec, "notify", e))
+    }
+
     /// Largest frame this publisher can loan (bytes), fixed at creation.
     pub fn max_bytes(&self) -> usize {
         self.max_bytes

@@ -474,10 +474,14 @@ impl<M: Message> Publisher<M> {
         self.publish(Header { stamp_ns: monotonic_ns(), ..Header::default() }, msg)
     }
 
-    /// Connects to subscribers that appeared since the last send (delivers history to them).
+    /// Connects to subscribers that appeared since the last send, delivers the topic's history to
+    /// them and wakes them (see `ImagePublisher::update_connections`).
     pub fn update_connections(&self) -> Result<(), IpcError> {
         use iceoryx2::port::update_connections::UpdateConnections;
-        self.inner.update_connections().map_err(|e| port_err(&self.spec, "update connections", e))
+        self.inner
+            .update_connections()
+            .map_err(|e| port_err(&self.spec, "update connections", e))?;
+        self.notifier.notify().map(|_| ()).map_err(|e| port_err(&self.spec, "notify", e))
     }
 
     /// The topic this port is on.

@@ -90,6 +90,119 @@ impl Default for Limits {
     }
 }
 
+/// An episode to run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeSpec {
+    /// What it is for (progress lines, the summary).
+    pub name: String,
+    /// Control mode of inference (and the simulated operator).
+    pub mode: ControlMode,
+    /// Frames (30 per simulated second).
+    pub frames: u64,
+    /// Episode seed.
+    pub seed: u64,
+    /// Route reversed.
+    pub reverse: bool,
+    /// Where the recorder writes (`None`: not recorded).
+    pub dataset: Option<PathBuf>,
+    /// MS3L iteration.
+    pub iteration: u32,
+}
+
+/// Drives a running set phase by phase over `run/control`.
+pub struct Executor {
+    topics: Topics,
+    episode: u32,
+    model_version: u64,
+    /// How long each step may take.
+    pub limits: Limits,
+}
+
+impl Executor {
+    /// Joins the set of `ipc`'s domain.
+    pub fn new(ipc: &Ipc, limits: Limits) -> Result<Self> {
+        Ok(Self {
+            topics: Topics {
+                control: ipc.publisher()?,
+                truth: ipc.subscriber(Delivery::Buffered(16))?,
+                recorder: ipc.subscriber(Delivery::Buffered(16))?,
+                model: ipc.subscriber(Delivery::Buffered(4))?,
+                trainer: ipc.subscriber(Delivery::LatestWins)?,
+            },
+            episode: 0,
+            model_version: 0,
+            limits,
+        })
+    }
+
+    /// The model version in use (the last announced).
+    pub fn model_version(&self) -> u64 {
+        self.model_version
+    }
+
+    /// Runs one episode to its end: start, follow the simulator's truth to the last frame, stop,
+    /// and (when recorded) wait for the recorder to close the file.
+    pub fn episode(&mut self, spec: &EpisodeSpec) -> Result<EpisodeOutcome> {
+        self.episode += 1;
+        let episode = self.episode;
+        let start = RunControl {
+            seed: spec.seed,
+            iteration: spec.iteration,
+            episode,
+            frames: spec.frames,
+            command: RunCommand::EpisodeStart.raw(),
+            mode: spec.mode.raw(),
+            reverse: u8::from(spec.reverse),
+            dataset: match &spec.dataset {
+                Some(d) => fixed(d)?,
+                None => FixedPath::default(),
+            },
+            ..Default::default()
+        };
+        self.topics.control.publish_now(&start)?;
+        let seconds = spec.frames as f64 / 30.0;
+        let wall = Duration::from_secs_f64(seconds * self.limits.episode_factor + 30.0);
+        let mut outcome = watch_episode(&self.topics, episode, spec.frames, wall)?;
+        let stop = RunControl { command: RunCommand::EpisodeStop.raw(), ..start };
+        self.topics.control.publish_now(&stop)?;
+        if spec.dataset.is_some() {
+            outcome.recorded = Some(wait_closed(&self.topics, episode, self.limits.close)?);
+        }
+        outcome.phase = spec.name.clone();
+        outcome.mode = spec.mode.as_str().into();
+        outcome.iteration = spec.iteration;
+        outcome.model_version = self.model_version;
+        Ok(outcome)
+    }
+
+    /// Says iteration `iteration`'s data is closed and waits for the trainer's new model.
+    pub fn train(
+        &mut self,
+        layout: &RunLayout,
+        iteration: u32,
+        progress: &mut impl FnMut(&str),
+    ) -> Result<TrainOutcome> {
+        let started = Instant::now();
+        let closed = RunControl {
+            iteration,
+            command: RunCommand::DatasetClosed.raw(),
+            dataset: fixed(&layout.root)?,
+            ..Default::default()
+        };
+        self.topics.control.publish_now(&closed)?;
+        let (announce, status) =
+            wait_model(&self.topics, self.model_version, self.limits.train, progress)?;
+        self.model_version = announce.version;
+        Ok(TrainOutcome {
+            iteration,
+            version: announce.version,
+            samples: status.samples,
+            val_loss: status.val_loss,
+            seconds: started.elapsed().as_secs_f64(),
+        })
+    }
+}
+
 /// Runs `schedule` over the set in the current iceoryx2 domain, writing into `layout`; `progress`
 /// gets one line per phase step.
 pub fn run(
@@ -99,55 +212,18 @@ pub fn run(
     limits: Limits,
     mut progress: impl FnMut(&str),
 ) -> Result<Summary> {
-    let topics = Topics {
-        control: ipc.publisher()?,
-        truth: ipc.subscriber(Delivery::Buffered(16))?,
-        recorder: ipc.subscriber(Delivery::Buffered(16))?,
-        model: ipc.subscriber(Delivery::Buffered(4))?,
-        trainer: ipc.subscriber(Delivery::LatestWins)?,
-    };
+    let mut executor = Executor::new(ipc, limits)?;
     let mut summary = Summary::default();
-    let mut episode = 0u32;
-    let mut model_version = 0u64;
     for phase in schedule.phases(layout) {
         if shutdown::requested() {
             bail!("stopped on request");
         }
         match phase {
             Phase::Episode { name, mode, seconds, seed, reverse, dataset, iteration } => {
-                episode += 1;
                 let frames = (seconds * 30.0).round() as u64;
                 progress(&format!("{name}: {mode}, {seconds:.0} s ({frames} frames)"));
-                let start = RunControl {
-                    seed,
-                    iteration,
-                    episode,
-                    frames,
-                    command: RunCommand::EpisodeStart.raw(),
-                    mode: mode.raw(),
-                    reverse: u8::from(reverse),
-                    dataset: match &dataset {
-                        Some(d) => fixed(d)?,
-                        None => FixedPath::default(),
-                    },
-                    ..Default::default()
-                };
-                topics.control.publish_now(&start)?;
-                let wall = Duration::from_secs_f64(seconds * limits.episode_factor + 30.0);
-                let mut outcome = watch_episode(&topics, episode, frames, wall)?;
-                let stop = RunControl {
-                    command: RunCommand::EpisodeStop.raw(),
-                    mode: mode.raw(),
-                    ..start
-                };
-                topics.control.publish_now(&stop)?;
-                if dataset.is_some() {
-                    outcome.recorded = Some(wait_closed(&topics, episode, limits.close)?);
-                }
-                outcome.phase = name;
-                outcome.mode = mode.as_str().into();
-                outcome.iteration = iteration;
-                outcome.model_version = model_version;
+                let spec = EpisodeSpec { name, mode, frames, seed, reverse, dataset, iteration };
+                let outcome = executor.episode(&spec)?;
                 progress(&format!(
                     "  {} m travelled, first collision after {:.1} s / {:.1} m, {} collisions{}",
                     fmt1(outcome.travelled_m),
@@ -160,24 +236,7 @@ pub fn run(
             }
             Phase::Train { iteration } => {
                 progress(&format!("training after iteration {iteration}"));
-                let started = Instant::now();
-                let closed = RunControl {
-                    iteration,
-                    command: RunCommand::DatasetClosed.raw(),
-                    dataset: fixed(&layout.root)?,
-                    ..Default::default()
-                };
-                topics.control.publish_now(&closed)?;
-                let (announce, status) =
-                    wait_model(&topics, model_version, limits.train, &mut progress)?;
-                model_version = announce.version;
-                let t = TrainOutcome {
-                    iteration,
-                    version: announce.version,
-                    samples: status.samples,
-                    val_loss: status.val_loss,
-                    seconds: started.elapsed().as_secs_f64(),
-                };
+                let t = executor.train(layout, iteration, &mut progress)?;
                 progress(&format!(
                     "  model {} announced after {:.0} s ({} samples, nav val MSE {:.4})",
                     t.version, t.seconds, t.samples, t.val_loss

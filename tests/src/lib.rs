@@ -23,6 +23,8 @@ pub fn echo_topic(spec: TopicSpec) -> TopicSpec {
         "policy/model" => "echo/policy/model",
         "trainer/status" => "echo/trainer/status",
         "sim/truth" => "echo/sim/truth",
+        "run/control" => "echo/run/control",
+        "recorder/status" => "echo/recorder/status",
         other => panic!("no echo topic for {other}"),
     };
     spec.renamed(name)

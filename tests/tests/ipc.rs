@@ -59,6 +59,8 @@ fn every_message_type_round_trips_between_processes() {
     let e_model = echo_sub::<ModelAnnounce>(&ipc);
     let e_status = echo_sub::<TrainerStatus>(&ipc);
     let e_truth = echo_sub::<SimTruth>(&ipc);
+    let e_control = echo_sub::<RunControl>(&ipc);
+    let e_recorder = echo_sub::<RecorderStatus>(&ipc);
     let e_left =
         ipc.image_subscriber(echo_topic(topics::CAMERA_LEFT), Delivery::Buffered(1)).unwrap();
     let e_depth =
@@ -73,6 +75,8 @@ fn every_message_type_round_trips_between_processes() {
     round_trip(&ipc, &e_model, 6);
     round_trip(&ipc, &e_status, 7);
     round_trip(&ipc, &e_truth, 8);
+    round_trip(&ipc, &e_control, 9);
+    round_trip(&ipc, &e_recorder, 10);
 
     // An RGB frame written in place, and a depth map with NaN holes.
     let (w, h) = (672u32, 376u32);
@@ -339,5 +343,5 @@ fn the_prefix_comes_from_the_environment() {
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("\"bad prefix\"") && stderr.contains("not allowed"), "{stderr}");
-    assert_eq!(all_topics().len(), 10);
+    assert_eq!(all_topics().len(), 12);
 }

@@ -119,6 +119,19 @@ impl Topics {
         })
     }
 
+    /// Hands the last samples (the topics' history) to subscribers that joined since they were
+    /// sent: in lockstep the next frame waits for a command on this one, so a late inference
+    /// process must get it.
+    fn update_connections(&self) -> Result<()> {
+        self.left.update_connections()?;
+        self.depth.update_connections()?;
+        self.ranges.update_connections()?;
+        self.state.update_connections()?;
+        self.truth.update_connections()?;
+        self.teleop.update_connections()?;
+        Ok(())
+    }
+
     /// Renders the current state straight into loaned shared memory and publishes every sensor.
     fn publish(&self, sim: &mut Sim, episode: &Episode) -> Result<Header> {
         let cam = *sim.camera();
@@ -303,6 +316,7 @@ fn lockstep(
                     }
                     Some(_) => continue,
                     None => {
+                        topics.update_connections()?;
                         if waited.elapsed() > Duration::from_secs(5) {
                             tracing::info!(
                                 frame = frame.seq,

@@ -107,6 +107,8 @@ fn echo(max_image_bytes: usize) -> Result<()> {
         echo_message::<ModelAnnounce>(&ipc)?,
         echo_message::<TrainerStatus>(&ipc)?,
         echo_message::<SimTruth>(&ipc)?,
+        echo_message::<RunControl>(&ipc)?,
+        echo_message::<RecorderStatus>(&ipc)?,
     ];
     for spec in topics::IMAGE_TOPICS {
         pumps.push(Box::new(EchoImage {

@@ -1,0 +1,563 @@
+//! The process set through the launcher: `ms3l-sim`, `ms3l-inference`, `ms3l-recorder` (and the
+//! test acting as the executor over `run/control`, with the same `Executor` that `ms3l protocol`
+//! uses). Each test has its own iceoryx2 prefix and run folder.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use ms3l::executor::{EpisodeSpec, Executor, Limits};
+use ms3l_ipc::topics::Delivery;
+use ms3l_ipc::{Ipc, IpcConfig};
+use ms3l_learn::checkpoint::{CheckpointMeta, FORMAT_VERSION};
+use ms3l_learn::dataset::{DatasetIndex, SampleSet};
+use ms3l_learn::nets::Arch;
+use ms3l_learn::policy::Policy;
+use ms3l_learn::sample::LabelSource;
+use ms3l_schemas::*;
+
+const SIDE: usize = 64; // the quick preset's input
+
+fn scratch(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("ms3l-pipeline-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Files of `prefix` in /dev/shm and /tmp/iceoryx2.
+fn ipc_files(prefix: &str) -> Vec<PathBuf> {
+    fn walk(dir: &Path, prefix: &str, out: &mut Vec<PathBuf>) {
+        let Ok(entries) = std::fs::read_dir(dir) else { return };
+        for e in entries.flatten() {
+            let path = e.path();
+            if path.is_dir() {
+                walk(&path, prefix, out);
+            } else if e.file_name().to_string_lossy().starts_with(prefix) {
+                out.push(path);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(Path::new("/dev/shm"), prefix, &mut out);
+    walk(Path::new("/tmp/iceoryx2"), prefix, &mut out);
+    out
+}
+
+fn alive(pid: i32) -> bool {
+    // SAFETY: signal 0 only checks that the process exists.
+    unsafe { libc::kill(pid, 0) == 0 }
+}
+
+/// A launched set, stopped (SIGINT) when dropped.
+struct Set {
+    child: Option<Child>,
+    prefix: String,
+    dir: PathBuf,
+    pids: Arc<Mutex<Vec<(String, i32)>>>,
+    log: Arc<Mutex<String>>,
+}
+
+impl Set {
+    /// Launches `processes` (launch-file `[[process]]` tables) and waits until the recorder (or,
+    /// without one, inference) has reported.
+    fn launch(tag: &str, processes: &str) -> Self {
+        let bin = Path::new(env!("CARGO_BIN_EXE_ms3l")).parent().unwrap().to_path_buf();
+        for b in ["ms3l-sim", "ms3l-inference", "ms3l-recorder"] {
+            assert!(bin.join(b).is_file(), "{b} missing: build the workspace's binaries first");
+        }
+        let dir = scratch(tag);
+        let prefix = format!("ms3l_test_pipe_{tag}_{}_", std::process::id());
+        let file = dir.join("set.toml");
+        std::fs::write(&file, format!("[launch]\nname = \"test-{tag}\"\n\n{processes}")).unwrap();
+        let mut child = Command::new(env!("CARGO_BIN_EXE_ms3l"))
+            .env_clear()
+            .env("PATH", "/usr/bin:/bin")
+            .env("RUST_LOG", "info")
+            .arg("launch")
+            .arg(&file)
+            .arg("--run-dir")
+            .arg(dir.join("run"))
+            .arg("--prefix")
+            .arg(&prefix)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let pids = Arc::new(Mutex::new(Vec::new()));
+        let log = Arc::new(Mutex::new(String::new()));
+        for stream in [
+            Box::new(child.stdout.take().unwrap()) as Box<dyn std::io::Read + Send>,
+            Box::new(child.stderr.take().unwrap()),
+        ] {
+            let (pids, log) = (pids.clone(), log.clone());
+            std::thread::spawn(move || {
+                for line in BufReader::new(stream).lines().map_while(Result::ok) {
+                    // The supervisor's "started process=NAME pid=N".
+                    if let (Some(p), Some(n)) = (line.find("process="), line.find(" pid=")) {
+                        if line.contains("started") {
+                            let name = line[p + 8..].split_whitespace().next().unwrap_or("");
+                            let pid = line[n + 5..].split_whitespace().next().unwrap_or("");
+                            if let Ok(pid) = pid.parse() {
+                                pids.lock().unwrap().push((name.to_string(), pid));
+                            }
+                        }
+                    }
+                    let mut l = log.lock().unwrap();
+                    l.push_str(&line);
+                    l.push('\n');
+                }
+            });
+        }
+        Set { child: Some(child), prefix, dir, pids, log }
+    }
+
+    fn ipc(&self, name: &str) -> Ipc {
+        Ipc::with_config(name, IpcConfig::with_prefix(&self.prefix).unwrap()).unwrap()
+    }
+
+    fn run_dir(&self) -> PathBuf {
+        self.dir.join("run")
+    }
+
+    fn log(&self) -> String {
+        self.log.lock().unwrap().clone()
+    }
+
+    fn pid(&self, name: &str) -> i32 {
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            if let Some((_, pid)) = self.pids.lock().unwrap().iter().find(|(n, _)| n == name) {
+                return *pid;
+            }
+            assert!(Instant::now() < deadline, "{name} never started:\n{}", self.log());
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Waits until a sample of `M` has been published (the set is up to that point).
+    fn wait_for<M: ms3l_ipc::Message>(&self, ipc: &Ipc) {
+        let sub = ipc.subscriber::<M>(Delivery::LatestWins).unwrap();
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while sub.wait(Duration::from_millis(200)).unwrap().is_none() {
+            assert!(Instant::now() < deadline, "no {} sample:\n{}", M::TOPIC.name, self.log());
+        }
+    }
+
+    /// SIGINT to the launcher; its exit status.
+    fn stop(&mut self) -> ExitStatus {
+        let mut child = self.child.take().unwrap();
+        // SAFETY: signals the launcher we started.
+        unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+        let deadline = Instant::now() + Duration::from_secs(30);
+        loop {
+            if let Some(status) = child.try_wait().unwrap() {
+                return status;
+            }
+            if Instant::now() > deadline {
+                child.kill().unwrap();
+                panic!("the launcher did not stop:\n{}", self.log());
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+impl Drop for Set {
+    fn drop(&mut self) {
+        if self.child.is_some() {
+            let _ = self.stop();
+        }
+        let _ = IpcConfig::with_prefix(&self.prefix).map(|c| c.remove_leftover_files());
+    }
+}
+
+/// Every `policy/decision` of the domain, collected on a thread of its own (so none is lost
+/// while the test waits on something else).
+struct Decisions {
+    all: Arc<Mutex<Vec<(Header, PolicyDecision)>>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Decisions {
+    fn collect(prefix: &str) -> Self {
+        let all = Arc::new(Mutex::new(Vec::new()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (ready_tx, ready) = std::sync::mpsc::channel();
+        let (a, s, prefix) = (all.clone(), stop.clone(), prefix.to_string());
+        let thread = std::thread::spawn(move || {
+            let config = IpcConfig::with_prefix(&prefix).unwrap();
+            let ipc = Ipc::with_config("test-decisions", config).unwrap();
+            let sub = ipc.subscriber::<PolicyDecision>(Delivery::Buffered(16)).unwrap();
+            ready_tx.send(()).unwrap();
+            while !s.load(Ordering::Relaxed) {
+                if let Some(d) = sub.wait(Duration::from_millis(50)).unwrap() {
+                    a.lock().unwrap().push(d);
+                }
+            }
+            assert_eq!(sub.dropped(), 0, "the collector lost decisions");
+        });
+        ready.recv().unwrap();
+        Self { all, stop, thread: Some(thread) }
+    }
+
+    fn len(&self) -> usize {
+        self.all.lock().unwrap().len()
+    }
+
+    fn finish(mut self) -> Vec<(Header, PolicyDecision)> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread.take().unwrap().join().unwrap();
+        std::mem::take(&mut *self.all.lock().unwrap())
+    }
+}
+
+fn sim(extra: &str) -> String {
+    format!(
+        r#"[[process]]
+name = "sim"
+command = "ms3l-sim"
+args = ["--scene", "hallway", "--width", "96", "--height", "72", {extra}]
+ready = {{ topic = "camera/left" }}
+"#
+    )
+}
+
+fn inference(extra: &str) -> String {
+    format!(
+        r#"[[process]]
+name = "inference"
+command = "ms3l-inference"
+args = ["--preset", "quick", {extra}]
+after = ["sim"]
+ready = {{ topic = "policy/decision" }}
+"#
+    )
+}
+
+const RECORDER: &str = r#"[[process]]
+name = "recorder"
+command = "ms3l-recorder"
+args = ["--preset", "quick", "--scene", "hallway", "--chunk-kib", "16"]
+after = ["inference"]
+ready = { topic = "recorder/status" }
+"#;
+
+/// Random networks of the quick preset's shape, saved as a checkpoint.
+fn random_model(dir: &Path, seed: i64) -> PathBuf {
+    tch::manual_seed(seed);
+    let policy = Policy::new(Arch::Code, SIDE as i64, tch::Device::Cpu);
+    let meta = CheckpointMeta {
+        format: FORMAT_VERSION,
+        network: String::new(),
+        architecture: Arch::Code,
+        preset: "quick".into(),
+        input_size: SIDE as i64,
+        iteration: 0,
+        datasets: Vec::new(),
+        validation_losses: Default::default(),
+    };
+    let out = dir.join(format!("model-seed{seed}"));
+    policy.save(&out, &meta).unwrap();
+    out
+}
+
+fn spec(mode: ControlMode, frames: u64, dataset: Option<PathBuf>) -> EpisodeSpec {
+    EpisodeSpec {
+        name: mode.as_str().into(),
+        mode,
+        frames,
+        seed: 3,
+        reverse: false,
+        dataset,
+        iteration: 0,
+    }
+}
+
+#[test]
+fn a_teleop_episode_through_the_set_lands_in_a_dataset_and_sigint_leaves_nothing() {
+    let processes = format!(
+        "{}\n{}\n{RECORDER}",
+        sim(r#""--lockstep", "--mode", "teleop""#),
+        inference(r#""--mode", "teleop""#)
+    );
+    let mut set = Set::launch("teleop", &processes);
+    let ipc = set.ipc("test-executor");
+    set.wait_for::<RecorderStatus>(&ipc);
+    let dataset = set.run_dir().join("datasets/demo");
+    let mut executor = Executor::new(&ipc, Limits::default()).unwrap();
+    let frames = 120;
+    let outcome =
+        executor.episode(&spec(ControlMode::Teleop, frames, Some(dataset.clone()))).unwrap();
+    assert_eq!(outcome.frames, frames, "{outcome:?}");
+    // The operator drove forward along the corridor.
+    assert!(outcome.travelled_m > 0.5, "{outcome:?}");
+    let recorded = outcome.recorded.unwrap();
+    let index = DatasetIndex::read(&dataset).unwrap();
+    assert_eq!(index.episodes.len(), 1);
+    let entry = &index.episodes[0];
+    let missed = entry.dropped.get("recorder/frames_missed").copied().unwrap_or(0);
+    // Every frame of the episode was either written or is counted as missed (the recorder fell
+    // more than its queue behind); on an idle machine it is all of them.
+    assert_eq!(recorded + missed, frames, "{entry:?}");
+    assert!(recorded >= frames / 2, "{entry:?}");
+    let set_read = SampleSet::load(std::slice::from_ref(&dataset), SIDE).unwrap();
+    assert_eq!(set_read.len() as u64, recorded);
+    // The simulated operator held the dead-man in teleop: every label is its command.
+    assert!(set_read.sources.iter().all(|s| *s == LabelSource::Human));
+    let mean_v = set_read.labels.iter().map(|l| l[0]).sum::<f32>() / set_read.len() as f32;
+    assert!(mean_v > 0.2, "the operator drives forward: mean v {mean_v}");
+    assert_eq!(entry.image_size, [SIDE as u32, SIDE as u32]);
+
+    let pids: Vec<(String, i32)> = set.pids.lock().unwrap().clone();
+    assert_eq!(pids.len(), 3, "{pids:?}");
+    drop(executor);
+    drop(ipc);
+    let status = set.stop();
+    assert!(status.success(), "{status:?}\n{}", set.log());
+    for (name, pid) in pids {
+        assert!(!alive(pid), "{name} ({pid}) still runs");
+    }
+    assert_eq!(ipc_files(&set.prefix), Vec::<PathBuf>::new(), "iceoryx2 files left behind");
+}
+
+#[test]
+fn self_supervised_gating_records_exactly_the_frames_above_beta() {
+    let dir = scratch("gating-model");
+    let model = random_model(&dir, 7);
+    // β in the middle of what this network says on the corridor, so both sides are populated:
+    // probe the distribution first with a short unrecorded episode at β = 0.5.
+    let beta = {
+        let processes = format!(
+            "{}\n{}",
+            sim(r#""--lockstep", "--mode", "self_supervised""#),
+            inference(&format!(r#""--mode", "self_supervised", "--model", "{}""#, model.display()))
+        );
+        let set = Set::launch("gating-probe", &processes);
+        let ipc = set.ipc("test-executor");
+        set.wait_for::<PolicyDecision>(&ipc);
+        let decisions = Decisions::collect(&set.prefix);
+        Executor::new(&ipc, Limits::default())
+            .unwrap()
+            .episode(&spec(ControlMode::SelfSupervised, 60, None))
+            .unwrap();
+        let mut p: Vec<f32> = decisions.finish().iter().map(|(_, d)| d.p_record).collect();
+        p.sort_by(f32::total_cmp);
+        assert!(p.len() >= 60 && p[0] < p[p.len() - 1], "p_record does not vary: {p:?}");
+        p[p.len() / 2]
+    };
+    let processes = format!(
+        "{}\n{}\n{RECORDER}",
+        sim(r#""--lockstep", "--mode", "self_supervised""#),
+        inference(&format!(
+            r#""--mode", "self_supervised", "--model", "{}", "--beta", "{beta}""#,
+            model.display()
+        ))
+    );
+    let set = Set::launch("gating", &processes);
+    let ipc = set.ipc("test-executor");
+    set.wait_for::<RecorderStatus>(&ipc);
+    let decisions = Decisions::collect(&set.prefix);
+    let dataset = set.run_dir().join("datasets/dn-0001");
+    let mut executor = Executor::new(&ipc, Limits::default()).unwrap();
+    let outcome =
+        executor.episode(&spec(ControlMode::SelfSupervised, 150, Some(dataset.clone()))).unwrap();
+    let decisions = decisions.finish();
+    // The decisions of this episode: simulated time restarts at 0 with it.
+    let first = decisions
+        .iter()
+        .rposition(|(h, _)| h.sim_time_ns() == Some(0))
+        .expect("the episode's first frame");
+    let episode = &decisions[first..];
+    assert_eq!(episode.len() as u64, outcome.frames, "one decision per frame in lockstep");
+    let mut above = Vec::new();
+    for (h, d) in episode {
+        let nav_drove = d.executed_source().unwrap() == CommandSource::Nav;
+        let recorded = d.flags & PolicyDecision::RECORDED != 0;
+        assert_eq!(recorded, nav_drove && d.p_record > beta, "{d:?}");
+        assert_eq!(
+            d.label_source().unwrap(),
+            if recorded { LabelOrigin::Sensor } else { LabelOrigin::None }
+        );
+        assert_eq!(
+            d.flags & PolicyDecision::HAS_HUMAN,
+            0,
+            "no human command outside teleop/DAgger"
+        );
+        if recorded {
+            assert_eq!(d.label(), Some([d.sensor_v, d.sensor_omega]), "labelled by π_s");
+            above.push(h.source_frame().unwrap().0);
+        }
+    }
+    assert!(
+        !above.is_empty() && above.len() < episode.len(),
+        "{} of {}",
+        above.len(),
+        episode.len()
+    );
+    // The dataset holds exactly those frames (or counts the ones the recorder missed).
+    let index = DatasetIndex::read(&dataset).unwrap();
+    let missed = index.episodes[0].dropped.get("recorder/frames_missed").copied().unwrap_or(0);
+    let samples = SampleSet::load(std::slice::from_ref(&dataset), SIDE).unwrap();
+    assert_eq!(samples.len() as u64 + missed, above.len() as u64);
+    assert!(samples.sources.iter().all(|s| *s == LabelSource::Sensor));
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn hot_reload_switches_networks_at_one_frame_and_misses_none_in_real_time() {
+    let dir = scratch("reload-models");
+    let first = random_model(&dir, 1);
+    let second = random_model(&dir, 2);
+    let processes = format!(
+        "{}\n{}",
+        sim(r#""--realtime", "--mode", "autonomous""#),
+        inference(&format!(r#""--mode", "autonomous", "--model", "{}""#, first.display()))
+    );
+    let set = Set::launch("reload", &processes);
+    let ipc = set.ipc("test-trainer");
+    set.wait_for::<PolicyDecision>(&ipc);
+    let decisions = Decisions::collect(&set.prefix);
+    let model = ipc.publisher::<ModelAnnounce>().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while decisions.len() < 45 {
+        assert!(Instant::now() < deadline, "no decisions:\n{}", set.log());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let path = |f: &str| FixedPath::new(&second.join(f).display().to_string()).unwrap();
+    model
+        .publish_now(&ModelAnnounce {
+            version: 2,
+            iteration: 1,
+            _pad: 0,
+            nav_path: path("nav.safetensors"),
+            record_path: path("record.safetensors"),
+        })
+        .unwrap();
+    while decisions.len() < 120 {
+        assert!(Instant::now() < deadline, "decisions stopped:\n{}", set.log());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let all = decisions.finish();
+    // Contiguous: every published decision arrived, and every camera frame was decided on.
+    for pair in all.windows(2) {
+        let (a, b) = (&pair[0].0, &pair[1].0);
+        assert_eq!(b.seq, a.seq + 1, "decision lost");
+        assert_eq!(b.frame_seq, a.frame_seq + 1, "frame skipped at {}", a.frame_seq);
+    }
+    let versions: Vec<u32> = all.iter().map(|(_, d)| d.model_version).collect();
+    let switch = versions.iter().position(|v| *v == 2).expect("the new model never ran");
+    assert!(versions[..switch].iter().all(|v| *v == 0), "{versions:?}");
+    assert!(versions[switch..].iter().all(|v| *v == 2), "switched back: {versions:?}");
+    assert!(switch >= 40, "switched before the announcement: {switch}");
+    // The second network's outputs differ from the first's.
+    let nav = |range: &[(Header, PolicyDecision)]| {
+        range.iter().map(|(_, d)| d.nav_v).sum::<f32>() / range.len() as f32
+    };
+    assert_ne!(nav(&all[..switch]), nav(&all[switch..]));
+    assert!(set.log().contains("networks swapped in"), "{}", set.log());
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn a_recorder_killed_mid_episode_leaves_files_python_mcap_reads_and_a_consistent_index() {
+    let python = Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python");
+    assert!(python.is_file(), "{} missing: `make test` creates the .venv", python.display());
+    let processes = format!(
+        "{}\n{}\n{RECORDER}",
+        sim(r#""--lockstep", "--mode", "teleop""#),
+        inference(r#""--mode", "teleop""#)
+    );
+    let set = Set::launch("kill", &processes);
+    let ipc = set.ipc("test-executor");
+    set.wait_for::<RecorderStatus>(&ipc);
+    let dataset = set.run_dir().join("datasets/demo");
+    let mut executor = Executor::new(&ipc, Limits::default()).unwrap();
+    let closed = executor.episode(&spec(ControlMode::Teleop, 60, Some(dataset.clone()))).unwrap();
+    // The second episode runs until the recorder has written well past a few 16 KiB chunks.
+    let control = ipc.publisher::<RunControl>().unwrap();
+    let status = ipc.subscriber::<RecorderStatus>(Delivery::Buffered(16)).unwrap();
+    control
+        .publish_now(&RunControl {
+            episode: 2,
+            command: RunCommand::EpisodeStart.raw(),
+            mode: ControlMode::Teleop.raw(),
+            dataset: FixedPath::new(&dataset.display().to_string()).unwrap(),
+            ..Default::default()
+        })
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        assert!(Instant::now() < deadline, "the recorder did not get going:\n{}", set.log());
+        if let Some((_, s)) = status.wait(Duration::from_millis(200)).unwrap()
+            && s.episode == 2
+            && s.frames_written >= 150
+        {
+            break;
+        }
+    }
+    let pid = set.pid("recorder");
+    // SAFETY: kills the recorder child of our launcher.
+    unsafe { libc::kill(pid, libc::SIGKILL) };
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while alive(pid) {
+        assert!(Instant::now() < deadline);
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // The index lists only the closed episode, and its frames are all readable.
+    let index = DatasetIndex::read(&dataset).unwrap();
+    assert_eq!(index.episodes.len(), 1);
+    assert_eq!(index.episodes[0].frames, closed.recorded.unwrap());
+    let cut = dataset.join("episode-0001.mcap");
+    assert!(cut.is_file());
+    // The Python reader, as a user would: every message before the cut, then the cut itself.
+    let script = r#"
+import sys
+from mcap.reader import make_reader
+from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Message
+def count(path):
+    topics, n = {}, {}
+    try:
+        with open(path, "rb") as f:
+            for record in StreamReader(f).records:
+                if isinstance(record, Channel):
+                    topics[record.id] = record.topic
+                elif isinstance(record, Message):
+                    t = topics[record.channel_id]
+                    n[t] = n.get(t, 0) + 1
+        how = "complete"
+    except Exception as e:
+        how = type(e).__name__
+    return sum(n.values()), n.get("/ms3l/sample", 0), how
+for path in sys.argv[1:]:
+    print(*count(path))
+with open(sys.argv[1], "rb") as f:
+    print(sum(1 for _ in make_reader(f).iter_messages()))
+"#;
+    let out = Command::new(&python)
+        .arg("-c")
+        .arg(script)
+        .arg(dataset.join("episode-0000.mcap"))
+        .arg(&cut)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
+    let lines: Vec<Vec<&str>> = text.lines().map(|l| l.split(' ').collect()).collect();
+    // The closed episode: 3 messages per frame (image, depth, sample), read to its end.
+    let kept = closed.recorded.unwrap();
+    assert_eq!(lines[0], [&(kept * 3).to_string(), &kept.to_string(), "complete"], "{text}");
+    assert_eq!(lines[2], [(kept * 3).to_string()], "the indexed reader agrees: {text}");
+    // The cut one: everything up to the last complete chunk (most of the 150 frames written),
+    // then the reader stops at the cut.
+    let cut_samples: u64 = lines[1][1].parse().unwrap();
+    assert!(cut_samples >= 100, "{text}");
+    assert_ne!(lines[1][2], "complete", "the cut file has no footer: {text}");
+    let samples = SampleSet::load(std::slice::from_ref(&dataset), SIDE).unwrap();
+    assert_eq!(samples.len() as u64, kept + cut_samples);
+}
