@@ -97,13 +97,13 @@ impl Set {
             std::thread::spawn(move || {
                 for line in BufReader::new(stream).lines().map_while(Result::ok) {
                     // The supervisor's "started process=NAME pid=N".
-                    if let (Some(p), Some(n)) = (line.find("process="), line.find(" pid=")) {
-                        if line.contains("started") {
-                            let name = line[p + 8..].split_whitespace().next().unwrap_or("");
-                            let pid = line[n + 5..].split_whitespace().next().unwrap_or("");
-                            if let Ok(pid) = pid.parse() {
-                                pids.lock().unwrap().push((name.to_string(), pid));
-                            }
+                    if let (Some(p), Some(n)) = (line.find("process="), line.find(" pid="))
+                        && line.contains("started")
+                    {
+                        let name = line[p + 8..].split_whitespace().next().unwrap_or("");
+                        let pid = line[n + 5..].split_whitespace().next().unwrap_or("");
+                        if let Ok(pid) = pid.parse() {
+                            pids.lock().unwrap().push((name.to_string(), pid));
                         }
                     }
                     let mut l = log.lock().unwrap();
