@@ -1,5 +1,5 @@
 # ms3l: two commands do all the set-up on a fresh Debian machine.
-#   make demo   the main job (today: scripts/demo.sh — the simulator through the pipeline, benchmarks)
+#   make demo   the main job: the simulated robot learning through the process set (scripts/demo.sh)
 #   make test   the whole test suite (what CI runs)
 # Both install what is missing (Debian packages, the .venv with torch==2.13.0) and build once,
 # in one profile (release), so the heavy C++ crates (libtorch, OpenCV) are compiled a single time.
@@ -19,7 +19,7 @@ export VIRTUAL_ENV := $(VENV)
 export PATH := $(VENV)/bin:$(HOME)/.cargo/bin:$(PATH)
 export LIBTORCH_USE_PYTORCH := 1
 
-.PHONY: demo test build bootstrap deb venv lint bench-ipc doctor clean
+.PHONY: demo test build bootstrap deb venv lint bench bench-ipc doctor clean
 
 demo: build
 	scripts/demo.sh
@@ -63,6 +63,12 @@ lint:
 
 bench-ipc: build
 	./target/release/ms3l bench ipc
+
+# The benchmarks, each a ratio against a baseline measured in the same run (kept out of the demo).
+bench: build
+	./target/release/ms3l sim bench
+	./target/release/ms3l bench ipc
+	./target/release/ms3l bench inference --arch code
 
 doctor: build
 	./target/release/ms3l doctor

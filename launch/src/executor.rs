@@ -354,7 +354,7 @@ fn wait_model(
             let phase = status.phase().map_or("?", |p| p.name());
             progress(&format!(
                 "  trainer: {phase} epoch {}/{} ({:.0} %)",
-                status.epoch + 1,
+                (status.epoch + 1).min(status.epochs),
                 status.epochs,
                 status.progress * 100.0
             ));

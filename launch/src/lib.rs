@@ -6,6 +6,7 @@ pub mod doctor;
 pub mod episode;
 pub mod executor;
 pub mod ipc_stats;
+pub mod replay;
 pub mod sim_bench;
 pub mod sim_snapshot;
 pub mod train_cmd;

@@ -280,8 +280,10 @@ fn spec(mode: ControlMode, frames: u64, dataset: Option<PathBuf>) -> EpisodeSpec
 
 #[test]
 fn a_teleop_episode_through_the_set_lands_in_a_dataset_and_sigint_leaves_nothing() {
+    // The recorder also keeps the full log of every topic.
+    let recorder = RECORDER.replace(r#""16"]"#, r#""16", "--full", "full"]"#);
     let processes = format!(
-        "{}\n{}\n{RECORDER}",
+        "{}\n{}\n{recorder}",
         sim(r#""--lockstep", "--mode", "teleop""#),
         inference(r#""--mode", "teleop""#)
     );
@@ -323,6 +325,24 @@ fn a_teleop_episode_through_the_set_lands_in_a_dataset_and_sigint_leaves_nothing
         assert!(!alive(pid), "{name} ({pid}) still runs");
     }
     assert_eq!(ipc_files(&set.prefix), Vec::<PathBuf>::new(), "iceoryx2 files left behind");
+    // The full log holds every topic of the set, the episode's frames among them.
+    let mut per_topic = std::collections::BTreeMap::<String, u64>::new();
+    for sample in ms3l_recorder::full::FullLogReader::open(&set.run_dir().join("full")).unwrap() {
+        *per_topic.entry(sample.unwrap().topic).or_default() += 1;
+    }
+    for topic in [
+        "camera/left",
+        "camera/depth",
+        "base/state",
+        "teleop/cmd",
+        "policy/decision",
+        "base/cmd",
+        "sim/truth",
+        "run/control",
+    ] {
+        assert!(per_topic.get(topic).copied().unwrap_or(0) > 0, "{topic} missing: {per_topic:?}");
+    }
+    assert!(per_topic["camera/left"] >= frames, "{per_topic:?}");
 }
 
 #[test]
@@ -560,4 +580,84 @@ with open(sys.argv[1], "rb") as f:
     assert_ne!(lines[1][2], "complete", "the cut file has no footer: {text}");
     let samples = SampleSet::load(std::slice::from_ref(&dataset), SIDE).unwrap();
     assert_eq!(samples.len() as u64, kept + cut_samples);
+}
+
+#[test]
+fn the_shipped_launch_files_parse_and_name_built_programs() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let bin = Path::new(env!("CARGO_BIN_EXE_ms3l")).parent().unwrap();
+    for name in ["sim.toml", "train.toml"] {
+        let path = root.join(name);
+        let file = ms3l_runtime::launchfile::LaunchFile::load(&path)
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        for p in &file.processes {
+            assert!(bin.join(&p.command).is_file(), "{name}: {} is not a built program", p.command);
+        }
+        // train.toml ends with its executor; sim.toml runs until Ctrl-C.
+        let ends = file.processes.iter().filter(|p| p.ends_launch).count();
+        assert_eq!(ends, usize::from(name == "train.toml"), "{name}");
+    }
+}
+
+#[test]
+fn sigterm_stops_the_trainer_between_two_batches_and_announces_nothing() {
+    // A dataset to train on: a short teleop episode through the set.
+    let processes = format!(
+        "{}\n{}\n{RECORDER}",
+        sim(r#""--lockstep", "--mode", "teleop""#),
+        inference(r#""--mode", "teleop""#)
+    );
+    let set = Set::launch("trainer-stop", &processes);
+    let ipc = set.ipc("test-executor");
+    set.wait_for::<RecorderStatus>(&ipc);
+    let layout = ms3l_learn::protocol::RunLayout::new(set.run_dir());
+    let mut executor = Executor::new(&ipc, Limits::default()).unwrap();
+    executor.episode(&spec(ControlMode::Teleop, 200, Some(layout.nav_dataset(0)))).unwrap();
+    // The trainer alone, told that iteration 0's data is closed.
+    let trainer_bin = Path::new(env!("CARGO_BIN_EXE_ms3l")).parent().unwrap().join("ms3l-trainer");
+    let mut trainer = Command::new(trainer_bin)
+        .env("MS3L_IPC_PREFIX", &set.prefix)
+        .env("RUST_LOG", "warn")
+        .args(["--preset", "quick", "--device", "cpu", "--threads", "1", "--run-dir"])
+        .arg(set.run_dir())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let status = ipc.subscriber::<TrainerStatus>(Delivery::Buffered(4)).unwrap();
+    let models = ipc.subscriber::<ModelAnnounce>(Delivery::Buffered(4)).unwrap();
+    let control = ipc.publisher::<RunControl>().unwrap();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    // Repeat the command until the trainer is training (it may not have subscribed yet).
+    loop {
+        assert!(Instant::now() < deadline, "the trainer never trained");
+        control
+            .publish_now(&RunControl {
+                command: RunCommand::DatasetClosed.raw(),
+                dataset: FixedPath::new(&set.run_dir().display().to_string()).unwrap(),
+                ..Default::default()
+            })
+            .unwrap();
+        if let Some((_, s)) = status.wait(Duration::from_millis(500)).unwrap()
+            && s.phase().unwrap() == TrainerPhase::TrainingNav
+            && s.progress > 0.0
+        {
+            break;
+        }
+    }
+    let asked = Instant::now();
+    // SAFETY: signals the trainer we started.
+    unsafe { libc::kill(trainer.id() as i32, libc::SIGTERM) };
+    let exit = loop {
+        if let Some(exit) = trainer.try_wait().unwrap() {
+            break exit;
+        }
+        assert!(asked.elapsed() < Duration::from_secs(10), "the trainer did not stop");
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    let took = asked.elapsed();
+    assert!(exit.success(), "{exit:?}");
+    // One batch of 64 on 64×64 images takes a few tens of ms here; a second is the bound.
+    assert!(took < Duration::from_secs(1), "stopping took {took:?}");
+    assert!(models.receive().unwrap().is_none(), "a model was announced");
+    assert_eq!(layout.latest_model(), None, "a model folder was left");
 }

@@ -5,6 +5,7 @@ pub mod doctor;
 pub mod ipc;
 pub mod launch;
 pub mod protocol;
+pub mod replay;
 pub mod sim;
 pub mod train;
 
@@ -50,6 +51,8 @@ enum Command {
     Launch(launch::Args),
     /// Runs the MS3L protocol over a launched process set (the executor of `launch/train.toml`).
     Protocol(protocol::Args),
+    /// Republishes a full log (`ms3l-recorder --full`) on the live topics.
+    Replay(replay::Args),
 }
 
 /// Runs the parsed command line.
@@ -62,6 +65,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Doctor(args) => doctor::run(args),
         Command::Launch(args) => launch::run(args),
         Command::Protocol(args) => protocol::run(args),
+        Command::Replay(args) => replay::run(args),
     }
 }
 

@@ -27,7 +27,10 @@ pub struct LoadedModel {
 /// only the newest is loaded.
 pub struct ModelLoader {
     requests: mpsc::Sender<ModelAnnounce>,
-    loaded: mpsc::Receiver<Result<LoadedModel, String>>,
+    /// Each answer with the number of requests it settles (queued ones are skipped for the newest).
+    loaded: mpsc::Receiver<(usize, Result<LoadedModel, String>)>,
+    /// Requests not yet answered.
+    pending: usize,
 }
 
 /// The checkpoint folder an announcement names (the navigation net's folder; both files of a
@@ -51,8 +54,10 @@ impl ModelLoader {
         std::thread::Builder::new().name("model-loader".into()).spawn(move || {
             while let Ok(mut announce) = inbox.recv() {
                 // Only the newest of what queued up is worth loading.
+                let mut settles = 1;
                 while let Ok(newer) = inbox.try_recv() {
                     announce = newer;
+                    settles += 1;
                 }
                 let result = checkpoint_dir(&announce).and_then(|dir| {
                     Policy::load(&dir, device)
@@ -64,28 +69,56 @@ impl ModelLoader {
                         })
                         .map_err(|e| format!("{}: {}", dir.display(), error_chain(&e)))
                 });
-                if done.send(result).is_err() {
+                if done.send((settles, result)).is_err() {
                     return;
                 }
             }
         })?;
-        Ok(Self { requests, loaded })
+        Ok(Self { requests, loaded, pending: 0 })
     }
 
     /// Asks for `announce` to be loaded.
-    pub fn request(&self, announce: ModelAnnounce) {
+    pub fn request(&mut self, announce: ModelAnnounce) {
         // The thread only ends when this loader is dropped, so a send cannot fail before.
-        let _ = self.requests.send(announce);
+        if self.requests.send(announce).is_ok() {
+            self.pending += 1;
+        }
+    }
+
+    /// Requests still loading.
+    pub fn pending(&self) -> usize {
+        self.pending
+    }
+
+    fn answered(
+        &mut self,
+        r: Option<(usize, Result<LoadedModel, String>)>,
+    ) -> Option<Result<LoadedModel, String>> {
+        let (settles, result) = r?;
+        self.pending = self.pending.saturating_sub(settles);
+        Some(result)
     }
 
     /// A model that finished loading (or failed to), without waiting.
-    pub fn poll(&self) -> Option<Result<LoadedModel, String>> {
-        self.loaded.try_recv().ok()
+    pub fn poll(&mut self) -> Option<Result<LoadedModel, String>> {
+        let r = self.loaded.try_recv().ok();
+        self.answered(r)
+    }
+
+    /// Waits up to `timeout` for the next loaded model: between episodes, so the first frame of
+    /// the next one already runs the announced networks.
+    pub fn wait_timeout(
+        &mut self,
+        timeout: std::time::Duration,
+    ) -> Option<Result<LoadedModel, String>> {
+        let r = self.loaded.recv_timeout(timeout).ok();
+        self.answered(r)
     }
 
     /// Waits for the next loaded model (start-up, tests).
-    pub fn wait(&self) -> Option<Result<LoadedModel, String>> {
-        self.loaded.recv().ok()
+    pub fn wait(&mut self) -> Option<Result<LoadedModel, String>> {
+        let r = self.loaded.recv().ok();
+        self.answered(r)
     }
 }
 
@@ -162,7 +195,7 @@ mod tests {
 
     #[test]
     fn a_missing_checkpoint_is_reported_not_fatal() {
-        let loader = ModelLoader::spawn(tch::Device::Cpu).unwrap();
+        let mut loader = ModelLoader::spawn(tch::Device::Cpu).unwrap();
         loader.request(ModelAnnounce {
             version: 3,
             nav_path: FixedPath::new("/nonexistent/m/nav.safetensors").unwrap(),

@@ -211,12 +211,24 @@ fn drain_side_topics(topics: &Topics, state: &mut Loop) -> Result<()> {
     if let Some((h, b)) = topics.base.receive()? {
         state.inputs.base(&h, b);
     }
+    while let Some((_, announce)) = topics.model.receive()? {
+        if announce.version > state.model_version {
+            state.loader.request(announce);
+        }
+    }
     while let Some((_, c)) = topics.control.receive()? {
         let mode = match c.command() {
             Ok(RunCommand::SetMode | RunCommand::EpisodeStart) => c.mode(),
             Ok(_) => continue,
             Err(e) => Err(e),
         };
+        if c.command().ok() == Some(RunCommand::EpisodeStart) && state.loader.pending() > 0 {
+            // Between episodes nothing is real-time: let the announced networks finish loading,
+            // so the episode's first frame already runs them.
+            if let Some(loaded) = state.loader.wait_timeout(Duration::from_secs(10)) {
+                swap_in(state, loaded);
+            }
+        }
         match mode {
             Ok(mode) => {
                 if mode != state.controller.mode() {
@@ -226,11 +238,6 @@ fn drain_side_topics(topics: &Topics, state: &mut Loop) -> Result<()> {
                 state.recording_off = false;
             }
             Err(e) => tracing::warn!(%e, "run/control: ignored"),
-        }
-    }
-    while let Some((_, announce)) = topics.model.receive()? {
-        if announce.version > state.model_version {
-            state.loader.request(announce);
         }
     }
     let presses = state.inputs.take_presses();
@@ -248,6 +255,12 @@ fn drain_side_topics(topics: &Topics, state: &mut Loop) -> Result<()> {
 
 fn swap_in_loaded_model(state: &mut Loop) {
     while let Some(loaded) = state.loader.poll() {
+        swap_in(state, loaded);
+    }
+}
+
+fn swap_in(state: &mut Loop, loaded: Result<ms3l_inference::LoadedModel, String>) {
+    {
         match loaded {
             Ok(m) if m.version > state.model_version => {
                 tracing::info!(

@@ -18,6 +18,7 @@ use ms3l_ipc::topics::{self, Delivery};
 use ms3l_ipc::{Ipc, shutdown};
 use ms3l_learn::dataset::EpisodeMeta;
 use ms3l_learn::profile::Profile;
+use ms3l_recorder::full::{FullLogOptions, FullLogThread};
 use ms3l_recorder::{FrameCache, Job, Refused, Report, WriterThread, sample_record};
 use ms3l_schemas::*;
 
@@ -45,6 +46,60 @@ struct Args {
     /// Compressed chunk size (KiB): what a killed recorder loses at most.
     #[arg(long, default_value_t = 4096)]
     chunk_kib: u64,
+    /// Also log every sample of every topic at full resolution into this folder
+    /// (`full-NNNNNN.mcap`, for `ms3l replay` and debugging). Relative: inside the run folder.
+    #[arg(long)]
+    full: Option<PathBuf>,
+}
+
+/// The topics only the full log needs (every sample, buffered).
+struct FullTopics {
+    log: FullLogThread,
+    ranges: ms3l_ipc::Subscriber<UltrasonicRanges>,
+    state: ms3l_ipc::Subscriber<BaseState>,
+    cmd: ms3l_ipc::Subscriber<BaseCmd>,
+    teleop: ms3l_ipc::Subscriber<TeleopCmd>,
+    model: ms3l_ipc::Subscriber<ModelAnnounce>,
+    trainer: ms3l_ipc::Subscriber<TrainerStatus>,
+    truth: ms3l_ipc::Subscriber<SimTruth>,
+}
+
+impl FullTopics {
+    fn new(ipc: &Ipc, dir: &std::path::Path) -> Result<Self> {
+        let log = FullLogThread::spawn(dir, FullLogOptions::default(), 256 << 20)
+            .with_context(|| format!("opening the full log in {}", dir.display()))?;
+        Ok(Self {
+            log,
+            ranges: ipc.subscriber(Delivery::Buffered(4))?,
+            state: ipc.subscriber(Delivery::Buffered(4))?,
+            cmd: ipc.subscriber(Delivery::Buffered(4))?,
+            teleop: ipc.subscriber(Delivery::Buffered(4))?,
+            model: ipc.subscriber(Delivery::Buffered(4))?,
+            trainer: ipc.subscriber(Delivery::Buffered(4))?,
+            truth: ipc.subscriber(Delivery::Buffered(16))?,
+        })
+    }
+
+    /// Logs what arrived on the topics the dataset does not use.
+    fn drain(&self) -> Result<()> {
+        fn each<M: ms3l_ipc::Message>(
+            sub: &ms3l_ipc::Subscriber<M>,
+            log: &FullLogThread,
+        ) -> Result<()> {
+            while let Some((h, m)) = sub.receive()? {
+                // Refused: counted by the log (behind, or stopped on a disk error it reports).
+                let _ = log.message(&h, &m);
+            }
+            Ok(())
+        }
+        each(&self.ranges, &self.log)?;
+        each(&self.state, &self.log)?;
+        each(&self.cmd, &self.log)?;
+        each(&self.teleop, &self.log)?;
+        each(&self.model, &self.log)?;
+        each(&self.trainer, &self.log)?;
+        each(&self.truth, &self.log)
+    }
 }
 
 struct Topics {
@@ -88,6 +143,7 @@ struct Recorder {
     chunk_bytes: u64,
     rotate: Option<Duration>,
     path: Option<PathBuf>,
+    full: Option<FullTopics>,
 }
 
 /// How long a stopping episode waits for the decisions of frames already received.
@@ -117,11 +173,17 @@ fn main() -> Result<()> {
         chunk_bytes: args.chunk_kib.max(1) << 10,
         rotate: (args.rotate_s > 0.0).then(|| Duration::from_secs_f64(args.rotate_s)),
         path: None,
+        full: None,
     };
-    let dataset = args.dataset.as_ref().map(|d| match std::env::var_os("MS3L_RUN_DIR") {
+    let in_run = |d: &PathBuf| match std::env::var_os("MS3L_RUN_DIR") {
         Some(run) if d.is_relative() => PathBuf::from(run).join(d),
         _ => d.clone(),
-    });
+    };
+    let dataset = args.dataset.as_ref().map(in_run);
+    rec.full = match args.full.as_ref().map(in_run) {
+        Some(dir) => Some(FullTopics::new(&ipc, &dir)?),
+        None => None,
+    };
     if let Some(dir) = &dataset {
         let meta = EpisodeMeta {
             mode: args.mode.as_str().into(),
@@ -153,6 +215,9 @@ fn main() -> Result<()> {
             rec.drain_frames(&topics)?;
             rec.decision(&h, &d);
         }
+        if let Some(full) = &rec.full {
+            full.drain()?;
+        }
         rec.maybe_close(&topics)?;
         rec.reports(&topics)?;
         if last_status.elapsed() > Duration::from_secs(1) {
@@ -166,9 +231,15 @@ fn main() -> Result<()> {
         rec.decision(&h, &d);
     }
     rec.finish(&topics)?;
-    let Recorder { writer, .. } = rec;
+    let Recorder { writer, full, .. } = rec;
     for r in writer.shut_down() {
         log_report(&r);
+    }
+    if let Some(full) = full {
+        full.drain()?;
+        let dropped = full.log.dropped();
+        let summary = full.log.finish().context("closing the full log")?;
+        tracing::info!(?summary, dropped, "full log closed");
     }
     Ok(())
 }
@@ -248,7 +319,10 @@ impl Recorder {
     }
 
     fn drain_control(&mut self, topics: &Topics) -> Result<()> {
-        while let Some((_, c)) = topics.control.receive()? {
+        while let Some((h, c)) = topics.control.receive()? {
+            if let Some(full) = &self.full {
+                let _ = full.log.message(&h, &c);
+            }
             match c.command() {
                 Ok(RunCommand::EpisodeStart) => {
                     let dir = c.dataset.as_str().unwrap_or_default();
@@ -285,6 +359,9 @@ impl Recorder {
                 tracing::warn!(%e, "camera/left: frame ignored");
                 continue;
             }
+            if let Some(full) = &self.full {
+                let _ = full.log.image(topics::CAMERA_LEFT.name, &h, frame.pixels());
+            }
             let size = (h.width as usize, h.height as usize);
             self.cache.add_rgb(h.header.seq, frame.pixels(), size, h.stride_bytes as usize)?;
             self.last_left_seq = Some(h.header.seq);
@@ -297,6 +374,9 @@ impl Recorder {
         }
         while let Some(depth) = topics.depth.receive()? {
             let h = *depth.header();
+            if let Some(full) = &self.full {
+                let _ = full.log.image(topics::CAMERA_DEPTH.name, &h, depth.pixels());
+            }
             let (Some((seq, _)), Some(values)) = (h.header.source_frame(), depth.depth()) else {
                 continue;
             };
@@ -309,6 +389,9 @@ impl Recorder {
     }
 
     fn decision(&mut self, h: &Header, d: &PolicyDecision) {
+        if let Some(full) = &self.full {
+            let _ = full.log.message(h, d);
+        }
         if let Some((seq, _)) = h.source_frame() {
             self.last_decided_seq = self.last_decided_seq.max(Some(seq));
         }
