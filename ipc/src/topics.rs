@@ -240,8 +240,8 @@ mod tests {
                 spec.samples_per_publisher()
             );
         }
-        // 4 subscribers × (4 buffer + 2 borrowed) + 1 history + 2 loaned.
-        assert_eq!(CAMERA_LEFT.samples_per_publisher(), 27);
+        // 5 subscribers × (4 buffer + 2 borrowed) + 1 history + 2 loaned.
+        assert_eq!(CAMERA_LEFT.samples_per_publisher(), 33);
     }
 
     #[test]
@@ -263,8 +263,9 @@ mod tests {
         let plan = shared_memory_plan(ImageLimits::default());
         let total: usize = plan.iter().map(|(_, b)| b).sum();
         let left = plan.iter().find(|(n, _)| *n == "camera/left").unwrap().1;
-        assert!(left >= 27 * 1280 * 720 * 3);
-        assert!(total < 200 << 20, "{total}");
+        assert!(left >= 33 * 1280 * 720 * 3);
+        // HD720 with five image subscribers: ≈ 204 MiB, nearly all of it the two image topics.
+        assert!(total < 256 << 20, "{total}");
         let vga: usize =
             shared_memory_plan(ImageLimits::for_mode(zed::Mode::Vga)).iter().map(|(_, b)| b).sum();
         assert!(vga < total / 2);

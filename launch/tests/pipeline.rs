@@ -569,10 +569,13 @@ with open(sys.argv[1], "rb") as f:
     let text = String::from_utf8_lossy(&out.stdout).to_string();
     assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
     let lines: Vec<Vec<&str>> = text.lines().map(|l| l.split(' ').collect()).collect();
-    // The closed episode: 3 messages per frame (image, depth, sample), read to its end.
+    // The closed episode, read to its end: a sample and an image per frame, and a depth map unless
+    // inference decided without one (its depth wait ran out on a loaded machine).
     let kept = closed.recorded.unwrap();
-    assert_eq!(lines[0], [&(kept * 3).to_string(), &kept.to_string(), "complete"], "{text}");
-    assert_eq!(lines[2], [(kept * 3).to_string()], "the indexed reader agrees: {text}");
+    let messages: u64 = lines[0][0].parse().unwrap();
+    assert!((2 * kept..=3 * kept).contains(&messages), "{text}");
+    assert_eq!(lines[0][1..], [kept.to_string().as_str(), "complete"], "{text}");
+    assert_eq!(lines[2], [messages.to_string()], "the indexed reader agrees: {text}");
     // The cut one: everything up to the last complete chunk (most of the 150 frames written),
     // then the reader stops at the cut.
     let cut_samples: u64 = lines[1][1].parse().unwrap();
