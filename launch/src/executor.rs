@@ -42,8 +42,10 @@ pub struct EpisodeOutcome {
 pub struct TrainOutcome {
     /// MS3L iteration whose data was trained on.
     pub iteration: u32,
-    /// The announced model version.
+    /// The model in use afterwards: the announced one, or the previous one when training failed.
     pub version: u64,
+    /// The trainer produced no model (see its log); the previous one stays active.
+    pub failed: bool,
     /// Samples trained on (navigation).
     pub samples: u64,
     /// Navigation validation loss.
@@ -189,13 +191,18 @@ impl Executor {
             dataset: fixed(&layout.root)?,
             ..Default::default()
         };
+        // A status from before this request must not be read as its outcome.
+        while self.topics.trainer.receive()?.is_some() {}
         self.topics.control.publish_now(&closed)?;
         let (announce, status) =
-            wait_model(&self.topics, self.model_version, self.limits.train, progress)?;
-        self.model_version = announce.version;
+            wait_model(&self.topics, self.model_version, iteration, self.limits.train, progress)?;
+        if let Some(a) = &announce {
+            self.model_version = a.version;
+        }
         Ok(TrainOutcome {
             iteration,
-            version: announce.version,
+            version: self.model_version,
+            failed: announce.is_none(),
             samples: status.samples,
             val_loss: status.val_loss,
             seconds: started.elapsed().as_secs_f64(),
@@ -237,10 +244,17 @@ pub fn run(
             Phase::Train { iteration } => {
                 progress(&format!("training after iteration {iteration}"));
                 let t = executor.train(layout, iteration, &mut progress)?;
-                progress(&format!(
-                    "  model {} announced after {:.0} s ({} samples, nav val MSE {:.4})",
-                    t.version, t.seconds, t.samples, t.val_loss
-                ));
+                if t.failed {
+                    progress(&format!(
+                        "  training failed after {:.0} s (see logs/trainer.log): model {} stays",
+                        t.seconds, t.version
+                    ));
+                } else {
+                    progress(&format!(
+                        "  model {} announced after {:.0} s ({} samples, nav val MSE {:.4})",
+                        t.version, t.seconds, t.samples, t.val_loss
+                    ));
+                }
                 summary.trainings.push(t);
             }
         }
@@ -325,13 +339,15 @@ fn wait_closed(topics: &Topics, episode: u32, limit: Duration) -> Result<u64> {
     bail!("the recorder did not close episode {episode} within {limit:?}")
 }
 
-/// Waits for a model newer than `after`, printing the trainer's progress now and then.
+/// Waits for a model newer than `after`, printing the trainer's progress now and then; `None`
+/// when the trainer reports that training `iteration` failed.
 fn wait_model(
     topics: &Topics,
     after: u64,
+    iteration: u32,
     limit: Duration,
     progress: &mut impl FnMut(&str),
-) -> Result<(ModelAnnounce, TrainerStatus)> {
+) -> Result<(Option<ModelAnnounce>, TrainerStatus)> {
     let deadline = Instant::now() + limit;
     let mut status = TrainerStatus::default();
     let mut shown = Instant::now();
@@ -341,6 +357,9 @@ fn wait_model(
         }
         if let Some((_, s)) = topics.trainer.receive()? {
             status = s;
+            if s.phase() == Ok(TrainerPhase::Failed) && s.iteration == iteration {
+                return Ok((None, status));
+            }
         }
         if let Some((_, a)) = topics.model.wait(Duration::from_millis(200))?
             && a.version > after
@@ -348,7 +367,7 @@ fn wait_model(
             if let Some((_, s)) = topics.trainer.receive()? {
                 status = s;
             }
-            return Ok((a, status));
+            return Ok((Some(a), status));
         }
         if shown.elapsed() > Duration::from_secs(10) {
             let phase = status.phase().map_or("?", |p| p.name());
@@ -383,12 +402,21 @@ pub fn table(summary: &Summary) -> String {
             e.collisions
         ));
     }
-    out.push_str("\n| training after iteration | model | samples | nav val MSE | s |\n|---|---|---|---|---|\n");
+    out.push_str(
+        "\n| training after iteration | model | samples | nav val MSE | s |\n|---|---|---|---|---|\n",
+    );
     for t in &summary.trainings {
-        out.push_str(&format!(
-            "| {} | {} | {} | {:.4} | {:.0} |\n",
-            t.iteration, t.version, t.samples, t.val_loss, t.seconds
-        ));
+        if t.failed {
+            out.push_str(&format!(
+                "| {} | failed: {} stays | - | - | {:.0} |\n",
+                t.iteration, t.version, t.seconds
+            ));
+        } else {
+            out.push_str(&format!(
+                "| {} | {} | {} | {:.4} | {:.0} |\n",
+                t.iteration, t.version, t.samples, t.val_loss, t.seconds
+            ));
+        }
     }
     out
 }

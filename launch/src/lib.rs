@@ -3,7 +3,6 @@
 pub mod bench_ipc;
 pub mod bench_learn;
 pub mod doctor;
-pub mod episode;
 pub mod executor;
 pub mod ipc_stats;
 pub mod replay;

@@ -11,35 +11,11 @@ fn ms3l() -> Command {
     cmd
 }
 
+mod common;
+use common::{alive, ipc_files};
+
 fn scratch(tag: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("ms3l-launch-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-/// Files of `prefix` in /dev/shm and /tmp/iceoryx2 (iceoryx2's root).
-fn ipc_files(prefix: &str) -> Vec<PathBuf> {
-    fn walk(dir: &Path, prefix: &str, out: &mut Vec<PathBuf>) {
-        let Ok(entries) = std::fs::read_dir(dir) else { return };
-        for e in entries.flatten() {
-            let path = e.path();
-            if path.is_dir() {
-                walk(&path, prefix, out);
-            } else if e.file_name().to_string_lossy().starts_with(prefix) {
-                out.push(path);
-            }
-        }
-    }
-    let mut out = Vec::new();
-    walk(Path::new("/dev/shm"), prefix, &mut out);
-    walk(Path::new("/tmp/iceoryx2"), prefix, &mut out);
-    out
-}
-
-fn alive(pid: i32) -> bool {
-    // SAFETY: signal 0 only checks that the process exists.
-    unsafe { libc::kill(pid, 0) == 0 }
+    common::scratch("launch", tag)
 }
 
 #[test]

@@ -13,6 +13,7 @@ pub mod config;
 pub mod control;
 pub mod dataset;
 pub mod device;
+pub mod episode;
 pub mod image;
 pub mod nets;
 pub mod objectives;

@@ -28,6 +28,9 @@ pub struct TrainJob {
     pub device: DeviceChoice,
     /// MS3L iteration, recorded in the checkpoint.
     pub iteration: u32,
+    /// Refuse (save nothing) when π_θn ends no better than always answering the mean label. The
+    /// trainer sets it: its checkpoints are hot-reloaded onto the robot. `ms3l train` only warns.
+    pub require_learning: bool,
 }
 
 /// A job that produced no checkpoint.
@@ -72,6 +75,17 @@ pub enum RetrainError {
     /// A network trained no epoch at all.
     #[error("{0} network: no epoch trained")]
     NoEpoch(&'static str),
+    /// π_θn's validation error is no better than always answering the mean label: it learned
+    /// nothing (a collapsed, saturated network); nothing saved, the active model stays.
+    #[error(
+        "navigation network learned nothing: validation MSE {val_loss:.4} is not below {baseline:.4}, the MSE of always answering the mean label"
+    )]
+    NotLearned {
+        /// The kept epoch's validation MSE.
+        val_loss: f64,
+        /// The constant predictor's validation MSE.
+        baseline: f64,
+    },
     /// The checkpoint could not be written.
     #[error("saving into {path}")]
     Save {
@@ -138,6 +152,14 @@ pub fn run(
         train::train(&mut policy, &nav_set, record_set.as_ref().unwrap_or(&nav_set), cfg, hooks)?;
     check_finite("navigation", report.nav_kept(), report.nav_val_samples > 0)?;
     check_finite("recording", report.record_kept(), report.record_val_samples > 0)?;
+    if let (Some(baseline), Some(kept)) = (constant_baseline(&nav_set, cfg), report.nav_kept())
+        && let Err(e) = check_learned(kept.val_loss, baseline)
+    {
+        if job.require_learning {
+            return Err(e);
+        }
+        tracing::warn!("{e} (saved anyway: this job does not require learning)");
+    }
     let meta = checkpoint_meta(job, &report);
     policy
         .save(&job.out, &meta)
@@ -161,6 +183,36 @@ fn check_finite(
             train_loss: e.train_loss,
             val_loss: e.val_loss,
         });
+    }
+    Ok(())
+}
+
+/// The validation MSE (as training measures it: the mean over samples of half the squared error
+/// of (v, ω)) of always answering the training split's mean label: what a network that learned
+/// nothing scores. `None` when nothing is held out.
+pub fn constant_baseline(set: &SampleSet, cfg: &TrainConfig) -> Option<f64> {
+    let (train, val) = train::split(set, cfg.val_fraction, cfg.seed);
+    if train.is_empty() || val.is_empty() {
+        return None;
+    }
+    let label = |i: i64| set.labels[i as usize].map(f64::from);
+    let mut mean = [0.0; 2];
+    for &i in &train {
+        let l = label(i);
+        mean[0] += l[0] / train.len() as f64;
+        mean[1] += l[1] / train.len() as f64;
+    }
+    let sq = |i: i64| {
+        let l = label(i);
+        ((l[0] - mean[0]).powi(2) + (l[1] - mean[1]).powi(2)) / 2.0
+    };
+    Some(val.iter().map(|&i| sq(i)).sum::<f64>() / val.len() as f64)
+}
+
+/// Refuses a navigation network no better than the constant predictor.
+fn check_learned(val_loss: f64, baseline: f64) -> Result<(), RetrainError> {
+    if val_loss >= baseline {
+        return Err(RetrainError::NotLearned { val_loss, baseline });
     }
     Ok(())
 }
@@ -198,4 +250,36 @@ fn write_report(out: &Path, cfg: &TrainConfig, report: &TrainReport) -> Result<(
         serde_json::to_string_pretty(&serde_json::json!({ "config": cfg, "report": report }))
             .map_err(|e| RetrainError::Report { path: path.clone(), source: e.into() })?;
     std::fs::write(&path, text).map_err(|source| RetrainError::Report { path, source })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_network_no_better_than_the_mean_label_is_refused() {
+        assert!(check_learned(0.0019, 0.05).is_ok());
+        let err = check_learned(0.48125, 0.05).unwrap_err();
+        assert!(err.to_string().contains("learned nothing"), "{err}");
+        assert!(check_learned(0.05, 0.05).is_err(), "equal to the baseline is not learning");
+    }
+
+    #[test]
+    fn the_constant_baseline_is_the_spread_of_the_held_out_labels() {
+        // Two episodes: one all (0.5, 0), one all (0.5, 1); whichever is held out, the mean of the
+        // other is off by 1 in ω for every held-out sample: MSE (0 + 1) / 2.
+        let mut set = SampleSet { side: 8, ..Default::default() };
+        for (ep, w) in [(0u32, 0.0f32), (1, 1.0)] {
+            for _ in 0..10 {
+                set.labels.push([0.5, w]);
+                set.episode.push(ep);
+            }
+        }
+        let cfg = TrainConfig {
+            val_fraction: 0.5,
+            ..crate::profile::Profile::builtin("quick").unwrap().train
+        };
+        let b = constant_baseline(&set, &cfg).unwrap();
+        assert!((b - 0.5).abs() < 1e-9, "{b}");
+    }
 }

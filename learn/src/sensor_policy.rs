@@ -81,72 +81,9 @@ impl SensorPolicyParams {
     }
 }
 
-/// Where the machine is after a decision.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-#[repr(u8)]
-pub enum SensorState {
-    /// Depth trusted, nothing near: cruise.
-    DepthForward = 0,
-    /// Depth trusted, obstacle: turning left (CCW).
-    DepthTurnLeft = 1,
-    /// Depth trusted, obstacle: turning right (CW).
-    DepthTurnRight = 2,
-    /// Depth distrusted, sonars clear: cruise.
-    SonarForward = 3,
-    /// Depth distrusted, right sonar near: turning left.
-    SonarTurnLeft = 4,
-    /// Depth distrusted, left sonar near: turning right.
-    SonarTurnRight = 5,
-    /// Depth distrusted, both sonars near: backing up.
-    SonarBackUp = 6,
-}
-
-impl SensorState {
-    /// Every state, by code.
-    pub const ALL: [SensorState; 7] = [
-        SensorState::DepthForward,
-        SensorState::DepthTurnLeft,
-        SensorState::DepthTurnRight,
-        SensorState::SonarForward,
-        SensorState::SonarTurnLeft,
-        SensorState::SonarTurnRight,
-        SensorState::SonarBackUp,
-    ];
-
-    /// The state of a `PolicyDecision::sensor_state` code; `None` for an unknown code.
-    pub fn from_code(code: u8) -> Option<Self> {
-        Self::ALL.get(code as usize).copied()
-    }
-}
-
-/// Why the machine decided what it did.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-#[repr(u8)]
-pub enum SensorReason {
-    /// Depth trusted and nothing near: no avoidance.
-    Clear = 0,
-    /// The middle part is near.
-    MiddleNear = 1,
-    /// A side part is near (code rules).
-    SideNear = 2,
-    /// Too few valid pixels after rejection.
-    DepthUntrusted = 3,
-}
-
-impl SensorReason {
-    /// Every reason, by code.
-    pub const ALL: [SensorReason; 4] = [
-        SensorReason::Clear,
-        SensorReason::MiddleNear,
-        SensorReason::SideNear,
-        SensorReason::DepthUntrusted,
-    ];
-
-    /// The reason of a `PolicyDecision::sensor_reason` code; `None` for an unknown code.
-    pub fn from_code(code: u8) -> Option<Self> {
-        Self::ALL.get(code as usize).copied()
-    }
-}
+// The FSM's states and reasons are wire enums (they travel in `PolicyDecision`), defined with the
+// messages so every process can name them without libtorch.
+pub use ms3l_schemas::{SensorReason, SensorState};
 
 /// The decision: normalised action, state and reason, plus the statistics it was based on.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -386,12 +323,12 @@ mod tests {
     #[test]
     fn state_and_reason_codes_round_trip() {
         for s in SensorState::ALL {
-            assert_eq!(SensorState::from_code(s as u8), Some(s));
+            assert_eq!(SensorState::from_raw(s.raw(), "state").unwrap(), *s);
         }
         for r in SensorReason::ALL {
-            assert_eq!(SensorReason::from_code(r as u8), Some(r));
+            assert_eq!(SensorReason::from_raw(r.raw(), "reason").unwrap(), *r);
         }
-        assert_eq!(SensorState::from_code(7), None);
+        assert!(SensorState::from_raw(7, "state").is_err());
     }
 
     #[test]

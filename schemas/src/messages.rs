@@ -459,6 +459,40 @@ impl std::str::FromStr for ControlMode {
     }
 }
 
+wire_enum! {
+    /// Where the sensor policy π_s's state machine is after a decision (`PolicyDecision::sensor_state`).
+    SensorState: u8 {
+        /// Depth trusted, nothing near: cruise.
+        DepthForward = 0,
+        /// Depth trusted, obstacle: turning left (CCW).
+        DepthTurnLeft = 1,
+        /// Depth trusted, obstacle: turning right (CW).
+        DepthTurnRight = 2,
+        /// Depth distrusted, sonars clear: cruise.
+        SonarForward = 3,
+        /// Depth distrusted, right sonar near: turning left.
+        SonarTurnLeft = 4,
+        /// Depth distrusted, left sonar near: turning right.
+        SonarTurnRight = 5,
+        /// Depth distrusted, both sonars near: backing up.
+        SonarBackUp = 6,
+    }
+}
+
+wire_enum! {
+    /// Why π_s decided what it did (`PolicyDecision::sensor_reason`).
+    SensorReason: u8 {
+        /// Depth trusted and nothing near: no avoidance.
+        Clear = 0,
+        /// The middle part is near.
+        MiddleNear = 1,
+        /// A side part is near (code rules).
+        SideNear = 2,
+        /// Too few valid pixels after rejection.
+        DepthUntrusted = 3,
+    }
+}
+
 /// `policy/decision`: what every policy said about one frame and what was executed. Actions are
 /// normalised (v/0.5 m/s, ω/4.25 rad/s). The header's source frame is the frame decided on.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable, ZeroCopySend)]
@@ -504,9 +538,9 @@ pub struct PolicyDecision {
     pub sonar_left_m: f32,
     /// Right sonar range the step saw (m); NaN as for the left.
     pub sonar_right_m: f32,
-    /// Sensor FSM state (codes owned by `ms3l-learn`).
+    /// `SensorState` raw value: the sensor FSM's state.
     pub sensor_state: u8,
-    /// Reason of the sensor FSM's last decision (codes owned by `ms3l-learn`).
+    /// `SensorReason` raw value: why the sensor FSM decided.
     pub sensor_reason: u8,
     /// `ControlMode` raw value.
     pub mode: u8,
@@ -533,6 +567,16 @@ impl PolicyDecision {
     /// The control mode, checked.
     pub fn mode(&self) -> Result<ControlMode, SchemaError> {
         ControlMode::from_raw(self.mode, "PolicyDecision.mode")
+    }
+
+    /// The sensor FSM's state, checked.
+    pub fn sensor_state(&self) -> Result<SensorState, SchemaError> {
+        SensorState::from_raw(self.sensor_state, "PolicyDecision.sensor_state")
+    }
+
+    /// The sensor FSM's reason, checked.
+    pub fn sensor_reason(&self) -> Result<SensorReason, SchemaError> {
+        SensorReason::from_raw(self.sensor_reason, "PolicyDecision.sensor_reason")
     }
 
     /// Where the recorded label comes from, checked.
@@ -632,6 +676,9 @@ wire_enum! {
         TrainingRecord = 3,
         /// Writing the checkpoints.
         Saving = 4,
+        /// The last training produced no model (diverged, learned nothing, no data): the active
+        /// model stays; see the trainer's log.
+        Failed = 5,
     }
 }
 

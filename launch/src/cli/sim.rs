@@ -187,7 +187,7 @@ pub fn run(what: Command) -> Result<ExitCode> {
             {
                 anyhow::bail!("mode {mode:?} runs the networks: give --model DIR");
             }
-            let opts = ms3l::episode::EpisodeOptions {
+            let opts = ms3l_learn::episode::EpisodeOptions {
                 seed,
                 seconds,
                 omega_noise,
@@ -200,7 +200,7 @@ pub fn run(what: Command) -> Result<ExitCode> {
                 preset,
                 iteration,
             };
-            let result = ms3l::episode::run(scene, policy, &opts)?;
+            let result = ms3l_learn::episode::run(scene, policy, &opts)?;
             println!("{}", serde_json::to_string(&result)?);
         }
     }

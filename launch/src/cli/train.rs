@@ -81,8 +81,16 @@ pub fn run(args: Args) -> Result<ExitCode> {
     }
     tch::set_num_threads(threads.unwrap_or_else(super::cores));
     ms3l_learn::device::tune_allocator();
-    let args =
-        ms3l_learn::retrain::TrainJob { data, record_data, config, out, init, device, iteration };
+    let args = ms3l_learn::retrain::TrainJob {
+        data,
+        record_data,
+        config,
+        out,
+        init,
+        device,
+        iteration,
+        require_learning: false,
+    };
     let report = ms3l::train_cmd::run(&args)?;
     if json {
         // serde_json writes a NaN (a loss not measured) as null.

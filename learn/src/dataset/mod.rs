@@ -23,7 +23,7 @@ use std::path::{Path, PathBuf};
 pub use batch::Batches;
 pub use index::{DatasetIndex, EpisodeEntry, EpisodeMeta, episode_files};
 pub use reader::SampleSet;
-pub use writer::{DatasetWriter, EpisodeWriter, Frame, depth_to_mm};
+pub use writer::{CountingFile, DatasetWriter, EpisodeWriter, Frame, depth_to_mm};
 
 /// MCAP topic of the network-input RGB image (`foxglove.RawImage`, `rgb8`).
 pub const IMAGE_TOPIC: &str = "/camera/image";

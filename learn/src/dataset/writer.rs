@@ -115,11 +115,20 @@ impl DatasetWriter {
     }
 }
 
-/// The episode file under the MCAP writer, counting the bytes that reach it: with buffered chunks,
-/// bytes reach the file only when a chunk is complete, so a change in the count is a chunk boundary.
-struct CountingFile {
+/// A file under an MCAP writer, counting the bytes that reach it: with buffered chunks
+/// (`disable_seeking`), bytes reach the file only when a chunk is complete, so a change in the count
+/// is a chunk boundary, the moment to fsync (the episode writer here, the recorder's full log).
+pub struct CountingFile {
     file: File,
     written: Arc<AtomicU64>,
+}
+
+impl CountingFile {
+    /// Wraps `file`; the counter is shared with whoever decides when to sync.
+    pub fn new(file: File) -> (Self, Arc<AtomicU64>) {
+        let written = Arc::new(AtomicU64::new(0));
+        (Self { file, written: written.clone() }, written)
+    }
 }
 
 impl Write for CountingFile {
@@ -196,7 +205,7 @@ impl EpisodeWriter {
             |e: mcap::McapError| DatasetError::Mcap { path: path.clone(), why: e.to_string() };
         let out = File::create_new(&path).map_err(io(&path))?;
         let sync = out.try_clone().map_err(io(&path))?;
-        let written = Arc::new(AtomicU64::new(0));
+        let (out, written) = CountingFile::new(out);
         let mut mcap = mcap::WriteOptions::new()
             .profile("")
             .library(concat!("ms3l ", env!("CARGO_PKG_VERSION")))
@@ -204,7 +213,7 @@ impl EpisodeWriter {
             .chunk_size(Some(chunk_bytes))
             // Whole chunks, written once complete (no placeholder header patched later).
             .disable_seeking(true)
-            .create(CountingFile { file: out, written: written.clone() })
+            .create(out)
             .map_err(mcap_err)?;
         let raw = foxglove::schemas::RawImage::get_schema().ok_or_else(|| DatasetError::Mcap {
             path: path.clone(),

@@ -260,23 +260,21 @@ fn swap_in_loaded_model(state: &mut Loop) {
 }
 
 fn swap_in(state: &mut Loop, loaded: Result<ms3l_inference::LoadedModel, String>) {
-    {
-        match loaded {
-            Ok(m) if m.version > state.model_version => {
-                tracing::info!(
-                    version = m.version,
-                    iteration = m.iteration,
-                    dir = %m.dir.display(),
-                    "networks swapped in"
-                );
-                state.model_version = m.version;
-                state.controller.set_policy(m.policy);
-            }
-            Ok(m) => tracing::debug!(version = m.version, "older model ignored"),
-            // The networks in use stay: a bad checkpoint must not take the robot's control away.
-            Err(e) => {
-                tracing::error!(error = %e, "announced model not loaded; keeping the current one")
-            }
+    match loaded {
+        Ok(m) if m.version > state.model_version => {
+            tracing::info!(
+                version = m.version,
+                iteration = m.iteration,
+                dir = %m.dir.display(),
+                "networks swapped in"
+            );
+            state.model_version = m.version;
+            state.controller.set_policy(m.policy);
+        }
+        Ok(m) => tracing::debug!(version = m.version, "older model ignored"),
+        // The networks in use stay: a bad checkpoint must not take the robot's control away.
+        Err(e) => {
+            tracing::error!(error = %e, "announced model not loaded; keeping the current one")
         }
     }
 }

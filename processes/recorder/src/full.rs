@@ -35,7 +35,7 @@
 use std::cmp::Reverse;
 use std::collections::{BTreeMap, BinaryHeap, HashMap, VecDeque};
 use std::fs::File;
-use std::io::{BufReader, Read, Seek, Write};
+use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
@@ -45,6 +45,7 @@ use std::time::Duration;
 use bytemuck::Pod;
 use mcap::records::{self, Record, op};
 use ms3l_ipc::Message;
+use ms3l_learn::dataset::CountingFile;
 use ms3l_learn::protobuf::{RawImageRef, decode_raw_image, encode_raw_image};
 use ms3l_schemas::*;
 
@@ -181,31 +182,6 @@ pub struct FullLogSummary {
     pub bytes: u64,
 }
 
-/// The file under the MCAP writer, counting the bytes that reach it: with buffered chunks, bytes
-/// reach the file only when a chunk is complete, so a change in the count is a chunk boundary.
-struct CountingFile {
-    file: File,
-    written: Arc<AtomicU64>,
-}
-
-impl Write for CountingFile {
-    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        let n = self.file.write(buf)?;
-        self.written.fetch_add(n as u64, Ordering::Relaxed);
-        Ok(n)
-    }
-
-    fn flush(&mut self) -> std::io::Result<()> {
-        self.file.flush()
-    }
-}
-
-impl Seek for CountingFile {
-    fn seek(&mut self, pos: std::io::SeekFrom) -> std::io::Result<u64> {
-        self.file.seek(pos)
-    }
-}
-
 /// One open file of the log.
 struct OpenFile {
     path: PathBuf,
@@ -292,7 +268,7 @@ impl OpenFile {
     fn create(path: PathBuf, options: &FullLogOptions) -> Result<Self, FullLogError> {
         let out = File::create_new(&path).map_err(io(&path))?;
         let sync = out.try_clone().map_err(io(&path))?;
-        let written = Arc::new(AtomicU64::new(0));
+        let (out, written) = CountingFile::new(out);
         let mut mcap = mcap::WriteOptions::new()
             .profile(PROFILE)
             .library(concat!("ms3l ", env!("CARGO_PKG_VERSION")))
@@ -300,7 +276,7 @@ impl OpenFile {
             .chunk_size(Some(options.chunk_bytes.max(1)))
             // Whole chunks, written once complete (no placeholder header patched later).
             .disable_seeking(true)
-            .create(CountingFile { file: out, written: written.clone() })
+            .create(out)
             .map_err(mcap_err(&path))?;
         mcap.write_metadata(&records::Metadata {
             name: RECORDING_METADATA.into(),

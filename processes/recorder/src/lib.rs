@@ -13,7 +13,6 @@ use std::sync::mpsc;
 use ms3l_learn::dataset::{DatasetError, DatasetWriter, EpisodeEntry, EpisodeMeta, Frame};
 use ms3l_learn::image::{ImageError, Resizer, resize_depth_nearest};
 use ms3l_learn::sample::{LabelSource, SampleRecord};
-use ms3l_learn::sensor_policy::{SensorReason, SensorState};
 use ms3l_runtime::logging::error_chain;
 use ms3l_schemas::{CommandSource, ControlMode, Header, LabelOrigin, PolicyDecision};
 
@@ -132,8 +131,8 @@ pub fn sample_record(header: &Header, d: &PolicyDecision) -> Option<SampleRecord
         label_source,
         human: has(PolicyDecision::HAS_HUMAN).then_some([d.human_v, d.human_omega]),
         sensor: [d.sensor_v, d.sensor_omega],
-        sensor_state: name(SensorState::from_code(d.sensor_state).map(|s| format!("{s:?}"))),
-        sensor_reason: name(SensorReason::from_code(d.sensor_reason).map(|r| format!("{r:?}"))),
+        sensor_state: name(d.sensor_state().ok().map(|s| s.name().to_string())),
+        sensor_reason: name(d.sensor_reason().ok().map(|r| r.name().to_string())),
         nav: has(PolicyDecision::HAS_NAV).then_some([d.nav_v, d.nav_omega]),
         executed: [d.executed_v, d.executed_omega],
         executed_source: d.executed_source().unwrap_or(CommandSource::Stop).name().to_lowercase(),
@@ -336,7 +335,7 @@ mod tests {
             label_omega: label[1],
             label_source: origin.raw(),
             mode: ControlMode::SelfSupervised.raw(),
-            sensor_state: SensorState::DepthTurnLeft as u8,
+            sensor_state: ms3l_schemas::SensorState::DepthTurnLeft.raw(),
             sonar_left_m: 1.5,
             sonar_right_m: f32::NAN,
             executed_source: CommandSource::Nav.raw(),

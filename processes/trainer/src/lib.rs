@@ -38,6 +38,8 @@ pub fn job_for(
         init: None,
         device,
         iteration,
+        // Its checkpoints are hot-reloaded onto the robot: a network that learned nothing is refused.
+        require_learning: true,
     };
     (version, job)
 }

@@ -154,10 +154,10 @@ pub struct DecisionJson {
     pub label: Option<TwistJson>,
     /// Where that label comes from (`None`, `Human`, `Sensor`).
     pub label_source: String,
-    /// Sensor FSM state code (owned by `ms3l-learn`'s `SensorState`).
-    pub sensor_state: u8,
-    /// Sensor FSM reason code (owned by `ms3l-learn`'s `SensorReason`).
-    pub sensor_reason: u8,
+    /// Sensor FSM state (`DepthForward`, `DepthTurnLeft`, …).
+    pub sensor_state: String,
+    /// Why the sensor FSM decided (`Clear`, `MiddleNear`, …).
+    pub sensor_reason: String,
     /// Control-step timings.
     pub timings: TimingsJson,
     /// From the frame's birth to the decision's stamp (ms).
@@ -186,8 +186,8 @@ impl DecisionJson {
             recorded: flag(PolicyDecision::RECORDED),
             label: d.label().map(|[v, omega]| TwistJson::from_normalised(v, omega)),
             label_source: name_or_invalid(d.label_source(), d.label_source as u64, |s| s.name()),
-            sensor_state: d.sensor_state,
-            sensor_reason: d.sensor_reason,
+            sensor_state: name_or_invalid(d.sensor_state(), d.sensor_state as u64, |s| s.name()),
+            sensor_reason: name_or_invalid(d.sensor_reason(), d.sensor_reason as u64, |r| r.name()),
             timings: TimingsJson {
                 preprocess_us: d.preprocess_us,
                 nav_us: d.nav_us,
@@ -561,7 +561,8 @@ mod tests {
         assert!(v["human"].is_null(), "no HAS_HUMAN flag");
         assert_eq!(v["recorded"], true);
         assert_eq!(v["epsilon"], false);
-        assert_eq!(v["sensor_state"], 2);
+        assert_eq!(v["sensor_state"], "DepthTurnRight");
+        assert_eq!(v["sensor_reason"], "MiddleNear");
         assert_eq!(v["header"]["frame_seq"], 4);
         assert!(v["header"]["sim_time_ns"].is_null());
         close(&v["timings"]["total_us"], 1234.0);

@@ -1,50 +1,85 @@
-//! Episodes in the simulator, driven through the control step (`ms3l_learn::control`) exactly as the
-//! inference process drives the robot: the expert as the human (teleop), the sensor policy, the
-//! networks (autonomous), self-supervised MS3L or DAgger. Optionally records the frames the step
-//! keeps into an MCAP dataset. 250 s by default, with the paper's metrics.
+//! Episodes in the simulator in one process, driven through the control step (`control`) exactly
+//! as the inference process drives the robot: the expert as the human (teleop), the sensor policy,
+//! the networks (autonomous), self-supervised MS3L or DAgger. Optionally records the frames the step
+//! keeps into an MCAP dataset. 250 s by default, with the paper's metrics. The in-process twin of
+//! the process set, for experiments that need many episodes fast (`ms3l sim episode`).
 
 use std::path::PathBuf;
 
-use anyhow::{Context, Result};
-use ms3l_learn::control::{ControlConfig, Controller, Observation};
-use ms3l_learn::dataset::{DatasetWriter, EpisodeEntry, EpisodeMeta, Frame};
-use ms3l_learn::image::resize_depth_nearest;
-use ms3l_learn::policy::Policy;
 use ms3l_schemas::{CommandSource, ControlMode};
-use ms3l_sim::{Direction, Metrics, Scene, Sim, SimConfig, Twist};
+use ms3l_sim::{Direction, Metrics, Scene, Sim, SimConfig, SimError, Twist};
 
+use crate::control::{ControlConfig, ControlError, Controller, Observation};
+use crate::dataset::{DatasetError, DatasetWriter, EpisodeEntry, EpisodeMeta, Frame};
+use crate::image::{ImageError, resize_depth_nearest};
+use crate::policy::Policy;
+
+/// How to run an episode.
 #[derive(Debug)]
 pub struct EpisodeOptions {
+    /// Episode seed.
     pub seed: u64,
+    /// Length (s).
     pub seconds: f64,
     /// The paper's third task: N(0,1)·0.5 rad/s on the commanded ω.
     pub omega_noise: bool,
+    /// Route direction.
     pub direction: Direction,
+    /// Control mode.
     pub mode: ControlMode,
     /// Camera resolution rendered (the network input is resized from it).
     pub camera: (u32, u32),
+    /// Sensor policy, β, γ/τ, recovery.
     pub control: ControlConfig,
     /// Where recorded frames go (`None`: nothing is written).
     pub record: Option<PathBuf>,
-    /// Name of the scene and preset, for the dataset index.
+    /// Name of the scene, for the dataset index.
     pub scene_name: String,
+    /// Name of the preset, for the dataset index.
     pub preset: String,
+    /// MS3L iteration of the recorded data.
     pub iteration: u32,
 }
 
+/// What an episode did.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct EpisodeResult {
+    /// The simulator's metrics.
     #[serde(flatten)]
     pub metrics: Metrics,
+    /// Frames run.
     pub frames: u64,
+    /// Frames recorded.
     pub recorded: u64,
     /// Frames per executed command source.
     pub executed: std::collections::BTreeMap<String, u64>,
+    /// The recorded episode's index entry.
     pub episode: Option<EpisodeEntry>,
 }
 
+/// An episode that could not be run to its end.
+#[derive(Debug, thiserror::Error)]
+pub enum EpisodeError {
+    /// The simulator refused the scene or a buffer.
+    #[error("simulator")]
+    Sim(#[from] SimError),
+    /// The control step failed.
+    #[error("control step")]
+    Control(#[from] ControlError),
+    /// The depth map could not be resized for the dataset.
+    #[error("resizing the depth map")]
+    Image(#[from] ImageError),
+    /// The dataset could not be written.
+    #[error("recording")]
+    Dataset(#[from] DatasetError),
+}
+
 /// Runs one episode with `policy` (required by the network modes).
-pub fn run(scene: Scene, policy: Option<Policy>, opts: &EpisodeOptions) -> Result<EpisodeResult> {
+pub fn run(
+    scene: Scene,
+    policy: Option<Policy>,
+    opts: &EpisodeOptions,
+) -> Result<EpisodeResult, EpisodeError> {
     let (width, height) = opts.camera;
     let mut config = SimConfig {
         seed: opts.seed,
@@ -128,9 +163,7 @@ pub fn run(scene: Scene, policy: Option<Policy>, opts: &EpisodeOptions) -> Resul
         result.frames += 1;
     }
     if let Some((mut ds, ep)) = writer {
-        let path = ep.path().to_path_buf();
-        result.episode =
-            Some(ds.finish(ep).with_context(|| format!("closing {}", path.display()))?);
+        result.episode = Some(ds.finish(ep)?);
     }
     result.executed = CommandSource::ALL
         .iter()
@@ -144,8 +177,8 @@ pub fn run(scene: Scene, policy: Option<Policy>, opts: &EpisodeOptions) -> Resul
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ms3l_learn::dataset::SampleSet;
-    use ms3l_learn::sample::LabelSource;
+    use crate::dataset::SampleSet;
+    use crate::sample::LabelSource;
 
     fn hallway() -> Scene {
         ms3l_sim::scene::load(&ms3l_sim::scene::resolve("hallway").unwrap()).unwrap()
@@ -159,7 +192,7 @@ mod tests {
             direction: Direction::Normal,
             mode,
             camera: (128, 96),
-            control: ms3l_learn::profile::Profile::builtin("code").unwrap().control,
+            control: crate::profile::Profile::builtin("code").unwrap().control,
             record: None,
             scene_name: "hallway".into(),
             preset: "code".into(),
