@@ -11,7 +11,7 @@ cd "$(dirname "$0")/.."
 bin=./target/release
 run="runs/demo-$(date +%Y%m%d-%H%M%S)"
 cat <<MSG
-== ms3l demo: the MS3L loop live, through the process set (about 12 minutes on two cores)
+== ms3l demo: the MS3L loop live, through the process set (about 8 minutes on two cores)
    run folder: $run (datasets/, models/, logs/, summary.md)
    watch it live: Foxglove (or a recent Lichtblick) -> Open connection -> Foxglove WebSocket ->
    ws://127.0.0.1:8765, then Layouts -> Import from file -> launch/foxglove-layout.json
