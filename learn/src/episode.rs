@@ -74,6 +74,11 @@ pub enum EpisodeError {
     Dataset(#[from] DatasetError),
 }
 
+/// The modes in which the (simulated) operator holds the dead-man: it drives or it labels.
+pub fn operator_drives(mode: ControlMode) -> bool {
+    matches!(mode, ControlMode::Teleop | ControlMode::Dagger)
+}
+
 /// Runs one episode with `policy` (required by the network modes).
 pub fn run(
     scene: Scene,
@@ -129,7 +134,10 @@ pub fn run(
             sonar = (r.left().ok().flatten(), r.right().ok().flatten());
         }
         let teleop = sim.expert_command();
-        let human = teleop.deadman_held().then_some([teleop.linear, teleop.angular]);
+        // The operator holds the dead-man only while it drives (teleop) or labels (DAgger), as in
+        // the process set: no hidden human command may reach the other modes.
+        let human = (operator_drives(opts.mode) && teleop.deadman_held())
+            .then_some([teleop.linear, teleop.angular]);
         let obs = Observation {
             rgb: &left,
             rgb_size: (width as usize, height as usize),
@@ -211,6 +219,25 @@ mod tests {
             expert.metrics.travelled_m > sensor.metrics.travelled_m,
             "the expert is the better driver: {expert:?} vs {sensor:?}"
         );
+    }
+
+    #[test]
+    fn no_human_command_reaches_a_self_supervised_episode() {
+        let dir = std::env::temp_dir().join(format!("ms3l-episode-ss-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        tch::manual_seed(3);
+        let policy = Policy::new(crate::nets::Arch::Code, 64, tch::Device::Cpu);
+        let mut opts = EpisodeOptions {
+            record: Some(dir.clone()),
+            ..options(ControlMode::SelfSupervised, 3.0)
+        };
+        opts.control.beta = 0.0; // keep every frame the network drives
+        let r = run(hallway(), Some(policy), &opts).unwrap();
+        assert!(r.recorded > 0, "{r:?}");
+        let set = SampleSet::load(std::slice::from_ref(&dir), 64).unwrap();
+        assert!(set.sources.iter().all(|s| *s == LabelSource::Sensor));
+        assert!(set.human.iter().all(Option::is_none), "a human command leaked into the data");
+        std::fs::remove_dir_all(dir).unwrap();
     }
 
     #[test]

@@ -100,6 +100,9 @@ pub struct Metrics {
     pub travelled_m: f64,
     /// Seconds until the first collision, capped at 250 s.
     pub time_to_first_collision_s: f64,
+    /// Odometry path length until the first collision (m), within the 250 s cap: the paper's
+    /// "travelled distance" (all of it when there was no collision).
+    pub distance_to_first_collision_m: f64,
     /// Collisions (contacts closer together than 0.5 s count once).
     pub collisions: u32,
     /// Simulated time so far (s).
@@ -132,7 +135,10 @@ pub struct Sim {
     next_sonar_ns: u64,
     fresh_sonar: Option<UltrasonicRanges>,
     last_sonar: UltrasonicRanges,
-    first_collision_ns: Option<u64>,
+    /// Time and odometry path length of the first collision.
+    first_collision: Option<(u64, f64)>,
+    /// Odometry path length when the 250 s cap was reached.
+    travelled_at_cap_m: Option<f64>,
     right: Vec<u8>,
     /// Frame whose right image `right` holds.
     right_frame: Option<u64>,
@@ -189,7 +195,8 @@ impl Sim {
             next_sonar_ns: 0,
             fresh_sonar: None,
             last_sonar: UltrasonicRanges::default(),
-            first_collision_ns: None,
+            first_collision: None,
+            travelled_at_cap_m: None,
             right: vec![0; camera.pixels() * 3],
             right_frame: None,
             bodies: Vec::new(),
@@ -306,8 +313,11 @@ impl Sim {
         self.crowd.step(dt, self.base.position, create2::FOOTPRINT_RADIUS_M, &mut self.rng_crowd);
         self.time_ns += FRAME_NS;
         self.frame += 1;
-        if collided && self.first_collision_ns.is_none() {
-            self.first_collision_ns = Some(self.time_ns);
+        if collided && self.first_collision.is_none() {
+            self.first_collision = Some((self.time_ns, self.base.odom_travelled_m));
+        }
+        if self.travelled_at_cap_m.is_none() && self.time_ns >= cap_ns() {
+            self.travelled_at_cap_m = Some(self.base.odom_travelled_m);
         }
         self.people_view.clear();
         self.people_view
@@ -423,17 +433,25 @@ impl Sim {
     /// The evaluation metrics so far.
     pub fn metrics(&self) -> Metrics {
         let time_s = self.time_ns as f64 / 1e9;
+        let travelled = self.base.odom_travelled_m;
+        // A collision after the cap does not count; without one, the episode up to the cap.
+        let (first_ns, first_m) = match self.first_collision {
+            Some((t, m)) if t <= cap_ns() => (t, m),
+            _ => (self.time_ns.min(cap_ns()), self.travelled_at_cap_m.unwrap_or(travelled)),
+        };
         Metrics {
-            travelled_m: self.base.odom_travelled_m,
-            time_to_first_collision_s: self
-                .first_collision_ns
-                .map(|t| t as f64 / 1e9)
-                .unwrap_or(time_s)
-                .min(EPISODE_CAP_S),
+            travelled_m: travelled,
+            time_to_first_collision_s: first_ns as f64 / 1e9,
+            distance_to_first_collision_m: first_m,
             collisions: self.base.collisions,
             time_s,
         }
     }
+}
+
+/// The 250 s cap in simulated nanoseconds.
+fn cap_ns() -> u64 {
+    (EPISODE_CAP_S * 1e9) as u64
 }
 
 /// The expert and the people index their routes: a `Scene` built by hand (not by the loader,

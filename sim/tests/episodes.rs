@@ -74,6 +74,8 @@ fn metrics_count_collisions_and_cap_at_250_s() {
     let m = sim.metrics();
     assert_eq!(m.collisions, 1);
     assert!(m.time_to_first_collision_s > 0.5 && m.time_to_first_collision_s < 10.0, "{m:?}");
+    let at_collision = m.distance_to_first_collision_m;
+    assert!(at_collision > 0.1 && (at_collision - m.travelled_m).abs() < 0.02, "{m:?}");
     // Pressing on is the same collision; backing off and hitting again is a new one.
     for _ in 0..30 {
         sim.step(Twist::new(0.3, 0.0));
@@ -86,8 +88,14 @@ fn metrics_count_collisions_and_cap_at_250_s() {
     for _ in 0..90 {
         sim.step(Twist::new(0.3, 0.0));
     }
-    assert_eq!(sim.metrics().collisions, 2);
+    let m = sim.metrics();
+    assert_eq!(m.collisions, 2);
+    // Distance counts up to the first collision only; the total goes on (reversing included).
+    assert_eq!(m.distance_to_first_collision_m, at_collision);
+    assert!(m.travelled_m > at_collision + 0.3, "{m:?}");
     let long = run_expert_episode(load("hallway"), 0, 300.0, false).unwrap();
     assert!(long.time_to_first_collision_s <= EPISODE_CAP_S);
     assert!(long.travelled_m > 0.0 && long.time_s > 299.0);
+    // Within the cap: never more than what was driven by 250 s.
+    assert!(long.distance_to_first_collision_m < long.travelled_m, "{long:?}");
 }
