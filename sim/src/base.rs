@@ -411,6 +411,30 @@ mod tests {
             .collect()
     }
 
+    /// The noise task's actual effect: the wheels' acceleration limit (1 m/s²) lets only part of
+    /// N(0, σ) at 60 Hz reach the executed ω. Measured over 60 s of a straight command.
+    #[test]
+    fn the_wheel_acceleration_limit_passes_a_fraction_of_the_omega_noise() {
+        let (mut b, mut rng) = noisy(11);
+        let (mut sum, mut sq, n) = (0.0f64, 0.0f64, 3600);
+        for _ in 0..n {
+            b.step(1.0 / 60.0, Twist::new(0.3, 0.0), &[], &[], &mut rng);
+            let w = b.twist().angular_radps as f64;
+            sum += w;
+            sq += w * w;
+        }
+        let mean = sum / n as f64;
+        let std = (sq / n as f64 - mean * mean).sqrt();
+        let passed = std / SIGMA as f64;
+        eprintln!(
+            "executed ω: mean {mean:.4} rad/s, std {std:.4} rad/s = {passed:.2} of σ {SIGMA}"
+        );
+        // A per-step change of at most 2·(1 m/s²·1/60 s)/0.235 m = 0.14 rad/s cannot follow a target
+        // that jumps by ~0.7 rad/s every step: the executed ω is a much smoother, smaller signal.
+        assert!((0.35..0.47).contains(&passed), "{passed}");
+        assert!(mean.abs() < 0.05, "zero-mean noise stays zero-mean: {mean}");
+    }
+
     #[test]
     fn omega_noise_turns_a_straight_command() {
         let (mut b, mut rng) = noisy(4);
