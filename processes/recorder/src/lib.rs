@@ -28,19 +28,43 @@ pub struct SmallFrame {
 }
 
 /// The last few frames, resized as they arrive so the shared-memory samples are released at once
-/// (a subscriber may hold only two). A decision arrives a frame or two after its frame.
+/// (a subscriber may hold only two). A decision arrives a frame or two after its frame. Buffers
+/// are reused: an evicted frame's, and those the writer thread hands back (`recycle`), so the
+/// per-frame path allocates no image memory once warm.
 #[derive(Debug)]
 pub struct FrameCache {
     side: usize,
     capacity: usize,
     resizer: Option<Resizer>,
     frames: VecDeque<SmallFrame>,
+    spare_rgb: Vec<Vec<u8>>,
+    spare_depth: Vec<Vec<f32>>,
 }
 
 impl FrameCache {
     /// Keeps up to `capacity` frames of `side` × `side`.
     pub fn new(side: usize, capacity: usize) -> Self {
-        Self { side, capacity: capacity.max(1), resizer: None, frames: VecDeque::new() }
+        Self {
+            side,
+            capacity: capacity.max(1),
+            resizer: None,
+            frames: VecDeque::new(),
+            spare_rgb: Vec::new(),
+            spare_depth: Vec::new(),
+        }
+    }
+
+    /// Takes back the buffers of a frame that was written (or dropped).
+    pub fn recycle(&mut self, frame: SmallFrame) {
+        // Bounded: a burst of returns must not grow the pool past the cache's own size.
+        if self.spare_rgb.len() < self.capacity {
+            self.spare_rgb.push(frame.rgb);
+        }
+        if let Some(d) = frame.depth
+            && self.spare_depth.len() < self.capacity
+        {
+            self.spare_depth.push(d);
+        }
     }
 
     /// The input side frames are stored at.
@@ -61,24 +85,25 @@ impl FrameCache {
         if self.resizer.as_ref().is_none_or(|r| r.source() != size || r.destination() != dst) {
             self.resizer = Some(Resizer::new(size, dst));
         }
-        // Reuse the oldest frame's buffer once the cache is full.
-        let mut frame = if self.frames.len() == self.capacity {
-            self.frames.pop_front().unwrap_or_else(|| self.empty(seq))
-        } else {
-            self.empty(seq)
+        // Reuse the oldest frame's buffers once the cache is full, else a recycled one.
+        let evicted =
+            if self.frames.len() == self.capacity { self.frames.pop_front() } else { None };
+        let mut frame = match evicted {
+            Some(mut f) => {
+                if let Some(d) = f.depth.take() {
+                    self.spare_depth.push(d);
+                }
+                f
+            }
+            None => SmallFrame { seq, rgb: self.spare_rgb.pop().unwrap_or_default(), depth: None },
         };
         frame.seq = seq;
-        frame.depth = None;
         frame.rgb.resize(self.side * self.side * 3, 0);
         if let Some(r) = self.resizer.as_mut() {
             r.resize(pixels, stride, &mut frame.rgb)?;
         }
         self.frames.push_back(frame);
         Ok(())
-    }
-
-    fn empty(&self, seq: u64) -> SmallFrame {
-        SmallFrame { seq, rgb: Vec::new(), depth: None }
     }
 
     /// A `camera/depth` map of frame `frame_seq`; ignored when that frame is not cached.
@@ -90,7 +115,8 @@ impl FrameCache {
     ) -> Result<(), ImageError> {
         let side = self.side;
         if let Some(f) = self.frames.iter_mut().find(|f| f.seq == frame_seq) {
-            let mut small = vec![0f32; side * side];
+            let mut small = f.depth.take().or_else(|| self.spare_depth.pop()).unwrap_or_default();
+            small.resize(side * side, 0.0);
             resize_depth_nearest(values, size, &mut small, (side, side))?;
             f.depth = Some(small);
         }
@@ -184,6 +210,7 @@ pub enum Report {
 pub struct WriterThread {
     jobs: mpsc::SyncSender<Job>,
     reports: mpsc::Receiver<Report>,
+    written: mpsc::Receiver<SmallFrame>,
     handle: Option<std::thread::JoinHandle<()>>,
 }
 
@@ -201,11 +228,12 @@ impl WriterThread {
     pub fn spawn(queue: usize) -> std::io::Result<Self> {
         let (jobs, inbox) = mpsc::sync_channel::<Job>(queue.max(1));
         let (out, reports) = mpsc::channel();
+        let (give_back, written) = mpsc::channel();
         let handle =
             std::thread::Builder::new().name("episode-writer".into()).spawn(move || {
-                write_loop(&inbox, &out);
+                write_loop(&inbox, &out, &give_back);
             })?;
-        Ok(Self { jobs, reports, handle: Some(handle) })
+        Ok(Self { jobs, reports, written, handle: Some(handle) })
     }
 
     /// Queues a job without waiting.
@@ -226,6 +254,11 @@ impl WriterThread {
         self.reports.try_recv().ok()
     }
 
+    /// A frame the thread has written (or skipped), for its buffers to be reused.
+    pub fn written_frame(&self) -> Option<SmallFrame> {
+        self.written.try_recv().ok()
+    }
+
     /// Closes the queue and waits until everything queued is written; returns the last reports.
     pub fn shut_down(mut self) -> Vec<Report> {
         let (jobs, _) = mpsc::sync_channel(1);
@@ -237,7 +270,11 @@ impl WriterThread {
     }
 }
 
-fn write_loop(inbox: &mpsc::Receiver<Job>, out: &mpsc::Sender<Report>) {
+fn write_loop(
+    inbox: &mpsc::Receiver<Job>,
+    out: &mpsc::Sender<Report>,
+    give_back: &mpsc::Sender<SmallFrame>,
+) {
     let mut dataset: Option<(PathBuf, DatasetWriter)> = None;
     let mut episode = None;
     let report = |r: Report| {
@@ -279,20 +316,23 @@ fn write_loop(inbox: &mpsc::Receiver<Job>, out: &mpsc::Sender<Report>) {
                 }
             }
             Job::Frame(boxed) => {
-                let Some(ep) = episode.as_mut() else { continue };
-                let (frame, record) = &*boxed;
-                let side = (frame.rgb.len() / 3).isqrt() as u32;
-                let written = ep.write(&Frame {
-                    image: &frame.rgb,
-                    image_size: (side, side),
-                    depth: frame.depth.as_deref().map(|d| (d, (side, side))),
-                    record,
-                });
-                if let Err(e) = written {
-                    // The file keeps what was synced; the episode is abandoned, not the process.
-                    report(Report::Failed(error(e)));
-                    episode = None;
+                let (frame, record) = *boxed;
+                if let Some(ep) = episode.as_mut() {
+                    let side = (frame.rgb.len() / 3).isqrt() as u32;
+                    let written = ep.write(&Frame {
+                        image: &frame.rgb,
+                        image_size: (side, side),
+                        depth: frame.depth.as_deref().map(|d| (d, (side, side))),
+                        record: &record,
+                    });
+                    if let Err(e) = written {
+                        // The file keeps what was synced; the episode is abandoned, not the process.
+                        report(Report::Failed(error(e)));
+                        episode = None;
+                    }
                 }
+                // The receiving thread reuses the buffers (it may be gone at shutdown).
+                let _ = give_back.send(frame);
             }
             Job::Finish { dropped } => {
                 let (Some(mut ep), Some((_, ds))) = (episode.take(), dataset.as_mut()) else {
@@ -378,6 +418,24 @@ mod tests {
         assert_eq!(f.depth.as_deref(), Some(&[2.0f32; 64][..]));
         assert_eq!(cache.take(12), None, "older than what was taken");
         assert_eq!(cache.take(14).map(|f| f.depth), Some(None));
+    }
+
+    #[test]
+    fn buffers_handed_back_are_reused_for_new_frames() {
+        let (w, h) = (16, 12);
+        let rgb = vec![7u8; w * h * 3];
+        let mut cache = FrameCache::new(8, 3);
+        cache.add_rgb(1, &rgb, (w, h), w * 3).unwrap();
+        cache.add_depth(1, &vec![1.0; w * h], (w, h)).unwrap();
+        let taken = cache.take(1).unwrap();
+        let (rgb_at, depth_at) = (taken.rgb.as_ptr(), taken.depth.as_ref().unwrap().as_ptr());
+        cache.recycle(taken);
+        cache.add_rgb(2, &rgb, (w, h), w * 3).unwrap();
+        cache.add_depth(2, &vec![2.0; w * h], (w, h)).unwrap();
+        let again = cache.take(2).unwrap();
+        assert_eq!(again.rgb.as_ptr(), rgb_at, "the image buffer was reused");
+        assert_eq!(again.depth.as_ref().unwrap().as_ptr(), depth_at, "the depth buffer too");
+        assert_eq!(again.depth.unwrap(), vec![2.0; 64]);
     }
 
     #[test]

@@ -353,6 +353,9 @@ impl Recorder {
     }
 
     fn drain_frames(&mut self, topics: &Topics) -> Result<()> {
+        while let Some(written) = self.writer.written_frame() {
+            self.cache.recycle(written);
+        }
         while let Some(frame) = topics.left.receive()? {
             let h = *frame.header();
             if let Err(e) = h.validate(frame.pixels().len()) {
