@@ -1,17 +1,34 @@
 //! SIGINT/SIGTERM as a flag: processes stop their loops cleanly (the base stops, samples are
 //! returned, files are closed) instead of dying mid-write.
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::Duration;
 
 static REQUESTED: AtomicBool = AtomicBool::new(false);
+/// CLOCK_MONOTONIC nanoseconds of the first request (0: none yet), so a process can say how long
+/// it took to wind down.
+static REQUESTED_AT_NS: AtomicU64 = AtomicU64::new(0);
+
+fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime is async-signal-safe and writes only `ts`.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    (ts.tv_sec as u64).saturating_mul(1_000_000_000).saturating_add(ts.tv_nsec as u64).max(1)
+}
+
+fn mark_requested() {
+    let _ = REQUESTED_AT_NS.compare_exchange(0, monotonic_ns(), Ordering::SeqCst, Ordering::SeqCst);
+    REQUESTED.store(true, Ordering::SeqCst);
+}
 
 extern "C" fn on_signal(_: libc::c_int) {
-    REQUESTED.store(true, Ordering::SeqCst);
+    mark_requested();
 }
 
 /// Installs the handlers (idempotent).
 pub fn install() {
-    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    // SAFETY: the handler only reads the monotonic clock and stores to atomics, both
+    // async-signal-safe.
     unsafe {
         libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
         libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
@@ -30,5 +47,13 @@ pub fn flag() -> &'static AtomicBool {
 
 /// Asks the loops of this process to stop (tests, and a process ending itself).
 pub fn request() {
-    REQUESTED.store(true, Ordering::SeqCst);
+    mark_requested();
+}
+
+/// Time since the first stop request (`None`: none yet).
+pub fn since_request() -> Option<Duration> {
+    match REQUESTED_AT_NS.load(Ordering::SeqCst) {
+        0 => None,
+        at => Some(Duration::from_nanos(monotonic_ns().saturating_sub(at))),
+    }
 }

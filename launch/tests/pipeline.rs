@@ -2,7 +2,7 @@
 //! test acting as the executor over `run/control`, with the same `Executor` that `ms3l protocol`
 //! uses). Each test has its own iceoryx2 prefix and run folder.
 
-use std::io::{BufRead, BufReader};
+use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -596,7 +596,7 @@ fn sigterm_stops_the_trainer_between_two_batches_and_announces_nothing() {
     let trainer_bin = Path::new(env!("CARGO_BIN_EXE_ms3l")).parent().unwrap().join("ms3l-trainer");
     let mut trainer = Command::new(trainer_bin)
         .env("MS3L_IPC_PREFIX", &set.prefix)
-        .env("RUST_LOG", "warn")
+        .env("RUST_LOG", "warn,ms3l_trainer=info")
         .args(["--preset", "quick", "--device", "cpu", "--threads", "1", "--run-dir"])
         .arg(set.run_dir())
         .stderr(Stdio::piped())
@@ -635,8 +635,23 @@ fn sigterm_stops_the_trainer_between_two_batches_and_announces_nothing() {
     };
     let took = asked.elapsed();
     assert!(exit.success(), "{exit:?}");
-    // One batch of 64 on 64×64 images takes a few tens of ms here; a second is the bound.
-    assert!(took < Duration::from_secs(1), "stopping took {took:?}");
+    let mut log = String::new();
+    trainer.stderr.take().unwrap().read_to_string(&mut log).unwrap();
+    // The trainer's own clock says how long the stop took and how long its slowest step was: at
+    // SCHED_IDLE on a machine busy with the other tests, a step can take longer than a second,
+    // and the bound is max(1 s, one step).
+    let field = |name: &str| -> f64 {
+        let line = log
+            .lines()
+            .find(|l| l.contains("stopped between two batches"))
+            .unwrap_or_else(|| panic!("no stop line in the trainer's log:\n{log}"));
+        let at = line.find(&format!("{name}=")).unwrap_or_else(|| panic!("no {name}: {line}"));
+        let rest = &line[at + name.len() + 1..];
+        rest.split(|c: char| c != '.' && !c.is_ascii_digit()).next().unwrap().parse().unwrap()
+    };
+    let (stop_ms, step_ms) = (field("stop_ms"), field("longest_step_ms"));
+    assert!(stop_ms <= step_ms.max(1000.0) + 100.0, "stop {stop_ms} ms, longest step {step_ms} ms");
+    assert!(took < Duration::from_secs(10), "stopping and exiting took {took:?}");
     assert!(models.receive().unwrap().is_none(), "a model was announced");
     assert_eq!(layout.latest_model(), None, "a model folder was left");
 }

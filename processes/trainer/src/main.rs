@@ -87,7 +87,15 @@ fn main() -> Result<()> {
         );
         let started = Instant::now();
         let mut last_status = Instant::now() - Duration::from_secs(1);
+        // The longest optimizer step, so a stop can be checked against max(1 s, one step).
+        // (Time between two batch reports, so validation passes between epochs count too.)
+        let mut last_batch_end: Option<Instant> = None;
+        let mut longest_step = Duration::ZERO;
         let mut on_status = |s: &TrainerStatus| {
+            if let Some(end) = last_batch_end {
+                longest_step = longest_step.max(end.elapsed());
+            }
+            last_batch_end = Some(Instant::now());
             // At most 10 reports a second: the visualizer wants progress, not every batch.
             if last_status.elapsed() >= Duration::from_millis(100) {
                 let _ = status.publish_now(s);
@@ -133,7 +141,11 @@ fn main() -> Result<()> {
                 );
             }
             Err(RetrainError::Train(TrainError::Stopped)) => {
-                tracing::info!("stopped between two batches; the last announced model stays");
+                tracing::info!(
+                    stop_ms = shutdown::since_request().unwrap_or_default().as_secs_f64() * 1e3,
+                    longest_step_ms = longest_step.as_secs_f64() * 1e3,
+                    "stopped between two batches; the last announced model stays"
+                );
                 break;
             }
             // A failed iteration leaves the active model in place; the executor sees no
