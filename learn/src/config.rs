@@ -4,7 +4,7 @@
 
 use crate::nets::Arch;
 use crate::objectives::DeviationParams;
-use crate::sensor_policy::SensorPolicyParams;
+use crate::sensor_policy::{CameraMount, SensorPolicyParams};
 
 /// The bumper recovery (the authors' `commander.py`): reverse at `reverse_mps` until moved
 /// `reverse_m`, then rotate at `turn_radps` until turned `turn_rad`.
@@ -29,6 +29,9 @@ pub struct RecoveryParams {
 pub struct ControlConfig {
     /// The sensor policy's thresholds.
     pub sensor: SensorPolicyParams,
+    /// Where the camera sits, so π_s counts the floor as open space, not as an obstacle (`None`:
+    /// every valid pixel is a candidate obstacle, as the authors' code has it).
+    pub camera_mount: Option<CameraMount>,
     /// γ and τ of the deviation label.
     pub deviation: DeviationParams,
     /// Record a self-supervised frame when p_record > β (paper: 0.99).

@@ -24,7 +24,7 @@ use crate::image::Resizer;
 use crate::objectives::{Action, deviation};
 use crate::policy::Policy;
 use crate::sample::{LabelSource, SampleRecord};
-use crate::sensor_policy::{SensorDecision, decide};
+use crate::sensor_policy::{FloorMask, SensorDecision, decide_masked};
 
 /// One observation. Images are borrowed where they lie (shared memory in the inference process).
 #[derive(Debug, Clone, Copy)]
@@ -149,6 +149,8 @@ pub struct Controller {
     /// The last network input, HWC RGB8 at the input size (what the recorder stores).
     net_input: Vec<u8>,
     recovery: Option<Recovery>,
+    /// The floor rows of the depth map's size, built on the first frame of that size.
+    floor: Option<FloorMask>,
 }
 
 fn to_base(a: Action, source: CommandSource) -> BaseCmd {
@@ -158,7 +160,15 @@ fn to_base(a: Action, source: CommandSource) -> BaseCmd {
 impl Controller {
     /// A controller in `mode`; without a policy the modes that need π_θn run π_s instead.
     pub fn new(config: ControlConfig, mode: ControlMode, policy: Option<Policy>) -> Self {
-        Self { config, mode, policy, resizer: None, net_input: Vec::new(), recovery: None }
+        Self {
+            config,
+            mode,
+            policy,
+            resizer: None,
+            net_input: Vec::new(),
+            recovery: None,
+            floor: None,
+        }
     }
 
     /// The current mode.
@@ -224,7 +234,17 @@ impl Controller {
         };
         let nav_done = Instant::now();
         let (dw, dh) = obs.depth_size;
-        let sensor = decide(&self.config.sensor, obs.depth, dw, dh, obs.sonar.0, obs.sonar.1);
+        let floor = match self.config.camera_mount {
+            Some(mount) => {
+                if self.floor.as_ref().is_none_or(|f| f.rows() != dh || f.width() != dw) {
+                    self.floor = Some(FloorMask::zed(mount, dw, dh));
+                }
+                self.floor.as_ref()
+            }
+            None => None,
+        };
+        let sensor =
+            decide_masked(&self.config.sensor, floor, obs.depth, dw, dh, obs.sonar.0, obs.sonar.1);
         let sensor_done = Instant::now();
         let sensor_action = [sensor.v, sensor.omega];
 

@@ -7,12 +7,13 @@
 use std::path::PathBuf;
 
 use ms3l_schemas::{CommandSource, ControlMode};
-use ms3l_sim::{Direction, Metrics, Scene, Sim, SimConfig, SimError, Twist};
+use ms3l_sim::{DepthMode, Direction, Metrics, Scene, Sim, SimConfig, SimError, Twist};
 
 use crate::control::{ControlConfig, ControlError, Controller, Observation};
 use crate::dataset::{DatasetError, DatasetWriter, EpisodeEntry, EpisodeMeta, Frame};
 use crate::image::{ImageError, resize_depth_nearest};
 use crate::policy::Policy;
+use crate::sensor_policy::CameraMount;
 
 /// How to run an episode.
 #[derive(Debug)]
@@ -29,6 +30,9 @@ pub struct EpisodeOptions {
     pub mode: ControlMode,
     /// Camera resolution rendered (the network input is resized from it).
     pub camera: (u32, u32),
+    /// How the depth π_s sees is made: `Sgbm` runs the camera driver's matcher on the rendered
+    /// pair (what the robot's π_s gets); `Model` is faster and fails differently on plain walls.
+    pub depth_mode: DepthMode,
     /// Sensor policy, β, γ/τ, recovery.
     pub control: ControlConfig,
     /// Where recorded frames go (`None`: nothing is written).
@@ -91,13 +95,22 @@ pub fn run(
         width,
         height,
         direction: opts.direction,
+        depth_mode: opts.depth_mode,
         ..SimConfig::default()
     };
     if opts.omega_noise {
         config.base.omega_noise_radps = 0.5;
     }
+    let mut control = opts.control;
+    if control.camera_mount.is_some() {
+        // π_s knows the mount of the robot it runs on: the scene's.
+        control.camera_mount = Some(CameraMount {
+            height_m: scene.robot.camera_height_m,
+            tilt_rad: scene.robot.camera_tilt_rad,
+        });
+    }
     let mut sim = Sim::new(scene, config)?;
-    let mut controller = Controller::new(opts.control, opts.mode, policy);
+    let mut controller = Controller::new(control, opts.mode, policy);
     let side = controller.input_side();
     let mut writer = match &opts.record {
         None => None,
@@ -200,6 +213,7 @@ mod tests {
             direction: Direction::Normal,
             mode,
             camera: (128, 96),
+            depth_mode: DepthMode::Sgbm,
             control: crate::profile::Profile::builtin("code").unwrap().control,
             record: None,
             scene_name: "hallway".into(),

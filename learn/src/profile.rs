@@ -6,7 +6,7 @@
 use std::path::Path;
 
 use crate::config::{ControlConfig, RecoveryParams, TrainConfig};
-use crate::sensor_policy::SensorPolicyParams;
+use crate::sensor_policy::{CameraMount, SensorPolicyParams};
 
 /// The shipped profiles: (name, TOML text).
 pub const BUILTIN: [(&str, &str); 3] = [
@@ -22,6 +22,13 @@ struct ControlSection {
     /// Sensor-policy preset: `paper` or `code`.
     sensor: String,
     beta: f32,
+    /// Count the floor (from the camera's mount) as open space in π_s (default true).
+    #[serde(default = "yes")]
+    remove_floor: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// The file's shape.
@@ -136,8 +143,14 @@ impl Profile {
             ));
         }
         let sensor_preset = control.sensor.clone();
-        let control =
-            ControlConfig { sensor, deviation: train.deviation(), beta: control.beta, recovery };
+        let camera_mount = control.remove_floor.then_some(CameraMount::CREATE2_ZED);
+        let control = ControlConfig {
+            sensor,
+            camera_mount,
+            deviation: train.deviation(),
+            beta: control.beta,
+            recovery,
+        };
         Ok(Profile { train, control, sensor_preset })
     }
 

@@ -131,6 +131,76 @@ impl Moments {
     }
 }
 
+/// Where the camera sits on the robot: enough to tell the floor from an obstacle.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraMount {
+    /// Optical centre above the floor (m).
+    pub height_m: f32,
+    /// Downward pitch of the optical axis (rad).
+    pub tilt_rad: f32,
+}
+
+impl CameraMount {
+    /// The shipped robot: the ZED level, 0.35 m above the floor on the Create 2 (as the scenes).
+    pub const CREATE2_ZED: Self = Self { height_m: 0.35, tilt_rad: 0.0 };
+}
+
+/// Points this close to the floor plane (m) are floor, not obstacles: the Create 2 drives over
+/// thresholds and cables this low, and a mount calibrated to a centimetre keeps the floor out.
+pub const FLOOR_TOLERANCE_M: f32 = 0.03;
+
+/// Per row of a depth map, the optical-axis depth from which a pixel lies on the floor.
+///
+/// Why: a level camera 0.35 m up sees the floor nearer than 1.5 m on the bottom quarter of its
+/// rows, so a "near pixel" count that includes the floor calls every open corridor blocked. The
+/// floor is measured (it counts as valid depth) but is not an obstacle. A point at depth Z on row
+/// v lies Z·((v − cy)/fy·cos t + sin t) below the optical centre.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FloorMask {
+    from_m: Vec<f32>,
+    /// The map width it was built for (the ZED geometry scales with it).
+    width: usize,
+}
+
+impl FloorMask {
+    /// The mask of a pinhole camera with vertical focal length `fy` and principal row `cy` (px),
+    /// for a `width`×`height` map.
+    pub fn new(mount: CameraMount, fy: f32, cy: f32, width: usize, height: usize) -> Self {
+        let (sin_t, cos_t) = mount.tilt_rad.sin_cos();
+        let drop_needed = mount.height_m - FLOOR_TOLERANCE_M;
+        let from_m = (0..height)
+            .map(|v| {
+                let per_metre = (v as f32 + 0.5 - cy) / fy * cos_t + sin_t;
+                if per_metre > 1e-6 { drop_needed / per_metre } else { f32::INFINITY }
+            })
+            .collect();
+        Self { from_m, width }
+    }
+
+    /// The mask of the ZED's field of view at `width`×`height` (fx = fy scaled with the width,
+    /// principal point at the centre: the geometry the camera driver and the simulator deliver).
+    pub fn zed(mount: CameraMount, width: usize, height: usize) -> Self {
+        let f = ms3l_schemas::limits::zed::fx_for_width(width as u32);
+        Self::new(mount, f, height as f32 / 2.0, width, height)
+    }
+
+    /// Rows the mask covers.
+    pub fn rows(&self) -> usize {
+        self.from_m.len()
+    }
+
+    /// The map width it was built for.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    /// Whether depth `d` on row `v` is floor.
+    pub fn is_floor(&self, v: usize, d: f32) -> bool {
+        self.from_m.get(v).is_some_and(|&from| d >= from)
+    }
+}
+
 /// Decides on one observation. `depth` is row-major `width`×`height` metres (NaN/±∞ invalid);
 /// a sonar reading of `None` is "no echo" (nothing within range).
 pub fn decide(
@@ -141,13 +211,33 @@ pub fn decide(
     sonar_left_m: Option<f32>,
     sonar_right_m: Option<f32>,
 ) -> SensorDecision {
+    decide_masked(params, None, depth, width, height, sonar_left_m, sonar_right_m)
+}
+
+/// [`decide`], with the pixels `floor` marks counted as valid depth but never as obstacles (out
+/// of the statistics and the near counts). `floor` must have `height` rows.
+pub fn decide_masked(
+    params: &SensorPolicyParams,
+    floor: Option<&FloorMask>,
+    depth: &[f32],
+    width: usize,
+    height: usize,
+    sonar_left_m: Option<f32>,
+    sonar_right_m: Option<f32>,
+) -> SensorDecision {
     let part = |x: usize| (x * 3 / width.max(1)).min(2);
+    let on_floor = |v: usize, d: f32| floor.is_some_and(|f| f.is_floor(v, d));
     // Pass 1: moments of the valid depths, per part and overall.
     let mut parts = [Moments::default(); 3];
     let mut whole = Moments::default();
-    for row in depth.chunks_exact(width.max(1)).take(height) {
+    let mut floor_n = [0u64; 3];
+    for (v, row) in depth.chunks_exact(width.max(1)).take(height).enumerate() {
         for (x, &d) in row.iter().enumerate() {
             if d.is_finite() {
+                if on_floor(v, d) {
+                    floor_n[part(x)] += 1;
+                    continue;
+                }
                 parts[part(x)].add(d);
                 whole.add(d);
             }
@@ -160,11 +250,11 @@ pub fn decide(
     // Pass 2: keep values within 2σ of the mean; count near ones.
     let mut kept = [Moments::default(); 3];
     let mut near = [0u64; 3];
-    for row in depth.chunks_exact(width.max(1)).take(height) {
+    for (v, row) in depth.chunks_exact(width.max(1)).take(height).enumerate() {
         for (x, &d) in row.iter().enumerate() {
             let p = part(x);
             let (mean, sigma) = windows[p];
-            if d.is_finite() && (d - mean).abs() <= 2.0 * sigma {
+            if d.is_finite() && !on_floor(v, d) && (d - mean).abs() <= 2.0 * sigma {
                 kept[p].add(d);
                 if d <= params.near_m {
                     near[p] += 1;
@@ -173,11 +263,14 @@ pub fn decide(
         }
     }
     let total = (width * height).max(1) as f32;
-    let kept_n: u64 = kept.iter().map(|m| m.n).sum();
+    let kept_n: u64 = kept.iter().map(|m| m.n).sum::<u64>() + floor_n.iter().sum::<u64>();
     let valid_fraction = kept_n as f32 / total;
     let mean_m = [kept[0].mean_sigma().0, kept[1].mean_sigma().0, kept[2].mean_sigma().0];
-    let near_fraction =
-        [0, 1, 2].map(|p| if kept[p].n == 0 { 0.0 } else { near[p] as f32 / kept[p].n as f32 });
+    // Floor pixels are measured open space: in the denominator, never near.
+    let near_fraction = [0, 1, 2].map(|p| {
+        let measured = kept[p].n + floor_n[p];
+        if measured == 0 { 0.0 } else { near[p] as f32 / measured as f32 }
+    });
     let finish = |(v, omega): (f32, f32), state, reason| SensorDecision {
         v,
         omega,
@@ -414,5 +507,59 @@ mod tests {
         assert_eq!((code.near_m, code.centre_fraction, code.side_fraction), (1.5, 0.3, 0.2));
         assert_eq!((code.min_valid_fraction, code.sonar_near_m), (0.7, 0.3));
         assert!(SensorPolicyParams::preset("quick").is_none());
+    }
+
+    /// Optical-axis depth a level camera `h` up sees on row `v` of a ZED map `w`×`h_px`: the
+    /// floor below the horizon, a wall at `wall_m` above it.
+    fn corridor_floor(w: usize, h_px: usize, cam_h: f32, wall_m: f32) -> Vec<f32> {
+        let f = ms3l_schemas::limits::zed::fx_for_width(w as u32);
+        let cy = h_px as f32 / 2.0;
+        (0..h_px)
+            .flat_map(|v| {
+                let slope = (v as f32 + 0.5 - cy) / f;
+                let z = if slope > 0.0 { (cam_h / slope).min(wall_m) } else { wall_m };
+                std::iter::repeat_n(z, w)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_floor_is_open_space_once_the_camera_mount_is_known() {
+        let (w, h) = (84, 47);
+        let mount = CameraMount::CREATE2_ZED;
+        let mask = FloorMask::zed(mount, w, h);
+        // An open floor up to a far wall: the raw rule calls the floor near and turns.
+        let d = corridor_floor(w, h, mount.height_m, 6.0);
+        let p = SensorPolicyParams::code();
+        let raw = decide(&p, &d, w, h, None, None);
+        assert!(raw.near_fraction.iter().all(|&f| f > 0.2) && raw.omega != 0.0, "{raw:?}");
+        let masked = decide_masked(&p, Some(&mask), &d, w, h, None, None);
+        assert_eq!((masked.state, masked.omega), (SensorState::DepthForward, 0.0), "{masked:?}");
+        // The floor still counts as measured depth.
+        assert!(masked.valid_fraction > 0.95, "{masked:?}");
+        // A wall 1 m ahead is near however the floor is treated.
+        let wall = corridor_floor(w, h, mount.height_m, 1.0);
+        let near = decide_masked(&p, Some(&mask), &wall, w, h, None, None);
+        assert_eq!(near.reason, SensorReason::MiddleNear, "{near:?}");
+        assert!(near.omega != 0.0);
+    }
+
+    #[test]
+    fn the_floor_mask_follows_the_mount() {
+        let (w, h) = (84, 47);
+        let level = FloorMask::zed(CameraMount { height_m: 0.35, tilt_rad: 0.0 }, w, h);
+        let f = ms3l_schemas::limits::zed::fx_for_width(w as u32);
+        // Bottom row: the floor 0.32 m (height less the tolerance) below the optical centre.
+        let slope = (h as f32 - 0.5 - h as f32 / 2.0) / f;
+        let from = (0.35 - FLOOR_TOLERANCE_M) / slope;
+        assert!(level.is_floor(h - 1, from + 0.01) && !level.is_floor(h - 1, from - 0.01));
+        // Rows at and above the horizon never see the floor of a level camera.
+        assert!(!level.is_floor(h / 2 - 1, 100.0));
+        // Tilted down 10°, the floor rises into the upper half of the image.
+        let tilted = FloorMask::zed(CameraMount { height_m: 0.35, tilt_rad: 0.1745 }, w, h);
+        assert!(tilted.is_floor(h / 2 - 2, 5.0));
+        // A box 20 cm tall 1 m ahead stands above the tolerance: not floor.
+        let v_box_top = (h as f32 / 2.0 + (0.35 - 0.2) / 1.0 * f) as usize;
+        assert!(!level.is_floor(v_box_top, 1.0));
     }
 }

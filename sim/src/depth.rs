@@ -1,8 +1,8 @@
 //! Depth as the ZED would report it, from the renderer's true depth.
 //!
 //! - `model`: true depth with noise growing with z² (σ_z = z²·σ_d/(fx·B)), blob-shaped holes on
-//!   surfaces stereo cannot match (plain paint, glass), a few speckle outliers, and NaN under
-//!   0.5 m and beyond 20 m. Cheap enough for every frame.
+//!   surfaces stereo cannot match (glass; plain paint the more the closer it is, as SGBM), a few
+//!   speckle outliers, and NaN under 0.5 m and beyond 20 m. Cheap enough for every frame.
 //! - `sgbm`: OpenCV StereoSGBM on the rendered pair, the camera driver's own code.
 
 use ms3l_drivers::stereo::{SgbmParams, StereoMatcher, rgb_to_grey};
@@ -77,13 +77,14 @@ pub fn apply_model(
             continue;
         }
         let (u, v) = (i as u32 % width, i as u32 / width);
-        let holes = Material::from_index(m).map(Material::depth_hole_fraction).unwrap_or(0.0);
+        let material = Material::from_index(m);
         // Holes are decided per 8 × 8 block: hash once per block and material along a row.
         let key = (u / HOLE_BLOCK_PX, v / HOLE_BLOCK_PX, m);
         if key != last_key {
             last_key = key;
             last_blob = (hash3(key.0, key.1, slow ^ m as u32) & 0xffff) as f32 / 65535.0;
         }
+        let holes = material.map_or(0.0, |mat| mat.depth_hole_probability(z / camera.fx));
         if last_blob < holes {
             *d = f32::NAN;
             continue;

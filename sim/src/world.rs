@@ -362,6 +362,29 @@ impl Sim {
         self.fresh_sonar.take()
     }
 
+    /// Ground truth for evaluation and tests: the free distance (m) from the robot's centre,
+    /// shifted `lateral_m` to its left, along `rel_angle_rad` from its heading, to the first
+    /// static solid low enough to hit (people not included; +∞ when nothing is in the way).
+    pub fn clearance(&self, rel_angle_rad: f32, lateral_m: f32) -> f32 {
+        let heading = Vec2::from_angle(self.base.yaw);
+        let origin = self.base.position + heading.perp() * lateral_m;
+        let dir = Vec2::from_angle(self.base.yaw + rel_angle_rad);
+        self.scene
+            .solids
+            .iter()
+            .filter(|s| s.z0 < crate::base::BODY_HEIGHT_M)
+            .filter_map(|s| s.shape.ray(origin, dir))
+            .map(|hit| hit.t_in)
+            .filter(|&t| t >= 0.0)
+            .fold(f32::INFINITY, f32::min)
+    }
+
+    /// The distance (m) from the robot's centre to the nearest person's centre (+∞: nobody).
+    pub fn nearest_person_m(&self) -> f32 {
+        let p = self.base.position;
+        self.crowd.people.iter().map(|q| (q.position - p).length()).fold(f32::INFINITY, f32::min)
+    }
+
     /// The latest sonar ranges (left, right), `None` for no echo.
     pub fn last_sonar_ranges(&self) -> (Option<f32>, Option<f32>) {
         (self.last_sonar.left().ok().flatten(), self.last_sonar.right().ok().flatten())

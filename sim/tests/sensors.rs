@@ -134,3 +134,49 @@ direction = "normal"
         assert!((got - z).abs() / z < 0.005, "u {u}: {got} vs {z}");
     }
 }
+
+/// Fraction of valid plain-paint pixels at `distance` m (outside SGBM's left band), per mode.
+fn paint_valid_at(distance: f32, mode: DepthMode) -> f32 {
+    let mut scene = wall_scene("paint");
+    for s in &mut scene.solids {
+        if let ms3l_sim::geometry::Shape::Segment { a, b } = &mut s.shape {
+            a.x = distance;
+            b.x = distance;
+        }
+    }
+    let config = SimConfig { width: 336, height: 188, depth_mode: mode, ..SimConfig::default() };
+    let mut sim = Sim::new(scene, config).unwrap();
+    let cam = *sim.camera();
+    let (mut left, mut depth) = (vec![0u8; cam.pixels() * 3], vec![0f32; cam.pixels()]);
+    let band = ms3l_drivers::stereo::SgbmParams::for_width(cam.width).num_disparities as usize;
+    let (mut on_wall, mut valid) = (0usize, 0usize);
+    // Several frames: the model's holes are random per block.
+    for _ in 0..8 {
+        sim.render(&mut left, &mut depth).unwrap();
+        for (i, (&m, d)) in sim.materials().iter().zip(&depth).enumerate() {
+            if m == Material::Paint as u8 && i % cam.width as usize >= band + 8 {
+                on_wall += 1;
+                valid += usize::from(d.is_finite());
+            }
+        }
+        sim.step(ms3l_sim::Twist { linear_mps: 0.0, angular_radps: 0.0 });
+    }
+    valid as f32 / on_wall.max(1) as f32
+}
+
+#[test]
+fn model_holes_on_plain_paint_follow_sgbm_with_range() {
+    // SGBM finds plain paint the harder the closer it is; the model must fail the same way, or
+    // π_s sees walls in the simulator that the robot's matcher would not.
+    let at = [1.0, 2.0, 4.0]
+        .map(|d| (paint_valid_at(d, DepthMode::Model), paint_valid_at(d, DepthMode::Sgbm)));
+    eprintln!("plain paint valid (model, sgbm) at 1, 2, 4 m: {at:?}");
+    // Close by, both mostly holes and within a few points of each other.
+    for (model, sgbm) in &at[..2] {
+        assert!((model - sgbm).abs() < 0.15, "{at:?}");
+    }
+    assert!(at[0].0 < 0.35 && at[0].1 < 0.35, "{at:?}");
+    // Farther, both find more of the wall (SGBM less on this one dimly lit facing wall than on
+    // the corridors' walls at 4-5 m, where it finds 90 %).
+    assert!(at[2].0 > at[1].0 && at[2].1 > at[0].1, "{at:?}");
+}

@@ -79,6 +79,10 @@ pub enum Command {
         width: u32,
         #[arg(long, default_value_t = 188)]
         height: u32,
+        /// Depth π_s sees: `sgbm` (the camera driver's matcher on the rendered pair, as on the
+        /// robot) or `model` (faster; fails differently on plain walls).
+        #[arg(long, default_value = "sgbm")]
+        depth_mode: ms3l_sim::DepthMode,
         /// MS3L iteration, for the dataset index.
         #[arg(long, default_value_t = 0)]
         iteration: u32,
@@ -160,6 +164,7 @@ pub fn run(what: Command) -> Result<ExitCode> {
             reverse,
             width,
             height,
+            depth_mode,
             iteration,
         } => {
             let scene = load_scene(&scene_name)?;
@@ -194,6 +199,7 @@ pub fn run(what: Command) -> Result<ExitCode> {
                 direction: if reverse { Direction::Reverse } else { Direction::Normal },
                 mode,
                 camera: (width, height),
+                depth_mode,
                 control,
                 record,
                 scene_name,

@@ -15,6 +15,7 @@ use ms3l_learn::control::{Controller, Observation};
 use ms3l_learn::device::{DeviceChoice, pick};
 use ms3l_learn::policy::Policy;
 use ms3l_learn::profile::Profile;
+use ms3l_learn::sensor_policy::CameraMount;
 use ms3l_runtime::inputs::{FrameInputs, Inputs, MaxAges, next_mode};
 use ms3l_runtime::join::{FrameJoin, Missing};
 use ms3l_runtime::logging::error_chain;
@@ -46,6 +47,13 @@ struct Args {
     /// Longest wait for the depth map of a frame (ms); without it π_s falls back to the sonars.
     #[arg(long, default_value_t = 20)]
     depth_wait_ms: u64,
+    /// Height of the camera's optical centre above the floor (m): π_s counts the floor it sees as
+    /// open space (profiles with `remove_floor = false` ignore it).
+    #[arg(long, default_value_t = CameraMount::CREATE2_ZED.height_m)]
+    camera_height_m: f32,
+    /// Downward pitch of the camera (degrees).
+    #[arg(long, default_value_t = 0.0)]
+    camera_tilt_deg: f32,
 }
 
 struct Topics {
@@ -107,6 +115,18 @@ fn main() -> Result<()> {
     if let Some(beta) = args.beta {
         anyhow::ensure!((0.0..=1.0).contains(&beta), "--beta {beta} is not in [0, 1]");
         profile.control.beta = beta;
+    }
+    anyhow::ensure!(
+        args.camera_height_m > 0.05 && args.camera_tilt_deg.abs() < 60.0,
+        "--camera-height-m {} / --camera-tilt-deg {}: not a camera on a robot",
+        args.camera_height_m,
+        args.camera_tilt_deg
+    );
+    if profile.control.camera_mount.is_some() {
+        profile.control.camera_mount = Some(CameraMount {
+            height_m: args.camera_height_m,
+            tilt_rad: args.camera_tilt_deg.to_radians(),
+        });
     }
     let device = pick(args.device).map_err(anyhow::Error::msg).context("choosing the device")?;
     let policy = match &args.model {

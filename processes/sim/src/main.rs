@@ -37,8 +37,9 @@ struct Args {
     width: u32,
     #[arg(long, default_value_t = 376)]
     height: u32,
-    /// `model` or `sgbm`.
-    #[arg(long, default_value = "model")]
+    /// `sgbm` (the camera driver's StereoSGBM on the rendered pair: the depth the robot's π_s
+    /// gets) or `model` (faster; fails differently on plain walls).
+    #[arg(long, default_value = "sgbm")]
     depth_mode: DepthMode,
     /// 30 fps on the wall clock (the default).
     #[arg(long, conflicts_with = "lockstep")]

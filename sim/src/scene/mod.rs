@@ -50,6 +50,11 @@ pub enum Material {
     Clothing,
 }
 
+/// Plain surfaces: the footprint (m per pixel) at which half their pixels get a stereo match.
+const PLAIN_HALF_VALID_M_PER_PX: f32 = 2.1 / 175.0;
+/// Plain surfaces: the logistic's width in the same unit (0.8 m at fx = 175 px).
+const PLAIN_SCALE_M_PER_PX: f32 = 0.8 / 175.0;
+
 impl Material {
     /// Every material, in discriminant order (`Material as u8` indexes this).
     pub const ALL: [Material; 12] = [
@@ -90,11 +95,22 @@ impl Material {
         }
     }
 
-    /// Fraction of pixels the `model` depth mode leaves invalid on this surface (SGBM finds no
-    /// unique match on plain or transparent surfaces).
-    pub fn depth_hole_fraction(self) -> f32 {
+    /// Probability that the `model` depth mode leaves a pixel of this surface invalid, for a
+    /// pixel covering `metres_per_px` of it (optical-axis depth / fx).
+    ///
+    /// SGBM finds no unique match on transparent surfaces, and on plain ones it fails where the
+    /// surface is magnified: a plain wall close by fills the 5 px matching block with one shade,
+    /// far away its edges, marks and shading fit in the block. Measured with the driver's SGBM on
+    /// the simulator's plain paint at 336 px (fx 175): valid 2 % at 0.5–1 m, 32 % at 1–2 m, 60 %
+    /// at 2–3 m, 75 % at 3–4 m, 90 % at 4–5 m, 96 % beyond 5 m; the logistic below follows that
+    /// (half valid at 12 mm per pixel, 2.1 m at 336 px) and scales with the resolution as the
+    /// block does.
+    pub fn depth_hole_probability(self, metres_per_px: f32) -> f32 {
         match self {
-            Material::Paint | Material::Ceiling => 0.6,
+            Material::Paint | Material::Ceiling => {
+                1.0 / (1.0
+                    + ((metres_per_px - PLAIN_HALF_VALID_M_PER_PX) / PLAIN_SCALE_M_PER_PX).exp())
+            }
             Material::Glass => 0.85,
             Material::Door => 0.3,
             Material::Metal => 0.15,
