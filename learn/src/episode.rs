@@ -22,8 +22,8 @@ pub struct EpisodeOptions {
     pub seed: u64,
     /// Length (s).
     pub seconds: f64,
-    /// The paper's third task: N(0,1)·0.5 rad/s on the commanded ω.
-    pub omega_noise: bool,
+    /// The noise task's σ on the commanded ω (rad/s, 0: none; `ms3l_sim::base::PAPER_OMEGA_NOISE_RADPS`).
+    pub omega_noise_radps: f32,
     /// Route direction.
     pub direction: Direction,
     /// Control mode.
@@ -98,9 +98,7 @@ pub fn run(
         depth_mode: opts.depth_mode,
         ..SimConfig::default()
     };
-    if opts.omega_noise {
-        config.base.omega_noise_radps = 0.5;
-    }
+    config.base.omega_noise_radps = opts.omega_noise_radps;
     let mut control = opts.control;
     if control.camera_mount.is_some() {
         // π_s knows the mount of the robot it runs on: the scene's.
@@ -209,7 +207,7 @@ mod tests {
         EpisodeOptions {
             seed: 1,
             seconds,
-            omega_noise: false,
+            omega_noise_radps: 0.0,
             direction: Direction::Normal,
             mode,
             camera: (128, 96),

@@ -89,7 +89,7 @@ fn cruise_on_clear_frames(name: &str, seconds: f64) -> (u32, u32, u32) {
 
 #[test]
 fn the_sensor_policy_cruises_in_clear_straight_corridors() {
-    for (name, at_least) in [("hallway", 0.65), ("atrium", 0.9)] {
+    for (name, at_least) in [("hallway", 0.75), ("atrium", 0.9)] {
         let (clear, masked, raw) = cruise_on_clear_frames(name, 60.0);
         let (m, r) = (masked as f64 / clear as f64, raw as f64 / clear as f64);
         eprintln!(

@@ -49,6 +49,14 @@ impl From<BaseCmd> for Twist {
     }
 }
 
+/// The paper's noise task (§IV.C): "zero-mean, unit-standard-deviation Gaussian noise" on the
+/// controller, whose ω output is normalised to [-1, 1] = ±4.25 rad/s; so σ = 4.25 rad/s, added to
+/// the commanded ω before the wheel clamp and acceleration limit, resampled at the authors' 60 Hz
+/// command rate.
+pub const PAPER_OMEGA_NOISE_RADPS: f32 = 4.25;
+/// The authors' code (`commander.py`): N(0, 1)·0.5 rad/s at 60 Hz.
+pub const CODE_OMEGA_NOISE_RADPS: f32 = 0.5;
+
 /// How the simulated base responds: acceleration, encoder slip and the ω-noise task.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BaseParams {
@@ -56,7 +64,8 @@ pub struct BaseParams {
     pub wheel_accel_mps2: f32,
     /// Relative standard deviation of wheel slip in the encoders.
     pub slip_sigma: f32,
-    /// The paper's third task: N(0,1)·this (rad/s) added to the commanded ω, resampled at 60 Hz.
+    /// The noise task: N(0,1)·this (rad/s) added to the commanded ω, resampled at 60 Hz
+    /// ([`PAPER_OMEGA_NOISE_RADPS`], [`CODE_OMEGA_NOISE_RADPS`]).
     pub omega_noise_radps: f32,
 }
 
@@ -391,8 +400,8 @@ mod tests {
         assert!((b.position - person.position).length() >= 0.17 + 0.25 - 1e-3);
     }
 
-    /// The paper's ω noise as the base applies it: σ = 0.5 rad/s.
-    const SIGMA: f32 = 0.5;
+    /// The authors' ω noise as the base applies it.
+    const SIGMA: f32 = CODE_OMEGA_NOISE_RADPS;
 
     fn noisy(seed: u64) -> (Base, Rng) {
         let params = BaseParams { omega_noise_radps: SIGMA, ..Default::default() };
@@ -411,11 +420,10 @@ mod tests {
             .collect()
     }
 
-    /// The noise task's actual effect: the wheels' acceleration limit (1 m/s²) lets only part of
-    /// N(0, σ) at 60 Hz reach the executed ω. Measured over 60 s of a straight command.
-    #[test]
-    fn the_wheel_acceleration_limit_passes_a_fraction_of_the_omega_noise() {
-        let (mut b, mut rng) = noisy(11);
+    /// Std of the executed ω over 60 s of a straight command under N(0, σ) at 60 Hz.
+    fn executed_omega_std(sigma: f32) -> (f64, f64) {
+        let params = BaseParams { omega_noise_radps: sigma, ..Default::default() };
+        let (mut b, mut rng) = (Base::new(Vec2::default(), 0.0, params), Rng::new(11));
         let (mut sum, mut sq, n) = (0.0f64, 0.0f64, 3600);
         for _ in 0..n {
             b.step(1.0 / 60.0, Twist::new(0.3, 0.0), &[], &[], &mut rng);
@@ -424,15 +432,28 @@ mod tests {
             sq += w * w;
         }
         let mean = sum / n as f64;
-        let std = (sq / n as f64 - mean * mean).sqrt();
-        let passed = std / SIGMA as f64;
+        ((sq / n as f64 - mean * mean).sqrt(), mean)
+    }
+
+    /// The noise task's actual effect: the wheels' acceleration limit (1 m/s²) lets only part of
+    /// N(0, σ) at 60 Hz reach the executed ω.
+    #[test]
+    fn the_wheel_acceleration_limit_passes_a_fraction_of_the_omega_noise() {
+        // A per-step change of at most 2·(1 m/s²·1/60 s)/0.235 m = 0.14 rad/s cannot follow a
+        // target that jumps by ~0.7 σ every step: the executed ω is smoother and smaller.
+        let (code, mean) = executed_omega_std(CODE_OMEGA_NOISE_RADPS);
+        let (paper, _) = executed_omega_std(PAPER_OMEGA_NOISE_RADPS);
         eprintln!(
-            "executed ω: mean {mean:.4} rad/s, std {std:.4} rad/s = {passed:.2} of σ {SIGMA}"
+            "executed ω std: {code:.3} rad/s under σ {CODE_OMEGA_NOISE_RADPS} (code), {paper:.3} \
+             rad/s under σ {PAPER_OMEGA_NOISE_RADPS} (paper)"
         );
-        // A per-step change of at most 2·(1 m/s²·1/60 s)/0.235 m = 0.14 rad/s cannot follow a target
-        // that jumps by ~0.7 rad/s every step: the executed ω is a much smoother, smaller signal.
+        let passed = code / CODE_OMEGA_NOISE_RADPS as f64;
         assert!((0.35..0.47).contains(&passed), "{passed}");
         assert!(mean.abs() < 0.05, "zero-mean noise stays zero-mean: {mean}");
+        // The paper's σ is 8.5 times the code's; the wheels pass a smaller share of it (0.57 against
+        // 0.20 rad/s executed: the acceleration limit, not the noise, bounds the executed ω).
+        let paper_passed = paper / PAPER_OMEGA_NOISE_RADPS as f64;
+        assert!(paper > 2.0 * code && paper_passed < passed, "{paper} vs {code}");
     }
 
     #[test]

@@ -1,6 +1,9 @@
-//! The expert tele-operator: the human policy in simulation. It sees what a skilled person with the
-//! first-person view would know (the route, the obstacles, where people are heading), decides like
-//! a driver with a ~200 ms reaction delay, and moves quantised sticks like a gamepad.
+//! The expert tele-operator: the human policy in simulation. It knows the building (the route and
+//! the static obstacles), knows the people only as the camera showed them (`operator::Sight`:
+//! field of view, line of sight, a few seconds of memory, misjudged range), misjudges the room
+//! around the robot by a per-episode bias, decides like a driver watching a video link with a
+//! ~300 ms delay, and moves quantised sticks like a gamepad, centring the turn stick unless a
+//! turn is needed.
 //!
 //! Decisions sample the stick positions, roll each one out for 1.5 s against the obstacles and
 //! the people's predicted motion, and pick the best trade-off of progress along the route,
@@ -16,8 +19,15 @@ use crate::geometry::{Shape, Vec2, wrap_angle};
 
 /// Stick resolution the expert uses (a human does not hold a stick to 1/127).
 pub const STICK_STEP: f32 = 0.125;
-/// Reaction delay (s).
-pub const REACTION_S: f32 = 0.2;
+/// Reaction delay (s): ~100 ms of video link and ~200 ms of a person.
+pub const REACTION_S: f32 = 0.3;
+/// Score a centred turn stick is worth: a person leaves the stick at zero on a straight unless a
+/// correction is clearly better (the paper's Fig. 5: most human labels are exactly ω = 0).
+const CENTRE_HABIT: f32 = 0.04;
+/// Standing still this long with somewhere to go means stuck (s).
+const STUCK_S: f32 = 1.5;
+/// How long the operator backs off when stuck (s).
+const BACK_OFF_S: f32 = 1.0;
 const HORIZON_S: f32 = 1.5;
 const ROLLOUT_STEPS: usize = 8;
 const DECIDE_EVERY_S: f32 = 0.1;
@@ -42,6 +52,12 @@ pub struct Expert {
     time: f32,
     grid: Option<Grid>,
     field: Vec<f32>,
+    /// The operator's misjudgement of the room around the robot (m; positive: more than there is).
+    clearance_bias_m: f32,
+    /// Backing off from a place it was stuck in until this time (s).
+    backing_until: f32,
+    /// Since when the chosen sticks have been centred (s).
+    still_since: f32,
 }
 
 /// What the expert knows at one instant.
@@ -57,8 +73,9 @@ pub struct ExpertView<'a> {
 }
 
 impl Expert {
-    /// An expert driving `route` (a loop when `closed`), sticks centred, dead-man held.
-    pub fn new(route: Vec<Vec2>, closed: bool) -> Self {
+    /// An expert driving `route` (a loop when `closed`), sticks centred, dead-man held, who
+    /// believes the robot has `clearance_bias_m` more room than it has (0: perfect judgement).
+    pub fn new(route: Vec<Vec2>, closed: bool, clearance_bias_m: f32) -> Self {
         Self {
             route,
             closed,
@@ -69,6 +86,9 @@ impl Expert {
             time: 0.0,
             grid: None,
             field: Vec::new(),
+            clearance_bias_m,
+            backing_until: f32::NEG_INFINITY,
+            still_since: 0.0,
         }
     }
 
@@ -145,6 +165,26 @@ impl Expert {
 
     fn decide(&mut self, view: &ExpertView) -> TeleopCmd {
         let target = self.target(view.position);
+        // Boxed in for a while (every move looks like a collision, so standing still wins): a
+        // person backs off and turns towards the way on instead of waiting for ever.
+        if self.time - self.still_since > STUCK_S {
+            self.still_since = self.time;
+            self.backing_until = self.time + BACK_OFF_S;
+        }
+        if self.time < self.backing_until {
+            let turn = if wrap_angle((target - view.position).angle() - view.yaw) > 0.0 {
+                0.5
+            } else {
+                -0.5
+            };
+            return TeleopCmd {
+                linear: -0.25,
+                angular: turn,
+                buttons: 0,
+                deadman: 1,
+                _pad: [0; 3],
+            };
+        }
         let grid = self.grid.get_or_insert_with(|| Grid::new(view.solids, &self.route));
         // People count as obstacles for the path too, so the way around someone standing in the
         // corridor is progress (the rollouts below also predict where they walk).
@@ -159,7 +199,8 @@ impl Expert {
             .filter(|(s, z0)| *z0 < BODY_HEIGHT_M && s.closest(view.position).1 < 3.0)
             .copied()
             .collect();
-        let clearance_now = clearance(view.position, 0.0, &near, view.people);
+        let clearance_now =
+            clearance(view.position, 0.0, &near, view.people) + self.clearance_bias_m;
         let mut best = (f32::NEG_INFINITY, 0.0f32, 0.0f32);
         let steps = (1.0 / STICK_STEP) as i32;
         for vi in -1..=steps {
@@ -180,6 +221,7 @@ impl Expert {
                     p = p + Vec2::from_angle(yaw) * (v * dt);
                     min_clear = min_clear.min(clearance(p, k as f32 * dt, &near, view.people));
                 }
+                let min_clear = min_clear + self.clearance_bias_m;
                 if min_clear < 0.03 && min_clear < clearance_now {
                     continue; // would hit something (unless already wedged: then allow escaping)
                 }
@@ -197,6 +239,7 @@ impl Expert {
                 .abs();
                 let score = 2.0 * progress - 0.15 * heading_err + 0.8 * min_clear.min(0.4)
                     - 0.02 * w_n.abs()
+                    + if wi == 0 { CENTRE_HABIT } else { 0.0 }
                     - if vi < 0 { 0.3 } else { 0.0 };
                 if score > best.0 {
                     best = (score, v_n, w_n);
@@ -214,6 +257,9 @@ impl Expert {
                     -0.5
                 },
             );
+        }
+        if best.1 != 0.0 || best.2 != 0.0 {
+            self.still_since = self.time;
         }
         TeleopCmd { linear: best.1, angular: best.2, buttons: 0, deadman: 1, _pad: [0; 3] }
     }
@@ -423,7 +469,7 @@ mod tests {
 
     #[test]
     fn reaction_is_delayed_and_sticks_are_quantised() {
-        let mut e = Expert::new(vec![Vec2::new(0.0, 0.0), Vec2::new(10.0, 0.0)], false);
+        let mut e = Expert::new(vec![Vec2::new(0.0, 0.0), Vec2::new(10.0, 0.0)], false, 0.0);
         let view = ExpertView { position: Vec2::default(), yaw: 0.0, solids: &[], people: &[] };
         let first = e.step(1.0 / 30.0, &view);
         assert_eq!(first.linear, 0.0, "nothing happens before the reaction delay");
@@ -442,7 +488,7 @@ mod tests {
     fn drives_past_an_obstacle_on_the_route_without_touching_it() {
         use crate::base::{Base, BaseParams};
         use crate::rng::Rng;
-        let mut e = Expert::new(vec![Vec2::new(0.0, 0.0), Vec2::new(10.0, 0.0)], false);
+        let mut e = Expert::new(vec![Vec2::new(0.0, 0.0), Vec2::new(10.0, 0.0)], false, 0.0);
         let solids = [
             (Shape::Circle { c: Vec2::new(2.0, 0.0), r: 0.3 }, 0.0),
             (Shape::Segment { a: Vec2::new(-1.0, 1.0), b: Vec2::new(11.0, 1.0) }, 0.0),

@@ -132,6 +132,15 @@ pub struct RayHit {
 }
 
 impl Shape {
+    /// The same shape moved by `d`.
+    pub fn shifted(self, d: Vec2) -> Self {
+        match self {
+            Shape::Segment { a, b } => Shape::Segment { a: a + d, b: b + d },
+            Shape::Rect { c, half, axis } => Shape::Rect { c: c + d, half, axis },
+            Shape::Circle { c, r } => Shape::Circle { c: c + d, r },
+        }
+    }
+
     /// A rectangle centred at `c` with half extents `half`, turned by `yaw` (rad, CCW).
     pub fn rect(c: Vec2, half: Vec2, yaw: f32) -> Self {
         Shape::Rect { c, half, axis: Vec2::from_angle(yaw) }

@@ -9,6 +9,7 @@ pub mod base;
 pub mod depth;
 pub mod expert;
 pub mod geometry;
+pub mod operator;
 pub mod pedestrians;
 pub mod render;
 pub mod rng;
@@ -18,5 +19,6 @@ pub mod world;
 
 pub use base::Twist;
 pub use depth::DepthMode;
+pub use operator::OperatorModel;
 pub use scene::{Direction, Scene};
 pub use world::{Metrics, Sim, SimConfig, SimError};

@@ -8,10 +8,11 @@ use crate::base::{Base, BaseParams, MovingObstacle, Twist};
 use crate::depth::{DepthMode, SgbmDepth, apply_model};
 use crate::expert::{Expert, ExpertView};
 use crate::geometry::{Shape, Vec2};
+use crate::operator::{OperatorModel, Sight, judged_solids};
 use crate::pedestrians::{Crowd, RADIUS_M};
 use crate::render::{CameraModel, DynamicBody, Renderer};
 use crate::rng::Rng;
-use crate::scene::{Direction, Scene};
+use crate::scene::{Direction, Material, Scene};
 use crate::sonar::{Reflector, SonarParams, measure};
 
 /// 30 frames per second.
@@ -40,6 +41,8 @@ pub struct SimConfig {
     pub sonar_crosstalk: f32,
     /// Render the right eye every frame even when the depth mode does not use it.
     pub stereo: bool,
+    /// What the simulated operator knows of the people: the camera's view (`Human`) or all.
+    pub operator: OperatorModel,
 }
 
 impl Default for SimConfig {
@@ -53,6 +56,7 @@ impl Default for SimConfig {
             base: BaseParams::default(),
             sonar_crosstalk: 0.0,
             stereo: false,
+            operator: OperatorModel::Human,
         }
     }
 }
@@ -146,6 +150,14 @@ pub struct Sim {
     bodies: Vec<DynamicBody>,
     movers: Vec<MovingObstacle>,
     people_view: Vec<(Vec2, Vec2, f32)>,
+    /// The people as the operator believes them to be.
+    people_seen: Vec<(Vec2, Vec2, f32)>,
+    /// What the operator knows of the people.
+    sight: Sight,
+    /// Opaque solids a person cannot be seen through (walls, not glass or tables).
+    occluders: Vec<Shape>,
+    /// The static solids where the operator believes them to be.
+    solids_judged: Vec<(Shape, f32)>,
 }
 
 impl Sim {
@@ -173,9 +185,21 @@ impl Sim {
         };
         let mut sonar = SonarParams::new(scene.robot.sonar_height_m);
         sonar.crosstalk = config.sonar_crosstalk;
-        let solids2d = scene.solids.iter().map(|s| (s.shape, s.z0)).collect();
+        let solids2d: Vec<(Shape, f32)> = scene.solids.iter().map(|s| (s.shape, s.z0)).collect();
+        let solids_judged = judged_solids(config.operator, &solids2d, config.seed ^ 0x6f70);
         let reflectors = scene.solids.iter().map(|s| (s.shape, s.z0, s.z1)).collect();
-        let expert = Expert::new(scene.route_for(config.direction), scene.route_closed);
+        let sight = Sight::new(config.operator, rng.fork(5));
+        let expert = Expert::new(
+            scene.route_for(config.direction),
+            scene.route_closed,
+            sight.clearance_bias_m(),
+        );
+        let occluders = scene
+            .solids
+            .iter()
+            .filter(|s| s.z1 > OCCLUDER_MIN_HEIGHT_M && s.surface.material != Material::Glass)
+            .map(|s| s.shape)
+            .collect();
         Ok(Self {
             base: Base::new(start.position, start.yaw_rad, config.base),
             crowd,
@@ -202,6 +226,10 @@ impl Sim {
             bodies: Vec::new(),
             movers: Vec::new(),
             people_view: Vec::new(),
+            people_seen: Vec::new(),
+            sight,
+            occluders,
+            solids_judged,
             scene,
             config,
         })
@@ -322,11 +350,29 @@ impl Sim {
         self.people_view.clear();
         self.people_view
             .extend(self.crowd.people.iter().map(|p| (p.position, p.velocity, RADIUS_M)));
+        if self.base.in_contact {
+            // A bump teaches the operator where the furniture it touched really is.
+            let p = self.base.position;
+            for (judged, truth) in self.solids_judged.iter_mut().zip(&self.solids2d) {
+                if truth.0.closest(p).1 < create2::FOOTPRINT_RADIUS_M + 0.3 {
+                    *judged = *truth;
+                }
+            }
+        }
+        let eye = self.base.position + Vec2::from_angle(self.base.yaw) * self.camera.forward_m;
+        self.sight.observe(
+            self.time_ns as f32 / 1e9,
+            eye,
+            self.base.yaw,
+            &self.people_view,
+            &self.occluders,
+            &mut self.people_seen,
+        );
         let view = ExpertView {
             position: self.base.position,
             yaw: self.base.yaw,
-            solids: &self.solids2d,
-            people: &self.people_view,
+            solids: &self.solids_judged,
+            people: &self.people_seen,
         };
         self.expert_cmd = self.expert.step(dt, &view);
         if self.time_ns >= self.next_sonar_ns {
@@ -472,6 +518,9 @@ impl Sim {
     }
 }
 
+/// Solids at least this tall hide a person from the operator's camera (m).
+const OCCLUDER_MIN_HEIGHT_M: f32 = 1.2;
+
 /// The 250 s cap in simulated nanoseconds.
 fn cap_ns() -> u64 {
     (EPISODE_CAP_S * 1e9) as u64
@@ -490,18 +539,27 @@ fn check_routes(scene: &Scene) -> Result<(), SimError> {
     }
 }
 
-/// Drives the expert for `seconds` without rendering (fast): its skill, and the human baseline of
-/// the evaluation.
+/// Drives the simulated operator for `seconds` without rendering (fast): its skill, and the
+/// human baseline of the evaluation. `omega_noise_radps` is the noise task's σ (0: none).
 pub fn run_expert_episode(
     scene: Scene,
     seed: u64,
     seconds: f64,
-    omega_noise: bool,
+    omega_noise_radps: f32,
 ) -> Result<Metrics, SimError> {
-    let mut config = SimConfig { seed, width: 16, height: 16, ..SimConfig::default() };
-    if omega_noise {
-        config.base.omega_noise_radps = 0.5;
-    }
+    run_operator_episode(scene, seed, seconds, omega_noise_radps, OperatorModel::Human)
+}
+
+/// [`run_expert_episode`] with the operator's perception chosen (`Oracle` for a perfect driver).
+pub fn run_operator_episode(
+    scene: Scene,
+    seed: u64,
+    seconds: f64,
+    omega_noise_radps: f32,
+    operator: OperatorModel,
+) -> Result<Metrics, SimError> {
+    let mut config = SimConfig { seed, width: 16, height: 16, operator, ..SimConfig::default() };
+    config.base.omega_noise_radps = omega_noise_radps;
     let mut sim = Sim::new(scene, config)?;
     let frames = (seconds * 30.0).round() as u64;
     for _ in 0..frames {

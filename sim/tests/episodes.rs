@@ -1,7 +1,9 @@
 //! Whole episodes: determinism, the expert's skill, metrics.
 
+use ms3l_sim::OperatorModel;
+use ms3l_sim::base::PAPER_OMEGA_NOISE_RADPS;
 use ms3l_sim::scene;
-use ms3l_sim::world::{EPISODE_CAP_S, run_expert_episode};
+use ms3l_sim::world::{EPISODE_CAP_S, run_expert_episode, run_operator_episode};
 use ms3l_sim::{DepthMode, Sim, SimConfig, Twist};
 
 fn load(name: &str) -> ms3l_sim::Scene {
@@ -39,13 +41,16 @@ fn same_seed_and_commands_give_identical_frames_and_trajectory() {
 }
 
 #[test]
-fn the_expert_drives_the_hallway_without_collisions() {
-    // The issue's bar: ≥ 200 s of 250 s without a collision in at least 4 of 5 seeds. It must also
-    // drive the route, not stand still: ≥ 80 m (the loop is 38 m).
+fn the_oracle_drives_the_hallway_without_collisions() {
+    // The privileged planner (every person's true state, perfect judgement): ≥ 200 s of 250 s
+    // without a collision in at least 4 of 5 seeds, and it drives the route: ≥ 80 m (the loop
+    // is 38 m).
     let mut good = 0;
     let mut report = Vec::new();
     for seed in 0..5 {
-        let m = run_expert_episode(load("hallway"), seed, EPISODE_CAP_S, false).unwrap();
+        let m =
+            run_operator_episode(load("hallway"), seed, EPISODE_CAP_S, 0.0, OperatorModel::Oracle)
+                .unwrap();
         report.push(format!(
             "seed {seed}: {:.0} s clear, {:.0} m",
             m.time_to_first_collision_s, m.travelled_m
@@ -55,6 +60,34 @@ fn the_expert_drives_the_hallway_without_collisions() {
         }
     }
     assert!(good >= 4, "{report:?}");
+}
+
+/// (trials with a collision, mean distance to the first collision) of the camera-only operator.
+fn operator_trials(scene: &str, noise_radps: f32, seeds: u64) -> (u32, f64, Vec<String>) {
+    let (mut collided, mut distance, mut report) = (0, 0.0, Vec::new());
+    for seed in 0..seeds {
+        let m = run_expert_episode(load(scene), seed, EPISODE_CAP_S, noise_radps).unwrap();
+        collided += u32::from(m.collisions > 0);
+        distance += m.distance_to_first_collision_m;
+        report.push(format!("{:.0} m/{}", m.distance_to_first_collision_m, m.collisions));
+    }
+    (collided, distance / seeds as f64, report)
+}
+
+#[test]
+fn the_camera_only_operator_collides_in_some_classroom_trials_and_fails_under_noise() {
+    // As the paper's operators (§IV.C): mostly clean in the classroom, but not always (furniture
+    // is where they think it is only to a few centimetres).
+    let (collided, _, report) = operator_trials("classroom", 0.0, 8);
+    assert!((1..=4).contains(&collided), "classroom: {collided}/8 collided: {report:?}");
+    // The paper's noise task makes them clearly worse in the hallway.
+    let (calm, calm_m, calm_report) = operator_trials("hallway", 0.0, 6);
+    let (noisy, noisy_m, noisy_report) = operator_trials("hallway", PAPER_OMEGA_NOISE_RADPS, 6);
+    assert!(
+        noisy >= calm + 2 && noisy_m < 0.7 * calm_m,
+        "hallway {calm}/6 collided ({calm_m:.0} m to the first) vs {noisy}/6 under noise \
+         ({noisy_m:.0} m): {calm_report:?} / {noisy_report:?}"
+    );
 }
 
 #[test]
@@ -93,9 +126,27 @@ fn metrics_count_collisions_and_cap_at_250_s() {
     // Distance counts up to the first collision only; the total goes on (reversing included).
     assert_eq!(m.distance_to_first_collision_m, at_collision);
     assert!(m.travelled_m > at_collision + 0.3, "{m:?}");
-    let long = run_expert_episode(load("hallway"), 0, 300.0, false).unwrap();
+    let long = run_expert_episode(load("hallway"), 0, 300.0, 0.0).unwrap();
     assert!(long.time_to_first_collision_s <= EPISODE_CAP_S);
     assert!(long.travelled_m > 0.0 && long.time_s > 299.0);
     // Within the cap: never more than what was driven by 250 s.
     assert!(long.distance_to_first_collision_m < long.travelled_m, "{long:?}");
+}
+
+#[test]
+fn the_operator_leaves_the_turn_stick_centred_on_straights() {
+    // The paper's Fig. 5: most human labels are exactly ω = 0.
+    let mut sim =
+        Sim::new(load("hallway"), SimConfig { width: 16, height: 16, ..SimConfig::default() })
+            .unwrap();
+    let (mut frames, mut centred) = (0u32, 0u32);
+    for _ in 0..30 * 120 {
+        let cmd = sim.expert_command();
+        frames += 1;
+        centred += u32::from(cmd.angular == 0.0);
+        sim.step(sim.expert_twist());
+    }
+    let share = centred as f32 / frames as f32;
+    eprintln!("turn stick centred on {:.1} % of 3600 frames", 100.0 * share);
+    assert!(share > 0.5, "{share}");
 }

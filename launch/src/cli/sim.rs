@@ -68,9 +68,11 @@ pub enum Command {
         /// Episode length (s).
         #[arg(long, default_value_t = 250.0)]
         seconds: f64,
-        /// The paper's third task: N(0,1)·0.5 rad/s added to ω at 60 Hz.
-        #[arg(long)]
-        omega_noise: bool,
+        /// The noise task: N(0, σ) rad/s added to the commanded ω at 60 Hz, before the wheel clamp;
+        /// `--omega-noise` alone is the paper's unit σ of the normalised command (4.25 rad/s),
+        /// `--omega-noise 0.5` the authors' code.
+        #[arg(long, value_name = "SIGMA_RADPS", num_args = 0..=1, default_missing_value = "4.25")]
+        omega_noise: Option<f32>,
         /// Drive the route the other way (the D_r data).
         #[arg(long)]
         reverse: bool,
@@ -195,7 +197,7 @@ pub fn run(what: Command) -> Result<ExitCode> {
             let opts = ms3l_learn::episode::EpisodeOptions {
                 seed,
                 seconds,
-                omega_noise,
+                omega_noise_radps: omega_noise.unwrap_or(0.0),
                 direction: if reverse { Direction::Reverse } else { Direction::Normal },
                 mode,
                 camera: (width, height),

@@ -50,9 +50,11 @@ struct Args {
     /// Drive the reverse route direction (the recording-policy data D_r).
     #[arg(long)]
     reverse: bool,
-    /// The paper's third task: N(0,1)·0.5 rad/s added to the commanded ω at 60 Hz.
-    #[arg(long)]
-    omega_noise: bool,
+    /// The noise task: N(0, σ) rad/s added to the commanded ω at 60 Hz, before the wheel clamp;
+    /// `--omega-noise` alone is the paper's unit σ of the normalised command (4.25 rad/s),
+    /// `--omega-noise 0.5` the authors' code.
+    #[arg(long, value_name = "SIGMA_RADPS", num_args = 0..=1, default_missing_value = "4.25")]
+    omega_noise: Option<f32>,
     /// Who moves the robot: `cmd` (base/cmd, the inference process) or `expert` (the simulated
     /// tele-operator directly, for demonstrations without an inference process).
     #[arg(long, value_enum, default_value_t = Drive::Cmd)]
@@ -172,9 +174,9 @@ fn main() -> Result<()> {
         direction: if args.reverse { Direction::Reverse } else { Direction::Normal },
         ..SimConfig::default()
     };
-    if args.omega_noise {
-        config.base.omega_noise_radps = 0.5;
-    }
+    let noise = args.omega_noise.unwrap_or(0.0);
+    anyhow::ensure!(noise.is_finite() && noise >= 0.0, "--omega-noise {noise}: σ must be ≥ 0");
+    config.base.omega_noise_radps = noise;
     let mut sim = Sim::new(scene.clone(), config.clone())?;
     let mut episode = Episode { mode: args.mode, number: 0, frames_left: None, paused: false };
     let world = World { scene, config };
