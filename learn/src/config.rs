@@ -76,6 +76,11 @@ pub struct TrainConfig {
     pub gamma: f32,
     /// ε = [e > τ].
     pub tau: f32,
+    /// When set, τ is this quantile of e over the recording data under the navigation net the
+    /// head is trained with (π_θn⁰ in pre-training): ε marks the (1 − q) share of frames it
+    /// follows worst, whatever the scale of e in this world. `tau` is then unused.
+    #[serde(default)]
+    pub tau_quantile: Option<f64>,
     /// Seed of shuffles, splits and initial weights.
     pub seed: u64,
 }

@@ -9,10 +9,11 @@ use crate::config::{ControlConfig, RecoveryParams, TrainConfig};
 use crate::sensor_policy::{CameraMount, SensorPolicyParams};
 
 /// The shipped profiles: (name, TOML text).
-pub const BUILTIN: [(&str, &str); 3] = [
+pub const BUILTIN: [(&str, &str); 4] = [
     ("paper", include_str!("../profiles/paper.toml")),
     ("code", include_str!("../profiles/code.toml")),
     ("quick", include_str!("../profiles/quick.toml")),
+    ("selective", include_str!("../profiles/selective.toml")),
 ];
 
 /// `[control]` as written in the file.
@@ -82,7 +83,7 @@ pub enum ProfileError {
         why: String,
     },
     /// Neither a shipped name nor a `.toml` path.
-    #[error("unknown profile {0:?} (paper, code, quick, or a path to a .toml file)")]
+    #[error("unknown profile {0:?} (paper, code, quick, selective, or a path to a .toml file)")]
     Unknown(String),
 }
 
@@ -130,6 +131,9 @@ impl Profile {
         {
             return Err(invalid("control.beta and train.gamma in [0, 1], train.tau ≥ 0".into()));
         }
+        if t.tau_quantile.is_some_and(|q| !(q > 0.0 && q < 1.0)) {
+            return Err(invalid("train.tau_quantile in (0, 1)".into()));
+        }
         let r = &recovery;
         if !(r.reverse_mps < 0.0
             && r.reverse_m > 0.0
@@ -154,7 +158,7 @@ impl Profile {
         Ok(Profile { train, control, sensor_preset })
     }
 
-    /// A shipped profile by name (`paper`, `code`, `quick`).
+    /// A shipped profile by name (`paper`, `code`, `quick`, `selective`).
     pub fn builtin(name: &str) -> Result<Self, ProfileError> {
         let (name, text) = BUILTIN
             .iter()
@@ -206,6 +210,16 @@ mod tests {
         let quick = Profile::load("quick").unwrap();
         assert_eq!((quick.train.input, quick.train.patience), (64, Some(4)));
         assert_eq!(paper.train.weight_decay, 1e-4);
+        // The paper's and the code's τ stay fixed; only `selective` takes τ as a quantile.
+        assert!([&paper, &code, &quick].iter().all(|p| p.train.tau_quantile.is_none()));
+        let selective = Profile::load("selective").unwrap();
+        assert_eq!((selective.train.tau_quantile, selective.control.beta), (Some(0.5), 0.99));
+        assert!(paper.control.camera_mount.is_some(), "the floor is open space by default");
+        let bad = include_str!("../profiles/selective.toml")
+            .replace("tau_quantile = 0.5", "tau_quantile = 1.5");
+        assert!(
+            Profile::parse(&bad, "s.toml", "s").unwrap_err().to_string().contains("tau_quantile")
+        );
         assert!(matches!(Profile::load("fast"), Err(ProfileError::Unknown(_))));
         assert!(matches!(Profile::builtin("fast"), Err(ProfileError::Unknown(_))));
         // The authors' recovery (commander.py) is profile data like the rest.

@@ -61,6 +61,8 @@ pub struct TrainReport {
     pub record_val_samples: usize,
     /// Fraction of recording samples labelled ε = 1 by the new navigation net.
     pub epsilon_rate: f64,
+    /// The τ of those labels.
+    pub tau: f32,
     /// π_θr, one entry per epoch run.
     pub record: Vec<EpochStats>,
     /// Accuracy of always answering the majority class on the validation set.
@@ -135,6 +137,8 @@ pub struct RecordTraining {
     pub network: NetworkTraining,
     /// Fraction of recording samples labelled ε = 1 by the navigation net.
     pub epsilon_rate: f64,
+    /// The τ of ε = [e > τ] (the profile's, or its quantile of e).
+    pub tau: f32,
     /// Accuracy of always answering the validation set's majority class (`None`: no validation).
     pub chance_accuracy: Option<f64>,
 }
@@ -392,17 +396,33 @@ pub fn train_nav(
     Ok(NetworkTraining { stats, train_samples: train.len(), val_samples: val.len() })
 }
 
-/// The features and ε labels the recording head learns from, computed by the current π_θn.
+/// τ as the `q`-quantile of the deviations `e` (linear interpolation; `None` for no data): ε = 1
+/// then marks the (1 − q) share of frames the navigation net follows worst.
+pub fn quantile_tau(e: &[f32], q: f64) -> Option<f32> {
+    if e.is_empty() {
+        return None;
+    }
+    let mut sorted = e.to_vec();
+    sorted.sort_by(f32::total_cmp);
+    let at = q.clamp(0.0, 1.0) * (sorted.len() - 1) as f64;
+    let (lo, hi) = (at.floor() as usize, at.ceil() as usize);
+    let w = (at - lo as f64) as f32;
+    Some(sorted[lo] * (1.0 - w) + sorted[hi] * w)
+}
+
+/// The features and ε labels the recording head learns from, computed by the current π_θn, and
+/// the τ used: `params.tau`, or with `tau_quantile` the quantile of e over `set`.
 pub fn record_targets(
     policy: &Policy,
     set: &SampleSet,
     params: &DeviationParams,
-) -> Result<(Tensor, Tensor), TrainError> {
+    tau_quantile: Option<f64>,
+) -> Result<(Tensor, Tensor, f32), TrainError> {
     check_set("recording", set, policy)?;
     let dev = policy.device();
     let data = Batches::new(set, dev)?;
     let all: Vec<i64> = (0..set.len() as i64).collect();
-    let (mut feats, mut eps) = (Vec::new(), Vec::with_capacity(set.len()));
+    let (mut feats, mut devs) = (Vec::new(), Vec::with_capacity(set.len()));
     tch::no_grad(|| -> Result<(), TrainError> {
         for chunk in batches_of(&all, 256) {
             let (x, _) = data.get(&Tensor::from_slice(chunk).to_device(dev))?;
@@ -411,14 +431,18 @@ pub fn record_targets(
             for (j, &i) in chunk.iter().enumerate() {
                 let i = i as usize;
                 let nav = [a[2 * j], a[2 * j + 1]];
-                let e = deviation(params, nav, set.human[i], set.sensor[i]);
-                eps.push(if e > params.tau { 1f32 } else { 0.0 });
+                devs.push(deviation(params, nav, set.human[i], set.sensor[i]));
             }
             feats.push(fc5);
         }
         Ok(())
     })?;
-    Ok((Tensor::f_cat(&feats, 0)?, Tensor::from_slice(&eps).to_device(dev).f_view([-1, 1])?))
+    let tau = match tau_quantile {
+        Some(q) => quantile_tau(&devs, q).unwrap_or(params.tau),
+        None => params.tau,
+    };
+    let eps: Vec<f32> = devs.iter().map(|&e| if e > tau { 1.0 } else { 0.0 }).collect();
+    Ok((Tensor::f_cat(&feats, 0)?, Tensor::from_slice(&eps).to_device(dev).f_view([-1, 1])?, tau))
 }
 
 /// Trains π_θr on `set` with ε from the navigation net `policy` holds now.
@@ -429,7 +453,7 @@ pub fn train_record(
     hooks: &mut Hooks<'_>,
 ) -> Result<RecordTraining, TrainError> {
     let dev = policy.device();
-    let (feats, eps) = record_targets(policy, set, &cfg.deviation())?;
+    let (feats, eps, tau) = record_targets(policy, set, &cfg.deviation(), cfg.tau_quantile)?;
     let epsilon_rate = f64::try_from(eps.f_mean(Kind::Float)?)?;
     let (mut train, val) = split(set, cfg.val_fraction, cfg.seed.wrapping_add(1));
     let val_t = Tensor::from_slice(&val).to_device(dev);
@@ -506,6 +530,7 @@ pub fn train_record(
     Ok(RecordTraining {
         network: NetworkTraining { stats, train_samples: train.len(), val_samples: val.len() },
         epsilon_rate,
+        tau,
         chance_accuracy: chance,
     })
 }
@@ -530,8 +555,24 @@ pub fn train(
         record_train_samples: record.network.train_samples,
         record_val_samples: record.network.val_samples,
         epsilon_rate: record.epsilon_rate,
+        tau: record.tau,
         record: record.network.stats,
         record_chance_accuracy: record.chance_accuracy,
         seconds: start.elapsed().as_secs_f64(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::quantile_tau;
+
+    #[test]
+    fn tau_quantiles_interpolate_and_refuse_nothing() {
+        let e = [0.4, 0.0, 0.1, 0.3, 0.2];
+        assert_eq!(quantile_tau(&e, 0.0), Some(0.0));
+        assert_eq!(quantile_tau(&e, 1.0), Some(0.4));
+        assert!((quantile_tau(&e, 0.5).unwrap() - 0.2).abs() < 1e-7);
+        assert!((quantile_tau(&e, 0.9).unwrap() - 0.36).abs() < 1e-6);
+        assert_eq!(quantile_tau(&[], 0.5), None);
+    }
 }

@@ -143,9 +143,20 @@ fn the_recording_head_learns_epsilon_better_than_chance() {
 
     // Judge on fresh images: balanced, so chance is 50 %.
     let test = set(4, 10, 4, disagree);
-    let (feats, eps) = train::record_targets(&policy, &test, &cfg.deviation()).unwrap();
+    let (feats, eps, tau) = train::record_targets(&policy, &test, &cfg.deviation(), None).unwrap();
+    assert_eq!(tau, 0.05);
     let eps_rate = f64::try_from(eps.mean(Kind::Float)).unwrap();
     assert!((eps_rate - 0.5).abs() < 1e-9, "ε is the kind: {eps_rate}");
+    // τ as a quantile: ε marks the share of frames the net follows worst, here the top 20 % of
+    // the 40 frames by e (all of them disagreeing frames), whatever τ the profile names.
+    let (_, eps_q, tau_q) =
+        train::record_targets(&policy, &test, &cfg.deviation(), Some(0.8)).unwrap();
+    let rate_q = f64::try_from(eps_q.mean(Kind::Float)).unwrap();
+    assert!((rate_q - 0.2).abs() <= 0.05, "quantile ε rate {rate_q} (τ {tau_q})");
+    assert!(tau_q > 0.05, "the disagreeing frames' e is far above 0.05: τ {tau_q}");
+    let both =
+        f64::try_from(eps_q.logical_and(&eps).to_kind(Kind::Float).sum(Kind::Float)).unwrap();
+    assert_eq!(both, f64::try_from(eps_q.sum(Kind::Float)).unwrap(), "only disagreeing frames");
     let p = tch::no_grad(|| policy.head.probability(&feats));
     let acc = f64::try_from(
         p.gt(0.5).to_kind(Kind::Float).eq_tensor(&eps).to_kind(Kind::Float).mean(Kind::Float),

@@ -49,7 +49,7 @@ pub enum Command {
         /// sensor (π_s), autonomous (π_θn), self_supervised (MS3L), dagger (expert labels).
         #[arg(long, default_value = "teleop")]
         mode: ms3l_schemas::ControlMode,
-        /// Profile of the sensor policy and the recording rule: `paper`, `code`, `quick` or a .toml path.
+        /// Profile of the sensor policy and the recording rule: `paper`, `code`, `quick`, `selective` or a .toml path.
         #[arg(long, default_value = "code")]
         preset: String,
         /// Checkpoint folder with nav.safetensors and record.safetensors (network modes).

@@ -14,7 +14,7 @@ pub struct Args {
     /// Recording-policy datasets (D_r ∪ D_n); default: the navigation data.
     #[arg(long, num_args = 1..)]
     pub record_data: Vec<PathBuf>,
-    /// Profile: `paper`, `code`, `quick` (learn/profiles/) or a path to a .toml profile.
+    /// Profile: `paper`, `code`, `quick`, `selective` (learn/profiles/) or a path to a .toml profile.
     #[arg(long, default_value = "code")]
     pub preset: String,
     /// Output folder: nav.safetensors, record.safetensors, sidecars, report.json.
@@ -100,7 +100,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         let rec = report.record_kept();
         println!(
             "trained on {} (+{} held out) in {:.1} s on {}: nav val MSE {:.4} (epoch {}), \
-             ε rate {:.2}, record val BCE {:.4} (accuracy {}, chance {}); wrote {}",
+             ε rate {:.2} (τ {:.2e}), record val BCE {:.4} (accuracy {}, chance {}); wrote {}",
             report.nav_train_samples,
             report.nav_val_samples,
             report.seconds,
@@ -108,6 +108,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
             nav.map_or(f64::NAN, |e| e.val_loss),
             nav.map_or(0, |e| e.epoch),
             report.epsilon_rate,
+            report.tau,
             rec.map_or(f64::NAN, |e| e.val_loss),
             rec.and_then(|e| e.val_accuracy).map_or("-".into(), |a| format!("{a:.2}")),
             report.record_chance_accuracy.map_or("-".into(), |a| format!("{a:.2}")),

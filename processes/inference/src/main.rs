@@ -25,7 +25,7 @@ use ms3l_schemas::*;
 #[derive(Parser)]
 #[command(name = "ms3l-inference", version, about = "The ms3l real-time control loop")]
 struct Args {
-    /// Profile (`paper`, `code`, `quick` or a TOML path): sensor policy preset, β, γ, τ, recovery.
+    /// Profile (`paper`, `code`, `quick`, `selective` or a TOML path): sensor policy preset, β, γ, τ, recovery.
     #[arg(long, default_value = "code")]
     preset: String,
     /// Mode at start: teleop, self_supervised, autonomous, sensor, dagger (`run/control` and the

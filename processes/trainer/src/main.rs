@@ -137,6 +137,7 @@ fn main() -> Result<()> {
                     dir = %job.out.display(),
                     seconds = started.elapsed().as_secs_f64(),
                     epsilon_rate = report.epsilon_rate,
+                    tau = report.tau,
                     "model announced"
                 );
             }
