@@ -14,6 +14,7 @@ pub mod control;
 pub mod dataset;
 pub mod device;
 pub mod episode;
+pub mod eval;
 pub mod image;
 pub mod nets;
 pub mod objectives;

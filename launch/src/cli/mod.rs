@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod doctor;
+pub mod eval;
 pub mod ipc;
 pub mod launch;
 pub mod protocol;
@@ -45,6 +46,8 @@ enum Command {
     },
     /// Trains π_θn and then π_θr from MCAP datasets into a checkpoint folder.
     Train(train::Args),
+    /// The paper's evaluation: a model, the operator or π_s on the three tasks, over trials.
+    Eval(eval::Args),
     /// Checks shared memory, iceoryx2, libtorch, OpenCV, serial ports and real-time priority.
     Doctor(doctor::Args),
     /// Starts, supervises and stops a process set from a launch file.
@@ -62,6 +65,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Sim { what } => sim::run(what),
         Command::Ipc { what } => ipc::run(what),
         Command::Train(args) => train::run(args),
+        Command::Eval(args) => eval::run(args),
         Command::Doctor(args) => doctor::run(args),
         Command::Launch(args) => launch::run(args),
         Command::Protocol(args) => protocol::run(args),
