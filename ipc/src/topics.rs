@@ -137,6 +137,28 @@ message_topics! {
     RecorderStatus => RECORDER_STATUS,
 }
 
+/// Calls `$callback!(UltrasonicRanges, BaseState, …)` with every fixed-size message type, in the
+/// order of [`MESSAGE_TOPICS`]: the one list that the recorder's full log, replay and the
+/// supervisor's readiness probe expand, so a new message cannot be forgotten in one of them. The
+/// caller names the types in scope (`use ms3l_schemas::*`).
+#[macro_export]
+macro_rules! for_each_message_type {
+    ($callback:ident) => {
+        $callback! {
+            UltrasonicRanges,
+            BaseState,
+            BaseCmd,
+            TeleopCmd,
+            PolicyDecision,
+            ModelAnnounce,
+            TrainerStatus,
+            SimTruth,
+            RunControl,
+            RecorderStatus,
+        }
+    };
+}
+
 /// Largest images the camera topics are sized for: the per-eye mode of the camera (or simulator).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct ImageLimits {
@@ -193,6 +215,17 @@ pub fn shared_memory_plan(limits: ImageLimits) -> Vec<(&'static str, usize)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_message_type_list_is_the_message_topic_list() {
+        use ms3l_schemas::*;
+        macro_rules! names {
+            ($($ty:ident),+ $(,)?) => { vec![$(<$ty as Message>::TOPIC.name),+] };
+        }
+        let listed: Vec<&str> = crate::for_each_message_type!(names);
+        let topics: Vec<&str> = MESSAGE_TOPICS.iter().map(|(t, _)| t.name).collect();
+        assert_eq!(listed, topics);
+    }
 
     use crate::{Ipc, IpcConfig};
 

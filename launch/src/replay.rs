@@ -163,18 +163,7 @@ fn message_port(ipc: &Ipc, topic: &str) -> Result<Option<Box<dyn RawPort>>> {
             })+
         };
     }
-    ports!(
-        UltrasonicRanges,
-        BaseState,
-        BaseCmd,
-        TeleopCmd,
-        PolicyDecision,
-        ModelAnnounce,
-        TrainerStatus,
-        SimTruth,
-        RunControl,
-        RecorderStatus,
-    );
+    ms3l_ipc::for_each_message_type!(ports);
     Ok(None)
 }
 

@@ -16,7 +16,7 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use ms3l_ipc::{Delivery, Ipc, IpcConfig, IpcError, topics};
+use ms3l_ipc::{Delivery, Ipc, IpcConfig, IpcError, Message, topics};
 
 use crate::launchfile::{LaunchFile, ProcessSpec, Ready, Restart};
 use crate::priority::PriorityClass;
@@ -138,32 +138,23 @@ impl FirstSample for ms3l_ipc::ImageSubscriber {
 fn probe(ipc: &Ipc, topic: &str) -> Result<Box<dyn FirstSample>, IpcError> {
     use ms3l_schemas::*;
     let d = Delivery::LatestWins;
-    Ok(match topic {
-        t if t == topics::CAMERA_LEFT.name => {
-            Box::new(ipc.image_subscriber(topics::CAMERA_LEFT, d)?)
+    for spec in topics::IMAGE_TOPICS {
+        if topic == spec.name {
+            return Ok(Box::new(ipc.image_subscriber(spec, d)?));
         }
-        t if t == topics::CAMERA_DEPTH.name => {
-            Box::new(ipc.image_subscriber(topics::CAMERA_DEPTH, d)?)
-        }
-        t if t == topics::ULTRASONIC_RANGES.name => {
-            Box::new(ipc.subscriber::<UltrasonicRanges>(d)?)
-        }
-        t if t == topics::BASE_STATE.name => Box::new(ipc.subscriber::<BaseState>(d)?),
-        t if t == topics::BASE_CMD.name => Box::new(ipc.subscriber::<BaseCmd>(d)?),
-        t if t == topics::TELEOP_CMD.name => Box::new(ipc.subscriber::<TeleopCmd>(d)?),
-        t if t == topics::POLICY_DECISION.name => Box::new(ipc.subscriber::<PolicyDecision>(d)?),
-        t if t == topics::POLICY_MODEL.name => Box::new(ipc.subscriber::<ModelAnnounce>(d)?),
-        t if t == topics::TRAINER_STATUS.name => Box::new(ipc.subscriber::<TrainerStatus>(d)?),
-        t if t == topics::SIM_TRUTH.name => Box::new(ipc.subscriber::<SimTruth>(d)?),
-        t if t == topics::RUN_CONTROL.name => Box::new(ipc.subscriber::<RunControl>(d)?),
-        t if t == topics::RECORDER_STATUS.name => Box::new(ipc.subscriber::<RecorderStatus>(d)?),
-        other => {
-            return Err(IpcError::Refused {
-                topic: other.to_string(),
-                op: "readiness probe",
-                reason: "not a topic of this stack".into(),
-            });
-        }
+    }
+    macro_rules! probes {
+        ($($ty:ident),+ $(,)?) => {
+            $(if topic == <$ty as Message>::TOPIC.name {
+                return Ok(Box::new(ipc.subscriber::<$ty>(d)?));
+            })+
+        };
+    }
+    ms3l_ipc::for_each_message_type!(probes);
+    Err(IpcError::Refused {
+        topic: topic.to_string(),
+        op: "readiness probe",
+        reason: "not a topic of this stack".into(),
     })
 }
 

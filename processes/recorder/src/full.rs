@@ -79,18 +79,7 @@ macro_rules! message_types {
     };
 }
 
-message_types!(
-    UltrasonicRanges,
-    BaseState,
-    BaseCmd,
-    TeleopCmd,
-    PolicyDecision,
-    ModelAnnounce,
-    TrainerStatus,
-    SimTruth,
-    RunControl,
-    RecorderStatus,
-);
+ms3l_ipc::for_each_message_type!(message_types);
 
 /// The image topics a full log knows.
 const IMAGE_TOPICS: [&str; 2] = ["camera/left", "camera/depth"];
