@@ -23,6 +23,21 @@ fn controller(scene: &Scene) -> Controller {
     Controller::new(control, ControlMode::Sensor, None)
 }
 
+/// What the robot senses now, with no operator.
+fn observation<'a>(sim: &Sim, rgb: &'a [u8], depth: &'a [f32]) -> Observation<'a> {
+    Observation {
+        rgb,
+        rgb_size: (W as usize, H as usize),
+        rgb_stride: W as usize * 3,
+        depth,
+        depth_size: (W as usize, H as usize),
+        sonar: sim.last_sonar_ranges(),
+        human: None,
+        takeover: false,
+        base: sim.base_state(),
+    }
+}
+
 /// Straight, centred and clear: the expert goes straight, nothing within 3 m ahead of the
 /// footprint, at least 0.75 m to either wall, nobody within 3 m.
 fn clear_straight_corridor(sim: &Sim) -> bool {
@@ -57,18 +72,7 @@ fn cruise_on_clear_frames(name: &str, seconds: f64) -> (u32, u32, u32) {
         sim.render(&mut rgb, &mut depth).unwrap();
         let sonar = sim.last_sonar_ranges();
         if clear_straight_corridor(&sim) {
-            let obs = Observation {
-                rgb: &rgb,
-                rgb_size: (W as usize, H as usize),
-                rgb_stride: W as usize * 3,
-                depth: &depth,
-                depth_size: (W as usize, H as usize),
-                sonar,
-                human: None,
-                takeover: false,
-                base: sim.base_state(),
-            };
-            let out = control.step(&obs).unwrap();
+            let out = control.step(&observation(&sim, &rgb, &depth)).unwrap();
             let before = sensor_policy::decide(
                 &SensorPolicyParams::code(),
                 &depth,
@@ -104,30 +108,8 @@ fn the_sensor_policy_cruises_in_clear_straight_corridors() {
     }
 }
 
-fn facing_wall(material: &str, distance_m: f32) -> Scene {
-    ms3l_sim::scene::from_str(
-        "wall.toml",
-        &format!(
-            r#"
-ceiling_height_m = 2.6
-[[walls]]
-points = [[{distance_m}, -30], [{distance_m}, 30]]
-material = "{material}"
-[[lights]]
-position = [0.5, 0]
-[route]
-waypoints = [[0, 0], [1, 0]]
-[[starts]]
-pose = [0, 0, 0]
-direction = "normal"
-"#
-        ),
-    )
-    .unwrap()
-}
-
 fn decide_facing(material: &str, distance_m: f32) -> sensor_policy::SensorDecision {
-    let scene = facing_wall(material, distance_m);
+    let scene = ms3l_sim::scene::wall_ahead(material, distance_m).unwrap();
     let mut control = controller(&scene);
     let config =
         SimConfig { width: W, height: H, depth_mode: DepthMode::Sgbm, ..SimConfig::default() };
@@ -140,18 +122,7 @@ fn decide_facing(material: &str, distance_m: f32) -> sensor_policy::SensorDecisi
         sim.step(ms3l_sim::Twist { linear_mps: 0.0, angular_radps: 0.0 });
     }
     sim.render(&mut rgb, &mut depth).unwrap();
-    let obs = Observation {
-        rgb: &rgb,
-        rgb_size: (W as usize, H as usize),
-        rgb_stride: W as usize * 3,
-        depth: &depth,
-        depth_size: (W as usize, H as usize),
-        sonar: sim.last_sonar_ranges(),
-        human: None,
-        takeover: false,
-        base: sim.base_state(),
-    };
-    control.step(&obs).unwrap().sensor
+    control.step(&observation(&sim, &rgb, &depth)).unwrap().sensor
 }
 
 #[test]

@@ -5,26 +5,9 @@ use ms3l_sim::render::{CameraModel, Renderer};
 use ms3l_sim::scene::{self, Material};
 use ms3l_sim::{DepthMode, Sim, SimConfig};
 
+/// The plain wall 2 m ahead the stereo tests use.
 fn wall_scene(material: &str) -> ms3l_sim::Scene {
-    scene::from_str(
-        "wall.toml",
-        &format!(
-            r#"
-ceiling_height_m = 2.6
-[[walls]]
-points = [[2, -30], [2, 30]]
-material = "{material}"
-[[lights]]
-position = [0.5, 0]
-[route]
-waypoints = [[0, 0], [1, 0]]
-[[starts]]
-pose = [0, 0, 0]
-direction = "normal"
-"#
-        ),
-    )
-    .unwrap()
+    scene::wall_ahead(material, 2.0).unwrap()
 }
 
 /// Fraction of wall pixels SGBM leaves invalid (outside the left band where no match can exist),
@@ -74,13 +57,7 @@ fn sgbm_fails_on_plain_paint_and_works_on_posters() {
 #[test]
 fn model_depth_has_noise_holes_and_limits() {
     let n_valid = |material: &str, distance: f32| {
-        let mut scene = wall_scene(material);
-        for s in &mut scene.solids {
-            if let ms3l_sim::geometry::Shape::Segment { a, b } = &mut s.shape {
-                a.x = distance;
-                b.x = distance;
-            }
-        }
+        let scene = scene::wall_ahead(material, distance).unwrap();
         let mut sim = Sim::new(scene, SimConfig::default()).unwrap();
         let cam = *sim.camera();
         let (mut left, mut depth) = (vec![0u8; cam.pixels() * 3], vec![0f32; cam.pixels()]);
@@ -137,13 +114,7 @@ direction = "normal"
 
 /// Fraction of valid plain-paint pixels at `distance` m (outside SGBM's left band), per mode.
 fn paint_valid_at(distance: f32, mode: DepthMode) -> f32 {
-    let mut scene = wall_scene("paint");
-    for s in &mut scene.solids {
-        if let ms3l_sim::geometry::Shape::Segment { a, b } = &mut s.shape {
-            a.x = distance;
-            b.x = distance;
-        }
-    }
+    let scene = scene::wall_ahead("paint", distance).unwrap();
     let config = SimConfig { width: 336, height: 188, depth_mode: mode, ..SimConfig::default() };
     let mut sim = Sim::new(scene, config).unwrap();
     let cam = *sim.camera();

@@ -79,6 +79,30 @@ pub fn from_str(name: &str, text: &str) -> Result<Scene, SceneError> {
     compile::compile(&[(source, parsed)])
 }
 
+/// A scene of one straight wall of `material` across the robot's path, `distance_m` ahead of its
+/// start (facing +x, camera at the origin's height of the robot), lit from just behind the
+/// robot: the fixture for checking depth, stereo and the sensor policy against a known distance.
+pub fn wall_ahead(material: &str, distance_m: f32) -> Result<Scene, SceneError> {
+    from_str(
+        "wall.toml",
+        &format!(
+            r#"
+ceiling_height_m = 2.6
+[[walls]]
+points = [[{distance_m}, -30], [{distance_m}, 30]]
+material = "{material}"
+[[lights]]
+position = [0.5, 0]
+[route]
+waypoints = [[0, 0], [1, 0]]
+[[starts]]
+pose = [0, 0, 0]
+direction = "normal"
+"#
+        ),
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::super::{Direction, MINIMAL};

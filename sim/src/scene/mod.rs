@@ -18,7 +18,7 @@ mod file;
 mod furniture;
 mod load;
 
-pub use load::{from_str, load, resolve};
+pub use load::{from_str, load, resolve, wall_ahead};
 
 /// What a surface is made of: decides its look, how stereo matching fares on it, and its echo.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Deserialize)]
