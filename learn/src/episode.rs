@@ -45,8 +45,63 @@ pub struct EpisodeOptions {
     pub iteration: u32,
 }
 
+/// Bins of [`EpisodeStats::p_record_histogram`] on [0, 1].
+pub const P_RECORD_BINS: usize = 20;
+/// Bins of [`EpisodeStats::recorded_omega_histogram`] on [-1, 1] (odd: ω = 0 is the middle bin's
+/// centre).
+pub const OMEGA_BINS: usize = 21;
+
+/// What the policies did over an episode, for the report: π_s's states, the recording head's
+/// outputs, the ω of the recorded labels.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EpisodeStats {
+    /// Frames per π_s FSM state (on every frame, whoever drove).
+    pub sensor_states: std::collections::BTreeMap<String, u64>,
+    /// p_record over the frames the networks ran on, [`P_RECORD_BINS`] bins on [0, 1].
+    pub p_record_histogram: Vec<u64>,
+    /// Largest p_record seen (NaN when the networks did not run).
+    #[serde(deserialize_with = "crate::json::f64_or_nan")]
+    pub p_record_max: f64,
+    /// Normalised ω of the recorded labels, [`OMEGA_BINS`] bins on [-1, 1].
+    pub recorded_omega_histogram: Vec<u64>,
+    /// Recorded labels whose ω is exactly 0 (the stick at rest, π_s cruising).
+    pub recorded_omega_zero: u64,
+}
+
+impl EpisodeStats {
+    fn new() -> Self {
+        Self {
+            p_record_histogram: vec![0; P_RECORD_BINS],
+            p_record_max: f64::NAN,
+            recorded_omega_histogram: vec![0; OMEGA_BINS],
+            ..Self::default()
+        }
+    }
+
+    /// Adds `other`'s counts to these.
+    pub fn add(&mut self, other: &EpisodeStats) {
+        for (state, n) in &other.sensor_states {
+            *self.sensor_states.entry(state.clone()).or_default() += n;
+        }
+        let sum = |a: &mut Vec<u64>, b: &[u64]| {
+            a.resize(a.len().max(b.len()), 0);
+            a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
+        };
+        sum(&mut self.p_record_histogram, &other.p_record_histogram);
+        sum(&mut self.recorded_omega_histogram, &other.recorded_omega_histogram);
+        self.p_record_max = self.p_record_max.max(other.p_record_max);
+        self.recorded_omega_zero += other.recorded_omega_zero;
+    }
+}
+
+/// The bin of `x` among `bins` equal bins on [lo, hi] (the ends clamp).
+pub fn bin_of(x: f32, lo: f32, hi: f32, bins: usize) -> usize {
+    let t = ((x - lo) / (hi - lo) * bins as f32).floor();
+    (t.max(0.0) as usize).min(bins - 1)
+}
+
 /// What an episode did.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct EpisodeResult {
     /// The simulator's metrics.
     #[serde(flatten)]
@@ -59,6 +114,8 @@ pub struct EpisodeResult {
     pub executed: std::collections::BTreeMap<String, u64>,
     /// The recorded episode's index entry.
     pub episode: Option<EpisodeEntry>,
+    /// The policies' statistics.
+    pub stats: EpisodeStats,
 }
 
 /// An episode that could not be run to its end.
@@ -138,6 +195,7 @@ pub fn run(
         recorded: 0,
         executed: Default::default(),
         episode: None,
+        stats: EpisodeStats::new(),
     };
     for frame in 0..(opts.seconds * 30.0).round() as u64 {
         sim.render(&mut left, &mut depth)?;
@@ -162,6 +220,17 @@ pub fn run(
         };
         let out = controller.step(&obs)?;
         executed[out.command.source().unwrap_or(CommandSource::Stop).raw() as usize] += 1;
+        let stats = &mut result.stats;
+        *stats.sensor_states.entry(format!("{:?}", out.sensor.state)).or_default() += 1;
+        if out.decision.flags & ms3l_schemas::PolicyDecision::HAS_NAV != 0 {
+            let p = out.decision.p_record;
+            stats.p_record_histogram[bin_of(p, 0.0, 1.0, P_RECORD_BINS)] += 1;
+            stats.p_record_max = stats.p_record_max.max(f64::from(p));
+        }
+        if let Some((label, _)) = out.record {
+            stats.recorded_omega_histogram[bin_of(label[1], -1.0, 1.0, OMEGA_BINS)] += 1;
+            stats.recorded_omega_zero += u64::from(label[1] == 0.0);
+        }
         let record = out.sample_record(frame, sim.time_ns(), sonar);
         if let (Some(record), Some((_, ep))) = (record, writer.as_mut()) {
             resize_depth_nearest(

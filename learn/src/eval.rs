@@ -18,6 +18,9 @@ use crate::policy::Policy;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Task {
+    /// The training route as it was driven (`hallway`, no noise): the per-iteration evaluation
+    /// (Fig. 4b), not one of the three comparison tasks.
+    Hallway,
     /// The hallway with people walking (`hallway-busy`).
     BusyHallway,
     /// The classroom: tables, chairs, their legs.
@@ -27,7 +30,7 @@ pub enum Task {
 }
 
 impl Task {
-    /// All three, in the paper's order.
+    /// The paper's three comparison tasks, in its order.
     pub const ALL: [Task; 3] = [Task::BusyHallway, Task::Classroom, Task::Noise];
 
     /// The scene the task runs in.
@@ -35,7 +38,7 @@ impl Task {
         match self {
             Task::BusyHallway => "hallway-busy",
             Task::Classroom => "classroom",
-            Task::Noise => "hallway",
+            Task::Noise | Task::Hallway => "hallway",
         }
     }
 
@@ -50,6 +53,7 @@ impl Task {
     /// The task's name on the command line.
     pub fn name(self) -> &'static str {
         match self {
+            Task::Hallway => "hallway",
             Task::BusyHallway => "busy-hallway",
             Task::Classroom => "classroom",
             Task::Noise => "noise",
@@ -60,10 +64,12 @@ impl Task {
 impl std::str::FromStr for Task {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        Task::ALL
+        [Task::Hallway, Task::BusyHallway, Task::Classroom, Task::Noise]
             .into_iter()
             .find(|t| t.name() == s)
-            .ok_or_else(|| format!("unknown task {s:?} (busy-hallway | classroom | noise)"))
+            .ok_or_else(|| {
+                format!("unknown task {s:?} (busy-hallway | classroom | noise | hallway)")
+            })
     }
 }
 
@@ -100,20 +106,24 @@ pub enum EvalError {
 }
 
 /// Mean, spread and 95 % confidence interval of one metric over the trials.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Summary {
     /// Trials.
     pub n: usize,
     /// Mean.
+    #[serde(deserialize_with = "crate::json::f64_or_nan")]
     pub mean: f64,
     /// Sample standard deviation (0 for one trial).
+    #[serde(deserialize_with = "crate::json::f64_or_nan")]
     pub std: f64,
-    /// Half-width of the 95 % confidence interval of the mean (Student's t; ∞ for one trial).
+    /// Half-width of the 95 % confidence interval of the mean (Student's t; ∞ for one trial,
+    /// stored as `null` and read back as NaN).
+    #[serde(deserialize_with = "crate::json::f64_or_nan")]
     pub ci95: f64,
 }
 
-/// Two-sided 97.5 % quantile of Student's t with `df` degrees of freedom.
-fn t975(df: usize) -> f64 {
+/// The 97.5 % quantile of Student's t with `df` degrees of freedom.
+pub fn t975(df: usize) -> f64 {
     const TABLE: [f64; 10] =
         [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228];
     match df {
@@ -141,7 +151,7 @@ impl Summary {
 }
 
 /// A driver's trials on one task.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct TaskReport {
     /// The task.
     pub task: Task,

@@ -6,14 +6,16 @@
 use std::path::Path;
 
 use crate::config::{ControlConfig, RecoveryParams, TrainConfig};
+use crate::experiment::ExperimentConfig;
 use crate::sensor_policy::{CameraMount, SensorPolicyParams};
 
 /// The shipped profiles: (name, TOML text).
-pub const BUILTIN: [(&str, &str); 4] = [
+pub const BUILTIN: [(&str, &str); 5] = [
     ("paper", include_str!("../profiles/paper.toml")),
     ("code", include_str!("../profiles/code.toml")),
     ("quick", include_str!("../profiles/quick.toml")),
     ("selective", include_str!("../profiles/selective.toml")),
+    ("tiny", include_str!("../profiles/tiny.toml")),
 ];
 
 /// `[control]` as written in the file.
@@ -39,6 +41,8 @@ struct ProfileFile {
     train: TrainConfig,
     control: ControlSection,
     recovery: RecoveryParams,
+    #[serde(default)]
+    experiment: Option<ExperimentConfig>,
 }
 
 /// A loaded, validated profile.
@@ -51,6 +55,8 @@ pub struct Profile {
     pub control: ControlConfig,
     /// The sensor-policy preset's name (`paper` or `code`).
     pub sensor_preset: String,
+    /// The schedule of `ms3l experiment` (`[experiment]`; absent: the paper's).
+    pub experiment: ExperimentConfig,
 }
 
 /// A profile that cannot be read, parsed or used.
@@ -83,7 +89,9 @@ pub enum ProfileError {
         why: String,
     },
     /// Neither a shipped name nor a `.toml` path.
-    #[error("unknown profile {0:?} (paper, code, quick, selective, or a path to a .toml file)")]
+    #[error(
+        "unknown profile {0:?} (paper, code, quick, selective, tiny, or a path to a .toml file)"
+    )]
     Unknown(String),
 }
 
@@ -95,7 +103,7 @@ impl Profile {
                 e.span().map_or(0, |s| text[..s.start.min(text.len())].matches('\n').count() + 1);
             ProfileError::Parse { path: origin.into(), line, why: e.message().to_string() }
         })?;
-        let ProfileFile { mut train, control, recovery } = file;
+        let ProfileFile { mut train, control, recovery, experiment } = file;
         train.preset = name.to_string();
         let invalid = |why: String| ProfileError::Invalid { path: origin.into(), why };
         let Some(sensor) = SensorPolicyParams::preset(&control.sensor) else {
@@ -146,6 +154,8 @@ impl Profile {
                     .into(),
             ));
         }
+        let experiment = experiment.unwrap_or_default();
+        experiment.check().map_err(invalid)?;
         let sensor_preset = control.sensor.clone();
         let camera_mount = control.remove_floor.then_some(CameraMount::CREATE2_ZED);
         let control = ControlConfig {
@@ -155,7 +165,7 @@ impl Profile {
             beta: control.beta,
             recovery,
         };
-        Ok(Profile { train, control, sensor_preset })
+        Ok(Profile { train, control, sensor_preset, experiment })
     }
 
     /// A shipped profile by name (`paper`, `code`, `quick`, `selective`).

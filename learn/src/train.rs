@@ -28,8 +28,10 @@ pub struct EpochStats {
     /// Epoch number, counted from 1.
     pub epoch: u32,
     /// Mean training loss over the epoch's batches (imitation loss for π_θn, BCE for π_θr).
+    #[serde(deserialize_with = "crate::json::f64_or_nan")]
     pub train_loss: f64,
     /// NaN when nothing is held out.
+    #[serde(deserialize_with = "crate::json::f64_or_nan")]
     pub val_loss: f64,
     /// Recording head: fraction of validation samples whose ε it predicts (p > 0.5).
     pub val_accuracy: Option<f64>,

@@ -98,7 +98,7 @@ pub enum SimError {
 }
 
 /// Evaluation metrics of an episode.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Metrics {
     /// Odometry path length (m).
     pub travelled_m: f64,

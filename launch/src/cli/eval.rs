@@ -15,7 +15,7 @@ pub struct Args {
     /// A baseline instead of a model: `operator` (the simulated human) or `sensor` (π_s).
     #[arg(long)]
     pub driver: Option<String>,
-    /// Tasks: busy-hallway, classroom, noise (default: all three).
+    /// Tasks: busy-hallway, classroom, noise (default: all three), or hallway (the training route).
     #[arg(long, num_args = 1..)]
     pub task: Vec<Task>,
     /// Trials per task (seeds from --first-seed on).

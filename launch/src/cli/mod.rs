@@ -3,6 +3,7 @@
 pub mod bench;
 pub mod doctor;
 pub mod eval;
+pub mod experiment;
 pub mod ipc;
 pub mod launch;
 pub mod protocol;
@@ -48,6 +49,9 @@ enum Command {
     Train(train::Args),
     /// The paper's evaluation: a model, the operator or π_s on the three tasks, over trials.
     Eval(eval::Args),
+    /// The whole MS3L protocol in the simulator (demonstration, self-supervised iterations,
+    /// DAgger, β study, comparison) with its report; resumable.
+    Experiment(experiment::Args),
     /// Checks shared memory, iceoryx2, libtorch, OpenCV, serial ports and real-time priority.
     Doctor(doctor::Args),
     /// Starts, supervises and stops a process set from a launch file.
@@ -66,6 +70,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Ipc { what } => ipc::run(what),
         Command::Train(args) => train::run(args),
         Command::Eval(args) => eval::run(args),
+        Command::Experiment(args) => experiment::run(args),
         Command::Doctor(args) => doctor::run(args),
         Command::Launch(args) => launch::run(args),
         Command::Protocol(args) => protocol::run(args),

@@ -1,0 +1,712 @@
+//! `ms3l experiment`: the whole MS3L protocol in one process, in lockstep, through the same
+//! control step as the robot (`episode::run`): the operator's demonstration (D_n⁰ forward, D_r the
+//! route reversed, in every training scene), pre-training, k self-supervised iterations each
+//! followed by retraining and an evaluation, DAgger on the same schedule with the operator
+//! labelling every frame, the β study at one iteration, and the final comparison of operator, π_s,
+//! MS3L and DAgger on the paper's three tasks. Then the report (`report`).
+//!
+//! Every step stores its output as JSON under `<out>/steps/` once it has finished; a run started
+//! again on the same folder reuses the finished steps in order and runs the rest (the first step
+//! that must run invalidates everything after it, since later steps depend on earlier ones).
+//! The datasets and models live in `protocol::RunLayout` folders: `<out>/seed-S/ms3l`,
+//! `<out>/seed-S/dagger`, `<out>/seed-S/beta-B`.
+
+pub mod config;
+pub mod report;
+
+mod figures;
+mod store;
+
+use std::path::{Path, PathBuf};
+
+use ms3l_schemas::{ControlMode, TrainerStatus};
+use ms3l_sim::{Direction, Scene};
+
+pub use config::ExperimentConfig;
+pub use store::StepRecord;
+
+use crate::device::DeviceChoice;
+use crate::episode::{EpisodeOptions, EpisodeResult, EpisodeStats};
+use crate::eval::{Driver, EvalOptions, Task, TaskReport};
+use crate::policy::Policy;
+use crate::profile::Profile;
+use crate::protocol::{RunLayout, has_episodes};
+use crate::retrain::TrainJob;
+use crate::train::{Hooks, TrainReport};
+use store::Store;
+
+/// What to run.
+#[derive(Debug, Clone)]
+pub struct ExperimentOptions {
+    /// The preset as given (a shipped name or a path), for the record.
+    pub preset: String,
+    /// The loaded profile (training, control, `[experiment]`).
+    pub profile: Profile,
+    /// The run folder.
+    pub out: PathBuf,
+    /// Independent repetitions of the whole protocol (different episode seeds).
+    pub seeds: u32,
+    /// Where the networks run and train.
+    pub device: DeviceChoice,
+    /// Stop (with [`ExperimentError::Interrupted`]) after this many steps have run afresh: how
+    /// the tests interrupt a run to resume it.
+    pub stop_after: Option<usize>,
+}
+
+/// A run that did not finish.
+#[derive(Debug, thiserror::Error)]
+pub enum ExperimentError {
+    /// The profile's schedule cannot be run.
+    #[error("{0}")]
+    Config(String),
+    /// The run folder holds a run of other settings.
+    #[error(
+        "{path} holds a run with other settings ({what} differs); resume it with the same preset or choose another --out"
+    )]
+    OtherRun {
+        /// `config.json`.
+        path: PathBuf,
+        /// The first setting that differs.
+        what: String,
+    },
+    /// A scene could not be loaded.
+    #[error("scene {name}: {why}")]
+    Scene {
+        /// The scene's name.
+        name: String,
+        /// Why.
+        why: String,
+    },
+    /// An episode failed.
+    #[error("step {step}: episode")]
+    Episode {
+        /// The step.
+        step: String,
+        /// Why.
+        source: crate::episode::EpisodeError,
+    },
+    /// An evaluation failed.
+    #[error("step {step}: evaluation")]
+    Eval {
+        /// The step.
+        step: String,
+        /// Why.
+        source: crate::eval::EvalError,
+    },
+    /// A checkpoint could not be loaded.
+    #[error("step {step}: loading {path}")]
+    Checkpoint {
+        /// The step.
+        step: String,
+        /// The folder.
+        path: PathBuf,
+        /// Why.
+        source: crate::checkpoint::CheckpointError,
+    },
+    /// Training failed.
+    #[error("step {step}: training")]
+    Train {
+        /// The step.
+        step: String,
+        /// Why.
+        source: crate::retrain::RetrainError,
+    },
+    /// A file could not be read or written.
+    #[error("{path}: {why}")]
+    File {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        why: String,
+    },
+    /// Stopped on request after `steps` steps (resume by running again).
+    #[error("interrupted after {steps} steps; run again on the same folder to continue")]
+    Interrupted {
+        /// Steps run afresh before the stop.
+        steps: usize,
+    },
+}
+
+/// What the caller hears while the run goes on.
+#[derive(Debug, Clone)]
+pub enum Event<'a> {
+    /// Step `index` (0-based) of `total` begins; `reused`: its stored output is taken.
+    Step {
+        /// 0-based.
+        index: usize,
+        /// Steps in the run.
+        total: usize,
+        /// The step's name.
+        name: &'a str,
+        /// Its stored output is reused.
+        reused: bool,
+    },
+    /// Within the current step: `done` of `total` units (episodes, trials or training batches).
+    Progress {
+        /// Done so far.
+        done: u64,
+        /// In all.
+        total: u64,
+        /// What the units are.
+        unit: &'static str,
+    },
+}
+
+/// One scene's episode of a collection or iteration step.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct SceneEpisode {
+    /// The scene.
+    pub scene: String,
+    /// The episode's seed.
+    pub seed: u64,
+    /// What it did.
+    pub result: EpisodeResult,
+}
+
+/// The output of an episode step (a collection, a self-supervised or a DAgger iteration).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct EpisodesOutput {
+    /// The dataset written (relative to the run folder).
+    pub dataset: PathBuf,
+    /// One episode per scene.
+    pub episodes: Vec<SceneEpisode>,
+    /// Frames run in all.
+    pub frames: u64,
+    /// Frames recorded in all: the samples this step adds.
+    pub recorded: u64,
+    /// The scenes' statistics summed.
+    pub stats: EpisodeStats,
+}
+
+/// The output of a training step.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct TrainOutput {
+    /// The model folder written (relative to the run folder).
+    pub model: PathBuf,
+    /// Navigation samples in the aggregate.
+    pub nav_samples: usize,
+    /// Recording samples (D_r ∪ D_n).
+    pub record_samples: usize,
+    /// Losses per epoch, ε rate, τ.
+    pub report: TrainReport,
+}
+
+/// The output of any step.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum StepOutput {
+    /// Episodes recorded into a dataset.
+    Episodes(EpisodesOutput),
+    /// Networks trained.
+    Train(TrainOutput),
+    /// An evaluation on one task.
+    Eval(TaskReport),
+}
+
+/// Which learner a step belongs to.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Line {
+    /// MS3L at the profile's β.
+    Ms3l,
+    /// DAgger.
+    Dagger,
+    /// The β-study branch with this β.
+    Beta(f32),
+}
+
+impl Line {
+    /// The folder (under `seed-S/`) and step-name prefix.
+    pub fn name(self) -> String {
+        match self {
+            Line::Ms3l => "ms3l".into(),
+            Line::Dagger => "dagger".into(),
+            Line::Beta(b) => format!("beta-{b}"),
+        }
+    }
+}
+
+/// Everything the run produced, in memory: the steps in order with their outputs.
+#[derive(Debug, Clone)]
+pub struct Outcome {
+    /// The run folder.
+    pub out: PathBuf,
+    /// The settings.
+    pub options: ExperimentOptions,
+    /// Every step's stored record, in run order.
+    pub steps: Vec<StepRecord>,
+    /// Steps run afresh this time (the rest were reused).
+    pub fresh: usize,
+}
+
+impl Outcome {
+    /// The output of step `name`.
+    pub fn get(&self, name: &str) -> Option<&StepOutput> {
+        self.steps.iter().find(|s| s.name == name).map(|s| &s.output)
+    }
+}
+
+/// The step names of one seed, in run order (the plan; `run` walks the same list).
+pub fn plan(cfg: &ExperimentConfig, main_beta: f32, seed: u32) -> Vec<String> {
+    let p = |s: String| format!("seed-{seed}/{s}");
+    let mut steps = vec![p("collect-dn0".into()), p("collect-dr".into())];
+    let line = |l: Line, i: u32| {
+        let n = l.name();
+        let mut v = vec![];
+        if i > 0 {
+            v.push(p(format!("{n}/iter-{i}")));
+        }
+        v.push(p(format!("{n}/train-{i}")));
+        v.push(p(format!("{n}/eval-{i}")));
+        v
+    };
+    for i in 0..=cfg.iterations {
+        steps.extend(line(Line::Ms3l, i));
+        if i == cfg.beta_iteration {
+            for b in study_betas(cfg, main_beta) {
+                steps.extend(line(Line::Beta(b), i));
+            }
+        }
+    }
+    if cfg.dagger {
+        for i in 1..=cfg.iterations {
+            steps.extend(line(Line::Dagger, i));
+        }
+    }
+    for d in drivers(cfg) {
+        for t in Task::ALL {
+            steps.push(p(format!("final/{d}-{}", t.name())));
+        }
+    }
+    steps
+}
+
+/// The β values of the study other than the main line's.
+pub fn study_betas(cfg: &ExperimentConfig, main_beta: f32) -> Vec<f32> {
+    cfg.betas.iter().copied().filter(|b| *b != main_beta).collect()
+}
+
+/// The drivers of the final comparison.
+pub fn drivers(cfg: &ExperimentConfig) -> Vec<&'static str> {
+    let mut d = vec!["operator", "sensor", "ms3l"];
+    if cfg.dagger {
+        d.push("dagger");
+    }
+    d
+}
+
+/// Seed of the episodes of seed `s`: each phase and scene gets its own, and MS3L, its β branches
+/// and DAgger meet the same worlds in the same iteration.
+fn episode_seed(s: u32, phase: u64, scene: usize) -> u64 {
+    1 + u64::from(s) * 10_000 + phase + scene as u64
+}
+
+/// Runs the experiment (reusing what `options.out` already holds) and writes the report.
+pub fn run(
+    options: &ExperimentOptions,
+    on_event: &mut dyn FnMut(Event<'_>),
+) -> Result<Outcome, ExperimentError> {
+    let cfg = &options.profile.experiment;
+    cfg.check().map_err(ExperimentError::Config)?;
+    let mut store = Store::open(options)?;
+    let total: usize =
+        (0..options.seeds).map(|s| plan(cfg, options.profile.control.beta, s).len()).sum();
+    let scenes = load_scenes(cfg)?;
+    let mut runner = Runner { options, cfg, scenes, total, index: 0, on_event };
+    let mut steps = Vec::with_capacity(total);
+    for seed in 0..options.seeds {
+        runner.seed(seed, &mut store, &mut steps)?;
+    }
+    let outcome =
+        Outcome { out: options.out.clone(), options: options.clone(), steps, fresh: store.fresh };
+    report::write(&outcome)?;
+    Ok(outcome)
+}
+
+fn load_scenes(cfg: &ExperimentConfig) -> Result<Vec<(String, Scene)>, ExperimentError> {
+    let mut names: Vec<String> = cfg.scenes.clone();
+    names.extend(Task::ALL.iter().chain([Task::Hallway].iter()).map(|t| t.scene().to_string()));
+    names.sort();
+    names.dedup();
+    names
+        .into_iter()
+        .map(|name| {
+            let scene = ms3l_sim::scene::resolve(&name)
+                .map_err(|e| e.to_string())
+                .and_then(|p| ms3l_sim::scene::load(&p).map_err(|e| e.to_string()))
+                .map_err(|why| ExperimentError::Scene { name: name.clone(), why })?;
+            Ok((name, scene))
+        })
+        .collect()
+}
+
+struct Runner<'a> {
+    options: &'a ExperimentOptions,
+    cfg: &'a ExperimentConfig,
+    scenes: Vec<(String, Scene)>,
+    total: usize,
+    index: usize,
+    on_event: &'a mut dyn FnMut(Event<'_>),
+}
+
+impl Runner<'_> {
+    fn scene(&self, name: &str) -> &Scene {
+        // Every name used was loaded by `load_scenes`.
+        self.scenes.iter().find(|(n, _)| n == name).map(|(_, s)| s).unwrap_or(&self.scenes[0].1)
+    }
+
+    /// Runs (or reuses) one step.
+    fn step(
+        &mut self,
+        store: &mut Store,
+        steps: &mut Vec<StepRecord>,
+        name: String,
+        work: impl FnOnce(&mut Self) -> Result<StepOutput, ExperimentError>,
+    ) -> Result<StepOutput, ExperimentError> {
+        let reused = store.reusable(&name)?;
+        (self.on_event)(Event::Step {
+            index: self.index,
+            total: self.total,
+            name: &name,
+            reused: reused.is_some(),
+        });
+        self.index += 1;
+        let record = match reused {
+            Some(r) => r,
+            None => {
+                if self.options.stop_after.is_some_and(|n| store.fresh >= n) {
+                    return Err(ExperimentError::Interrupted { steps: store.fresh });
+                }
+                let started = std::time::Instant::now();
+                let output = work(self)?;
+                store.save(&name, output, started.elapsed().as_secs_f64())?
+            }
+        };
+        let output = record.output.clone();
+        steps.push(record);
+        Ok(output)
+    }
+
+    fn progress(&mut self, done: u64, total: u64, unit: &'static str) {
+        (self.on_event)(Event::Progress { done, total, unit });
+    }
+
+    fn episode_options(
+        &self,
+        mode: ControlMode,
+        scene: &str,
+        seed: u64,
+        seconds: f64,
+    ) -> EpisodeOptions {
+        let p = &self.options.profile;
+        EpisodeOptions {
+            seed,
+            seconds,
+            omega_noise_radps: 0.0,
+            direction: Direction::Normal,
+            mode,
+            camera: (self.cfg.camera[0], self.cfg.camera[1]),
+            depth_mode: self.cfg.depth_mode().unwrap_or(ms3l_sim::DepthMode::Model),
+            control: p.control,
+            record: None,
+            scene_name: scene.into(),
+            preset: p.train.preset.clone(),
+            iteration: 0,
+        }
+    }
+
+    /// One episode per training scene, `seconds` split evenly, recorded into `dataset`.
+    #[allow(clippy::too_many_arguments)]
+    fn episodes(
+        &mut self,
+        step: &str,
+        dataset: PathBuf,
+        mode: ControlMode,
+        reverse: bool,
+        seconds: f64,
+        phase: u64,
+        seed: u32,
+        iteration: u32,
+        model: Option<&Path>,
+        beta: f32,
+    ) -> Result<StepOutput, ExperimentError> {
+        // A step that did not finish may have left part of its dataset: start it afresh.
+        remove_dir(&dataset)?;
+        let n = self.cfg.scenes.len();
+        let mut out = EpisodesOutput {
+            dataset: relative(&self.options.out, &dataset),
+            episodes: vec![],
+            frames: 0,
+            recorded: 0,
+            stats: EpisodeStats::default(),
+        };
+        for (j, name) in self.cfg.scenes.clone().iter().enumerate() {
+            self.progress(j as u64, n as u64, "episodes");
+            let episode_seed = episode_seed(seed, phase, j);
+            let mut opts = self.episode_options(mode, name, episode_seed, seconds / n as f64);
+            opts.direction = if reverse { Direction::Reverse } else { Direction::Normal };
+            opts.record = Some(dataset.clone());
+            opts.iteration = iteration;
+            opts.control.beta = beta;
+            let policy = match model {
+                None => None,
+                Some(dir) => Some(
+                    Policy::load(
+                        dir,
+                        crate::device::pick(self.options.device).map_err(|why| {
+                            ExperimentError::Config(format!("choosing the device: {why}"))
+                        })?,
+                    )
+                    .map_err(|source| ExperimentError::Checkpoint {
+                        step: step.into(),
+                        path: dir.to_path_buf(),
+                        source,
+                    })?
+                    .0,
+                ),
+            };
+            let result = crate::episode::run(self.scene(name).clone(), policy, &opts)
+                .map_err(|source| ExperimentError::Episode { step: step.into(), source })?;
+            out.frames += result.frames;
+            out.recorded += result.recorded;
+            out.stats.add(&result.stats);
+            out.episodes.push(SceneEpisode { scene: name.clone(), seed: episode_seed, result });
+        }
+        self.progress(n as u64, n as u64, "episodes");
+        Ok(StepOutput::Episodes(out))
+    }
+
+    fn train(
+        &mut self,
+        step: &str,
+        data: Vec<PathBuf>,
+        record_data: Vec<PathBuf>,
+        out: PathBuf,
+        init: Option<PathBuf>,
+        iteration: u32,
+    ) -> Result<StepOutput, ExperimentError> {
+        remove_dir(&out)?;
+        let mut config = self.options.profile.train.clone();
+        let init = match (self.cfg.retrain_epochs, init) {
+            (Some(epochs), Some(init)) => {
+                config.epochs = epochs;
+                config.record_epochs = epochs;
+                Some(init)
+            }
+            _ => None,
+        };
+        let job = TrainJob {
+            data: data.into_iter().filter(|d| has_episodes(d)).collect(),
+            record_data: record_data.into_iter().filter(|d| has_episodes(d)).collect(),
+            config,
+            out: out.clone(),
+            init,
+            device: self.options.device,
+            iteration,
+            require_learning: false,
+        };
+        let mut counts = (0, 0);
+        let mut status = |s: &TrainerStatus| {
+            let done = (s.progress.clamp(0.0, 1.0) * 1000.0) as u64;
+            (self.on_event)(Event::Progress { done, total: 1000, unit: "‰ trained" });
+        };
+        let mut hooks = Hooks { iteration, status: Some(&mut status), stop: None };
+        let report = crate::retrain::run(&job, &mut hooks, |d| counts = (d.nav, d.record))
+            .map_err(|source| ExperimentError::Train { step: step.into(), source })?;
+        Ok(StepOutput::Train(TrainOutput {
+            model: relative(&self.options.out, &out),
+            nav_samples: counts.0,
+            record_samples: counts.1,
+            report,
+        }))
+    }
+
+    fn eval(
+        &mut self,
+        step: &str,
+        task: Task,
+        driver: Driver,
+        trials: u32,
+        first_seed: u64,
+    ) -> Result<StepOutput, ExperimentError> {
+        let opts = EvalOptions {
+            trials,
+            first_seed,
+            seconds: self.cfg.eval_s,
+            camera: (self.cfg.camera[0], self.cfg.camera[1]),
+            depth_mode: self.cfg.depth_mode().unwrap_or(ms3l_sim::DepthMode::Model),
+            control: self.options.profile.control,
+        };
+        let device = crate::device::pick(self.options.device)
+            .map_err(|why| ExperimentError::Config(format!("choosing the device: {why}")))?;
+        let scene = self.scene(task.scene()).clone();
+        self.progress(0, u64::from(trials), "trials");
+        let report = {
+            let on_event = &mut self.on_event;
+            crate::eval::evaluate(task, &scene, &driver, device, &opts, |k, _| {
+                on_event(Event::Progress {
+                    done: u64::from(k) + 1,
+                    total: u64::from(trials),
+                    unit: "trials",
+                })
+            })
+            .map_err(|source| ExperimentError::Eval { step: step.into(), source })?
+        };
+        Ok(StepOutput::Eval(report))
+    }
+
+    /// The whole protocol for seed `s`.
+    fn seed(
+        &mut self,
+        s: u32,
+        store: &mut Store,
+        steps: &mut Vec<StepRecord>,
+    ) -> Result<(), ExperimentError> {
+        let cfg = self.cfg;
+        let root = self.options.out.join(format!("seed-{s}"));
+        let layout = |l: Line| RunLayout::new(root.join(l.name()));
+        let ms3l = layout(Line::Ms3l);
+        let main_beta = self.options.profile.control.beta;
+        let name = |x: String| format!("seed-{s}/{x}");
+        let iteration_seed = 5_000 + 100 * u64::from(s);
+        let final_seed = 1_000 + 100 * u64::from(s);
+
+        let (demo, reverse) = (ms3l.nav_dataset(0), ms3l.record_dataset());
+        self.step(store, steps, name("collect-dn0".into()), |r| {
+            r.episodes(
+                "collect-dn0",
+                demo,
+                ControlMode::Teleop,
+                false,
+                cfg.demo_s,
+                0,
+                s,
+                0,
+                None,
+                main_beta,
+            )
+        })?;
+        self.step(store, steps, name("collect-dr".into()), |r| {
+            r.episodes(
+                "collect-dr",
+                reverse,
+                ControlMode::Teleop,
+                true,
+                cfg.reverse_s,
+                100,
+                s,
+                0,
+                None,
+                main_beta,
+            )
+        })?;
+
+        // One learner's iteration i: the episode (i > 0), training, evaluation. The data of a
+        // line: its own D_nⁱ, else the main line's (a β branch shares iterations before its own).
+        let iteration = |r: &mut Self,
+                         store: &mut Store,
+                         steps: &mut Vec<StepRecord>,
+                         line: Line,
+                         i: u32|
+         -> Result<(), ExperimentError> {
+            let own = layout(line);
+            let prefix = line.name();
+            // Where D_nʲ lives for this line: the line's own iterations are i (a branch) or all.
+            let nav_dir = |j: u32| match line {
+                Line::Beta(_) if j < i => ms3l.nav_dataset(j),
+                _ if j == 0 => ms3l.nav_dataset(0),
+                _ => own.nav_dataset(j),
+            };
+            let model_dir = |v: u32| match line {
+                Line::Beta(_) if v <= i => ms3l.model(u64::from(v)),
+                _ if v == 1 => ms3l.model(1),
+                _ => own.model(u64::from(v)),
+            };
+            if i > 0 {
+                let step = name(format!("{prefix}/iter-{i}"));
+                let (mode, beta) = match line {
+                    Line::Ms3l => (ControlMode::SelfSupervised, main_beta),
+                    Line::Beta(b) => (ControlMode::SelfSupervised, b),
+                    Line::Dagger => (ControlMode::Dagger, main_beta),
+                };
+                let model = model_dir(i);
+                let dataset = own.nav_dataset(i);
+                let st = step.clone();
+                r.step(store, steps, step, |r| {
+                    r.episodes(
+                        &st,
+                        dataset,
+                        mode,
+                        false,
+                        cfg.iteration_s,
+                        200 + 10 * u64::from(i),
+                        s,
+                        i,
+                        Some(&model),
+                        beta,
+                    )
+                })?;
+            }
+            let data: Vec<PathBuf> = (0..=i).map(nav_dir).collect();
+            let mut record_data = vec![ms3l.record_dataset()];
+            record_data.extend(data.iter().cloned());
+            let out = if i == 0 { ms3l.model(1) } else { own.model(u64::from(i) + 1) };
+            let init = (i > 0).then(|| model_dir(i));
+            let step = name(format!("{prefix}/train-{i}"));
+            let st = step.clone();
+            let trained = out.clone();
+            r.step(store, steps, step, |r| r.train(&st, data, record_data, out, init, i))?;
+            let step = name(format!("{prefix}/eval-{i}"));
+            let st = step.clone();
+            let trials = cfg.iteration_trials;
+            r.step(store, steps, step, |r| {
+                r.eval(&st, Task::Hallway, Driver::Network(trained), trials, iteration_seed)
+            })?;
+            Ok(())
+        };
+
+        for i in 0..=cfg.iterations {
+            iteration(self, store, steps, Line::Ms3l, i)?;
+            if i == cfg.beta_iteration {
+                for b in study_betas(cfg, main_beta) {
+                    iteration(self, store, steps, Line::Beta(b), i)?;
+                }
+            }
+        }
+        if cfg.dagger {
+            for i in 1..=cfg.iterations {
+                iteration(self, store, steps, Line::Dagger, i)?;
+            }
+        }
+        let last = u64::from(cfg.iterations) + 1;
+        for d in drivers(cfg) {
+            let driver = match d {
+                "operator" => Driver::Operator,
+                "sensor" => Driver::Sensor,
+                "ms3l" => Driver::Network(ms3l.model(last)),
+                _ => Driver::Network(layout(Line::Dagger).model(last)),
+            };
+            for task in Task::ALL {
+                let step = name(format!("final/{d}-{}", task.name()));
+                let st = step.clone();
+                let driver = driver.clone();
+                self.step(store, steps, step, |r| {
+                    r.eval(&st, task, driver, cfg.trials, final_seed)
+                })?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// `path` relative to `root` (for stored outputs that survive moving the run folder).
+fn relative(root: &Path, path: &Path) -> PathBuf {
+    path.strip_prefix(root).map(Path::to_path_buf).unwrap_or_else(|_| path.to_path_buf())
+}
+
+fn remove_dir(dir: &Path) -> Result<(), ExperimentError> {
+    match std::fs::remove_dir_all(dir) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(()),
+        Err(e) => Err(ExperimentError::File { path: dir.into(), why: e.to_string() }),
+    }
+}
