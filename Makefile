@@ -1,6 +1,7 @@
 # ms3l: two commands do all the set-up on a fresh Debian machine.
 #   make demo   the main job: the simulated robot learning through the process set (scripts/demo.sh)
 #   make test   the whole test suite (what CI runs)
+#   make experiment [PRESET=quick|code|paper]   the paper's protocol in the simulator, with its report
 # Both install what is missing (Debian packages, the .venv with torch==2.13.0) and build once,
 # in one profile (release), so the heavy C++ crates (libtorch, OpenCV) are compiled a single time.
 
@@ -19,7 +20,7 @@ export VIRTUAL_ENV := $(VENV)
 export PATH := $(VENV)/bin:$(HOME)/.cargo/bin:$(PATH)
 export LIBTORCH_USE_PYTORCH := 1
 
-.PHONY: demo test build bootstrap deb venv lint bench bench-ipc doctor clean
+.PHONY: demo test build bootstrap deb venv lint bench bench-ipc doctor experiment clean
 
 demo: build
 	scripts/demo.sh
@@ -72,6 +73,11 @@ bench: build
 
 doctor: build
 	./target/release/ms3l doctor
+
+# The paper's protocol in the simulator with its report (resumes an interrupted run in the same folder).
+PRESET ?= quick
+experiment: build
+	./target/release/ms3l experiment --preset $(PRESET) --out runs/experiment-$(PRESET)
 
 clean:
 	cargo clean

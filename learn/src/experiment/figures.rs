@@ -451,16 +451,19 @@ fn beta_samples(outcome: &Outcome, r: &Results) -> Result<Option<PathBuf>, Exper
         let Some(StepOutput::Episodes(e)) = outcome.get(&step) else { continue };
         let dir = outcome.out.join(&e.dataset);
         let mut images = vec![];
-        if crate::protocol::has_episodes(&dir) {
-            let set = crate::dataset::SampleSet::load(std::slice::from_ref(&dir), side)
-                .map_err(|e| ExperimentError::File { path: dir.clone(), why: e.to_string() })?;
-            let n = set.len();
-            let take = n.min(PER_ROW);
-            for j in 0..take {
-                let i = j * n / take;
+        match crate::dataset::SampleSet::load(std::slice::from_ref(&dir), side) {
+            Ok(set) => {
+                let n = set.len();
+                let take = n.min(PER_ROW);
                 let plane = side * side;
-                images.push(set.images[i * 3 * plane..(i + 1) * 3 * plane].to_vec());
+                for j in 0..take {
+                    let i = j * n / take;
+                    images.push(set.images[i * 3 * plane..(i + 1) * 3 * plane].to_vec());
+                }
             }
+            // Nothing kept under this β (or no episode at all): an empty row.
+            Err(crate::dataset::DatasetError::Empty(_)) => {}
+            Err(e) => return Err(ExperimentError::File { path: dir.clone(), why: e.to_string() }),
         }
         rows.push((format!("β {beta}: {} kept", e.recorded), images));
     }

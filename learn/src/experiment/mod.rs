@@ -35,6 +35,9 @@ use crate::retrain::TrainJob;
 use crate::train::{Hooks, TrainReport};
 use store::Store;
 
+/// Trainings of one step before the last one is kept whatever it learned.
+pub const TRAIN_ATTEMPTS: u32 = 3;
+
 /// What to run.
 #[derive(Debug, Clone)]
 pub struct ExperimentOptions {
@@ -187,6 +190,14 @@ pub struct TrainOutput {
     pub nav_samples: usize,
     /// Recording samples (D_r ∪ D_n).
     pub record_samples: usize,
+    /// Trainings run (a net that learned nothing is retrained with the next seed, up to
+    /// [`TRAIN_ATTEMPTS`]).
+    pub attempts: u32,
+    /// π_θn's kept validation MSE is below `baseline_mse`.
+    pub learned: bool,
+    /// The validation MSE of always answering the mean label.
+    #[serde(deserialize_with = "crate::json::f64_or_nan")]
+    pub baseline_mse: f64,
     /// Losses per epoch, ε rate, τ.
     pub report: TrainReport,
 }
@@ -494,7 +505,7 @@ impl Runner<'_> {
             }
             _ => None,
         };
-        let job = TrainJob {
+        let mut job = TrainJob {
             data: data.into_iter().filter(|d| has_episodes(d)).collect(),
             record_data: record_data.into_iter().filter(|d| has_episodes(d)).collect(),
             config,
@@ -502,20 +513,46 @@ impl Runner<'_> {
             init,
             device: self.options.device,
             iteration,
-            require_learning: false,
+            require_learning: true,
         };
+        // A net whose tanh output saturates in its first epoch never recovers (seen with the
+        // `quick` numbers on one seed in three); a practitioner retrains with another seed. The
+        // last attempt keeps what it got, so the run goes on and the report shows it.
+        let base_seed = job.config.seed;
+        let mut attempts = 0;
         let mut counts = (0, 0);
-        let mut status = |s: &TrainerStatus| {
-            let done = (s.progress.clamp(0.0, 1.0) * 1000.0) as u64;
-            (self.on_event)(Event::Progress { done, total: 1000, unit: "‰ trained" });
+        let report = loop {
+            attempts += 1;
+            job.config.seed = base_seed + u64::from(attempts - 1);
+            job.require_learning = attempts < TRAIN_ATTEMPTS;
+            let mut status = |s: &TrainerStatus| {
+                let done = (s.progress.clamp(0.0, 1.0) * 1000.0) as u64;
+                (self.on_event)(Event::Progress { done, total: 1000, unit: "‰ trained" });
+            };
+            let mut hooks = Hooks { iteration, status: Some(&mut status), stop: None };
+            match crate::retrain::run(&job, &mut hooks, |d| counts = (d.nav, d.record)) {
+                Ok(report) => break report,
+                Err(e @ crate::retrain::RetrainError::NotLearned { .. }) => {
+                    tracing::warn!(step, attempt = attempts, "{e}; retraining with the next seed");
+                    remove_dir(&out)?;
+                }
+                Err(source) => return Err(ExperimentError::Train { step: step.into(), source }),
+            }
         };
-        let mut hooks = Hooks { iteration, status: Some(&mut status), stop: None };
-        let report = crate::retrain::run(&job, &mut hooks, |d| counts = (d.nav, d.record))
-            .map_err(|source| ExperimentError::Train { step: step.into(), source })?;
+        let baseline = crate::dataset::SampleSet::load(&job.data, job.config.input as usize)
+            .ok()
+            .and_then(|set| crate::retrain::constant_baseline(&set, &job.config));
+        let learned = match (report.nav_kept(), baseline) {
+            (Some(kept), Some(b)) => kept.val_loss < b,
+            _ => true,
+        };
         Ok(StepOutput::Train(TrainOutput {
             model: relative(&self.options.out, &out),
             nav_samples: counts.0,
             record_samples: counts.1,
+            attempts,
+            learned,
+            baseline_mse: baseline.unwrap_or(f64::NAN),
             report,
         }))
     }

@@ -85,8 +85,13 @@ pub struct LossRow {
     pub nav_samples: usize,
     /// Recording samples.
     pub record_samples: usize,
-    /// Seconds training took.
+    /// Seconds training took (the kept attempt).
     pub seconds: f64,
+    /// Trainings run (mean over seeds): more than 1 when a net learned nothing and was retrained.
+    pub attempts: f64,
+    /// Validation MSE of always answering the mean label.
+    #[serde(deserialize_with = "crate::json::f64_or_nan")]
+    pub baseline_mse: f64,
 }
 
 /// One metric set of evaluation trials.
@@ -321,6 +326,8 @@ pub fn results(outcome: &Outcome) -> Results {
             nav_samples: m(&|t| Some(t.nav_samples as f64)) as usize,
             record_samples: m(&|t| Some(t.record_samples as f64)) as usize,
             seconds: m(&|t| Some(t.report.seconds)),
+            attempts: m(&|t| Some(f64::from(t.attempts))),
+            baseline_mse: m(&|t| Some(t.baseline_mse)),
         }
     };
     let mut losses = vec![];
@@ -757,6 +764,8 @@ fn write_csvs(out: &Path, r: &Results) -> Result<(), ExperimentError> {
             x.line.clone(),
             x.iteration.to_string(),
             format!("{:.6}", x.nav_val),
+            format!("{:.6}", x.baseline_mse),
+            format!("{:.0}", x.attempts),
             format!("{:.6}", x.record_val),
             x.record_accuracy.map_or(String::new(), |v| format!("{v:.4}")),
             x.record_chance.map_or(String::new(), |v| format!("{v:.4}")),
