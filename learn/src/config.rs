@@ -38,7 +38,14 @@ pub struct ControlConfig {
     pub beta: f32,
     /// The bumper recovery manoeuvre.
     pub recovery: RecoveryParams,
+    /// The authors' crash frames (`recorder.py`): when the network drove the robot into
+    /// something in a self-supervised episode, the last [`CRASH_FRAMES`] frames are recorded
+    /// too, with v falling to 0 towards the bump and π_s's ω.
+    pub crash_frames: bool,
 }
+
+/// Frames before a bump that the crash-frame rule records.
+pub const CRASH_FRAMES: usize = 8;
 
 /// The training numbers of one profile (`[train]`).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -68,6 +75,11 @@ pub struct TrainConfig {
     /// Stop when the validation loss has not improved for this many epochs (and keep the best).
     #[serde(default)]
     pub patience: Option<u32>,
+    /// Early stopping applies to the recording head too (default). `false`: the head trains all
+    /// `record_epochs` and keeps its last weights, as the paper's 50 epochs do; a head stopped at
+    /// its best validation BCE is calibrated on noisy ε labels and rarely 99 % sure.
+    #[serde(default = "yes")]
+    pub record_early_stop: bool,
     /// Weight of the code's "go forward" term MSE(v, 1).
     pub forward_weight: f64,
     /// Fraction of each batch colour-randomised.
@@ -90,4 +102,8 @@ impl TrainConfig {
     pub fn deviation(&self) -> DeviationParams {
         DeviationParams { gamma: self.gamma, tau: self.tau }
     }
+}
+
+fn yes() -> bool {
+    true
 }

@@ -7,8 +7,11 @@
 use std::path::PathBuf;
 
 use ms3l_schemas::{CommandSource, ControlMode};
+
+use crate::sample::LabelSource;
 use ms3l_sim::{DepthMode, Direction, Metrics, Scene, Sim, SimConfig, SimError, Twist};
 
+use crate::config::CRASH_FRAMES;
 use crate::control::{ControlConfig, ControlError, Controller, Observation};
 use crate::dataset::{DatasetError, DatasetWriter, EpisodeEntry, EpisodeMeta, Frame};
 use crate::image::{ImageError, resize_depth_nearest};
@@ -66,6 +69,10 @@ pub struct EpisodeStats {
     pub recorded_omega_histogram: Vec<u64>,
     /// Recorded labels whose ω is exactly 0 (the stick at rest, π_s cruising).
     pub recorded_omega_zero: u64,
+    /// Frames recorded by the crash-frame rule (`ControlConfig::crash_frames`), included in the
+    /// recorded counts.
+    #[serde(default)]
+    pub crash_frames: u64,
 }
 
 impl EpisodeStats {
@@ -91,6 +98,7 @@ impl EpisodeStats {
         sum(&mut self.recorded_omega_histogram, &other.recorded_omega_histogram);
         self.p_record_max = self.p_record_max.max(other.p_record_max);
         self.recorded_omega_zero += other.recorded_omega_zero;
+        self.crash_frames += other.crash_frames;
     }
 }
 
@@ -98,6 +106,66 @@ impl EpisodeStats {
 pub fn bin_of(x: f32, lo: f32, hi: f32, bins: usize) -> usize {
     let t = ((x - lo) / (hi - lo) * bins as f32).floor();
     (t.max(0.0) as usize).min(bins - 1)
+}
+
+/// The frames the network drove just before now, for the crash-frame rule: fixed slots reused
+/// frame after frame (no allocation once full).
+struct CrashRing {
+    slots: Vec<CrashSlot>,
+    /// Slots filled, oldest first from `start`.
+    len: usize,
+    start: usize,
+}
+
+struct CrashSlot {
+    out: Option<crate::control::StepOutput>,
+    frame: u64,
+    stamp_ns: u64,
+    sonar: (Option<f32>, Option<f32>),
+    /// Whether the frame was recorded already (p_record > β).
+    recorded: bool,
+    image: Vec<u8>,
+    depth: Vec<f32>,
+}
+
+impl CrashRing {
+    fn new() -> Self {
+        Self { slots: Vec::with_capacity(CRASH_FRAMES), len: 0, start: 0 }
+    }
+
+    fn clear(&mut self) {
+        self.len = 0;
+        self.start = 0;
+    }
+
+    /// The slot the next frame goes into (the oldest once full).
+    fn push(&mut self) -> &mut CrashSlot {
+        if self.slots.len() < CRASH_FRAMES {
+            self.slots.push(CrashSlot {
+                out: None,
+                frame: 0,
+                stamp_ns: 0,
+                sonar: (None, None),
+                recorded: false,
+                image: Vec::new(),
+                depth: Vec::new(),
+            });
+        }
+        let i = if self.len < CRASH_FRAMES {
+            self.len += 1;
+            (self.start + self.len - 1) % CRASH_FRAMES
+        } else {
+            let i = self.start;
+            self.start = (self.start + 1) % CRASH_FRAMES;
+            i
+        };
+        &mut self.slots[i]
+    }
+
+    /// The frames in order, oldest first.
+    fn frames(&self) -> impl Iterator<Item = &CrashSlot> {
+        (0..self.len).map(|k| &self.slots[(self.start + k) % CRASH_FRAMES])
+    }
 }
 
 /// What an episode did.
@@ -187,6 +255,8 @@ pub fn run(
     let (mut left, mut depth) = (vec![0u8; n * 3], vec![0f32; n]);
     let mut small_depth = vec![0f32; side * side];
     let mut sonar = (None, None);
+    let crash_rule = control.crash_frames && opts.mode == ControlMode::SelfSupervised;
+    let mut crash_ring = CrashRing::new();
     // Frames per `CommandSource` (by raw value), named once at the end.
     let mut executed = [0u64; 256];
     let mut result = EpisodeResult {
@@ -227,11 +297,9 @@ pub fn run(
             stats.p_record_histogram[bin_of(p, 0.0, 1.0, P_RECORD_BINS)] += 1;
             stats.p_record_max = stats.p_record_max.max(f64::from(p));
         }
-        if let Some((label, _)) = out.record {
-            stats.recorded_omega_histogram[bin_of(label[1], -1.0, 1.0, OMEGA_BINS)] += 1;
-            stats.recorded_omega_zero += u64::from(label[1] == 0.0);
-        }
-        let record = out.sample_record(frame, sim.time_ns(), sonar);
+        let stamp_ns = sim.time_ns();
+        let record = out.sample_record(frame, stamp_ns, sonar);
+        let recorded = record.is_some();
         if let (Some(record), Some((_, ep))) = (record, writer.as_mut()) {
             resize_depth_nearest(
                 &depth,
@@ -246,9 +314,62 @@ pub fn run(
                 record: &record,
             })?;
             result.recorded += 1;
+            let omega = record.label[1];
+            result.stats.recorded_omega_histogram[bin_of(omega, -1.0, 1.0, OMEGA_BINS)] += 1;
+            result.stats.recorded_omega_zero += u64::from(omega == 0.0);
         }
+        let nav_drove = out.command.source().is_ok_and(|s| s == CommandSource::Nav);
+        if crash_rule && nav_drove {
+            let slot = crash_ring.push();
+            slot.out = Some(out);
+            (slot.frame, slot.stamp_ns, slot.sonar, slot.recorded) =
+                (frame, stamp_ns, sonar, recorded);
+            slot.image.clear();
+            slot.image.extend_from_slice(controller.net_input());
+            slot.depth.resize(side * side, 0.0);
+            resize_depth_nearest(
+                &depth,
+                (width as usize, height as usize),
+                &mut slot.depth,
+                (side, side),
+            )?;
+        } else {
+            crash_ring.clear();
+        }
+        let collisions = sim.metrics().collisions;
         sim.step(Twist::from(out.command));
         result.frames += 1;
+        if crash_rule && sim.metrics().collisions > collisions {
+            // recorder.py: the frames before the bump, v falling to 0 towards it, π_s's ω.
+            if let Some((_, ep)) = writer.as_mut() {
+                let n = crash_ring.len;
+                for (i, slot) in crash_ring.frames().enumerate() {
+                    let i = i + CRASH_FRAMES - n;
+                    let Some(mut labelled) = slot.out.filter(|_| !slot.recorded) else {
+                        continue;
+                    };
+                    let v = 1.0 - (i + 1) as f32 / CRASH_FRAMES as f32;
+                    let omega = labelled.sensor.omega.clamp(-1.0, 1.0);
+                    labelled.record = Some(([v, omega], LabelSource::Sensor));
+                    if let Some(record) =
+                        labelled.sample_record(slot.frame, slot.stamp_ns, slot.sonar)
+                    {
+                        ep.write(&Frame {
+                            image: &slot.image,
+                            image_size: (side as u32, side as u32),
+                            depth: Some((&slot.depth, (side as u32, side as u32))),
+                            record: &record,
+                        })?;
+                        result.recorded += 1;
+                        result.stats.crash_frames += 1;
+                        result.stats.recorded_omega_histogram
+                            [bin_of(omega, -1.0, 1.0, OMEGA_BINS)] += 1;
+                        result.stats.recorded_omega_zero += u64::from(omega == 0.0);
+                    }
+                }
+            }
+            crash_ring.clear();
+        }
     }
     if let Some((mut ds, ep)) = writer {
         result.episode = Some(ds.finish(ep)?);
@@ -318,6 +439,43 @@ mod tests {
         let set = SampleSet::load(std::slice::from_ref(&dir), 64).unwrap();
         assert!(set.sources.iter().all(|s| *s == LabelSource::Sensor));
         assert!(set.human.iter().all(Option::is_none), "a human command leaked into the data");
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn crash_frames_record_the_frames_before_a_bump_slowing_to_zero() {
+        let dir = std::env::temp_dir().join(format!("ms3l-episode-crash-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        // A network that drives straight on at full speed into a wall 1.5 m ahead.
+        let policy = Policy::new(crate::nets::Arch::Code, 64, tch::Device::Cpu);
+        tch::no_grad(|| {
+            for (name, mut t) in policy.nav_vs.variables() {
+                match name.as_str() {
+                    "out.weight" => _ = t.zero_(),
+                    "out.bias" => t.copy_(&tch::Tensor::from_slice(&[3.0f32, 0.0])),
+                    _ => {}
+                }
+            }
+        });
+        let scene = ms3l_sim::scene::wall_ahead("paint", 1.5).unwrap();
+        let mut opts = EpisodeOptions {
+            record: Some(dir.clone()),
+            depth_mode: DepthMode::Model,
+            ..options(ControlMode::SelfSupervised, 6.0)
+        };
+        opts.control.beta = 1.0; // the head keeps nothing: every recorded frame is a crash frame
+        assert!(opts.control.crash_frames, "the code preset records crash frames");
+        let r = run(scene, Some(policy), &opts).unwrap();
+        assert!(r.metrics.collisions >= 1, "{r:?}");
+        assert!(r.recorded > 0 && r.recorded == r.stats.crash_frames, "{r:?}");
+        assert!(r.recorded <= 8 * u64::from(r.metrics.collisions), "{r:?}");
+        let set = SampleSet::load(std::slice::from_ref(&dir), 64).unwrap();
+        assert!(set.sources.iter().all(|s| *s == LabelSource::Sensor));
+        // v falls to 0 at the bump in steps of 1/8; ω is π_s's.
+        let first: Vec<f32> = set.labels.iter().take(8).map(|l| l[0]).collect();
+        let want: Vec<f32> = (0..8).map(|i| 1.0 - (i + 1) as f32 / 8.0).collect();
+        assert_eq!(first, want[8 - first.len()..]);
+        assert!(set.labels.iter().zip(&set.sensor).all(|(l, s)| l[1] == s[1]));
         std::fs::remove_dir_all(dir).unwrap();
     }
 

@@ -28,6 +28,9 @@ struct ControlSection {
     /// Count the floor (from the camera's mount) as open space in π_s (default true).
     #[serde(default = "yes")]
     remove_floor: bool,
+    /// Record the authors' crash frames in self-supervised episodes (default false).
+    #[serde(default)]
+    crash_frames: bool,
 }
 
 fn yes() -> bool {
@@ -164,6 +167,7 @@ impl Profile {
             deviation: train.deviation(),
             beta: control.beta,
             recovery,
+            crash_frames: control.crash_frames,
         };
         Ok(Profile { train, control, sensor_preset, experiment })
     }
@@ -262,5 +266,38 @@ mod tests {
         assert!(Profile::parse(&bad, "m.toml", "m").unwrap_err().to_string().contains("recovery"));
         let bad = good.replace("tau = 0.0005", "tau = nan");
         assert!(Profile::parse(&bad, "m.toml", "m").unwrap_err().to_string().contains("tau"));
+        let quick = BUILTIN[2].1;
+        let bad = quick.replace("beta_iteration = 3", "beta_iteration = 7");
+        let e = Profile::parse(&bad, "m.toml", "m").unwrap_err().to_string();
+        assert!(e.contains("beta_iteration 7"), "{e}");
+        let bad = quick.replace("depth = \"sgbm\"", "depth = \"lidar\"");
+        assert!(Profile::parse(&bad, "m.toml", "m").unwrap_err().to_string().contains("lidar"));
+    }
+
+    #[test]
+    fn the_experiment_schedules_are_the_papers_or_say_how_they_differ() {
+        // `paper` and `code` have no [experiment]: the paper's schedule.
+        for name in ["paper", "code"] {
+            let e = Profile::builtin(name).unwrap().experiment;
+            assert_eq!(e, ExperimentConfig::default());
+            assert_eq!((e.demo_s, e.iteration_s, e.eval_s, e.trials), (250.0, 250.0, 250.0, 5));
+            assert_eq!(
+                (e.iterations, e.beta_iteration, e.betas.clone()),
+                (4, 3, vec![0.99, 0.5, 0.1])
+            );
+        }
+        let quick = Profile::builtin("quick").unwrap();
+        let e = &quick.experiment;
+        // Shortened, never k = 4, the comparison or fewer than 3 trials.
+        assert_eq!((e.iterations, e.trials, e.iteration_trials), (4, 3, 3));
+        assert!(e.dagger && e.betas.len() == 3);
+        assert_eq!(quick.train.record_epochs, 50);
+        assert!(!quick.train.record_early_stop && quick.train.patience == Some(4));
+        assert_eq!(Profile::builtin("selective").unwrap().experiment, quick.experiment);
+        // Only `code` records the authors' crash frames.
+        assert!(Profile::builtin("code").unwrap().control.crash_frames);
+        assert!(
+            !quick.control.crash_frames && !Profile::builtin("paper").unwrap().control.crash_frames
+        );
     }
 }

@@ -469,7 +469,8 @@ pub fn train_record(
     let mut opt = Adam::new(&policy.record_vs, cfg.record_lr, cfg.weight_decay)?;
     let steps = train.len().div_ceil(cfg.batch as usize) as u64;
     let mut stats = Vec::new();
-    let mut early = EarlyStop::new("record", cfg.patience, !val.is_empty());
+    let patience = if cfg.record_early_stop { cfg.patience } else { None };
+    let mut early = EarlyStop::new("record", patience, !val.is_empty());
     for epoch in 1..=cfg.record_epochs {
         rng.shuffle(&mut train);
         let (mut sum, mut n) = (0.0, 0usize);

@@ -4,7 +4,8 @@
 //!
 //! Ages are measured on the frame's clock: simulated time when both the frame and the reading come
 //! from the simulator (so a lockstep run slower than real time does not age its readings), else
-//! the CLOCK_MONOTONIC birth stamps. A reading from after the frame counts as age 0.
+//! the CLOCK_MONOTONIC birth stamps. A reading slightly after the frame counts as age 0; one more
+//! than its limit ahead (the simulator's clock restarted with a new episode) is no reading.
 
 use ms3l_schemas::limits::create2;
 use ms3l_schemas::{BaseState, ControlMode, Header, TeleopCmd, UltrasonicRanges};

@@ -28,8 +28,8 @@ pub struct ExperimentConfig {
     pub camera: [u32; 2],
     /// The depth π_s sees: `sgbm` (the camera driver's matcher, as on the robot) or `model`.
     pub depth: String,
-    /// Epochs of both networks when retraining after a self-supervised iteration, warm-started
-    /// from the previous networks. Absent: the profile's epochs from fresh weights (the paper
+    /// Epochs of π_θn when retraining after a self-supervised iteration, warm-started from the
+    /// previous networks (the head always trains its `record_epochs`). Absent: the profile's epochs from fresh weights (the paper
     /// retrains on the aggregate and does not say it warm-starts).
     #[serde(default)]
     pub retrain_epochs: Option<u32>,

@@ -37,6 +37,9 @@ use store::Store;
 
 /// Trainings of one step before the last one is kept whatever it learned.
 pub const TRAIN_ATTEMPTS: u32 = 3;
+/// A net whose validation MSE is this many times that of always answering the mean label has
+/// collapsed (saturated output) and is retrained.
+pub const COLLAPSE_FACTOR: f64 = 2.0;
 
 /// What to run.
 #[derive(Debug, Clone)]
@@ -190,7 +193,7 @@ pub struct TrainOutput {
     pub nav_samples: usize,
     /// Recording samples (D_r ∪ D_n).
     pub record_samples: usize,
-    /// Trainings run (a net that learned nothing is retrained with the next seed, up to
+    /// Trainings run (a collapsed net is retrained with the next seed, up to
     /// [`TRAIN_ATTEMPTS`]).
     pub attempts: u32,
     /// π_θn's kept validation MSE is below `baseline_mse`.
@@ -499,8 +502,9 @@ impl Runner<'_> {
         let mut config = self.options.profile.train.clone();
         let init = match (self.cfg.retrain_epochs, init) {
             (Some(epochs), Some(init)) => {
+                // The head trains its full `record_epochs`: it is cheap (stored fc5 features) and
+                // its ε labels change with every new π_θn.
                 config.epochs = epochs;
-                config.record_epochs = epochs;
                 Some(init)
             }
             _ => None,
@@ -513,35 +517,44 @@ impl Runner<'_> {
             init,
             device: self.options.device,
             iteration,
-            require_learning: true,
+            require_learning: false,
         };
         // A net whose tanh output saturates in its first epoch never recovers (seen with the
-        // `quick` numbers on one seed in three); a practitioner retrains with another seed. The
-        // last attempt keeps what it got, so the run goes on and the report shows it.
+        // `quick` numbers on one seed in three: validation MSE 14× that of always answering the
+        // mean label, the training loss flat); a practitioner retrains with another seed. A net
+        // merely no better than the mean label on the held-out blocks is kept: that is a
+        // generalisation result the report shows, not a failed optimisation.
+        let baseline = crate::dataset::SampleSet::load(&job.data, job.config.input as usize)
+            .ok()
+            .and_then(|set| crate::retrain::constant_baseline(&set, &job.config));
         let base_seed = job.config.seed;
         let mut attempts = 0;
         let mut counts = (0, 0);
         let report = loop {
             attempts += 1;
             job.config.seed = base_seed + u64::from(attempts - 1);
-            job.require_learning = attempts < TRAIN_ATTEMPTS;
             let mut status = |s: &TrainerStatus| {
                 let done = (s.progress.clamp(0.0, 1.0) * 1000.0) as u64;
                 (self.on_event)(Event::Progress { done, total: 1000, unit: "‰ trained" });
             };
             let mut hooks = Hooks { iteration, status: Some(&mut status), stop: None };
-            match crate::retrain::run(&job, &mut hooks, |d| counts = (d.nav, d.record)) {
-                Ok(report) => break report,
-                Err(e @ crate::retrain::RetrainError::NotLearned { .. }) => {
-                    tracing::warn!(step, attempt = attempts, "{e}; retraining with the next seed");
-                    remove_dir(&out)?;
-                }
-                Err(source) => return Err(ExperimentError::Train { step: step.into(), source }),
+            let report = crate::retrain::run(&job, &mut hooks, |d| counts = (d.nav, d.record))
+                .map_err(|source| ExperimentError::Train { step: step.into(), source })?;
+            let collapsed = match (report.nav_kept(), baseline) {
+                (Some(kept), Some(b)) => kept.val_loss >= COLLAPSE_FACTOR * b,
+                _ => false,
+            };
+            if !collapsed || attempts == TRAIN_ATTEMPTS {
+                break report;
             }
+            tracing::warn!(
+                step,
+                attempt = attempts,
+                val_mse = report.nav_kept().map_or(f64::NAN, |e| e.val_loss),
+                baseline = baseline.unwrap_or(f64::NAN),
+                "the navigation net collapsed; retraining with the next seed"
+            );
         };
-        let baseline = crate::dataset::SampleSet::load(&job.data, job.config.input as usize)
-            .ok()
-            .and_then(|set| crate::retrain::constant_baseline(&set, &job.config));
         let learned = match (report.nav_kept(), baseline) {
             (Some(kept), Some(b)) => kept.val_loss < b,
             _ => true,

@@ -49,6 +49,9 @@ pub struct RecordingRow {
     pub recorded: u64,
     /// recorded / frames.
     pub fraction: f64,
+    /// Of the recorded, the authors' crash frames (`code`).
+    #[serde(default)]
+    pub crash_frames: u64,
     /// p_record over the frames, bins of 0.05 on [0, 1].
     pub p_record_histogram: Vec<u64>,
     /// Largest p_record.
@@ -289,6 +292,7 @@ pub fn results(outcome: &Outcome) -> Results {
                 frames,
                 recorded,
                 fraction: recorded as f64 / frames.max(1) as f64,
+                crash_frames: stats.crash_frames,
                 p_record_histogram: if stats.p_record_histogram.is_empty() {
                     vec![0; P_RECORD_BINS]
                 } else {
@@ -868,16 +872,17 @@ fn markdown(outcome: &Outcome, r: &Results, figures: &[PathBuf]) -> String {
     let _ = writeln!(s, "## The recording rule per iteration\n");
     let _ = writeln!(
         s,
-        "| iteration | frames | recorded | fraction | max p_record | ε rate of the head's data | τ |"
+        "| iteration | frames | recorded | of which crash frames | fraction | max p_record | ε rate of the head's data | τ |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
     for x in &r.recording {
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {} | {:.3} | {} | {:.5} |",
+            "| {} | {} | {} | {} | {} | {:.3} | {} | {:.5} |",
             x.iteration,
             x.frames,
             x.recorded,
+            x.crash_frames,
             pct(x.fraction),
             x.p_record_max,
             pct(x.head_epsilon_rate),
@@ -894,9 +899,17 @@ fn markdown(outcome: &Outcome, r: &Results, figures: &[PathBuf]) -> String {
     let _ = writeln!(s, "## Validation losses (Fig. 4a)\n");
     let _ = writeln!(
         s,
-        "| line | iteration | π_θn MSE | π_θr BCE | π_θr accuracy (chance) | ε rate | τ | samples (nav / rec) | s |"
+        "π_θn's validation MSE beside that of always answering the mean label (a net at {}× that \
+         or worse has collapsed and is retrained with the next seed, up to {} trainings; \
+         `attempts` counts them).\n",
+        super::COLLAPSE_FACTOR,
+        super::TRAIN_ATTEMPTS
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(
+        s,
+        "| line | iteration | π_θn MSE (mean label) | π_θr BCE | π_θr accuracy (chance) | ε rate | τ | samples (nav / rec) | attempts | s |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
     for x in &r.losses {
         let acc = match (x.record_accuracy, x.record_chance) {
             (Some(a), Some(c)) => format!("{} ({})", pct(a), pct(c)),
@@ -905,15 +918,17 @@ fn markdown(outcome: &Outcome, r: &Results, figures: &[PathBuf]) -> String {
         };
         let _ = writeln!(
             s,
-            "| {} | {} | {:.4} | {:.4} | {acc} | {} | {:.5} | {} / {} | {:.0} |",
+            "| {} | {} | {:.4} ({:.4}) | {:.4} | {acc} | {} | {:.5} | {} / {} | {:.0} | {:.0} |",
             x.line,
             x.iteration,
             x.nav_val,
+            x.baseline_mse,
             x.record_val,
             pct(x.epsilon_rate),
             x.tau,
             x.nav_samples,
             x.record_samples,
+            x.attempts,
             x.seconds
         );
     }
@@ -925,6 +940,13 @@ fn markdown(outcome: &Outcome, r: &Results, figures: &[PathBuf]) -> String {
     let _ = writeln!(
         s,
         "## Distance and time to the first collision per iteration (Fig. 4b, hallway)\n"
+    );
+    let _ = writeln!(
+        s,
+        "The plain hallway has no people: its trials differ only by the seed's random draws \
+         (sensor noise, depth holes), so a deterministic net drives nearly the same path each time \
+         and the intervals here are narrow; the comparison below (people, furniture, controller \
+         noise) varies more.\n"
     );
     let _ = writeln!(
         s,

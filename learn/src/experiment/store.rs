@@ -52,6 +52,7 @@ fn settings(options: &ExperimentOptions) -> serde_json::Value {
         "beta": p.control.beta,
         "sensor_preset": p.sensor_preset,
         "remove_floor": p.control.camera_mount.is_some(),
+        "crash_frames": p.control.crash_frames,
         "recovery": p.control.recovery,
         "experiment": p.experiment,
     })
