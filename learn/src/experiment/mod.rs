@@ -30,7 +30,7 @@ use crate::episode::{EpisodeOptions, EpisodeResult, EpisodeStats};
 use crate::eval::{Driver, EvalOptions, Task, TaskReport};
 use crate::policy::Policy;
 use crate::profile::Profile;
-use crate::protocol::{RunLayout, has_episodes};
+use crate::protocol::{Phase, RunLayout, Schedule, has_episodes};
 use crate::retrain::TrainJob;
 use crate::train::{Hooks, TrainReport};
 use store::Store;
@@ -259,10 +259,29 @@ impl Outcome {
     }
 }
 
-/// The step names of one seed, in run order (the plan; `run` walks the same list).
+/// The main line's schedule: the protocol's own (`protocol::Schedule`), sized by `cfg`.
+fn schedule(cfg: &ExperimentConfig) -> Schedule {
+    Schedule {
+        demo_s: cfg.demo_s,
+        reverse_s: cfg.reverse_s,
+        iterations: cfg.iterations,
+        iteration_s: cfg.iteration_s,
+        eval_s: cfg.eval_s,
+        seed: 0,
+    }
+}
+
+/// Which part of an iteration a step is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Part {
+    Episode,
+    Train,
+    Eval,
+}
+
+/// The step names of one seed, in run order (the plan; `run` walks the same schedule).
 pub fn plan(cfg: &ExperimentConfig, main_beta: f32, seed: u32) -> Vec<String> {
     let p = |s: String| format!("seed-{seed}/{s}");
-    let mut steps = vec![p("collect-dn0".into()), p("collect-dr".into())];
     let line = |l: Line, i: u32| {
         let n = l.name();
         let mut v = vec![];
@@ -273,11 +292,23 @@ pub fn plan(cfg: &ExperimentConfig, main_beta: f32, seed: u32) -> Vec<String> {
         v.push(p(format!("{n}/eval-{i}")));
         v
     };
-    for i in 0..=cfg.iterations {
-        steps.extend(line(Line::Ms3l, i));
-        if i == cfg.beta_iteration {
-            for b in study_betas(cfg, main_beta) {
-                steps.extend(line(Line::Beta(b), i));
+    let mut steps = vec![];
+    for phase in schedule(cfg).phases(&RunLayout::new("")) {
+        match phase {
+            Phase::Episode { mode: ControlMode::Teleop, reverse, .. } => {
+                steps.push(p((if reverse { "collect-dr" } else { "collect-dn0" }).into()))
+            }
+            Phase::Episode { mode: ControlMode::SelfSupervised, iteration: i, .. } => {
+                steps.push(p(format!("ms3l/iter-{i}")))
+            }
+            Phase::Train { iteration: i } => steps.push(p(format!("ms3l/train-{i}"))),
+            Phase::Episode { iteration: i, .. } => {
+                steps.push(p(format!("ms3l/eval-{i}")));
+                if i == cfg.beta_iteration {
+                    for b in study_betas(cfg, main_beta) {
+                        steps.extend(line(Line::Beta(b), i));
+                    }
+                }
             }
         }
     }
@@ -620,43 +651,15 @@ impl Runner<'_> {
         let iteration_seed = 5_000 + 100 * u64::from(s);
         let final_seed = 1_000 + 100 * u64::from(s);
 
-        let (demo, reverse) = (ms3l.nav_dataset(0), ms3l.record_dataset());
-        self.step(store, steps, name("collect-dn0".into()), |r| {
-            r.episodes(
-                "collect-dn0",
-                demo,
-                ControlMode::Teleop,
-                false,
-                cfg.demo_s,
-                0,
-                s,
-                0,
-                None,
-                main_beta,
-            )
-        })?;
-        self.step(store, steps, name("collect-dr".into()), |r| {
-            r.episodes(
-                "collect-dr",
-                reverse,
-                ControlMode::Teleop,
-                true,
-                cfg.reverse_s,
-                100,
-                s,
-                0,
-                None,
-                main_beta,
-            )
-        })?;
-
-        // One learner's iteration i: the episode (i > 0), training, evaluation. The data of a
-        // line: its own D_nⁱ, else the main line's (a β branch shares iterations before its own).
-        let iteration = |r: &mut Self,
-                         store: &mut Store,
-                         steps: &mut Vec<StepRecord>,
-                         line: Line,
-                         i: u32|
+        // One part of a learner's iteration i: the episode (i > 0), the training or the
+        // evaluation. The data of a line: its own D_nⁱ, else the main line's (a β branch shares
+        // the iterations before its own).
+        let part = |r: &mut Self,
+                    store: &mut Store,
+                    steps: &mut Vec<StepRecord>,
+                    line: Line,
+                    i: u32,
+                    part: Part|
          -> Result<(), ExperimentError> {
             let own = layout(line);
             let prefix = line.name();
@@ -671,7 +674,7 @@ impl Runner<'_> {
                 _ if v == 1 => ms3l.model(1),
                 _ => own.model(u64::from(v)),
             };
-            if i > 0 {
+            if part == Part::Episode && i > 0 {
                 let step = name(format!("{prefix}/iter-{i}"));
                 let (mode, beta) = match line {
                     Line::Ms3l => (ControlMode::SelfSupervised, main_beta),
@@ -696,29 +699,72 @@ impl Runner<'_> {
                     )
                 })?;
             }
-            let data: Vec<PathBuf> = (0..=i).map(nav_dir).collect();
-            let mut record_data = vec![ms3l.record_dataset()];
-            record_data.extend(data.iter().cloned());
-            let out = if i == 0 { ms3l.model(1) } else { own.model(u64::from(i) + 1) };
-            let init = (i > 0).then(|| model_dir(i));
-            let step = name(format!("{prefix}/train-{i}"));
-            let st = step.clone();
-            let trained = out.clone();
-            r.step(store, steps, step, |r| r.train(&st, data, record_data, out, init, i))?;
-            let step = name(format!("{prefix}/eval-{i}"));
-            let st = step.clone();
-            let trials = cfg.iteration_trials;
-            r.step(store, steps, step, |r| {
-                r.eval(&st, Task::Hallway, Driver::Network(trained), trials, iteration_seed)
-            })?;
+            let trained = if i == 0 { ms3l.model(1) } else { own.model(u64::from(i) + 1) };
+            if part == Part::Train {
+                let data: Vec<PathBuf> = (0..=i).map(nav_dir).collect();
+                let mut record_data = vec![ms3l.record_dataset()];
+                record_data.extend(data.iter().cloned());
+                let init = (i > 0).then(|| model_dir(i));
+                let step = name(format!("{prefix}/train-{i}"));
+                let st = step.clone();
+                let out = trained.clone();
+                r.step(store, steps, step, |r| r.train(&st, data, record_data, out, init, i))?;
+            }
+            if part == Part::Eval {
+                let step = name(format!("{prefix}/eval-{i}"));
+                let st = step.clone();
+                let trials = cfg.iteration_trials;
+                r.step(store, steps, step, |r| {
+                    r.eval(&st, Task::Hallway, Driver::Network(trained), trials, iteration_seed)
+                })?;
+            }
             Ok(())
         };
+        let iteration = |r: &mut Self, store: &mut Store, steps: &mut Vec<StepRecord>, line, i| {
+            for p in [Part::Episode, Part::Train, Part::Eval] {
+                part(r, store, steps, line, i, p)?;
+            }
+            Ok::<(), ExperimentError>(())
+        };
 
-        for i in 0..=cfg.iterations {
-            iteration(self, store, steps, Line::Ms3l, i)?;
-            if i == cfg.beta_iteration {
-                for b in study_betas(cfg, main_beta) {
-                    iteration(self, store, steps, Line::Beta(b), i)?;
+        // MS3L walks the protocol's own schedule (`protocol::Schedule`, as the live executor
+        // does); the β branches leave it after the evaluation of their iteration.
+        for phase in schedule(cfg).phases(&ms3l) {
+            match phase {
+                Phase::Episode { mode: ControlMode::Teleop, reverse, .. } => {
+                    let (step, dataset, seconds, seed_phase) = if reverse {
+                        ("collect-dr", ms3l.record_dataset(), cfg.reverse_s, 100)
+                    } else {
+                        ("collect-dn0", ms3l.nav_dataset(0), cfg.demo_s, 0)
+                    };
+                    self.step(store, steps, name(step.into()), |r| {
+                        r.episodes(
+                            step,
+                            dataset,
+                            ControlMode::Teleop,
+                            reverse,
+                            seconds,
+                            seed_phase,
+                            s,
+                            0,
+                            None,
+                            main_beta,
+                        )
+                    })?;
+                }
+                Phase::Episode { mode: ControlMode::SelfSupervised, iteration: i, .. } => {
+                    part(self, store, steps, Line::Ms3l, i, Part::Episode)?
+                }
+                Phase::Train { iteration: i } => {
+                    part(self, store, steps, Line::Ms3l, i, Part::Train)?
+                }
+                Phase::Episode { iteration: i, .. } => {
+                    part(self, store, steps, Line::Ms3l, i, Part::Eval)?;
+                    if i == cfg.beta_iteration {
+                        for b in study_betas(cfg, main_beta) {
+                            iteration(self, store, steps, Line::Beta(b), i)?;
+                        }
+                    }
                 }
             }
         }

@@ -540,17 +540,32 @@ fn claims(r: &Results) -> Vec<Claim> {
     }
     // 4. ω of the self-supervised data is spread.
     if let Some((_, _, zero0)) = r.omega.first() {
-        let later: Vec<f64> = r.omega.iter().skip(1).map(|x| x.2).collect();
-        let mean_later = later.iter().sum::<f64>() / later.len().max(1) as f64;
+        // Only iterations that recorded something say anything about their samples.
+        let later: Vec<f64> =
+            r.omega.iter().skip(1).filter(|x| x.1.iter().sum::<u64>() > 0).map(|x| x.2).collect();
+        let (here, verdict) = if later.is_empty() {
+            ("no self-supervised samples were recorded".to_string(), "does not reproduce")
+        } else {
+            let mean_later = later.iter().sum::<f64>() / later.len() as f64;
+            (
+                format!(
+                    "exactly ω = 0: {} of D_n0 against {} of the self-supervised samples ({} iterations that recorded, mean)",
+                    pct(*zero0),
+                    pct(mean_later),
+                    later.len()
+                ),
+                if *zero0 > 0.5 && mean_later < *zero0 {
+                    "reproduces"
+                } else {
+                    "does not reproduce"
+                },
+            )
+        };
         c.push(claim(
             "The demonstration is mostly ω = 0; the self-supervised samples spread over ω (Fig. 5)",
             "a spike at 0 rad/s in iteration 0, flatter histograms in iterations 1–4",
-            format!(
-                "exactly ω = 0: {} of D_n0 against {} of D_n1..{k} on average",
-                pct(*zero0),
-                pct(mean_later)
-            ),
-            if *zero0 > 0.5 && mean_later < *zero0 { "reproduces" } else { "does not reproduce" },
+            here,
+            verdict,
         ));
     }
     // 5. β study.
