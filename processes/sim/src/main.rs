@@ -140,6 +140,15 @@ impl Topics {
         let cam = *sim.camera();
         let mut born = sim.header();
         born.stamp_ns = monotonic_ns();
+        // The gamepad and the sonar go out before the frame that wakes inference, so the frame is
+        // decided with this step's readings (on the first frame of an episode the previous
+        // world's readings are stale and there would be none).
+        let mut operator = sim.expert_command();
+        operator.deadman = u8::from(episode.operator_active());
+        self.teleop.publish(born, &operator)?;
+        if let Some(r) = sim.take_sonar() {
+            self.ranges.publish(born, &r)?;
+        }
         let mut left = self.left.loan(born, cam.width, cam.height, ImageEncoding::Rgb8)?;
         let mut depth = self.depth.loan(born, cam.width, cam.height, ImageEncoding::Depth32F)?;
         sim.render(left.pixels_mut(), depth.depth_mut())?;
@@ -150,12 +159,6 @@ impl Topics {
         derived.derive_from_frame(&frame);
         self.state.publish(derived, &sim.base_state())?;
         self.truth.publish(derived, &SimTruth { episode: episode.number, ..sim.truth() })?;
-        let mut operator = sim.expert_command();
-        operator.deadman = u8::from(episode.operator_active());
-        self.teleop.publish(born, &operator)?;
-        if let Some(r) = sim.take_sonar() {
-            self.ranges.publish(born, &r)?;
-        }
         Ok(frame)
     }
 }
