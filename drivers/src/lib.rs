@@ -1,8 +1,10 @@
-//! ms3l-drivers: device protocols and sensor processing, without processes. Today: stereo depth by
-//! OpenCV StereoSGBM, shared by the camera driver and the simulator's `sgbm` depth mode.
+//! ms3l-drivers: device protocols and sensor processing, without processes: stereo depth by OpenCV
+//! StereoSGBM (shared by the camera driver and the simulator's `sgbm` depth mode) and the Create 2
+//! Open Interface (commands, stream parser, odometry, the drive kinematics the simulator shares).
 #![warn(missing_docs)]
 #![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used))]
 
+pub mod create2;
 pub mod stereo;
 
 /// A driver operation failed.

@@ -78,9 +78,8 @@ impl Default for BaseParams {
 /// Wheel speeds (left, right) for a twist, each clamped to ±0.5 m/s on its own, like the OI's
 /// Drive Direct: a saturated wheel bends the path instead of slowing the other wheel.
 pub fn wheel_speeds(v_mps: f32, omega_radps: f32) -> (f32, f32) {
-    let half = create2::WHEEL_BASE_M / 2.0;
-    let clamp = |w: f32| w.clamp(-create2::MAX_WHEEL_SPEED_MPS, create2::MAX_WHEEL_SPEED_MPS);
-    (clamp(v_mps - omega_radps * half), clamp(v_mps + omega_radps * half))
+    // One implementation for the simulator and the base driver.
+    ms3l_drivers::create2::wheel_speeds_mps(v_mps, omega_radps)
 }
 
 /// A circular obstacle that moves (a pedestrian).
