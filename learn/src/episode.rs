@@ -324,15 +324,18 @@ pub fn run(
             slot.out = Some(out);
             (slot.frame, slot.stamp_ns, slot.sonar, slot.recorded) =
                 (frame, stamp_ns, sonar, recorded);
-            slot.image.clear();
-            slot.image.extend_from_slice(controller.net_input());
-            slot.depth.resize(side * side, 0.0);
-            resize_depth_nearest(
-                &depth,
-                (width as usize, height as usize),
-                &mut slot.depth,
-                (side, side),
-            )?;
+            // A frame already recorded is not written again on a crash: keep only its place.
+            if !recorded {
+                slot.image.clear();
+                slot.image.extend_from_slice(controller.net_input());
+                slot.depth.resize(side * side, 0.0);
+                resize_depth_nearest(
+                    &depth,
+                    (width as usize, height as usize),
+                    &mut slot.depth,
+                    (side, side),
+                )?;
+            }
         } else {
             crash_ring.clear();
         }

@@ -1,0 +1,213 @@
+//! The reproduction, claim by claim: each of the paper's findings against ours, with a verdict
+//! from the 95 % Welch interval of the difference.
+
+use super::{BetaRow, Claim, EvalRow, Results, m, pct, welch};
+use crate::eval::Task;
+
+/// Compares a − b: `reproduces` when the interval of the difference lies on the claimed side,
+/// `does not reproduce` when it lies on the other, else `inconclusive`.
+fn verdict_greater(a: &[f64], b: &[f64]) -> (String, &'static str) {
+    let (d, lo, hi) = welch(a, b);
+    let verdict = if lo > 0.0 {
+        "reproduces"
+    } else if hi < 0.0 {
+        "does not reproduce"
+    } else {
+        "inconclusive"
+    };
+    (format!("difference {d:+.1} m, 95 % CI [{lo:+.1}, {hi:+.1}]"), verdict)
+}
+
+pub(super) fn claims(r: &Results) -> Vec<Claim> {
+    let mut c = vec![];
+    let claim = |claim: &str, paper: &str, here: String, verdict: &str| Claim {
+        claim: claim.into(),
+        paper: paper.into(),
+        here,
+        verdict: verdict.into(),
+    };
+    // 1. The recording rule selects.
+    let fractions: Vec<f64> = r.recording.iter().map(|x| x.fraction).collect();
+    let (lo, hi) = fractions
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+    let selects = fractions.iter().all(|&f| (0.02..=0.30).contains(&f));
+    c.push(claim(
+        "The recording policy keeps a small fraction of the self-supervised frames",
+        "351–853 of 7,500 per iteration (4.7–11.4 %)",
+        format!("{}–{} per iteration (β {})", pct(lo), pct(hi), r.beta),
+        if selects { "reproduces" } else { "does not reproduce" },
+    ));
+    // 2. DAgger needs more samples.
+    if !r.table1.dagger.is_empty() {
+        let ratio = r.table1.ratio;
+        c.push(claim(
+            "DAgger records more samples than MS3L",
+            "2.8× as stated (its numbers give 37,500 / 9,829 = 3.8×)",
+            format!(
+                "{ratio:.2}× ({:.0} / {:.0}); human-labelled {:.0} against {:.0}",
+                r.table1.dagger_total,
+                r.table1.ms3l_total,
+                r.table1.dagger_human_labelled,
+                r.table1.ms3l_human_labelled
+            ),
+            if ratio >= 2.0 { "reproduces" } else { "does not reproduce" },
+        ));
+    }
+    // 3. Self-supervision improves the network.
+    let it = |who: &str, i: u32| r.per_iteration.iter().find(|e| e.who == who && e.iteration == i);
+    let k = r.config.iterations;
+    if let (Some(first), Some(last)) = (it("ms3l", 0), it("ms3l", k)) {
+        let (text, verdict) = verdict_greater(&last.distances, &first.distances);
+        c.push(claim(
+            "Self-supervised iterations improve π_θn: distance to collision grows to its best at the last iteration (Fig. 4b)",
+            "no gain in the first two iterations, then a linear increase; no collision in 250 s at the last",
+            format!(
+                "hallway, iteration 0: {} m, iteration {k}: {} m; {text}",
+                m(&first.distance_m),
+                m(&last.distance_m)
+            ),
+            verdict,
+        ));
+    }
+    // 4. ω of the self-supervised data is spread.
+    if let Some((_, _, zero0)) = r.omega.first() {
+        // Only iterations that recorded something say anything about their samples.
+        let later: Vec<f64> =
+            r.omega.iter().skip(1).filter(|x| x.1.iter().sum::<u64>() > 0).map(|x| x.2).collect();
+        let (here, verdict) = if later.is_empty() {
+            ("no self-supervised samples were recorded".to_string(), "does not reproduce")
+        } else {
+            let mean_later = later.iter().sum::<f64>() / later.len() as f64;
+            (
+                format!(
+                    "exactly ω = 0: {} of D_n0 against {} of the self-supervised samples ({} iterations that recorded, mean)",
+                    pct(*zero0),
+                    pct(mean_later),
+                    later.len()
+                ),
+                if *zero0 > 0.5 && mean_later < *zero0 {
+                    "reproduces"
+                } else {
+                    "does not reproduce"
+                },
+            )
+        };
+        c.push(claim(
+            "The demonstration is mostly ω = 0; the self-supervised samples spread over ω (Fig. 5)",
+            "a spike at 0 rad/s in iteration 0, flatter histograms in iterations 1–4",
+            here,
+            verdict,
+        ));
+    }
+    // 5. β study.
+    if r.beta_study.len() >= 2 {
+        let mut rows: Vec<&BetaRow> = r.beta_study.iter().collect();
+        rows.sort_by(|a, b| b.beta.total_cmp(&a.beta));
+        let monotone =
+            rows.windows(2).all(|w| w[0].eval.distance_m.mean >= w[1].eval.distance_m.mean);
+        let (Some(top), Some(bottom)) = (rows.first(), rows.last()) else { return c };
+        let (text, v) = verdict_greater(&top.eval.distances, &bottom.eval.distances);
+        let listed = rows
+            .iter()
+            .map(|b| {
+                format!("β {}: {} m ({} kept)", b.beta, m(&b.eval.distance_m), pct(b.fraction))
+            })
+            .collect::<Vec<_>>()
+            .join("; ");
+        let verdict = match (monotone, v) {
+            (true, "reproduces") => "reproduces",
+            (false, _) | (_, "does not reproduce") => "does not reproduce",
+            _ => "inconclusive",
+        };
+        c.push(claim(
+            "Distance falls as β is lowered (evaluated after iteration 3)",
+            "β 0.99 > 0.5 > 0.1",
+            format!("{listed}; highest against lowest β: {text}"),
+            verdict,
+        ));
+    }
+    // 6–9. The comparison.
+    let cmp =
+        |who: &str, task: Task| r.comparison.iter().find(|e| e.who == who && e.task == task.name());
+    let per_task = |a: &str, b: &str| {
+        Task::ALL
+            .iter()
+            .filter_map(|&t| Some((t, cmp(a, t)?, cmp(b, t)?)))
+            .map(|(t, x, y)| (t, verdict_greater(&x.distances, &y.distances), x, y))
+            .collect::<Vec<_>>()
+    };
+    let all_of = |rows: &[(Task, (String, &str), &EvalRow, &EvalRow)]| {
+        if rows.iter().all(|r| r.1.1 == "reproduces") {
+            "reproduces"
+        } else if rows.iter().any(|r| r.1.1 == "does not reproduce") {
+            "does not reproduce"
+        } else {
+            "inconclusive"
+        }
+    };
+    let describe = |rows: &[(Task, (String, &str), &EvalRow, &EvalRow)]| {
+        rows.iter()
+            .map(|(t, (text, _), x, y)| {
+                format!(
+                    "{}: {} against {} m ({text})",
+                    t.name(),
+                    m(&x.distance_m),
+                    m(&y.distance_m)
+                )
+            })
+            .collect::<Vec<_>>()
+            .join("; ")
+    };
+    let rows = per_task("ms3l", "sensor");
+    if !rows.is_empty() {
+        c.push(claim(
+            "MS3L exceeds the sensor policy on every task",
+            "MS3L > π_s in all three tasks (Fig. 7)",
+            describe(&rows),
+            all_of(&rows),
+        ));
+    }
+    let busy: Vec<_> =
+        per_task("operator", "ms3l").into_iter().filter(|r| r.0 == Task::BusyHallway).collect();
+    if !busy.is_empty() {
+        c.push(claim(
+            "The operator is (slightly) better than MS3L in the busy hallway",
+            "human slightly higher in the first task",
+            describe(&busy),
+            all_of(&busy),
+        ));
+    }
+    let noise: Vec<_> =
+        per_task("ms3l", "operator").into_iter().filter(|r| r.0 == Task::Noise).collect();
+    if !noise.is_empty() {
+        c.push(claim(
+            "Under controller noise MS3L greatly surpasses the operator",
+            "MS3L ≫ human in the third task",
+            describe(&noise),
+            all_of(&noise),
+        ));
+    }
+    let dagger = per_task("dagger", "ms3l");
+    if !dagger.is_empty() {
+        c.push(claim(
+            "DAgger is slightly better than MS3L on all three tasks",
+            "DAgger ≥ MS3L in every task",
+            describe(&dagger),
+            all_of(&dagger),
+        ));
+    }
+    if let Some(op) = cmp("operator", Task::Classroom) {
+        c.push(claim(
+            "Even the operator collides in some classroom trials",
+            "\"the robot collides into obstacles even with human operator's supervision in some tests\"",
+            format!("{} of {} classroom trials with a collision", op.trials_with_collision, op.trials),
+            if op.trials_with_collision > 0 && op.trials_with_collision < op.trials {
+                "reproduces"
+            } else {
+                "does not reproduce"
+            },
+        ));
+    }
+    c
+}
