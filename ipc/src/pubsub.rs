@@ -533,6 +533,15 @@ impl<M: Message> Subscriber<M> {
         &self.listener
     }
 
+    /// The file descriptor that becomes readable when a sample is published, for a `poll(2)` that
+    /// also waits on other descriptors (a serial port). Valid while the subscriber lives; call
+    /// `drain_events` after it fires.
+    pub fn wake_fd(&self) -> std::os::fd::RawFd {
+        use iceoryx2_bb_posix::file_descriptor::FileDescriptorBased;
+        // SAFETY: the descriptor is only read by poll(2); the listener owns and closes it.
+        unsafe { self.listener.file_descriptor().native_handle() }
+    }
+
     /// Samples published while this subscriber was connected that it never received.
     pub fn dropped(&self) -> u64 {
         self.gaps.borrow().dropped

@@ -6,7 +6,7 @@
 
 use super::stream::{members, packet_size};
 use super::wheel_speeds_mps;
-use ms3l_schemas::limits::create2::{METRES_PER_COUNT, WHEEL_BASE_M};
+use ms3l_schemas::limits::create2::{FOOTPRINT_RADIUS_M, METRES_PER_COUNT, WHEEL_BASE_M};
 
 /// OI modes (packet 35).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -39,6 +39,11 @@ pub struct Emulator {
     pub pose: (f64, f64, f64),
     /// Every `n`th output byte is flipped (0: none), to test the driver's resynchronisation.
     pub corrupt_every: usize,
+    /// Every `n`th output byte is left out (0: none), as a noisy cable loses them.
+    pub drop_every: usize,
+    /// A wall across the path at this x (m): the body stops against it with both bumpers
+    /// pressed (the encoders stop too, as if the wheels had grip).
+    pub wall_x_m: Option<f64>,
     sent: usize,
 }
 
@@ -75,12 +80,19 @@ impl Emulator {
             input: vec![],
             pose: (0.0, 0.0, 0.0),
             corrupt_every: 0,
+            drop_every: 0,
+            wall_x_m: None,
             sent: 0,
         }
     }
 
     /// Bytes from the driver; whole commands take effect, a partial one waits for its rest.
     pub fn receive(&mut self, bytes: &[u8]) {
+        self.receive_logged(bytes, |_, _| {});
+    }
+
+    /// As `receive`, calling `executed` with each whole command and the state after it.
+    pub fn receive_logged(&mut self, bytes: &[u8], mut executed: impl FnMut(&[u8], &Emulator)) {
         self.input.extend_from_slice(bytes);
         loop {
             let Some(&op) = self.input.first() else { return };
@@ -99,6 +111,7 @@ impl Emulator {
             }
             let cmd: Vec<u8> = self.input.drain(..1 + n).collect();
             self.execute(&cmd);
+            executed(&cmd, self);
         }
     }
 
@@ -113,7 +126,14 @@ impl Emulator {
                 self.streaming = false;
                 self.requested_mmps = (0, 0);
             }
-            7 => *self = Self { corrupt_every: self.corrupt_every, ..Self::new() },
+            7 => {
+                *self = Self {
+                    corrupt_every: self.corrupt_every,
+                    drop_every: self.drop_every,
+                    wall_x_m: self.wall_x_m,
+                    ..Self::new()
+                }
+            }
             145 if drives => {
                 let r = i16::from_be_bytes([cmd[1], cmd[2]]).clamp(-500, 500);
                 let l = i16::from_be_bytes([cmd[3], cmd[4]]).clamp(-500, 500);
@@ -163,12 +183,23 @@ impl Emulator {
             (0.0, 0.0)
         };
         let (dl, dr) = (l * dt_s, r * dt_s);
-        self.encoders.0 += dl / f64::from(METRES_PER_COUNT);
-        self.encoders.1 += dr / f64::from(METRES_PER_COUNT);
         let ds = (dl + dr) / 2.0;
         let dth = (dr - dl) / f64::from(WHEEL_BASE_M);
         let mid = self.pose.2 + dth / 2.0;
-        self.pose = (self.pose.0 + ds * mid.cos(), self.pose.1 + ds * mid.sin(), self.pose.2 + dth);
+        let next = (self.pose.0 + ds * mid.cos(), self.pose.1 + ds * mid.sin(), self.pose.2 + dth);
+        // The front of the body (footprint radius ahead of the centre) against the wall.
+        let front = |x: f64| x + f64::from(FOOTPRINT_RADIUS_M);
+        let blocked = self.wall_x_m.is_some_and(|w| front(next.0) >= w && next.0 > self.pose.0);
+        if blocked {
+            self.bumps |= 0b11;
+        } else {
+            if self.wall_x_m.is_some_and(|w| front(next.0) < w - 0.005) {
+                self.bumps &= !0b11;
+            }
+            self.encoders.0 += dl / f64::from(METRES_PER_COUNT);
+            self.encoders.1 += dr / f64::from(METRES_PER_COUNT);
+            self.pose = next;
+        }
         if !self.streaming {
             return;
         }
@@ -178,8 +209,11 @@ impl Emulator {
             let frame = self.frame();
             for b in frame {
                 self.sent += 1;
-                let flip = self.corrupt_every > 0 && self.sent.is_multiple_of(self.corrupt_every);
-                out.push(if flip { b ^ 0x5a } else { b });
+                let every = |n: usize| n > 0 && self.sent.is_multiple_of(n);
+                if every(self.drop_every) {
+                    continue;
+                }
+                out.push(if every(self.corrupt_every) { b ^ 0x5a } else { b });
             }
         }
     }
@@ -194,7 +228,10 @@ impl Emulator {
             42 => i32::from(self.requested_mmps.1),
             43 => counts(self.encoders.0),
             44 => counts(self.encoders.1),
+            21 => 0,
             22 => 15_000,
+            23 => -1_200,
+            24 => 28,
             25 => 2_000,
             26 => 2_696,
             _ => 0,

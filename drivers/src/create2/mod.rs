@@ -4,6 +4,7 @@
 //! The differential-drive kinematics (`wheel_speeds_mps`) live here once and the simulator's base
 //! uses them too.
 
+pub mod driver;
 pub mod emulator;
 pub mod odometry;
 pub mod oi;

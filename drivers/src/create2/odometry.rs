@@ -20,6 +20,12 @@ pub struct Odometry {
 }
 
 impl Odometry {
+    /// Forgets the last encoder reading (a new port, perhaps a power-cycled robot): the next
+    /// reading is a new baseline, the pose stays.
+    pub fn rebase(&mut self) {
+        self.last = None;
+    }
+
     /// Adds one reading (left, right counts) taken while the wheels were commanded
     /// `commanded_mmps` (left, right).
     pub fn update(&mut self, counts: (i16, i16), commanded_mmps: (i16, i16)) {

@@ -69,12 +69,13 @@ pub struct StreamStats {
     pub skipped_bytes: u64,
 }
 
-/// Parses the stream of the packets it was built for.
-#[derive(Debug, Clone)]
+/// Parses the stream of the packets it was built for (`Default`: of no packets, a placeholder).
+#[derive(Debug, Clone, Default)]
 pub struct StreamParser {
     ids: Vec<u8>,
     n_bytes: usize,
     buf: Vec<u8>,
+    frame: SensorFrame,
     stats: StreamStats,
 }
 
@@ -103,8 +104,14 @@ impl StreamParser {
             ids: ids.to_vec(),
             n_bytes: n,
             buf: Vec::with_capacity(4 * (n + 3)),
+            frame: SensorFrame { values: Vec::with_capacity(64) },
             stats: StreamStats::default(),
         })
+    }
+
+    /// Forgets a partial frame (after a reconnect); the counters stay.
+    pub fn reset(&mut self) {
+        self.buf.clear();
     }
 
     /// Counters so far.
@@ -149,45 +156,44 @@ impl StreamParser {
                 start += 1;
                 continue;
             }
-            match self.decode(&frame[2..len - 1]) {
-                Some(f) => {
-                    self.stats.frames += 1;
-                    on_frame(&f);
-                    start += len;
-                }
-                None => {
-                    self.stats.bad_layout += 1;
-                    start += 1;
-                }
+            // The frame's values go into a buffer kept across frames: no allocation per frame.
+            if decode(&self.ids, &frame[2..len - 1], &mut self.frame.values) {
+                self.stats.frames += 1;
+                on_frame(&self.frame);
+                start += len;
+            } else {
+                self.stats.bad_layout += 1;
+                start += 1;
             }
         }
         self.buf.drain(..start);
     }
+}
 
-    /// The id/data pairs of a frame body, checked against the request.
-    fn decode(&self, body: &[u8]) -> Option<SensorFrame> {
-        let mut values = Vec::new();
-        let mut at = 0;
-        for &id in &self.ids {
-            if *body.get(at)? != id {
-                return None;
-            }
-            at += 1;
-            for m in members(id)? {
-                let (size, signed) = packet_size(m)?;
-                let raw = body.get(at..at + size)?;
-                let v = match (size, signed) {
-                    (1, false) => i32::from(raw[0]),
-                    (1, true) => i32::from(raw[0] as i8),
-                    (_, false) => i32::from(u16::from_be_bytes([raw[0], raw[1]])),
-                    (_, true) => i32::from(i16::from_be_bytes([raw[0], raw[1]])),
-                };
-                values.push((m, v));
-                at += size;
-            }
+/// The id/data pairs of a frame body into `values`, checked against the request `ids`.
+fn decode(ids: &[u8], body: &[u8], values: &mut Vec<(u8, i32)>) -> bool {
+    values.clear();
+    let mut at = 0;
+    for &id in ids {
+        if body.get(at) != Some(&id) {
+            return false;
         }
-        (at == body.len()).then_some(SensorFrame { values })
+        at += 1;
+        let Some(range) = members(id) else { return false };
+        for m in range {
+            let Some((size, signed)) = packet_size(m) else { return false };
+            let Some(raw) = body.get(at..at + size) else { return false };
+            let v = match (size, signed) {
+                (1, false) => i32::from(raw[0]),
+                (1, true) => i32::from(raw[0] as i8),
+                (_, false) => i32::from(u16::from_be_bytes([raw[0], raw[1]])),
+                (_, true) => i32::from(i16::from_be_bytes([raw[0], raw[1]])),
+            };
+            values.push((m, v));
+            at += size;
+        }
     }
+    at == body.len()
 }
 
 #[cfg(test)]
