@@ -5,6 +5,8 @@
 #![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used))]
 
 pub mod create2;
+pub mod pty;
+pub mod serial;
 pub mod stereo;
 
 /// A driver operation failed.

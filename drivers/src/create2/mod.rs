@@ -6,6 +6,7 @@
 
 pub mod driver;
 pub mod emulator;
+pub mod emulator_link;
 pub mod odometry;
 pub mod oi;
 pub mod stream;

@@ -1,0 +1,67 @@
+//! `ms3l-create2-emu --link PATH`: an iRobot Create 2 that follows the Open Interface, behind a
+//! pseudo-terminal whose slave `PATH` names (a symlink, as udev gives the real robot). Point
+//! `ms3l-base --port PATH` at it. Faults from stdin, one per line: `trip`, `clear`,
+//! `bump left|right|both|none`, `wall X|none`, `corrupt N`, `drop N`, `disconnect MS`, `state`,
+//! `quit`. Every executed command and state is printed to stdout as a JSON line.
+
+use std::io::BufRead;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use ms3l_drivers::create2::emulator::Emulator;
+use ms3l_drivers::create2::emulator_link::{Fault, serve};
+use ms3l_ipc::shutdown;
+
+#[derive(Parser)]
+#[command(name = "ms3l-create2-emu", version, about = "A Create 2 emulator on a pseudo-terminal")]
+struct Args {
+    /// Symlink to create for the emulated port (e.g. /tmp/ttyCREATE).
+    #[arg(long)]
+    link: PathBuf,
+    /// A wall across the path at this x (m, the body's front stops there; bumpers pressed).
+    #[arg(long)]
+    wall_m: Option<f64>,
+    /// Flip every N-th byte the robot sends (0 = none).
+    #[arg(long, default_value_t = 0)]
+    corrupt_every: usize,
+    /// Drop every N-th byte the robot sends (0 = none).
+    #[arg(long, default_value_t = 0)]
+    drop_every: usize,
+}
+
+fn main() -> Result<()> {
+    ms3l_runtime::logging::init();
+    let args = Args::parse();
+    shutdown::install();
+    let mut emu = Emulator::new();
+    emu.wall_x_m = args.wall_m;
+    emu.corrupt_every = args.corrupt_every;
+    emu.drop_every = args.drop_every;
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::stdin().lock().lines() {
+            let Ok(line) = line else { break };
+            if line.trim().is_empty() {
+                continue;
+            }
+            match line.parse::<Fault>() {
+                Ok(f) => {
+                    if tx.send(f).is_err() {
+                        break;
+                    }
+                }
+                Err(e) => tracing::warn!("stdin: {e}"),
+            }
+        }
+    });
+    tracing::info!(link = %args.link.display(), "Create 2 emulator up");
+    let mut stdout = std::io::stdout().lock();
+    serve(emu, &args.link, &rx, shutdown::requested, |event| {
+        if let Ok(line) = serde_json::to_string(event) {
+            use std::io::Write;
+            let _ = writeln!(stdout, "{line}");
+        }
+    })
+    .with_context(|| format!("emulate on {}", args.link.display()))
+}
