@@ -42,7 +42,9 @@ impl Pty {
         // SAFETY: fcntl on an owned descriptor.
         unsafe {
             let flags = libc::fcntl(master.as_raw_fd(), libc::F_GETFL);
-            if flags < 0 || libc::fcntl(master.as_raw_fd(), libc::F_SETFL, flags | libc::O_NONBLOCK) < 0 {
+            if flags < 0
+                || libc::fcntl(master.as_raw_fd(), libc::F_SETFL, flags | libc::O_NONBLOCK) < 0
+            {
                 return Err(io::Error::last_os_error());
             }
         }

@@ -140,7 +140,8 @@ pub fn poll_readable<const N: usize>(
     timeout: Duration,
 ) -> std::io::Result<[bool; N]> {
     // poll(2) ignores negative descriptors.
-    let mut set = fds.map(|fd| libc::pollfd { fd: fd.unwrap_or(-1), events: libc::POLLIN, revents: 0 });
+    let mut set =
+        fds.map(|fd| libc::pollfd { fd: fd.unwrap_or(-1), events: libc::POLLIN, revents: 0 });
     let ms = timeout.as_millis().min(i32::MAX as u128) as i32;
     // SAFETY: `set` is a valid array of N pollfd structs for the call's duration.
     let n = unsafe { libc::poll(set.as_mut_ptr(), N as libc::nfds_t, ms) };

@@ -2,6 +2,7 @@
 //! clamp, acceleration limits, a round footprint colliding with walls, furniture legs and people,
 //! the front bumper's left/right/both by contact angle, and wheel-encoder odometry with slip.
 
+use ms3l_drivers::create2 as create2_kinematics;
 use ms3l_schemas::BaseCmd;
 use ms3l_schemas::limits::create2;
 
@@ -190,9 +191,12 @@ impl Base {
         let (target_l, target_r) =
             wheel_speeds(command.linear_mps, command.angular_radps + self.omega_noise);
         self.requested_mmps = ((target_l * 1000.0) as i16, (target_r * 1000.0) as i16);
-        let dv = self.params.wheel_accel_mps2 * dt;
-        self.wheel_left += (target_l - self.wheel_left).clamp(-dv, dv);
-        self.wheel_right += (target_r - self.wheel_right).clamp(-dv, dv);
+        let ramp = |current: f32, target: f32| {
+            let accel = f64::from(self.params.wheel_accel_mps2);
+            create2_kinematics::ramp_wheel(current.into(), target.into(), accel, dt.into()) as f32
+        };
+        self.wheel_left = ramp(self.wheel_left, target_l);
+        self.wheel_right = ramp(self.wheel_right, target_r);
 
         // Encoders count what the wheels turn, slipping a little, even when the body is blocked.
         let slip_l = 1.0 + self.params.slip_sigma * rng.normal();

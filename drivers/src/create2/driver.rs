@@ -22,7 +22,8 @@ use ms3l_schemas::{BaseCmd, BaseState, OiMode};
 /// charging state, battery voltage / current / temperature / charge / capacity, OI mode,
 /// requested right / left velocity, both encoders, light bumper, stasis: 50-byte frames every
 /// 15 ms, 29 % of 115200 baud.
-pub const STREAM_IDS: [u8; 18] = [7, 9, 10, 11, 12, 21, 22, 23, 24, 25, 26, 35, 41, 42, 43, 44, 45, 58];
+pub const STREAM_IDS: [u8; 18] =
+    [7, 9, 10, 11, 12, 21, 22, 23, 24, 25, 26, 35, 41, 42, 43, 44, 45, 58];
 
 /// The bytes that end a session: wheels stopped, Passive, then Stop.
 pub const SHUTDOWN_BYTES: [u8; 7] = [opcode::DRIVE_DIRECT, 0, 0, 0, 0, opcode::START, opcode::STOP];

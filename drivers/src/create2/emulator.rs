@@ -5,7 +5,7 @@
 //! bumps, corrupted or dropped output bytes.
 
 use super::stream::{members, packet_size};
-use super::wheel_speeds_mps;
+use super::{ramp_wheel, wheel_speeds_mps};
 use ms3l_schemas::limits::create2::{FOOTPRINT_RADIUS_M, METRES_PER_COUNT, WHEEL_BASE_M};
 
 /// OI modes (packet 35).
@@ -41,6 +41,10 @@ pub struct Emulator {
     pub corrupt_every: usize,
     /// Every `n`th output byte is left out (0: none), as a noisy cable loses them.
     pub drop_every: usize,
+    /// Per-wheel acceleration limit (m/s²); infinite (the default) jumps to the requested speed.
+    pub wheel_accel_mps2: f64,
+    /// Actual wheel speeds (left, right) in m/s.
+    pub wheels_mps: (f64, f64),
     /// A wall across the path at this x (m): the body stops against it with both bumpers
     /// pressed (the encoders stop too, as if the wheels had grip).
     pub wall_x_m: Option<f64>,
@@ -81,6 +85,8 @@ impl Emulator {
             pose: (0.0, 0.0, 0.0),
             corrupt_every: 0,
             drop_every: 0,
+            wheel_accel_mps2: f64::INFINITY,
+            wheels_mps: (0.0, 0.0),
             wall_x_m: None,
             sent: 0,
         }
@@ -130,6 +136,7 @@ impl Emulator {
                 *self = Self {
                     corrupt_every: self.corrupt_every,
                     drop_every: self.drop_every,
+                    wheel_accel_mps2: self.wheel_accel_mps2,
                     wall_x_m: self.wall_x_m,
                     ..Self::new()
                 }
@@ -177,11 +184,14 @@ impl Emulator {
     /// Advances `dt_s` seconds: the wheels turn as requested (in Safe/Full), the encoders count,
     /// and a stream frame is appended to `out` every 15 ms while streaming.
     pub fn advance(&mut self, dt_s: f64, out: &mut Vec<u8>) {
-        let (r, l) = if matches!(self.mode, Mode::Safe | Mode::Full) {
+        let (target_r, target_l) = if matches!(self.mode, Mode::Safe | Mode::Full) {
             (f64::from(self.requested_mmps.0) / 1000.0, f64::from(self.requested_mmps.1) / 1000.0)
         } else {
             (0.0, 0.0)
         };
+        let ramp = |now: f64, target: f64| ramp_wheel(now, target, self.wheel_accel_mps2, dt_s);
+        self.wheels_mps = (ramp(self.wheels_mps.0, target_l), ramp(self.wheels_mps.1, target_r));
+        let (l, r) = self.wheels_mps;
         let (dl, dr) = (l * dt_s, r * dt_s);
         let ds = (dl + dr) / 2.0;
         let dth = (dr - dl) / f64::from(WHEEL_BASE_M);

@@ -23,3 +23,11 @@ pub fn wheel_speeds_mps(v_mps: f32, omega_radps: f32) -> (f32, f32) {
     };
     (clamp(v_mps - omega_radps * half), clamp(v_mps + omega_radps * half))
 }
+
+/// One wheel's speed after `dt_s` seconds of driving from `current` toward `target` (m/s) with
+/// at most `accel_mps2` of acceleration (infinite: it jumps). The simulator's base and the
+/// emulator both step their wheels through this.
+pub fn ramp_wheel(current: f64, target: f64, accel_mps2: f64, dt_s: f64) -> f64 {
+    let dv = accel_mps2 * dt_s;
+    if dv.is_finite() { current + (target - current).clamp(-dv, dv) } else { target }
+}

@@ -72,7 +72,8 @@ fn main() -> Result<()> {
         let now = monotonic_ns();
         let until = Duration::from_nanos(driver.next_deadline_ns(now).saturating_sub(now));
         let retry = link.retry_at().saturating_duration_since(Instant::now());
-        let timeout = until.min(if link.is_open() { until } else { retry }).min(Duration::from_millis(50));
+        let timeout =
+            until.min(if link.is_open() { until } else { retry }).min(Duration::from_millis(50));
         let [serial, cmd_ready, teleop_ready, control_ready] = poll_readable(
             [link.fd(), Some(cmd.wake_fd()), Some(teleop.wake_fd()), Some(control.wake_fd())],
             timeout,
