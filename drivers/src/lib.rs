@@ -7,7 +7,9 @@
 pub mod create2;
 pub mod pty;
 pub mod serial;
+pub mod sonar_emulator;
 pub mod stereo;
+pub mod ultrasonic;
 
 /// A driver operation failed.
 #[derive(Debug, thiserror::Error)]
