@@ -10,6 +10,7 @@ pub mod serial;
 pub mod sonar_emulator;
 pub mod stereo;
 pub mod ultrasonic;
+pub mod zed;
 
 /// A driver operation failed.
 #[derive(Debug, thiserror::Error)]
