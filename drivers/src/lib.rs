@@ -9,6 +9,7 @@ pub mod pty;
 pub mod serial;
 pub mod sonar_emulator;
 pub mod stereo;
+pub mod teleop;
 pub mod ultrasonic;
 pub mod zed;
 
