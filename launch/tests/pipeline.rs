@@ -2,9 +2,9 @@
 //! test acting as the executor over `run/control`, with the same `Executor` that `ms3l protocol`
 //! uses). Each test has its own iceoryx2 prefix and run folder.
 
-use std::io::{BufRead, BufReader, Read};
+use std::io::Read;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -22,133 +22,10 @@ use ms3l_schemas::*;
 const SIDE: usize = 64; // the quick preset's input
 
 mod common;
-use common::{alive, ipc_files};
+use common::{Set, alive, ipc_files};
 
 fn scratch(tag: &str) -> PathBuf {
     common::scratch("pipeline", tag)
-}
-
-/// A launched set, stopped (SIGINT) when dropped.
-struct Set {
-    child: Option<Child>,
-    prefix: String,
-    dir: PathBuf,
-    pids: Arc<Mutex<Vec<(String, i32)>>>,
-    log: Arc<Mutex<String>>,
-}
-
-impl Set {
-    /// Launches `processes` (launch-file `[[process]]` tables) and waits until the recorder (or,
-    /// without one, inference) has reported.
-    fn launch(tag: &str, processes: &str) -> Self {
-        let bin = Path::new(env!("CARGO_BIN_EXE_ms3l")).parent().unwrap().to_path_buf();
-        for b in ["ms3l-sim", "ms3l-inference", "ms3l-recorder"] {
-            assert!(bin.join(b).is_file(), "{b} missing: build the workspace's binaries first");
-        }
-        let dir = scratch(tag);
-        let prefix = format!("ms3l_test_pipe_{tag}_{}_", std::process::id());
-        let file = dir.join("set.toml");
-        std::fs::write(&file, format!("[launch]\nname = \"test-{tag}\"\n\n{processes}")).unwrap();
-        let mut child = Command::new(env!("CARGO_BIN_EXE_ms3l"))
-            .env_clear()
-            .env("PATH", "/usr/bin:/bin")
-            .env("RUST_LOG", "info")
-            .arg("launch")
-            .arg(&file)
-            .arg("--run-dir")
-            .arg(dir.join("run"))
-            .arg("--prefix")
-            .arg(&prefix)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let pids = Arc::new(Mutex::new(Vec::new()));
-        let log = Arc::new(Mutex::new(String::new()));
-        for stream in [
-            Box::new(child.stdout.take().unwrap()) as Box<dyn std::io::Read + Send>,
-            Box::new(child.stderr.take().unwrap()),
-        ] {
-            let (pids, log) = (pids.clone(), log.clone());
-            std::thread::spawn(move || {
-                for line in BufReader::new(stream).lines().map_while(Result::ok) {
-                    // The supervisor's "started process=NAME pid=N".
-                    if let (Some(p), Some(n)) = (line.find("process="), line.find(" pid="))
-                        && line.contains("started")
-                    {
-                        let name = line[p + 8..].split_whitespace().next().unwrap_or("");
-                        let pid = line[n + 5..].split_whitespace().next().unwrap_or("");
-                        if let Ok(pid) = pid.parse() {
-                            pids.lock().unwrap().push((name.to_string(), pid));
-                        }
-                    }
-                    let mut l = log.lock().unwrap();
-                    l.push_str(&line);
-                    l.push('\n');
-                }
-            });
-        }
-        Set { child: Some(child), prefix, dir, pids, log }
-    }
-
-    fn ipc(&self, name: &str) -> Ipc {
-        Ipc::with_config(name, IpcConfig::with_prefix(&self.prefix).unwrap()).unwrap()
-    }
-
-    fn run_dir(&self) -> PathBuf {
-        self.dir.join("run")
-    }
-
-    fn log(&self) -> String {
-        self.log.lock().unwrap().clone()
-    }
-
-    fn pid(&self, name: &str) -> i32 {
-        let deadline = Instant::now() + Duration::from_secs(30);
-        loop {
-            if let Some((_, pid)) = self.pids.lock().unwrap().iter().find(|(n, _)| n == name) {
-                return *pid;
-            }
-            assert!(Instant::now() < deadline, "{name} never started:\n{}", self.log());
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-
-    /// Waits until a sample of `M` has been published (the set is up to that point).
-    fn wait_for<M: ms3l_ipc::Message>(&self, ipc: &Ipc) {
-        let sub = ipc.subscriber::<M>(Delivery::LatestWins).unwrap();
-        let deadline = Instant::now() + Duration::from_secs(60);
-        while sub.wait(Duration::from_millis(200)).unwrap().is_none() {
-            assert!(Instant::now() < deadline, "no {} sample:\n{}", M::TOPIC.name, self.log());
-        }
-    }
-
-    /// SIGINT to the launcher; its exit status.
-    fn stop(&mut self) -> ExitStatus {
-        let mut child = self.child.take().unwrap();
-        // SAFETY: signals the launcher we started.
-        unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
-        let deadline = Instant::now() + Duration::from_secs(30);
-        loop {
-            if let Some(status) = child.try_wait().unwrap() {
-                return status;
-            }
-            if Instant::now() > deadline {
-                child.kill().unwrap();
-                panic!("the launcher did not stop:\n{}", self.log());
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-    }
-}
-
-impl Drop for Set {
-    fn drop(&mut self) {
-        if self.child.is_some() {
-            let _ = self.stop();
-        }
-        let _ = IpcConfig::with_prefix(&self.prefix).map(|c| c.remove_leftover_files());
-    }
 }
 
 /// Every `policy/decision` of the domain, collected on a thread of its own (so none is lost
@@ -565,7 +442,7 @@ with open(sys.argv[1], "rb") as f:
 fn the_shipped_launch_files_parse_and_name_built_programs() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let bin = Path::new(env!("CARGO_BIN_EXE_ms3l")).parent().unwrap();
-    for name in ["sim.toml", "train.toml"] {
+    for name in ["sim.toml", "train.toml", "robot.toml"] {
         let path = root.join(name);
         let file = ms3l_runtime::launchfile::LaunchFile::load(&path)
             .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
