@@ -13,6 +13,15 @@ pub mod teleop;
 pub mod ultrasonic;
 pub mod zed;
 
+/// CLOCK_MONOTONIC in nanoseconds: the clock every ms3l stamp uses (`ms3l_ipc::monotonic_ns`),
+/// so stamps from the emulators compare with the pipeline's.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes the struct; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
 /// A driver operation failed.
 #[derive(Debug, thiserror::Error)]
 pub enum DriverError {

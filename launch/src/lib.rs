@@ -1,6 +1,7 @@
 //! Library half of the `ms3l` CLI: command implementations that tests can call directly.
 
 pub mod bench_ipc;
+pub mod bench_latency;
 pub mod bench_learn;
 pub mod doctor;
 pub mod executor;

@@ -174,16 +174,28 @@ impl Policy {
     /// An image that is not input × input × 3 bytes is an error.
     pub fn act_on_image(&self, hwc: &[u8]) -> Result<([f32; 2], f32), tch::TchError> {
         let s = self.input();
-        let x = Tensor::from_slice(hwc)
-            .f_view([1, s, s, 3])?
-            .permute([0, 3, 1, 2])
-            .to_device(self.device())
-            .to_kind(Kind::Float)
+        if hwc.len() != (s * s * 3) as usize {
+            return Err(tch::TchError::Shape(format!(
+                "act_on_image: {} bytes for a {s}×{s}×3 input",
+                hwc.len()
+            )));
+        }
+        // No Rust allocation per frame (tch boxes every shape given to view/reshape, and
+        // `try_from` builds Vecs): the image is wrapped in place and the outputs copied into
+        // arrays. The blob lives only until `to_kind` has copied it.
+        // SAFETY: `hwc` holds exactly 1·s·s·3 bytes, contiguous, and outlives `x`'s source.
+        let x = unsafe {
+            Tensor::f_from_blob(hwc.as_ptr(), &[1, s, s, 3], &[], Kind::Uint8, Device::Cpu)?
+        }
+        .permute([0, 3, 1, 2])
+        .to_device(self.device())
+        .to_kind(Kind::Float)
             / 255.0;
         let (a, p) = self.act(&x);
-        let a: Vec<f32> = Vec::try_from(a.f_view([2])?.to_device(Device::Cpu))?;
-        let p = f32::try_from(p.to_device(Device::Cpu).f_view([])?)?;
-        Ok(([a[0], a[1]], p))
+        let (mut action, mut record) = ([0f32; 2], [0f32; 1]);
+        a.to_device(Device::Cpu).contiguous().f_copy_data(&mut action, 2)?;
+        p.to_device(Device::Cpu).contiguous().f_copy_data(&mut record, 1)?;
+        Ok((action, record[0]))
     }
 }
 

@@ -527,6 +527,10 @@ pub struct PolicyDecision {
     pub sensor_us: f32,
     /// Time of the whole control step (µs).
     pub total_us: f32,
+    /// From the camera frame's stamp to inference taking it (µs): transport and wake-up.
+    pub wake_us: f32,
+    /// Waiting for that frame's depth map (µs).
+    pub join_us: f32,
     /// Linear part of the training label the frame was recorded with (valid when `RECORDED`).
     pub label_v: f32,
     /// Angular part of that label (valid when `RECORDED`).
@@ -741,8 +745,9 @@ pub struct SimTruth {
     pub _pad: [u8; 3],
     /// `RunControl::episode` of the episode this truth belongs to (0 before any).
     pub episode: u32,
-    /// Zero; keeps the layout free of implicit padding.
-    pub _reserved: u32,
+    /// Time the frame took to render, colour and depth (µs): before the camera frame's stamp,
+    /// which is taken when rendering ends (the moment a camera would deliver it).
+    pub render_us: u32,
 }
 
 wire_enum! {
@@ -862,7 +867,7 @@ assert_layout! {
     BaseState => (56, 8),
     BaseCmd => (16, 4),
     TeleopCmd => (16, 4),
-    PolicyDecision => (84, 4),
+    PolicyDecision => (92, 4),
     FixedPath => (256, 1),
     ModelAnnounce => (528, 8),
     TrainerStatus => (40, 8),

@@ -495,7 +495,7 @@ impl Sim {
             in_collision: u8::from(b.in_contact),
             _pad: [0; 3],
             episode: 0,
-            _reserved: 0,
+            render_us: 0,
         }
     }
 

@@ -50,6 +50,30 @@ impl Default for DriverConfig {
     }
 }
 
+/// Where a command came from, for the latency trace.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CommandMeta {
+    /// The camera frame it was decided on (`base/cmd`'s source frame).
+    pub frame_seq: Option<u64>,
+    /// When it was published (`base/cmd`'s stamp, ns).
+    pub stamp_ns: u64,
+    /// When the driver received it (ns).
+    pub received_ns: u64,
+}
+
+/// One Drive Direct the driver produced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DriveWrite {
+    /// When `tick` produced it (ns).
+    pub at_ns: u64,
+    /// The command it carries, when a new one caused it (else a resend, a stop or a hold).
+    pub command: Option<CommandMeta>,
+    /// Right wheel (mm/s).
+    pub right_mmps: i16,
+    /// Left wheel (mm/s).
+    pub left_mmps: i16,
+}
+
 /// Why the wheels get zero.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Hold {
@@ -95,6 +119,9 @@ pub struct BaseDriver {
     estop_seen_while_tripped: bool,
     armed: bool,
     sent: Option<(u64, (i16, i16))>,
+    /// A command arrived since the last write: it is written at once, changed or not.
+    fresh: Option<CommandMeta>,
+    last_write: Option<DriveWrite>,
     timeout_reported: bool,
     state: BaseState,
     last_frame_ns: Option<u64>,
@@ -115,6 +142,8 @@ impl BaseDriver {
             estop_seen_while_tripped: false,
             armed: false,
             sent: None,
+            fresh: None,
+            last_write: None,
             timeout_reported: false,
             state: BaseState::default(),
             last_frame_ns: None,
@@ -143,10 +172,22 @@ impl BaseDriver {
 
     /// A `base/cmd` arrived at `now_ns`.
     pub fn on_command(&mut self, now_ns: u64, cmd: &BaseCmd) {
+        self.on_command_from(now_ns, cmd, CommandMeta::default());
+    }
+
+    /// A `base/cmd` arrived at `now_ns`, decided on camera frame `meta.frame_seq` and published at
+    /// `meta.stamp_ns` (for the latency trace of the write it causes).
+    pub fn on_command_from(&mut self, now_ns: u64, cmd: &BaseCmd, meta: CommandMeta) {
         let (left, right) = super::wheel_speeds_mps(cmd.linear_mps, cmd.angular_radps);
         let mm = |w: f32| (w * 1000.0).round() as i16;
         self.command = Some((now_ns, (mm(right), mm(left))));
+        self.fresh = Some(CommandMeta { received_ns: now_ns, ..meta });
         self.timeout_reported = false;
+    }
+
+    /// The last Drive Direct `tick` produced and the command behind it (`None`: none yet).
+    pub fn last_write(&self) -> Option<DriveWrite> {
+        self.last_write
     }
 
     /// A gamepad message arrived: whether its e-stop button is held.
@@ -201,14 +242,23 @@ impl BaseDriver {
         }
         let want = self.wanted_mmps(now_ns);
         // In Passive the robot ignores Drive Direct; sending it anyway is harmless and keeps
-        // the byte stream the same in every mode.
-        let due = match self.sent {
-            None => true,
-            Some((at, w)) => w != want || now_ns.saturating_sub(at) >= self.config.resend_ns,
-        };
+        // the byte stream the same in every mode. Each new command is written at once (a
+        // command per camera frame is a few bytes at 115200 baud), so its latency is one write.
+        let fresh = self.fresh.take();
+        let due = fresh.is_some()
+            || match self.sent {
+                None => true,
+                Some((at, w)) => w != want || now_ns.saturating_sub(at) >= self.config.resend_ns,
+            };
         if due {
             out.extend_from_slice(&oi::drive_direct_mmps(i32::from(want.0), i32::from(want.1)));
             self.sent = Some((now_ns, want));
+            self.last_write = Some(DriveWrite {
+                at_ns: now_ns,
+                command: fresh,
+                right_mmps: want.0,
+                left_mmps: want.1,
+            });
         }
         event
     }

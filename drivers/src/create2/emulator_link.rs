@@ -125,13 +125,16 @@ fn mode_name(m: Mode) -> &'static str {
     }
 }
 
-/// Runs `emu` behind a pty linked at `link` until `Quit` arrives or `stop()` says so.
+/// Runs `emu` behind a pty linked at `link` until `Quit` arrives or `stop()` says so. With
+/// `trace`, one CSV line `read_ns,right_mmps,left_mmps` per Drive Direct, stamped (CLOCK_MONOTONIC)
+/// when its bytes were read: where `ms3l bench latency` ends a frame's journey.
 pub fn serve(
     mut emu: Emulator,
     link: &Path,
     faults: &Receiver<Fault>,
     stop: impl Fn() -> bool,
     mut log: impl FnMut(&EmuEvent),
+    mut trace: Option<&mut dyn Write>,
 ) -> io::Result<()> {
     let start = Instant::now();
     let ms = |at: Instant| at.duration_since(start).as_secs_f64() * 1e3;
@@ -149,9 +152,19 @@ pub fn serve(
         let now = Instant::now();
         if let Some(p) = pty.as_mut() {
             loop {
-                match p.master().read(&mut buf) {
+                let read = p.master().read(&mut buf);
+                let read_ns = crate::monotonic_ns();
+                let mut traced = Ok(());
+                match read {
                     Ok(0) => break,
                     Ok(n) => emu.receive_logged(&buf[..n], |cmd, e| {
+                        if cmd[0] == super::oi::opcode::DRIVE_DIRECT
+                            && let Some(t) = trace.as_mut()
+                            && traced.is_ok()
+                        {
+                            let (r, l) = e.requested_mmps;
+                            traced = writeln!(t, "{read_ns},{r},{l}");
+                        }
                         log(&EmuEvent::Command {
                             t_ms: ms(now),
                             bytes: cmd.to_vec(),
@@ -165,6 +178,7 @@ pub fn serve(
                     Err(e) if e.raw_os_error() == Some(libc::EIO) => break,
                     Err(e) => return Err(e),
                 }
+                traced?;
             }
         }
         out.clear();

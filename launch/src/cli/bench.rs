@@ -1,4 +1,4 @@
-//! `ms3l bench ipc|inference|training` (and the hidden peer of `bench ipc`).
+//! `ms3l bench ipc|inference|training|latency` (and the hidden peer of `bench ipc`).
 
 use std::process::ExitCode;
 
@@ -43,6 +43,34 @@ pub enum Command {
     Training {
         #[command(flatten)]
         args: LearnBenchArgs,
+    },
+    /// End-to-end latency of a real process set: frame → inference → base driver → the Create 2
+    /// emulator's read, per stage, per variant, against the wake-up floor of the same run.
+    Latency {
+        /// Print the JSON instead of the table.
+        #[arg(long)]
+        json: bool,
+        /// Frames measured per variant (after the warm-up).
+        #[arg(long, default_value_t = 900)]
+        frames: usize,
+        /// Frames skipped at the start of each variant.
+        #[arg(long, default_value_t = 60)]
+        warmup: usize,
+        /// Variants (default all).
+        #[arg(long, value_enum, value_delimiter = ',')]
+        variants: Vec<ms3l::bench_latency::Variant>,
+        /// Rendered frame size (the quick preset's 336×188 by default).
+        #[arg(long, default_value_t = 336)]
+        width: u32,
+        #[arg(long, default_value_t = 188)]
+        height: u32,
+        /// Round trips of the 64 B wake-up floor.
+        #[arg(long, default_value_t = 5_000)]
+        floor_samples: usize,
+        /// Folder for the report (latency.md, latency.json, one PNG per variant) and each
+        /// variant's launch file, traces and logs (default: runs/bench-latency-<unix seconds>).
+        #[arg(long)]
+        out: Option<std::path::PathBuf>,
     },
     /// The second process of `bench ipc` (started by it).
     #[command(hide = true)]
@@ -89,6 +117,9 @@ pub fn run(what: Command) -> Result<ExitCode> {
     match what {
         Command::Inference { args } => learn_bench(What::Inference, args),
         Command::Training { args } => learn_bench(What::Training, args),
+        Command::Latency { json, frames, warmup, variants, width, height, floor_samples, out } => {
+            latency(json, frames, warmup, variants, (width, height), floor_samples, out)
+        }
         Command::IpcPeer => {
             bench_ipc::run_peer_from_env().context("benchmark peer")?;
             Ok(ExitCode::SUCCESS)
@@ -130,6 +161,55 @@ pub fn run(what: Command) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
     }
+}
+
+fn latency(
+    json: bool,
+    frames: usize,
+    warmup: usize,
+    variants: Vec<ms3l::bench_latency::Variant>,
+    (width, height): (u32, u32),
+    floor_samples: usize,
+    out: Option<std::path::PathBuf>,
+) -> Result<ExitCode> {
+    use ms3l::bench_latency::{self as lat, LatencyConfig, Variant};
+    anyhow::ensure!(frames > 0, "--frames must be at least 1");
+    let out = out.unwrap_or_else(|| {
+        let secs = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs());
+        std::path::PathBuf::from(format!("runs/bench-latency-{secs}"))
+    });
+    std::fs::create_dir_all(&out).with_context(|| format!("create {}", out.display()))?;
+    let out = out.canonicalize().with_context(|| format!("resolve {}", out.display()))?;
+    let config = LatencyConfig {
+        frames,
+        warmup,
+        variants: if variants.is_empty() {
+            vec![Variant::Idle, Variant::Recorder]
+        } else {
+            variants
+        },
+        width,
+        height,
+        floor_samples: floor_samples.max(100),
+        work_dir: out.clone(),
+        ms3l: std::env::current_exe().context("locate the ms3l executable")?,
+    };
+    let report = lat::run(&config, |line| tracing::info!("{line}"))?;
+    let table = lat::table(&report);
+    let json_text = serde_json::to_string_pretty(&lat::json(&report))?;
+    std::fs::write(out.join("latency.md"), &table)?;
+    std::fs::write(out.join("latency.json"), &json_text)?;
+    let figures = lat::histograms(&report, &out)?;
+    lat::frame_csvs(&report, &out)?;
+    if json {
+        println!("{json_text}");
+    } else {
+        print!("{table}");
+        println!("\nreport: {} ({} figures)", out.join("latency.md").display(), figures.len());
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn learn_bench(what: What, args: LearnBenchArgs) -> Result<ExitCode> {

@@ -214,6 +214,18 @@ fn bar_panel(
 }
 
 /// Histograms as step outlines of fractions over `bins` equal bins on [lo, hi].
+/// A histogram figure on its own (the latency harness draws one per variant): `series` are
+/// (name, counts per equal-width bin over `range`).
+pub fn histogram_png(
+    path: &Path,
+    title: &str,
+    x_desc: &str,
+    range: (f64, f64),
+    series: &[(String, Vec<u64>)],
+) -> Result<(), ExperimentError> {
+    figure(path, (900, 500), |root| hist_panel(root, title, x_desc, range, series))
+}
+
 fn hist_panel(
     area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
     title: &str,

@@ -23,6 +23,7 @@ use std::path::PathBuf;
 use ms3l_schemas::ControlMode;
 
 pub use config::ExperimentConfig;
+pub use figures::histogram_png;
 pub use store::StepRecord;
 
 use crate::device::DeviceChoice;

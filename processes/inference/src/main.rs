@@ -170,9 +170,10 @@ fn main() -> Result<()> {
             drain_side_topics(&topics, &mut state)?;
             continue;
         };
+        let taken_ns = monotonic_ns();
         drain_side_topics(&topics, &mut state)?;
         swap_in_loaded_model(&mut state);
-        step(&mut topics, &mut state, &frame)?;
+        step(&mut topics, &mut state, &frame, taken_ns)?;
         frames += 1;
     }
     tracing::info!(
@@ -299,10 +300,18 @@ fn swap_in(state: &mut Loop, loaded: Result<ms3l_inference::LoadedModel, String>
     }
 }
 
-fn step(topics: &mut Topics, state: &mut Loop, frame: &ms3l_ipc::ImageSample) -> Result<()> {
+/// One frame: `taken_ns` is when inference took it from the topic (the latency harness reads the
+/// stages off the decision: wake-up, depth join, control step).
+fn step(
+    topics: &mut Topics,
+    state: &mut Loop,
+    frame: &ms3l_ipc::ImageSample,
+    taken_ns: u64,
+) -> Result<()> {
     let image = *frame.header();
     image.validate(frame.pixels().len()).context("camera/left header")?;
     let (w, h) = (image.width as usize, image.height as usize);
+    let join_start = monotonic_ns();
     let depth = match topics.depth.take(image.header.seq, state.depth_wait)? {
         Ok(d) => Some(d),
         Err(missing) => {
@@ -329,6 +338,7 @@ fn step(topics: &mut Topics, state: &mut Loop, frame: &ms3l_ipc::ImageSample) ->
             (&state.no_depth[..w * h], (w, h))
         }
     };
+    let joined = monotonic_ns();
     let inputs: FrameInputs = state.inputs.for_frame(&image.header);
     let obs = Observation {
         rgb: frame.pixels(),
@@ -354,6 +364,8 @@ fn step(topics: &mut Topics, state: &mut Loop, frame: &ms3l_ipc::ImageSample) ->
     let overrides = Overrides { estop: inputs.estop, recording_off: state.recording_off };
     apply_overrides(&mut cmd, &mut decision, overrides);
     decision.model_version = state.model_version as u32;
+    decision.wake_us = taken_ns.saturating_sub(image.header.stamp_ns) as f32 / 1e3;
+    decision.join_us = joined.saturating_sub(join_start) as f32 / 1e3;
     let mut header = Header { stamp_ns: monotonic_ns(), ..Default::default() };
     header.derive_from_frame(&image.header);
     topics.cmd.publish(header, &cmd)?;

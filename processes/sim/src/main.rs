@@ -62,6 +62,10 @@ struct Args {
     /// Stop after this many frames (0 = run until SIGINT/SIGTERM).
     #[arg(long, default_value_t = 0)]
     frames: u64,
+    /// Do not publish `base/state`: a real base driver does (`ms3l bench latency` runs `ms3l-base`
+    /// on the Create 2 emulator beside the simulator).
+    #[arg(long)]
+    no_base_state: bool,
     /// The control mode at start, for the simulated operator (`run/control` changes it): it holds
     /// the dead-man only in `teleop` and `dagger`.
     #[arg(long, default_value = "teleop")]
@@ -94,7 +98,7 @@ struct Topics {
     left: ImagePublisher,
     depth: ImagePublisher,
     ranges: Publisher<UltrasonicRanges>,
-    state: Publisher<BaseState>,
+    state: Option<Publisher<BaseState>>,
     truth: Publisher<SimTruth>,
     teleop: Publisher<TeleopCmd>,
     cmd: Subscriber<BaseCmd>,
@@ -102,7 +106,7 @@ struct Topics {
 }
 
 impl Topics {
-    fn new(ipc: &Ipc, width: u32, height: u32) -> Result<Self> {
+    fn new(ipc: &Ipc, width: u32, height: u32, base_state: bool) -> Result<Self> {
         let limits = ImageLimits { width, height };
         Ok(Self {
             left: ipc.image_publisher(
@@ -114,7 +118,7 @@ impl Topics {
                 limits.max_payload_bytes(&topics::CAMERA_DEPTH),
             )?,
             ranges: ipc.publisher()?,
-            state: ipc.publisher()?,
+            state: if base_state { Some(ipc.publisher()?) } else { None },
             truth: ipc.publisher()?,
             teleop: ipc.publisher()?,
             cmd: ipc.subscriber(Delivery::LatestWins)?,
@@ -129,7 +133,9 @@ impl Topics {
         self.left.update_connections()?;
         self.depth.update_connections()?;
         self.ranges.update_connections()?;
-        self.state.update_connections()?;
+        if let Some(state) = &self.state {
+            state.update_connections()?;
+        }
         self.truth.update_connections()?;
         self.teleop.update_connections()?;
         Ok(())
@@ -151,14 +157,22 @@ impl Topics {
         }
         let mut left = self.left.loan(born, cam.width, cam.height, ImageEncoding::Rgb8)?;
         let mut depth = self.depth.loan(born, cam.width, cam.height, ImageEncoding::Depth32F)?;
+        let render_start = monotonic_ns();
         sim.render(left.pixels_mut(), depth.depth_mut())?;
+        // Stamped when rendering ends: the moment a camera would deliver the frame.
+        let rendered = monotonic_ns();
+        left.header_mut().header.stamp_ns = rendered;
         let frame = left.send()?.header;
+        let render_us = (rendered.saturating_sub(render_start) / 1000) as u32;
         depth.header_mut().header.derive_from_frame(&frame);
         depth.send()?;
         let mut derived = born;
         derived.derive_from_frame(&frame);
-        self.state.publish(derived, &sim.base_state())?;
-        self.truth.publish(derived, &SimTruth { episode: episode.number, ..sim.truth() })?;
+        if let Some(state) = &self.state {
+            state.publish(derived, &sim.base_state())?;
+        }
+        self.truth
+            .publish(derived, &SimTruth { episode: episode.number, render_us, ..sim.truth() })?;
         Ok(frame)
     }
 }
@@ -184,7 +198,7 @@ fn main() -> Result<()> {
     let mut episode = Episode { mode: args.mode, number: 0, frames_left: None, paused: false };
     let world = World { scene, config };
     let ipc = Ipc::new("sim").context("join the iceoryx2 domain")?;
-    let topics = Topics::new(&ipc, args.width, args.height)?;
+    let topics = Topics::new(&ipc, args.width, args.height, !args.no_base_state)?;
     tracing::info!(
         scene = %path.display(),
         seed = args.seed,

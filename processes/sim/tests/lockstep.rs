@@ -66,7 +66,8 @@ fn run(seed: u64, frames: u64) -> Run {
         drop(d);
         let (th, t) = truth.wait(WAIT).unwrap().expect("truth for the frame");
         assert_eq!(th.source_frame().map(|(s, _)| s), Some(n));
-        out.truth.push(t);
+        // Render time is wall-clock, the rest of the truth is deterministic.
+        out.truth.push(SimTruth { render_us: 0, ..t });
         while ranges.receive().unwrap().is_some() {
             out.sonar_readings += 1;
         }

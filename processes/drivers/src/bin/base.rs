@@ -9,7 +9,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use ms3l_drivers::create2::driver::{BaseDriver, DriverConfig, DriverEvent, SHUTDOWN_BYTES};
+use ms3l_drivers::create2::driver::{
+    BaseDriver, CommandMeta, DriverConfig, DriverEvent, SHUTDOWN_BYTES,
+};
 use ms3l_drivers::serial::{Link, LinkEvent, poll_readable};
 use ms3l_ipc::topics::Delivery;
 use ms3l_ipc::{Ipc, monotonic_ns, shutdown};
@@ -29,6 +31,11 @@ struct Args {
     /// Zero velocity after this long without a base/cmd (ms).
     #[arg(long, default_value_t = 250)]
     command_timeout_ms: u64,
+    /// Write one CSV line per Drive Direct written to the port (`frame_seq,cmd_stamp_ns,
+    /// received_ns,written_ns`; frame_seq −1 for writes no new command caused), for
+    /// `ms3l bench latency`.
+    #[arg(long)]
+    trace: Option<std::path::PathBuf>,
 }
 
 fn main() -> Result<()> {
@@ -47,6 +54,13 @@ fn main() -> Result<()> {
     let teleop = ipc.subscriber::<TeleopCmd>(Delivery::Buffered(4))?;
     let control = ipc.subscriber::<RunControl>(Delivery::Buffered(16))?;
     let mut link = Link::new(&args.port, args.baud, true);
+    let mut trace = match &args.trace {
+        Some(path) => Some(std::io::BufWriter::new(
+            std::fs::File::create(path).with_context(|| format!("create {}", path.display()))?,
+        )),
+        None => None,
+    };
+    let mut traced_at = None;
     tracing::info!(port = %args.port, baud = args.baud, prefix = ipc.config().prefix(), "base driver up");
     let mut buf = [0u8; 1024];
     let mut out = Vec::with_capacity(64);
@@ -62,8 +76,10 @@ fn main() -> Result<()> {
             match event {
                 LinkEvent::Connected => {
                     tracing::info!(port = link.path(), connects = link.connects, "robot connected");
-                    if let Err(e) = link.write(&driver.connect_bytes()) {
-                        log_link(&e);
+                    match link.write(&driver.connect_bytes()) {
+                        // The start sequence carries one Drive Direct (zero wheels).
+                        Ok(()) => trace_line(&mut trace, None, monotonic_ns())?,
+                        Err(e) => log_link(&e),
                     }
                 }
                 other => log_link(&other),
@@ -82,8 +98,13 @@ fn main() -> Result<()> {
         if cmd_ready {
             cmd.drain_events()?;
         }
-        if let Some((_, c)) = cmd.receive()? {
-            driver.on_command(now, &c);
+        if let Some((h, c)) = cmd.receive()? {
+            let meta = CommandMeta {
+                frame_seq: h.source_frame().map(|(seq, _)| seq),
+                stamp_ns: h.stamp_ns,
+                received_ns: now,
+            };
+            driver.on_command_from(now, &c, meta);
         }
         if teleop_ready {
             teleop.drain_events()?;
@@ -129,10 +150,19 @@ fn main() -> Result<()> {
         if let Some(e) = driver.tick(now, &mut out) {
             log_driver(e);
         }
-        if !out.is_empty()
-            && let Err(e) = link.write(&out)
-        {
-            log_link(&e);
+        if !out.is_empty() {
+            match link.write(&out) {
+                Ok(()) => {
+                    let written = monotonic_ns();
+                    if let Some(w) = driver.last_write()
+                        && traced_at != Some(w.at_ns)
+                    {
+                        traced_at = Some(w.at_ns);
+                        trace_line(&mut trace, w.command, written)?;
+                    }
+                }
+                Err(e) => log_link(&e),
+            }
         }
     }
     if link.is_open() {
@@ -144,9 +174,33 @@ fn main() -> Result<()> {
     } else {
         tracing::warn!("shutdown without a port: the robot could not be told to stop");
     }
+    if let Some(t) = trace.as_mut() {
+        std::io::Write::flush(t).context("write the trace")?;
+    }
     let stats = driver.stream_stats();
     tracing::info!(?stats, connects = link.connects, "base driver done");
     report("session", episode, &driver)
+}
+
+/// One line of the latency trace (written without allocating).
+fn trace_line(
+    trace: &mut Option<std::io::BufWriter<std::fs::File>>,
+    command: Option<CommandMeta>,
+    written_ns: u64,
+) -> Result<()> {
+    use std::io::Write;
+    let Some(t) = trace.as_mut() else { return Ok(()) };
+    match command {
+        Some(c) => writeln!(
+            t,
+            "{},{},{},{written_ns}",
+            c.frame_seq.map_or(-1, |s| s as i64),
+            c.stamp_ns,
+            c.received_ns
+        ),
+        None => writeln!(t, "-1,0,0,{written_ns}"),
+    }
+    .context("write the trace")
 }
 
 fn log_link(e: &LinkEvent) {

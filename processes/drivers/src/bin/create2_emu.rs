@@ -28,6 +28,10 @@ struct Args {
     /// Drop every N-th byte the robot sends (0 = none).
     #[arg(long, default_value_t = 0)]
     drop_every: usize,
+    /// Write `read_ns,right_mmps,left_mmps` per Drive Direct received (CLOCK_MONOTONIC at the
+    /// read), for `ms3l bench latency`.
+    #[arg(long)]
+    trace: Option<PathBuf>,
 }
 
 fn main() -> Result<()> {
@@ -56,12 +60,29 @@ fn main() -> Result<()> {
         }
     });
     tracing::info!(link = %args.link.display(), "Create 2 emulator up");
+    let mut trace = match &args.trace {
+        Some(path) => Some(std::io::BufWriter::new(
+            std::fs::File::create(path).with_context(|| format!("create {}", path.display()))?,
+        )),
+        None => None,
+    };
     let mut stdout = std::io::stdout().lock();
-    serve(emu, &args.link, &rx, shutdown::requested, |event| {
-        if let Ok(line) = serde_json::to_string(event) {
-            use std::io::Write;
-            let _ = writeln!(stdout, "{line}");
-        }
-    })
-    .with_context(|| format!("emulate on {}", args.link.display()))
+    serve(
+        emu,
+        &args.link,
+        &rx,
+        shutdown::requested,
+        |event| {
+            if let Ok(line) = serde_json::to_string(event) {
+                use std::io::Write;
+                let _ = writeln!(stdout, "{line}");
+            }
+        },
+        trace.as_mut().map(|t| t as &mut dyn std::io::Write),
+    )
+    .with_context(|| format!("emulate on {}", args.link.display()))?;
+    if let Some(t) = trace.as_mut() {
+        std::io::Write::flush(t).context("write the trace")?;
+    }
+    Ok(())
 }

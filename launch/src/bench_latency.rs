@@ -1,0 +1,712 @@
+//! `ms3l bench latency`: end-to-end latency of a real process set, from the moment a frame exists
+//! to the moment the Create 2 (its emulator, behind a pseudo-terminal) reads the drive command
+//! decided on it. The set runs through `ms3l launch`: `ms3l-sim` at 30 fps (the frame stamped
+//! when rendering ends, the moment a camera would deliver it; render time reported apart),
+//! `ms3l-inference`, `ms3l-base` on `ms3l-create2-emu`, plus what the variant adds.
+//!
+//! Per frame, every stage from clocks on one machine (CLOCK_MONOTONIC in every process):
+//! transport + wake-up into inference (`PolicyDecision::wake_us`), the depth join
+//! (`join_us`), the control step (`total_us`), the rest of inference up to publishing
+//! `base/cmd` (its stamp), the base driver's wake-up and write (`ms3l-base --trace`), and the
+//! serial link up to the emulator's read (`ms3l-create2-emu --trace`). The stages add up to the
+//! end-to-end time by construction; the test checks that they do and that every frame is counted.
+
+use std::collections::BTreeMap;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail, ensure};
+use ms3l_ipc::topics::Delivery;
+use ms3l_ipc::{Ipc, IpcConfig};
+use ms3l_schemas::{Header, PolicyDecision, SimTruth};
+use serde::Serialize;
+
+use crate::bench_ipc::{self, BenchConfig, Transport, Wake, percentile};
+
+/// What runs beside the measured chain.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Variant {
+    /// Nothing else.
+    Idle,
+    /// The recorder writing every frame (tele-operation: every frame is a demonstration frame).
+    Recorder,
+}
+
+impl Variant {
+    /// The variant's name in tables and JSON.
+    pub fn name(self) -> &'static str {
+        match self {
+            Variant::Idle => "idle",
+            Variant::Recorder => "recorder",
+        }
+    }
+}
+
+/// Settings of one run.
+#[derive(Debug, Clone)]
+pub struct LatencyConfig {
+    /// Frames measured per variant (after the warm-up).
+    pub frames: usize,
+    /// Frames skipped at the start of each variant.
+    pub warmup: usize,
+    /// Variants, in order.
+    pub variants: Vec<Variant>,
+    /// Rendered frame size.
+    pub width: u32,
+    /// Rendered frame size.
+    pub height: u32,
+    /// 64 B Unix-socket round trips for the wake-up floor.
+    pub floor_samples: usize,
+    /// Where the launch files, traces and run folders go.
+    pub work_dir: PathBuf,
+    /// The `ms3l` executable (it launches the sets and the floor's peer).
+    pub ms3l: PathBuf,
+}
+
+/// One frame's journey (ns on CLOCK_MONOTONIC, µs where the decision reports durations).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameTimes {
+    /// Camera frame sequence number.
+    pub seq: u64,
+    /// When the frame existed (rendering ended).
+    pub captured_ns: u64,
+    /// Rendering time before that (µs; 0 when unknown).
+    pub render_us: f64,
+    /// Frame stamp → inference took it (µs).
+    pub wake_us: f64,
+    /// Waiting for its depth map (µs).
+    pub join_us: f64,
+    /// The control step (µs).
+    pub compute_us: f64,
+    /// `base/cmd` published.
+    pub cmd_ns: u64,
+    /// The base driver received it.
+    pub base_received_ns: u64,
+    /// The base driver's write returned.
+    pub written_ns: u64,
+    /// The emulator read the bytes.
+    pub read_ns: u64,
+}
+
+/// The stages of one frame (µs); they add up to `e2e_us`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Stages {
+    /// Transport and wake-up into inference.
+    pub transport_us: f64,
+    /// Depth join.
+    pub join_us: f64,
+    /// Control step.
+    pub inference_us: f64,
+    /// Rest of inference up to publishing `base/cmd`.
+    pub inference_other_us: f64,
+    /// `base/cmd` published → base driver received.
+    pub base_wake_us: f64,
+    /// Base driver: received → write returned.
+    pub base_write_us: f64,
+    /// Write returned → emulator read (pty, the emulator's wake-up).
+    pub serial_us: f64,
+    /// Frame stamp → emulator read.
+    pub e2e_us: f64,
+}
+
+impl FrameTimes {
+    /// The stages; `inference_other_us` is what remains of inference between the measured parts.
+    pub fn stages(&self) -> Stages {
+        let us = |a: u64, b: u64| (a as f64 - b as f64) / 1e3;
+        let to_cmd = us(self.cmd_ns, self.captured_ns);
+        Stages {
+            transport_us: self.wake_us,
+            join_us: self.join_us,
+            inference_us: self.compute_us,
+            inference_other_us: to_cmd - self.wake_us - self.join_us - self.compute_us,
+            base_wake_us: us(self.base_received_ns, self.cmd_ns),
+            base_write_us: us(self.written_ns, self.base_received_ns),
+            serial_us: us(self.read_ns, self.written_ns),
+            e2e_us: us(self.read_ns, self.captured_ns),
+        }
+    }
+}
+
+/// Percentiles of one quantity (µs).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Dist {
+    /// Median.
+    pub p50: f64,
+    /// 90th percentile.
+    pub p90: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// 99.9th percentile.
+    pub p999: f64,
+    /// Largest.
+    pub max: f64,
+}
+
+impl Dist {
+    /// Of `values` (µs).
+    pub fn of(values: impl Iterator<Item = f64>) -> Self {
+        // Nanosecond integers so the percentile rule is the IPC benchmark's.
+        let mut ns: Vec<u64> = values.map(|v| (v.max(0.0) * 1e3).round() as u64).collect();
+        ns.sort_unstable();
+        let q = |q: f64| percentile(&ns, q) as f64 / 1e3;
+        Self { p50: q(0.5), p90: q(0.9), p99: q(0.99), p999: q(0.999), max: q(1.0) }
+    }
+}
+
+/// One variant's result.
+#[derive(Debug, Clone, Serialize)]
+pub struct VariantResult {
+    /// Variant name.
+    pub name: &'static str,
+    /// Frames measured (each with every stage).
+    pub frames: usize,
+    /// Frames the simulator published in the window that inference never decided on.
+    pub dropped: u64,
+    /// Decided frames whose command could not be matched to a write and a read.
+    pub unmatched: usize,
+    /// Per stage.
+    pub e2e: Dist,
+    /// Transport + wake-up into inference.
+    pub transport: Dist,
+    /// The control step.
+    pub inference: Dist,
+    /// `base/cmd` published → emulator read.
+    pub to_emulator: Dist,
+    /// End to end minus the control step: what the pipeline adds.
+    pub overhead: Dist,
+    /// Render time (reported apart; not in end to end).
+    pub render: Dist,
+    /// The per-frame stages (for the histogram and the self-check).
+    #[serde(skip)]
+    pub stages: Vec<Stages>,
+}
+
+impl VariantResult {
+    /// Statistics of `frames` (in any order); `published` frames were in the window.
+    pub fn from_frames(
+        name: &'static str,
+        frames: &[FrameTimes],
+        published: u64,
+        unmatched: usize,
+    ) -> Self {
+        let stages: Vec<Stages> = frames.iter().map(FrameTimes::stages).collect();
+        let d = |f: fn(&Stages) -> f64| Dist::of(stages.iter().map(f));
+        Self {
+            name,
+            frames: frames.len(),
+            dropped: published.saturating_sub((frames.len() + unmatched) as u64),
+            unmatched,
+            e2e: d(|s| s.e2e_us),
+            transport: d(|s| s.transport_us),
+            inference: d(|s| s.inference_us),
+            to_emulator: d(|s| s.base_wake_us + s.base_write_us + s.serial_us),
+            overhead: d(|s| s.e2e_us - s.inference_us),
+            render: Dist::of(frames.iter().map(|f| f.render_us)),
+            stages,
+        }
+    }
+}
+
+/// The whole run.
+#[derive(Debug, Clone, Serialize)]
+pub struct LatencyReport {
+    /// 64 B Unix-socket event wake-up p99 of this run (µs), as `ms3l bench ipc` measures it.
+    pub floor_p99_us: f64,
+    /// Its median (µs).
+    pub floor_p50_us: f64,
+    /// Per variant.
+    pub variants: Vec<VariantResult>,
+}
+
+/// Reads `ms3l-base --trace` lines: (frame_seq or −1, cmd stamp, received, written).
+pub fn read_base_trace(path: &Path) -> Result<Vec<(i64, u64, u64, u64)>> {
+    read_csv(path, |f| {
+        let [seq, stamp, recv, written] = f else { return None };
+        Some((seq.parse().ok()?, stamp.parse().ok()?, recv.parse().ok()?, written.parse().ok()?))
+    })
+}
+
+/// Reads `ms3l-create2-emu --trace` lines: the read stamp of each Drive Direct.
+pub fn read_emulator_trace(path: &Path) -> Result<Vec<u64>> {
+    read_csv(path, |f| {
+        let [read, _, _] = f else { return None };
+        read.parse().ok()
+    })
+}
+
+fn read_csv<T>(path: &Path, parse: impl Fn(&[&str]) -> Option<T>) -> Result<Vec<T>> {
+    let file = std::fs::File::open(path).with_context(|| format!("open {}", path.display()))?;
+    let mut out = vec![];
+    for (i, line) in BufReader::new(file).lines().enumerate() {
+        let line = line.with_context(|| format!("read {}", path.display()))?;
+        let fields: Vec<&str> = line.split(',').collect();
+        match parse(&fields) {
+            Some(v) => out.push(v),
+            None => bail!("{}:{}: not a trace line: {line:?}", path.display(), i + 1),
+        }
+    }
+    Ok(out)
+}
+
+/// Joins the decisions (by frame) with the two traces: the base driver's writes and the
+/// emulator's reads are the same Drive Directs in the same order (the pty loses nothing).
+/// Returns the frames with every stage and the number of decisions without a matched write.
+pub fn join(
+    decisions: &[(Header, PolicyDecision)],
+    render_us: &BTreeMap<u64, u32>,
+    base: &[(i64, u64, u64, u64)],
+    reads: &[u64],
+) -> (Vec<FrameTimes>, usize) {
+    let mut by_frame: BTreeMap<u64, (u64, u64, u64, u64)> = BTreeMap::new();
+    for (&(seq, stamp, recv, written), &read) in base.iter().zip(reads) {
+        if seq >= 0 {
+            // A frame's command written twice (never, but a resend would be) counts once.
+            by_frame.entry(seq as u64).or_insert((stamp, recv, written, read));
+        }
+    }
+    let mut frames = vec![];
+    let mut unmatched = 0;
+    for (h, d) in decisions {
+        let Some((seq, captured)) = h.source_frame() else { continue };
+        match by_frame.get(&seq) {
+            Some(&(stamp, recv, written, read)) if stamp == h.stamp_ns => frames.push(FrameTimes {
+                seq,
+                captured_ns: captured,
+                render_us: render_us.get(&seq).map_or(0.0, |&r| f64::from(r)),
+                wake_us: f64::from(d.wake_us),
+                join_us: f64::from(d.join_us),
+                compute_us: f64::from(d.total_us),
+                cmd_ns: h.stamp_ns,
+                base_received_ns: recv,
+                written_ns: written,
+                read_ns: read,
+            }),
+            _ => unmatched += 1,
+        }
+    }
+    (frames, unmatched)
+}
+
+/// Decisions as received, with their headers.
+type Decisions = Vec<(Header, PolicyDecision)>;
+
+/// Collects `policy/decision` and `sim/truth` on a thread of its own.
+struct Collector {
+    decisions: Arc<Mutex<Decisions>>,
+    render: Arc<Mutex<BTreeMap<u64, u32>>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<Result<()>>>,
+}
+
+impl Collector {
+    fn start(prefix: &str) -> Result<Self> {
+        let decisions = Arc::new(Mutex::new(Vec::new()));
+        let render = Arc::new(Mutex::new(BTreeMap::new()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (d, r, s, prefix) =
+            (decisions.clone(), render.clone(), stop.clone(), prefix.to_owned());
+        let (ready_tx, ready) = std::sync::mpsc::channel();
+        let thread = std::thread::spawn(move || -> Result<()> {
+            let ipc = Ipc::with_config("bench-latency", IpcConfig::with_prefix(&prefix)?)?;
+            let decisions = ipc.subscriber::<PolicyDecision>(Delivery::Buffered(16))?;
+            let truth = ipc.subscriber::<SimTruth>(Delivery::Buffered(16))?;
+            let _ = ready_tx.send(());
+            while !s.load(Ordering::Relaxed) {
+                if let Some(x) = decisions.wait(Duration::from_millis(20))? {
+                    lock(&d).push(x);
+                    while let Some(x) = decisions.receive()? {
+                        lock(&d).push(x);
+                    }
+                }
+                while let Some((h, t)) = truth.receive()? {
+                    if let Some((seq, _)) = h.source_frame() {
+                        lock(&r).insert(seq, t.render_us);
+                    }
+                }
+            }
+            Ok(())
+        });
+        ready.recv().context("the collector thread did not start")?;
+        Ok(Self { decisions, render, stop, thread: Some(thread) })
+    }
+
+    fn count(&self) -> usize {
+        lock(&self.decisions).len()
+    }
+
+    fn finish(mut self) -> Result<(Decisions, BTreeMap<u64, u32>)> {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            t.join().map_err(|_| anyhow::anyhow!("collector panicked"))??;
+        }
+        Ok((std::mem::take(&mut *lock(&self.decisions)), std::mem::take(&mut *lock(&self.render))))
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// The launch file of a variant.
+fn launch_file(variant: Variant, config: &LatencyConfig, dir: &Path) -> String {
+    let link = dir.join("create2");
+    let q = |p: &Path| p.display().to_string().replace('\\', "\\\\").replace('"', "\\\"");
+    let mut text = format!(
+        r#"[launch]
+name = "latency-{name}"
+
+[[process]]
+name = "create2"
+command = "ms3l-create2-emu"
+args = ["--link", "{link}", "--trace", "{emu}"]
+
+[[process]]
+name = "base"
+command = "ms3l-base"
+args = ["--port", "{link}", "--trace", "{base}"]
+priority = "realtime"
+after = ["create2"]
+ready = {{ topic = "base/state" }}
+
+[[process]]
+name = "sim"
+command = "ms3l-sim"
+args = ["--realtime", "--no-base-state", "--scene", "hallway", "--width", "{w}", "--height", "{h}", "--mode", "teleop"]
+priority = "realtime"
+after = ["base"]
+ready = {{ topic = "camera/left" }}
+
+[[process]]
+name = "inference"
+command = "ms3l-inference"
+args = ["--preset", "quick", "--mode", "teleop"]
+priority = "realtime"
+after = ["sim"]
+ready = {{ topic = "policy/decision" }}
+"#,
+        name = variant.name(),
+        link = q(&link),
+        emu = q(&dir.join("emulator.csv")),
+        base = q(&dir.join("base.csv")),
+        w = config.width,
+        h = config.height,
+    );
+    if variant == Variant::Recorder {
+        text.push_str(
+            r#"
+[[process]]
+name = "recorder"
+command = "ms3l-recorder"
+args = ["--preset", "quick", "--scene", "hallway", "--dataset", "datasets/teleop"]
+after = ["inference"]
+ready = { topic = "recorder/status" }
+"#,
+        );
+    }
+    text
+}
+
+/// Stops the launcher (SIGINT, as Ctrl-C) and waits for it.
+fn stop_launch(child: &mut Child) -> Result<()> {
+    // SAFETY: signals the launcher this harness started.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        if let Some(status) = child.try_wait()? {
+            ensure!(status.success(), "the launch ended with {status}");
+            return Ok(());
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            bail!("the launch did not stop within 30 s");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Runs one variant and measures it.
+pub fn run_variant(variant: Variant, config: &LatencyConfig) -> Result<VariantResult> {
+    let dir = config.work_dir.join(variant.name());
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).with_context(|| format!("create {}", dir.display()))?;
+    let file = dir.join("set.toml");
+    std::fs::write(&file, launch_file(variant, config, &dir))?;
+    let prefix = format!("ms3l_lat_{}_{}_", variant.name(), std::process::id());
+    let collector = Collector::start(&prefix)?;
+    let log = std::fs::File::create(dir.join("launch.log"))?;
+    let mut child = Command::new(&config.ms3l)
+        .arg("launch")
+        .arg(&file)
+        .arg("--run-dir")
+        .arg(dir.join("run"))
+        .arg("--prefix")
+        .arg(&prefix)
+        .env("RUST_LOG", "warn,ms3l=info")
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .stdin(Stdio::null())
+        .spawn()
+        .context("start `ms3l launch`")?;
+    let want = config.warmup + config.frames;
+    // 30 fps plus start-up (libtorch, the first frames) with room for a slow machine.
+    let deadline =
+        Instant::now() + Duration::from_secs(60) + Duration::from_millis(80 * want as u64);
+    while collector.count() < want + 5 {
+        if let Some(status) = child.try_wait()? {
+            bail!(
+                "the {} set ended early ({status}); see {}",
+                variant.name(),
+                dir.join("launch.log").display()
+            );
+        }
+        if Instant::now() > deadline {
+            let _ = stop_launch(&mut child);
+            bail!(
+                "{} decisions of {want} in time; see {}",
+                collector.count(),
+                dir.join("launch.log").display()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // The collector's node goes before the launcher removes the domain's files.
+    let (decisions, render) = collector.finish()?;
+    stop_launch(&mut child)?;
+    let base = read_base_trace(&dir.join("base.csv"))?;
+    let reads = read_emulator_trace(&dir.join("emulator.csv"))?;
+    // The window: `frames` decisions after the warm-up.
+    let mut decisions = decisions;
+    decisions.sort_by_key(|(h, _)| h.frame_seq);
+    let window: Vec<_> = decisions.into_iter().skip(config.warmup).take(config.frames).collect();
+    let (first, last) = match (window.first(), window.last()) {
+        (Some(a), Some(b)) => (a.0.frame_seq, b.0.frame_seq),
+        _ => bail!("no decisions"),
+    };
+    let (frames, unmatched) = join(&window, &render, &base, &reads);
+    Ok(VariantResult::from_frames(variant.name(), &frames, last - first + 1, unmatched))
+}
+
+/// The wake-up floor of this machine now: 64 B over a Unix socket, event wake-up, as
+/// `ms3l bench ipc` measures it. Returns (p50, p99) in µs.
+pub fn floor(config: &LatencyConfig) -> Result<(f64, f64)> {
+    let bench = BenchConfig {
+        samples: config.floor_samples,
+        warmup: config.floor_samples / 10,
+        payloads: vec![64],
+        transports: vec![Transport::Uds],
+        wakes: vec![Wake::Event],
+        pin: true,
+    };
+    let mut peer = Command::new(&config.ms3l);
+    peer.args(["bench", "ipc-peer"]);
+    let cells = bench_ipc::run(&bench, peer, |_| {})?;
+    let cell = cells.first().context("the floor measured nothing")?;
+    Ok((cell.p50_us, cell.p99_us))
+}
+
+/// Runs the floor and every variant.
+pub fn run(config: &LatencyConfig, mut progress: impl FnMut(&str)) -> Result<LatencyReport> {
+    let (floor_p50_us, floor_p99_us) = floor(config).context("wake-up floor")?;
+    progress(&format!(
+        "floor: 64 B Unix-socket wake-up p50 {floor_p50_us:.1} µs, p99 {floor_p99_us:.1} µs"
+    ));
+    let mut variants = vec![];
+    for &v in &config.variants {
+        let r = run_variant(v, config).with_context(|| format!("variant {}", v.name()))?;
+        progress(&format!(
+            "{}: {} frames, {} dropped, e2e p50 {:.2} ms p99 {:.2} ms",
+            r.name,
+            r.frames,
+            r.dropped,
+            r.e2e.p50 / 1e3,
+            r.e2e.p99 / 1e3
+        ));
+        variants.push(r);
+    }
+    Ok(LatencyReport { floor_p99_us, floor_p50_us, variants })
+}
+
+/// The JSON of issue 11: `{"floor_p99_us":..,"variants":[{"name":..,"frames":N,"dropped":N,
+/// "e2e_p50_ms":..,"e2e_p99_ms":..,"transport_p99_us":..,"inference_p99_ms":..},...]}` plus the
+/// full distributions.
+pub fn json(report: &LatencyReport) -> serde_json::Value {
+    let variants: Vec<_> = report
+        .variants
+        .iter()
+        .map(|v| {
+            serde_json::json!({
+                "name": v.name,
+                "frames": v.frames,
+                "dropped": v.dropped,
+                "unmatched": v.unmatched,
+                "e2e_p50_ms": v.e2e.p50 / 1e3,
+                "e2e_p99_ms": v.e2e.p99 / 1e3,
+                "transport_p99_us": v.transport.p99,
+                "inference_p99_ms": v.inference.p99 / 1e3,
+                "overhead_p99_ms": v.overhead.p99 / 1e3,
+                "to_emulator_p99_us": v.to_emulator.p99,
+                "e2e_us": v.e2e,
+                "transport_us": v.transport,
+                "inference_us": v.inference,
+                "to_emulator_us": v.to_emulator,
+                "overhead_us": v.overhead,
+                "render_us": v.render,
+            })
+        })
+        .collect();
+    serde_json::json!({
+        "floor_p99_us": report.floor_p99_us,
+        "floor_p50_us": report.floor_p50_us,
+        "variants": variants,
+    })
+}
+
+/// The Markdown table, with the targets read against the floor and the idle variant.
+pub fn table(report: &LatencyReport) -> String {
+    let mut s = format!(
+        "wake-up floor (64 B Unix socket, event): p50 {:.1} µs, p99 {:.1} µs\n\n",
+        report.floor_p50_us, report.floor_p99_us
+    );
+    s.push_str("| variant | frames | dropped | e2e p50 | e2e p90 | e2e p99 | e2e p99.9 | e2e max | transport p99 (× floor) | inference p50 / p99 | inference → emulator p99 | overhead p99 |\n");
+    s.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    let ms = |us: f64| format!("{:.2} ms", us / 1e3);
+    for v in &report.variants {
+        s.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {:.0} µs ({:.2}×) | {} / {} | {:.0} µs | {} |\n",
+            v.name,
+            v.frames,
+            v.dropped,
+            ms(v.e2e.p50),
+            ms(v.e2e.p90),
+            ms(v.e2e.p99),
+            ms(v.e2e.p999),
+            ms(v.e2e.max),
+            v.transport.p99,
+            v.transport.p99 / report.floor_p99_us.max(1e-9),
+            ms(v.inference.p50),
+            ms(v.inference.p99),
+            v.to_emulator.p99,
+            ms(v.overhead.p99),
+        ));
+    }
+    s
+}
+
+/// Every frame's stages per variant as CSV (`frames-<variant>.csv`, µs), for a reader who wants
+/// the raw numbers; returns the paths.
+pub fn frame_csvs(report: &LatencyReport, dir: &Path) -> Result<Vec<PathBuf>> {
+    use std::io::Write;
+    let mut paths = vec![];
+    for v in &report.variants {
+        let path = dir.join(format!("frames-{}.csv", v.name));
+        let mut f = std::io::BufWriter::new(std::fs::File::create(&path)?);
+        writeln!(
+            f,
+            "transport_us,join_us,inference_us,inference_other_us,base_wake_us,base_write_us,serial_us,e2e_us"
+        )?;
+        for s in &v.stages {
+            writeln!(
+                f,
+                "{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3},{:.3}",
+                s.transport_us,
+                s.join_us,
+                s.inference_us,
+                s.inference_other_us,
+                s.base_wake_us,
+                s.base_write_us,
+                s.serial_us,
+                s.e2e_us
+            )?;
+        }
+        f.flush()?;
+        paths.push(path);
+    }
+    Ok(paths)
+}
+
+/// One PNG histogram of end-to-end latency per variant, in `dir`; returns the paths.
+pub fn histograms(report: &LatencyReport, dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut paths = vec![];
+    for v in &report.variants {
+        let hi = (v.e2e.p999 / 1e3 * 1.2).max(1.0);
+        const BINS: usize = 60;
+        let bin = |us: f64| (((us / 1e3) / hi * BINS as f64) as usize).min(BINS - 1);
+        let mut e2e = vec![0u64; BINS];
+        let mut inference = vec![0u64; BINS];
+        for s in &v.stages {
+            e2e[bin(s.e2e_us)] += 1;
+            inference[bin(s.inference_us)] += 1;
+        }
+        let path = dir.join(format!("latency-{}.png", v.name));
+        ms3l_learn::experiment::histogram_png(
+            &path,
+            &format!("{}: end to end and control step, {} frames", v.name, v.frames),
+            "ms",
+            (0.0, hi),
+            &[("end to end".into(), e2e), ("control step".into(), inference)],
+        )?;
+        paths.push(path);
+    }
+    Ok(paths)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frame(seq: u64) -> FrameTimes {
+        FrameTimes {
+            seq,
+            captured_ns: 1_000_000,
+            render_us: 900.0,
+            wake_us: 40.0,
+            join_us: 10.0,
+            compute_us: 2_000.0,
+            cmd_ns: 1_000_000 + 2_100_000,
+            base_received_ns: 1_000_000 + 2_150_000,
+            written_ns: 1_000_000 + 2_170_000,
+            read_ns: 1_000_000 + 2_230_000,
+        }
+    }
+
+    #[test]
+    fn stages_add_up_to_end_to_end() {
+        let s = frame(0).stages();
+        let sum = s.transport_us
+            + s.join_us
+            + s.inference_us
+            + s.inference_other_us
+            + s.base_wake_us
+            + s.base_write_us
+            + s.serial_us;
+        assert!((sum - s.e2e_us).abs() < 1e-9, "{s:?}");
+        assert_eq!((s.e2e_us, s.inference_other_us, s.serial_us), (2_230.0, 50.0, 60.0));
+    }
+
+    #[test]
+    fn traces_join_in_order_and_misses_are_counted() {
+        let header = |seq: u64, stamp: u64| {
+            let mut h = Header { stamp_ns: stamp, ..Header::default() };
+            h.derive_from_frame(&Header { seq, stamp_ns: 10, ..Header::default() });
+            h
+        };
+        let decisions: Vec<_> =
+            (0..3).map(|s| (header(s, 100 + s), PolicyDecision::default())).collect();
+        // A start-up write (−1), frames 0 and 2; frame 1's command never written.
+        let base = vec![(-1, 0, 0, 5), (0, 100, 101, 102), (2, 102, 103, 104)];
+        let reads = vec![6, 110, 120];
+        let (frames, unmatched) = join(&decisions, &BTreeMap::new(), &base, &reads);
+        assert_eq!(unmatched, 1);
+        assert_eq!(
+            frames.iter().map(|f| (f.seq, f.read_ns)).collect::<Vec<_>>(),
+            [(0, 110), (2, 120)]
+        );
+        let r = VariantResult::from_frames("idle", &frames, 4, unmatched);
+        assert_eq!((r.frames, r.dropped), (2, 1));
+    }
+}
