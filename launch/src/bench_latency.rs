@@ -35,6 +35,9 @@ pub enum Variant {
     Idle,
     /// The recorder writing every frame (tele-operation: every frame is a demonstration frame).
     Recorder,
+    /// `ms3l-trainer` at background priority training the whole time, on the dataset the
+    /// `recorder` variant recorded earlier in the same run (asked again each time it finishes).
+    Trainer,
 }
 
 impl Variant {
@@ -43,6 +46,7 @@ impl Variant {
         match self {
             Variant::Idle => "idle",
             Variant::Recorder => "recorder",
+            Variant::Trainer => "trainer",
         }
     }
 }
@@ -396,19 +400,74 @@ ready = {{ topic = "policy/decision" }}
         w = config.width,
         h = config.height,
     );
-    if variant == Variant::Recorder {
-        text.push_str(
+    match variant {
+        Variant::Idle => {}
+        // Into D_n⁰'s place, so the trainer variant trains on it.
+        Variant::Recorder => text.push_str(
             r#"
 [[process]]
 name = "recorder"
 command = "ms3l-recorder"
-args = ["--preset", "quick", "--scene", "hallway", "--dataset", "datasets/teleop"]
+args = ["--preset", "quick", "--scene", "hallway", "--dataset", "datasets/dn-0000"]
 after = ["inference"]
 ready = { topic = "recorder/status" }
 "#,
-        );
+        ),
+        Variant::Trainer => text.push_str(&format!(
+            r#"
+[[process]]
+name = "trainer"
+command = "ms3l-trainer"
+args = ["--preset", "quick", "--device", "cpu", "--run-dir", "{run}"]
+priority = "background"
+after = ["inference"]
+ready = {{ topic = "trainer/status" }}
+"#,
+            run = q(&trainer_run_dir(config)),
+        )),
     }
     text
+}
+
+/// The recorder variant's run folder: its D_n⁰ (and the same data as D_r) is what the trainer
+/// variant trains on, and where its models go.
+fn trainer_run_dir(config: &LatencyConfig) -> PathBuf {
+    config.work_dir.join(Variant::Recorder.name()).join("run")
+}
+
+/// Keeps the trainer busy: asks for iteration 0's training at once and again whenever it has
+/// announced (or failed) a model, until `stop`.
+fn keep_training(prefix: String, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Result<u32> {
+    use ms3l_schemas::{FixedPath, ModelAnnounce, RunCommand, RunControl, TrainerStatus};
+    let ipc = Ipc::with_config("bench-latency-trainer", IpcConfig::with_prefix(&prefix)?)?;
+    let control = ipc.publisher::<RunControl>()?;
+    let models = ipc.subscriber::<ModelAnnounce>(Delivery::Buffered(4))?;
+    let status = ipc.subscriber::<TrainerStatus>(Delivery::LatestWins)?;
+    let root = run_dir.to_str().context("run folder is not UTF-8")?;
+    let closed = RunControl {
+        command: RunCommand::DatasetClosed.raw(),
+        dataset: FixedPath::new(root)?,
+        ..Default::default()
+    };
+    // Asked once the trainer is up (its first status), so the request is not published to no one.
+    while status.wait(Duration::from_millis(100))?.is_none() {
+        if stop.load(Ordering::Relaxed) {
+            return Ok(0);
+        }
+    }
+    control.publish_now(&closed)?;
+    let mut requests = 1;
+    while !stop.load(Ordering::Relaxed) {
+        if models.wait(Duration::from_millis(100))?.is_some()
+            || status
+                .receive()?
+                .is_some_and(|(_, s)| s.phase == ms3l_schemas::TrainerPhase::Failed.raw())
+        {
+            control.publish_now(&closed)?;
+            requests += 1;
+        }
+    }
+    Ok(requests)
 }
 
 /// Stops the launcher (SIGINT, as Ctrl-C) and waits for it.
@@ -437,6 +496,18 @@ pub fn run_variant(variant: Variant, config: &LatencyConfig) -> Result<VariantRe
     let file = dir.join("set.toml");
     std::fs::write(&file, launch_file(variant, config, &dir))?;
     let prefix = format!("ms3l_lat_{}_{}_", variant.name(), std::process::id());
+    if variant == Variant::Trainer {
+        let data = trainer_run_dir(config).join("datasets");
+        ensure!(
+            data.join("dn-0000").is_dir(),
+            "the trainer variant trains on the recorder variant's dataset: run `recorder` before it"
+        );
+        // D_r: the same frames (the load is what matters here, not the recording policy).
+        let dr = data.join("dr");
+        if !dr.exists() {
+            std::os::unix::fs::symlink("dn-0000", &dr).context("link D_r to D_n⁰")?;
+        }
+    }
     let collector = Collector::start(&prefix)?;
     let log = std::fs::File::create(dir.join("launch.log"))?;
     let mut child = Command::new(&config.ms3l)
@@ -452,6 +523,11 @@ pub fn run_variant(variant: Variant, config: &LatencyConfig) -> Result<VariantRe
         .stdin(Stdio::null())
         .spawn()
         .context("start `ms3l launch`")?;
+    let trainer_stop = Arc::new(AtomicBool::new(false));
+    let trainer = (variant == Variant::Trainer).then(|| {
+        let (p, r, s) = (prefix.clone(), trainer_run_dir(config), trainer_stop.clone());
+        std::thread::spawn(move || keep_training(p, r, s))
+    });
     let want = config.warmup + config.frames;
     // 30 fps plus start-up (libtorch, the first frames) with room for a slow machine.
     let deadline =
@@ -474,8 +550,13 @@ pub fn run_variant(variant: Variant, config: &LatencyConfig) -> Result<VariantRe
         }
         std::thread::sleep(Duration::from_millis(20));
     }
-    // The collector's node goes before the launcher removes the domain's files.
+    // The harness's nodes go before the launcher removes the domain's files.
     let (decisions, render) = collector.finish()?;
+    trainer_stop.store(true, Ordering::Relaxed);
+    if let Some(t) = trainer {
+        let requests = t.join().map_err(|_| anyhow::anyhow!("trainer driver panicked"))??;
+        tracing::info!(requests, "trainer asked to train");
+    }
     stop_launch(&mut child)?;
     let base = read_base_trace(&dir.join("base.csv"))?;
     let reads = read_emulator_trace(&dir.join("emulator.csv"))?;

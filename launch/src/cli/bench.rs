@@ -186,7 +186,7 @@ fn latency(
         frames,
         warmup,
         variants: if variants.is_empty() {
-            vec![Variant::Idle, Variant::Recorder]
+            vec![Variant::Idle, Variant::Recorder, Variant::Trainer]
         } else {
             variants
         },
