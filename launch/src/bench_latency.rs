@@ -714,7 +714,9 @@ pub fn frame_csvs(report: &LatencyReport, dir: &Path) -> Result<Vec<PathBuf>> {
 pub fn histograms(report: &LatencyReport, dir: &Path) -> Result<Vec<PathBuf>> {
     let mut paths = vec![];
     for v in &report.variants {
-        let hi = (v.e2e.p999 / 1e3 * 1.2).max(1.0);
+        // Up to 1.5 × the p99: the rare long tail would squeeze the body into one bin; it is
+        // counted in the last bin and its maximum named in the title.
+        let hi = (v.e2e.p99 / 1e3 * 1.5).max(1.0);
         const BINS: usize = 60;
         let bin = |us: f64| (((us / 1e3) / hi * BINS as f64) as usize).min(BINS - 1);
         let mut e2e = vec![0u64; BINS];
@@ -726,7 +728,12 @@ pub fn histograms(report: &LatencyReport, dir: &Path) -> Result<Vec<PathBuf>> {
         let path = dir.join(format!("latency-{}.png", v.name));
         ms3l_learn::experiment::histogram_png(
             &path,
-            &format!("{}: end to end and control step, {} frames", v.name, v.frames),
+            &format!(
+                "{}: end to end and control step, {} frames (max {:.1} ms in the last bin)",
+                v.name,
+                v.frames,
+                v.e2e.max / 1e3
+            ),
             "ms",
             (0.0, hi),
             &[("end to end".into(), e2e), ("control step".into(), inference)],
