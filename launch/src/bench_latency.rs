@@ -38,6 +38,9 @@ pub enum Variant {
     /// `ms3l-trainer` at background priority training the whole time, on the dataset the
     /// `recorder` variant recorded earlier in the same run (asked again each time it finishes).
     Trainer,
+    /// `ms3l-visualizer` with a Foxglove WebSocket client connected and subscribed to every
+    /// channel it advertises (images, depth, sonar, decisions, …), reading all of it.
+    Visualizer,
 }
 
 impl Variant {
@@ -47,6 +50,7 @@ impl Variant {
             Variant::Idle => "idle",
             Variant::Recorder => "recorder",
             Variant::Trainer => "trainer",
+            Variant::Visualizer => "visualizer",
         }
     }
 }
@@ -356,8 +360,8 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
-/// The launch file of a variant.
-fn launch_file(variant: Variant, config: &LatencyConfig, dir: &Path) -> String {
+/// The launch file of a variant (`port`: the visualizer's).
+fn launch_file(variant: Variant, config: &LatencyConfig, dir: &Path, port: u16) -> String {
     let link = dir.join("create2");
     let q = |p: &Path| p.display().to_string().replace('\\', "\\\\").replace('"', "\\\"");
     let mut text = format!(
@@ -425,6 +429,15 @@ ready = {{ topic = "trainer/status" }}
 "#,
             run = q(&trainer_run_dir(config)),
         )),
+        Variant::Visualizer => text.push_str(&format!(
+            r#"
+[[process]]
+name = "visualizer"
+command = "ms3l-visualizer"
+args = ["--port", "{port}"]
+after = ["inference"]
+"#
+        )),
     }
     text
 }
@@ -470,6 +483,71 @@ fn keep_training(prefix: String, run_dir: PathBuf, stop: Arc<AtomicBool>) -> Res
     Ok(requests)
 }
 
+/// A free TCP port on the loopback (the OS picks it; it is released for the visualizer to take).
+fn free_port() -> Result<u16> {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").context("find a free port")?;
+    Ok(l.local_addr()?.port())
+}
+
+/// The Foxglove client of the visualizer variant: connects (retrying while the visualizer
+/// starts), subscribes to every advertised channel and reads everything until `stop`. Returns the
+/// messages and bytes received.
+fn watch_visualizer(port: u16, stop: Arc<AtomicBool>) -> Result<(u64, u64)> {
+    use tungstenite::Message;
+    use tungstenite::client::IntoClientRequest;
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let stream = loop {
+        match std::net::TcpStream::connect(("127.0.0.1", port)) {
+            Ok(s) => break s,
+            Err(_) if Instant::now() < deadline && !stop.load(Ordering::Relaxed) => {
+                std::thread::sleep(Duration::from_millis(100))
+            }
+            Err(e) => return Err(e).context("connect to the visualizer"),
+        }
+    };
+    let mut request = format!("ws://127.0.0.1:{port}").into_client_request()?;
+    request.headers_mut().insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse()?);
+    let (mut ws, _) = tungstenite::client(request, stream)
+        .map_err(|e| anyhow::anyhow!("WebSocket handshake with the visualizer: {e}"))?;
+    ws.get_ref().set_read_timeout(Some(Duration::from_millis(50)))?;
+    let (mut messages, mut bytes, mut next_id) = (0u64, 0u64, 1u64);
+    while !stop.load(Ordering::Relaxed) {
+        match ws.read() {
+            Ok(Message::Text(text)) => {
+                let v: serde_json::Value = serde_json::from_str(&text)?;
+                if v["op"] == "advertise" {
+                    let subs: Vec<_> = v["channels"]
+                        .as_array()
+                        .into_iter()
+                        .flatten()
+                        .map(|c| {
+                            next_id += 1;
+                            serde_json::json!({"id": next_id, "channelId": c["id"]})
+                        })
+                        .collect();
+                    let sub = serde_json::json!({"op": "subscribe", "subscriptions": subs});
+                    ws.send(Message::text(sub.to_string()))?;
+                }
+            }
+            Ok(Message::Binary(data)) => {
+                messages += 1;
+                bytes += data.len() as u64;
+            }
+            Ok(_) => {}
+            Err(tungstenite::Error::Io(e))
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) => {}
+            Err(e) => return Err(e).context("read from the visualizer"),
+        }
+    }
+    // A proper close, so the server does not log a reset.
+    let _ = ws.close(None);
+    let _ = ws.flush();
+    Ok((messages, bytes))
+}
+
 /// Stops the launcher (SIGINT, as Ctrl-C) and waits for it.
 fn stop_launch(child: &mut Child) -> Result<()> {
     // SAFETY: signals the launcher this harness started.
@@ -494,7 +572,8 @@ pub fn run_variant(variant: Variant, config: &LatencyConfig) -> Result<VariantRe
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).with_context(|| format!("create {}", dir.display()))?;
     let file = dir.join("set.toml");
-    std::fs::write(&file, launch_file(variant, config, &dir))?;
+    let port = free_port()?;
+    std::fs::write(&file, launch_file(variant, config, &dir, port))?;
     let prefix = format!("ms3l_lat_{}_{}_", variant.name(), std::process::id());
     if variant == Variant::Trainer {
         let data = trainer_run_dir(config).join("datasets");
@@ -528,6 +607,11 @@ pub fn run_variant(variant: Variant, config: &LatencyConfig) -> Result<VariantRe
         let (p, r, s) = (prefix.clone(), trainer_run_dir(config), trainer_stop.clone());
         std::thread::spawn(move || keep_training(p, r, s))
     });
+    let client_stop = Arc::new(AtomicBool::new(false));
+    let client = (variant == Variant::Visualizer).then(|| {
+        let s = client_stop.clone();
+        std::thread::spawn(move || watch_visualizer(port, s))
+    });
     let want = config.warmup + config.frames;
     // 30 fps plus start-up (libtorch, the first frames) with room for a slow machine.
     let deadline =
@@ -556,6 +640,12 @@ pub fn run_variant(variant: Variant, config: &LatencyConfig) -> Result<VariantRe
     if let Some(t) = trainer {
         let requests = t.join().map_err(|_| anyhow::anyhow!("trainer driver panicked"))??;
         tracing::info!(requests, "trainer asked to train");
+    }
+    client_stop.store(true, Ordering::Relaxed);
+    if let Some(c) = client {
+        let (messages, bytes) = c.join().map_err(|_| anyhow::anyhow!("client panicked"))??;
+        tracing::info!(messages, mib = bytes as f64 / 1048576.0, "the Foxglove client received");
+        ensure!(messages > 0, "the Foxglove client received nothing from the visualizer");
     }
     stop_launch(&mut child)?;
     let base = read_base_trace(&dir.join("base.csv"))?;

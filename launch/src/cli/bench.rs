@@ -186,7 +186,7 @@ fn latency(
         frames,
         warmup,
         variants: if variants.is_empty() {
-            vec![Variant::Idle, Variant::Recorder, Variant::Trainer]
+            vec![Variant::Idle, Variant::Recorder, Variant::Trainer, Variant::Visualizer]
         } else {
             variants
         },
