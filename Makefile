@@ -65,11 +65,10 @@ lint:
 bench-ipc: build
 	./target/release/ms3l bench ipc
 
-# The benchmarks, each a ratio against a baseline measured in the same run (kept out of the demo).
+# The benchmarks, each a ratio against a baseline measured in the same run (kept out of the demo):
+# sim, ipc, inference, training, recorder and end-to-end latency into BENCHMARKS.md.
 bench: build
-	./target/release/ms3l sim bench
-	./target/release/ms3l bench ipc
-	./target/release/ms3l bench inference --arch code
+	./target/release/ms3l bench all --report BENCHMARKS.md
 
 doctor: build
 	./target/release/ms3l doctor

@@ -72,6 +72,27 @@ pub enum Command {
         #[arg(long)]
         out: Option<std::path::PathBuf>,
     },
+    /// The dataset writer against the disk's plain sequential write speed, same run.
+    Recorder {
+        #[arg(long)]
+        json: bool,
+        /// Frames written (64×64 with depth and a record each).
+        #[arg(long, default_value_t = 3000)]
+        frames: u64,
+        /// Folder on the file system to measure (default: the system's temp folder).
+        #[arg(long)]
+        dir: Option<std::path::PathBuf>,
+    },
+    /// Every benchmark into BENCHMARKS.md (`make bench`): sim, ipc, inference, training,
+    /// recorder, latency, each against its baseline.
+    All {
+        /// Where BENCHMARKS.md goes.
+        #[arg(long, default_value = "BENCHMARKS.md")]
+        report: std::path::PathBuf,
+        /// Folder for the latency harness's files (default: runs/bench-all-<unix seconds>).
+        #[arg(long)]
+        out: Option<std::path::PathBuf>,
+    },
     /// The second process of `bench ipc` (started by it).
     #[command(hide = true)]
     IpcPeer,
@@ -119,6 +140,49 @@ pub fn run(what: Command) -> Result<ExitCode> {
         Command::Training { args } => learn_bench(What::Training, args),
         Command::Latency { json, frames, warmup, variants, width, height, floor_samples, out } => {
             latency(json, frames, warmup, variants, (width, height), floor_samples, out)
+        }
+        Command::Recorder { json, frames, dir } => {
+            let dir = dir
+                .unwrap_or_else(std::env::temp_dir)
+                .join(format!("ms3l-bench-recorder-{}", std::process::id()));
+            let r = ms3l::bench_recorder::run(&dir, frames.max(1))?;
+            if json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!(
+                    "{} frames, {:.1} MB: {:.0} frames/s, writer {:.1} MB/s, plain writes {:.1} MB/s (writer ÷ disk {:.2}); a 30 fps recording uses {:.1} % of it",
+                    r.frames,
+                    r.bytes as f64 / 1e6,
+                    r.frames_per_s,
+                    r.writer_mb_s,
+                    r.disk_mb_s,
+                    r.ratio,
+                    100.0 * r.load_at_30fps
+                );
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::All { report, out } => {
+            let out = out.unwrap_or_else(|| {
+                let secs = std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0, |d| d.as_secs());
+                std::path::PathBuf::from(format!("runs/bench-all-{secs}"))
+            });
+            std::fs::create_dir_all(&out).with_context(|| format!("create {}", out.display()))?;
+            let out = out.canonicalize()?;
+            let exe = std::env::current_exe().context("locate the ms3l executable")?;
+            let all = ms3l::bench_all::run(&exe, &out, |line| tracing::info!("{line}"))?;
+            let date = std::process::Command::new("date")
+                .arg("+%Y-%m-%d %H:%M %Z")
+                .output()
+                .ok()
+                .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+                .unwrap_or_default();
+            let md = ms3l::bench_all::markdown(&all, &date);
+            std::fs::write(&report, &md).with_context(|| format!("write {}", report.display()))?;
+            print!("{md}");
+            Ok(ExitCode::SUCCESS)
         }
         Command::IpcPeer => {
             bench_ipc::run_peer_from_env().context("benchmark peer")?;
