@@ -33,7 +33,8 @@ pub fn machine() -> String {
         .lines()
         .find_map(|l| l.strip_prefix("model name").and_then(|r| r.split(':').nth(1)))
         .map_or("unknown CPU".to_string(), |m| m.trim().to_string());
-    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    // Online CPUs of the machine (not this process's affinity).
+    let cores = cpuinfo.lines().filter(|l| l.starts_with("processor")).count();
     let meminfo = std::fs::read_to_string("/proc/meminfo").unwrap_or_default();
     let mem_gib = meminfo
         .lines()

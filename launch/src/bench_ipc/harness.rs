@@ -105,6 +105,9 @@ pub fn run(
         .spawn()
         .context("spawn the benchmark peer")?;
     let mut child = ChildGuard(child);
+    // Restored when `run` returns: a caller in the same process (the latency harness measures
+    // its floor here) must not stay pinned, nor the processes it starts afterwards.
+    let _affinity = AffinityGuard::save();
     if config.pin {
         pin_to_cpu(0);
     }
@@ -409,6 +412,30 @@ fn pong_uds(uds: &mut UdsConnection, wake: Wake) -> Result<()> {
 }
 
 /// Pins the calling thread to `cpu` when the machine has it; a failure only costs precision.
+/// The calling thread's CPU affinity, put back on drop.
+struct AffinityGuard(Option<libc::cpu_set_t>);
+
+impl AffinityGuard {
+    fn save() -> Self {
+        // SAFETY: a zeroed cpu_set_t is valid; sched_getaffinity fills it.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            let ok =
+                libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) == 0;
+            Self(ok.then_some(set))
+        }
+    }
+}
+
+impl Drop for AffinityGuard {
+    fn drop(&mut self) {
+        if let Some(set) = &self.0 {
+            // SAFETY: restores a set sched_getaffinity returned.
+            unsafe { libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), set) };
+        }
+    }
+}
+
 fn pin_to_cpu(cpu: usize) {
     let cpus = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     if cpus < 2 {
