@@ -82,6 +82,19 @@ impl Outcome {
 /// kernel's own real-time threads (which use 50 and up).
 pub const CONTROL_FIFO_PRIORITY: i32 = 40;
 
+/// SCHED_FIFO priority of the driver threads (camera capture, sonar, base): above inference, so
+/// a reading or a drive command is never queued behind a control step.
+pub const DRIVER_FIFO_PRIORITY: i32 = 45;
+
+/// Applies `realtime` to the calling thread when the launcher asked for it
+/// (`MS3L_PRIORITY_CLASS=realtime`, from a launch file's `priority = "realtime"`), logging what
+/// was granted; nothing otherwise. For processes whose loop is their main thread.
+pub fn apply_requested_realtime(fifo_priority: i32, what: &str) {
+    if std::env::var("MS3L_PRIORITY_CLASS").as_deref() == Ok("realtime") {
+        apply_to_current_thread(PriorityClass::Realtime, fifo_priority).log(what);
+    }
+}
+
 /// The calling thread's kernel id.
 fn tid() -> libc::pid_t {
     // SAFETY: gettid has no preconditions.

@@ -48,6 +48,10 @@ fn main() -> Result<()> {
         ..DriverConfig::default()
     };
     let mut driver = BaseDriver::new(config, monotonic_ns())?;
+    ms3l_runtime::priority::apply_requested_realtime(
+        ms3l_runtime::priority::DRIVER_FIFO_PRIORITY,
+        "driver thread",
+    );
     let ipc = Ipc::new("base").context("join the iceoryx2 domain")?;
     let state = ipc.publisher::<BaseState>()?;
     let cmd = ipc.subscriber::<BaseCmd>(Delivery::LatestWins)?;

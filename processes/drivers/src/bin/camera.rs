@@ -304,6 +304,11 @@ fn main() -> Result<()> {
         fx, baseline, ?params, prefix = ipc.config().prefix(), "camera driver up"
     );
 
+    // Only the capture thread (the worker above started at normal priority and stays there).
+    ms3l_runtime::priority::apply_requested_realtime(
+        ms3l_runtime::priority::DRIVER_FIFO_PRIORITY,
+        "capture thread",
+    );
     let (mut rgb, mut grey_l, mut grey_r) = (Mat::default(), Mat::default(), Mat::default());
     let (mut small, mut small_l, mut small_r) = (Mat::default(), Mat::default(), Mat::default());
     let mut spare: Option<(Job, Vec<f32>)> = None;

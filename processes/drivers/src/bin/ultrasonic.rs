@@ -76,6 +76,10 @@ fn main() -> Result<()> {
     }
     let ipc = Ipc::new("ultrasonic").context("join the iceoryx2 domain")?;
     let ranges = ipc.publisher::<UltrasonicRanges>()?;
+    ms3l_runtime::priority::apply_requested_realtime(
+        ms3l_runtime::priority::DRIVER_FIFO_PRIORITY,
+        "driver thread",
+    );
     tracing::info!(port = %args.port, baud, prefix = ipc.config().prefix(), "ultrasonic driver up");
     let timeout_ns = args.timeout_ms * 1_000_000;
     let mut stats = SonarStats::default();
