@@ -3,55 +3,15 @@
 //! `on_command`, `on_bytes` (parse, odometry, state, events) and `tick` (watchdog, wheel bytes).
 //! The emulator that produces the bytes runs outside the counted region.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use ms3l_drivers::create2::driver::{BaseDriver, DriverConfig};
 use ms3l_drivers::create2::emulator::Emulator;
 use ms3l_schemas::{BaseCmd, BaseState, CommandSource};
 
-struct Counting;
-
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static COUNT: Cell<u64> = const { Cell::new(0) };
-}
-
-fn note() {
-    // `try_with`: the thread's locals may already be gone while it exits.
-    let _ = COUNTING.try_with(|on| {
-        if on.get() {
-            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        }
-    });
-}
-
-// SAFETY: forwards to the system allocator; only counts.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static ALLOCATOR: Counting = Counting;
+static ALLOCATOR: ms3l_runtime::alloc_count::CountingAllocator =
+    ms3l_runtime::alloc_count::CountingAllocator;
 
-/// Allocations made by `f` on this thread.
-fn count(f: impl FnOnce()) -> u64 {
-    COUNT.with(|c| c.set(0));
-    COUNTING.with(|on| on.set(true));
-    f();
-    COUNTING.with(|on| on.set(false));
-    COUNT.with(|c| c.get())
-}
+use ms3l_runtime::alloc_count::count;
 
 #[test]
 fn the_base_driver_loop_allocates_nothing_per_frame() {

@@ -4,55 +4,17 @@
 //! own C++ allocations do not go through Rust's allocator and are not counted; what the tch
 //! wrapper allocates on the Rust side is (it is reported separately from ours).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-
 use ms3l_learn::control::{Controller, Observation};
 use ms3l_learn::nets::Arch;
 use ms3l_learn::policy::Policy;
 use ms3l_learn::profile::Profile;
 use ms3l_schemas::{BaseState, ControlMode};
 
-struct Counting;
-
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static COUNT: Cell<u64> = const { Cell::new(0) };
-}
-
-fn note() {
-    let _ = COUNTING.try_with(|on| {
-        if on.get() {
-            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        }
-    });
-}
-
-// SAFETY: forwards to the system allocator; only counts.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        note();
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        note();
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static ALLOCATOR: Counting = Counting;
+static ALLOCATOR: ms3l_runtime::alloc_count::CountingAllocator =
+    ms3l_runtime::alloc_count::CountingAllocator;
 
-fn count(f: impl FnOnce()) -> u64 {
-    COUNT.with(|c| c.set(0));
-    COUNTING.with(|on| on.set(true));
-    f();
-    COUNTING.with(|on| on.set(false));
-    COUNT.with(|c| c.get())
-}
+use ms3l_runtime::alloc_count::count;
 
 #[test]
 fn the_control_step_allocates_nothing_per_frame() {

@@ -163,12 +163,7 @@ pub fn run(what: Command) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::All { report, out } => {
-            let out = out.unwrap_or_else(|| {
-                let secs = std::time::SystemTime::now()
-                    .duration_since(std::time::UNIX_EPOCH)
-                    .map_or(0, |d| d.as_secs());
-                std::path::PathBuf::from(format!("runs/bench-all-{secs}"))
-            });
+            let out = out.unwrap_or_else(|| default_out("bench-all"));
             std::fs::create_dir_all(&out).with_context(|| format!("create {}", out.display()))?;
             let out = out.canonicalize()?;
             let exe = std::env::current_exe().context("locate the ms3l executable")?;
@@ -227,6 +222,14 @@ pub fn run(what: Command) -> Result<ExitCode> {
     }
 }
 
+/// `runs/<kind>-<unix seconds>`: where a benchmark's files go unless `--out` says.
+fn default_out(kind: &str) -> std::path::PathBuf {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    std::path::PathBuf::from(format!("runs/{kind}-{secs}"))
+}
+
 fn latency(
     json: bool,
     frames: usize,
@@ -238,12 +241,7 @@ fn latency(
 ) -> Result<ExitCode> {
     use ms3l::bench_latency::{self as lat, LatencyConfig, Variant};
     anyhow::ensure!(frames > 0, "--frames must be at least 1");
-    let out = out.unwrap_or_else(|| {
-        let secs = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_secs());
-        std::path::PathBuf::from(format!("runs/bench-latency-{secs}"))
-    });
+    let out = out.unwrap_or_else(|| default_out("bench-latency"));
     std::fs::create_dir_all(&out).with_context(|| format!("create {}", out.display()))?;
     let out = out.canonicalize().with_context(|| format!("resolve {}", out.display()))?;
     let config = LatencyConfig {

@@ -11,13 +11,8 @@ use ms3l_ipc::topics::Delivery;
 use ms3l_ipc::{Ipc, IpcConfig};
 use ms3l_schemas::*;
 
-struct Kill(Child);
-impl Drop for Kill {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
+mod common;
+use common::Kill;
 
 /// The emulator's log lines as they arrive, with the test's arrival time.
 struct Emu {

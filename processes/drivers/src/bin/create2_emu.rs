@@ -4,7 +4,6 @@
 //! `bump left|right|both|none`, `wall X|none`, `corrupt N`, `drop N`, `disconnect MS`, `state`,
 //! `quit`. Every executed command and state is printed to stdout as a JSON line.
 
-use std::io::BufRead;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
@@ -42,23 +41,7 @@ fn main() -> Result<()> {
     emu.wall_x_m = args.wall_m;
     emu.corrupt_every = args.corrupt_every;
     emu.drop_every = args.drop_every;
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        for line in std::io::stdin().lock().lines() {
-            let Ok(line) = line else { break };
-            if line.trim().is_empty() {
-                continue;
-            }
-            match line.parse::<Fault>() {
-                Ok(f) => {
-                    if tx.send(f).is_err() {
-                        break;
-                    }
-                }
-                Err(e) => tracing::warn!("stdin: {e}"),
-            }
-        }
-    });
+    let rx = ms3l_driver_processes::stdin_commands::<Fault>();
     tracing::info!(link = %args.link.display(), "Create 2 emulator up");
     let mut trace = match &args.trace {
         Some(path) => Some(std::io::BufWriter::new(

@@ -3,7 +3,6 @@
 //! (mm), `noecho left|right|both`, `fault left|right|both`, `garbage`, `partial`, `badsum`,
 //! `silence MS`, `disconnect MS`, `quit`. Its state changes are printed on stdout.
 
-use std::io::BufRead;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -35,23 +34,7 @@ fn main() -> Result<()> {
     ms3l_runtime::logging::init();
     let args = Args::parse();
     shutdown::install();
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        for line in std::io::stdin().lock().lines() {
-            let Ok(line) = line else { break };
-            if line.trim().is_empty() {
-                continue;
-            }
-            match line.parse::<SonarCommand>() {
-                Ok(c) => {
-                    if tx.send(c).is_err() {
-                        break;
-                    }
-                }
-                Err(e) => tracing::warn!("stdin: {e}"),
-            }
-        }
-    });
+    let rx = ms3l_driver_processes::stdin_commands::<SonarCommand>();
     let device = match args.device {
         Kind::Pair => Device::Pair,
         Kind::Maxbotix => Device::MaxBotix,
