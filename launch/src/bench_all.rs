@@ -88,12 +88,7 @@ pub fn run(ms3l: &Path, out: &Path, mut progress: impl FnMut(&str)) -> Result<Al
     let config = LatencyConfig {
         frames: 900,
         warmup: 60,
-        variants: vec![
-            bench_latency::Variant::Idle,
-            bench_latency::Variant::Recorder,
-            bench_latency::Variant::Trainer,
-            bench_latency::Variant::Visualizer,
-        ],
+        variants: bench_latency::Variant::ALL.to_vec(),
         width: 336,
         height: 188,
         floor_samples: 5000,

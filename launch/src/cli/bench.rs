@@ -247,11 +247,7 @@ fn latency(
     let config = LatencyConfig {
         frames,
         warmup,
-        variants: if variants.is_empty() {
-            vec![Variant::Idle, Variant::Recorder, Variant::Trainer, Variant::Visualizer]
-        } else {
-            variants
-        },
+        variants: if variants.is_empty() { Variant::ALL.to_vec() } else { variants },
         width,
         height,
         floor_samples: floor_samples.max(100),
