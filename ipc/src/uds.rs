@@ -34,7 +34,7 @@ use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use ms3l_schemas::Header;
+use ms3l_schemas::{Header, ImageEncoding, ImageHeader};
 
 use crate::IpcError;
 
@@ -164,26 +164,65 @@ impl UdsSender {
     /// Sends `header` (its `seq` is assigned here) and `payload`, sleeping while the socket
     /// buffer is full; returns the header as sent. Blocks for as long as the peer does not read.
     pub fn send(&mut self, header: Header, payload: &[u8]) -> Result<Header, IpcError> {
-        self.send_with(header, payload, Wait::Sleep)
+        self.send_with(header, [payload, &[]], Wait::Sleep)
+    }
+
+    /// Sends an image frame: `image` (its `header.seq` is assigned here) and its pixel bytes,
+    /// which must be at least `image.payload_bytes()` long. On the wire the payload is the
+    /// [`ImageHeader`] followed by the pixels; read it back with [`UdsImage::parse`]. Sleeps while
+    /// the socket buffer is full, like [`UdsSender::send`].
+    pub fn send_image(
+        &mut self,
+        mut image: ImageHeader,
+        pixels: &[u8],
+    ) -> Result<ImageHeader, IpcError> {
+        let pixels = pixels.get(..image.payload_bytes()).ok_or_else(|| {
+            let why = format!(
+                "{}×{} image needs {} B, {} B given",
+                image.width,
+                image.height,
+                image.payload_bytes(),
+                pixels.len()
+            );
+            io_err("uds: send image", io::Error::new(ErrorKind::InvalidInput, why))
+        })?;
+        image.header.seq = self.seq;
+        image.header =
+            self.send_with(image.header, [bytemuck::bytes_of(&image), pixels], Wait::Sleep)?;
+        Ok(image)
+    }
+
+    /// The `seq` the next frame gets. A producer that accepts a new peer continues its own count
+    /// ([`UdsSender::set_next_seq`]), so a reconnected consumer sees the same numbering.
+    pub fn next_seq(&self) -> u64 {
+        self.seq
+    }
+
+    /// Numbers the next frame `seq` (and the ones after it from there).
+    pub fn set_next_seq(&mut self, seq: u64) {
+        self.seq = seq;
     }
 
     /// Like [`UdsSender::send`], but never sleeps: spins while the socket buffer is full (the
     /// busy-poll style).
     pub fn send_spinning(&mut self, header: Header, payload: &[u8]) -> Result<Header, IpcError> {
-        self.send_with(header, payload, Wait::Spin)
+        self.send_with(header, [payload, &[]], Wait::Spin)
     }
 
+    /// Sends one frame whose payload is `payload[0]` then `payload[1]` (one `sendmsg`, no copy
+    /// into a staging buffer).
     fn send_with(
         &mut self,
         mut header: Header,
-        payload: &[u8],
+        payload: [&[u8]; 2],
         wait: Wait,
     ) -> Result<Header, IpcError> {
         header.seq = self.seq;
+        let len = payload[0].len() + payload[1].len();
         let mut prefix = [0u8; FRAME_PREFIX_BYTES];
         prefix[..size_of::<Header>()].copy_from_slice(bytemuck::bytes_of(&header));
-        prefix[size_of::<Header>()..].copy_from_slice(&(payload.len() as u64).to_ne_bytes());
-        let mut parts = [IoSlice::new(&prefix), IoSlice::new(payload)];
+        prefix[size_of::<Header>()..].copy_from_slice(&(len as u64).to_ne_bytes());
+        let mut parts = [IoSlice::new(&prefix), IoSlice::new(payload[0]), IoSlice::new(payload[1])];
         let mut parts = &mut parts[..];
         while !parts.is_empty() {
             match send_vectored(self.stream.as_raw_fd(), parts, wait) {
@@ -253,11 +292,17 @@ pub struct UdsFrame<'a> {
 pub struct UdsReceiver {
     stream: UnixStream,
     prefix: [u8; FRAME_PREFIX_BYTES],
-    buf: Vec<u8>,
+    /// The payload buffer, in `u64`s so a payload starts 8-byte aligned (an image's pixels, after
+    /// its 64-byte [`ImageHeader`], can be read as `f32` in place).
+    buf: Vec<u64>,
+    /// Largest payload accepted (bytes; `buf` holds at least this many).
+    max_payload: usize,
     /// Bytes of the current frame read so far, prefix included.
     got: usize,
     /// Payload length of the current frame, once its prefix is in.
     len: Option<usize>,
+    /// The last whole frame (header, payload length) while its bytes are still in `buf`.
+    last: Option<(Header, usize)>,
     /// The `SO_RCVTIMEO` last set, so a steady timeout costs no system call.
     read_timeout: Option<Duration>,
 }
@@ -267,16 +312,18 @@ impl UdsReceiver {
         Self {
             stream,
             prefix: [0; FRAME_PREFIX_BYTES],
-            buf: vec![0; max_payload],
+            buf: vec![0; max_payload.div_ceil(size_of::<u64>())],
+            max_payload,
             got: 0,
             len: None,
+            last: None,
             read_timeout: None,
         }
     }
 
     /// Largest payload this receiver accepts (bytes); a larger frame is an error.
     pub fn max_payload(&self) -> usize {
-        self.buf.len()
+        self.max_payload
     }
 
     /// Sleeps in the kernel until a whole frame is in; returns `None` when no byte arrived for
@@ -300,12 +347,21 @@ impl UdsReceiver {
         self.read(Wait::Spin)
     }
 
+    /// The frame the last successful receive returned, again, until the next receive reads a
+    /// byte of the frame after it (a consumer that read a frame too early keeps it this way).
+    pub fn last(&self) -> Option<UdsFrame<'_>> {
+        let (header, len) = self.last?;
+        Some(UdsFrame { header, payload: &bytemuck::cast_slice(&self.buf)[..len] })
+    }
+
     fn read(&mut self, wait: Wait) -> Result<Option<UdsFrame<'_>>, IpcError> {
         let fd = self.stream.as_raw_fd();
         loop {
             let target = match self.len {
                 None => &mut self.prefix[self.got..],
-                Some(len) => &mut self.buf[self.got - FRAME_PREFIX_BYTES..len],
+                Some(len) => {
+                    &mut bytemuck::cast_slice_mut(&mut self.buf)[self.got - FRAME_PREFIX_BYTES..len]
+                }
             };
             if target.is_empty() {
                 // `len` is set here: an empty prefix slice means the prefix was parsed.
@@ -313,7 +369,8 @@ impl UdsReceiver {
                 self.got = 0;
                 self.len = None;
                 let header = bytemuck::pod_read_unaligned(&self.prefix[..size_of::<Header>()]);
-                return Ok(Some(UdsFrame { header, payload: &self.buf[..len] }));
+                self.last = Some((header, len));
+                return Ok(self.last());
             }
             match recv(fd, target, wait) {
                 Ok(0) => {
@@ -321,6 +378,8 @@ impl UdsReceiver {
                     return Err(io_err("uds: receive", e));
                 }
                 Ok(n) => {
+                    // The next frame's bytes now overwrite the last one's.
+                    self.last = None;
                     self.got += n;
                     if self.len.is_none() && self.got == FRAME_PREFIX_BYTES {
                         self.len = Some(self.payload_len()?);
@@ -339,16 +398,90 @@ impl UdsReceiver {
         raw.copy_from_slice(&self.prefix[size_of::<Header>()..]);
         let len = u64::from_ne_bytes(raw);
         match usize::try_from(len) {
-            Ok(len) if len <= self.buf.len() => Ok(len),
+            Ok(len) if len <= self.max_payload => Ok(len),
             _ => Err(io_err(
                 "uds: receive",
                 io::Error::new(
                     ErrorKind::InvalidData,
-                    format!("frame of {len} B exceeds the receiver's maximum {} B", self.buf.len()),
+                    format!(
+                        "frame of {len} B exceeds the receiver's maximum {} B",
+                        self.max_payload
+                    ),
                 ),
             )),
         }
     }
+}
+
+/// An image frame received over a socket ([`UdsSender::send_image`]): its header and its pixels,
+/// which lie in the receiver's buffer (copied there out of the socket).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UdsImage<'a> {
+    header: ImageHeader,
+    data: &'a [u8],
+}
+
+// The pixels follow the header in an 8-byte-aligned buffer: f32 depth can be read in place.
+const _: () = assert!(size_of::<ImageHeader>().is_multiple_of(size_of::<f32>()));
+
+impl<'a> UdsImage<'a> {
+    /// Reads an image out of a received frame of `topic` (named in the error of a malformed one).
+    pub fn parse(frame: UdsFrame<'a>, topic: &str) -> Result<Self, IpcError> {
+        let bad = |why: String| IpcError::BadFrame {
+            topic: topic.into(),
+            seq: frame.header.seq,
+            source: ms3l_schemas::SchemaError::BadImage(why),
+        };
+        let split = size_of::<ImageHeader>();
+        let Some((head, data)) = frame.payload.split_at_checked(split) else {
+            return Err(bad(format!(
+                "{} B frame is shorter than an image header",
+                frame.payload.len()
+            )));
+        };
+        let mut header: ImageHeader = bytemuck::pod_read_unaligned(head);
+        header.header = frame.header;
+        header.validate(data.len()).map_err(|source| IpcError::BadFrame {
+            topic: topic.into(),
+            seq: frame.header.seq,
+            source,
+        })?;
+        Ok(Self { header, data: &data[..header.payload_bytes()] })
+    }
+
+    /// The image header (its `header` is the frame's, with the sender's `seq`).
+    pub fn header(&self) -> &ImageHeader {
+        &self.header
+    }
+
+    /// The pixel bytes, `stride_bytes` per row.
+    pub fn pixels(&self) -> &'a [u8] {
+        self.data
+    }
+
+    /// The pixels as f32 (a `Depth32F` image); `None` for another encoding.
+    pub fn depth(&self) -> Option<&'a [f32]> {
+        if self.header.encoding().ok()? != ImageEncoding::Depth32F {
+            return None;
+        }
+        bytemuck::try_cast_slice(self.data).ok()
+    }
+}
+
+/// The socket file of `topic` in `dir` (`camera/left` → `DIR/camera_left.sock`); refused when the
+/// path does not fit a Unix socket address (107 bytes).
+pub fn socket_path(dir: &Path, topic: &str) -> Result<PathBuf, IpcError> {
+    let path = dir.join(format!("{}.sock", topic.replace('/', "_")));
+    let limit = 107;
+    if path.as_os_str().len() > limit {
+        let why =
+            format!("{} B is longer than a socket path may be ({limit} B)", path.as_os_str().len());
+        return Err(io_err(
+            format!("uds: socket for {topic} in {}", dir.display()),
+            io::Error::new(ErrorKind::InvalidInput, why),
+        ));
+    }
+    Ok(path)
 }
 
 #[cfg(test)]
@@ -466,6 +599,56 @@ mod tests {
         let (a, mut b) = UdsConnection::pair(4).unwrap();
         drop(a);
         assert!(b.sender.send(header(1), b"1").is_err(), "EPIPE, not SIGPIPE");
+    }
+
+    #[test]
+    fn images_cross_with_their_header_and_depth_reads_in_place() {
+        let (mut a, mut b) = UdsConnection::pair(64 + 4 * 3 * 2).unwrap();
+        let depth = [0.5f32, 1.0, 1.5, 2.0, f32::NAN, 3.0];
+        let image = ImageHeader::packed(header(42), 3, 2, ImageEncoding::Depth32F);
+        a.sender.set_next_seq(9);
+        let sent = a.sender.send_image(image, bytemuck::cast_slice(&depth)).unwrap();
+        assert_eq!((sent.header.seq, a.sender.next_seq()), (9, 10));
+        let frame = b.receiver.wait(WAIT).unwrap().unwrap();
+        let got = UdsImage::parse(frame, "camera/depth").unwrap();
+        assert_eq!(*got.header(), sent);
+        let values = got.depth().expect("f32 in place");
+        assert_eq!(&values[..4], &depth[..4]);
+        assert!(values[4].is_nan());
+        // Kept until the next frame's bytes arrive.
+        assert_eq!(b.receiver.last().unwrap().header, sent.header);
+        let rgb = ImageHeader::packed(header(43), 2, 1, ImageEncoding::Rgb8);
+        a.sender.send_image(rgb, &[1, 2, 3, 4, 5, 6, 7]).unwrap();
+        let frame = b.receiver.wait(WAIT).unwrap().unwrap();
+        let got = UdsImage::parse(frame, "camera/left").unwrap();
+        assert_eq!((got.pixels(), got.depth()), (&[1u8, 2, 3, 4, 5, 6][..], None));
+
+        // Too few pixels to send; a frame that is not an image is named by topic and seq.
+        let err = a.sender.send_image(rgb, &[1, 2]).unwrap_err();
+        assert!(format!("{:?}", err).contains("needs 6 B, 2 B given"), "{err:?}");
+        a.sender.send(header(44), b"short").unwrap();
+        let frame = b.receiver.wait(WAIT).unwrap().unwrap();
+        let err = UdsImage::parse(frame, "camera/left").unwrap_err();
+        assert_eq!(err.to_string(), "topic camera/left: frame seq 11 is malformed");
+        let mut lying = ImageHeader::packed(header(45), 100, 100, ImageEncoding::Rgb8);
+        lying.header.seq = 12;
+        let mut bytes = bytemuck::bytes_of(&lying).to_vec();
+        bytes.extend_from_slice(&[0; 8]);
+        a.sender.send(lying.header, &bytes).unwrap();
+        let frame = b.receiver.wait(WAIT).unwrap().unwrap();
+        let err = UdsImage::parse(frame, "camera/left").unwrap_err();
+        let cause = std::error::Error::source(&err).unwrap().to_string();
+        assert!(cause.contains("needs 30000 B, payload has 8 B"), "{cause}");
+    }
+
+    #[test]
+    fn socket_paths_name_the_topic_and_fit_an_address() {
+        let p = socket_path(Path::new("/run/ms3l"), "camera/left").unwrap();
+        assert_eq!(p, Path::new("/run/ms3l/camera_left.sock"));
+        let long = "/x".repeat(60);
+        let err = socket_path(Path::new(&long), "camera/depth").unwrap_err();
+        let cause = std::error::Error::source(&err).unwrap().to_string();
+        assert!(cause.contains("longer than a socket path may be"), "{cause}");
     }
 
     #[test]

@@ -92,6 +92,7 @@ pub fn run(ms3l: &Path, out: &Path, mut progress: impl FnMut(&str)) -> Result<Al
         width: 336,
         height: 188,
         floor_samples: 5000,
+        spin_us: 0,
         work_dir: out.join("latency"),
         ms3l: ms3l.to_path_buf(),
     };

@@ -223,6 +223,7 @@ impl IoxPing {
         }
         let mut ns = Vec::with_capacity(config.samples);
         for i in 0..config.warmup + config.samples {
+            gap(config);
             let latency = self
                 .frame(payload, FrameKind::Measured, child)?
                 .with_context(|| format!("no acknowledgement for frame {i}"))?;
@@ -276,6 +277,13 @@ impl IoxPing {
     }
 }
 
+/// Sleeps the configured pause between round trips (the peer sleeps waiting meanwhile).
+fn gap(config: &BenchConfig) {
+    if config.gap_us > 0 {
+        std::thread::sleep(Duration::from_micros(config.gap_us));
+    }
+}
+
 fn ping_uds(
     uds: &mut UdsConnection,
     wake: Wake,
@@ -284,6 +292,7 @@ fn ping_uds(
 ) -> Result<Vec<u64>> {
     let mut ns = Vec::with_capacity(config.samples);
     for i in 0..config.warmup + config.samples {
+        gap(config);
         let stamp = monotonic_ns();
         let sent = uds_send(&mut uds.sender, wake, header(stamp), frame)?;
         let ack = uds_wait(&mut uds.receiver, wake)?;

@@ -87,6 +87,10 @@ pub struct BenchConfig {
     pub wakes: Vec<Wake>,
     /// Pin the pinger to CPU 0 and the ponger to CPU 1 (when the machine has two).
     pub pin: bool,
+    /// Pause between two round trips (µs; 0: back to back). A pipeline's threads sleep a frame
+    /// period between frames, and a CPU that idled that long wakes slower than one kept busy.
+    #[serde(default)]
+    pub gap_us: u64,
 }
 
 impl Default for BenchConfig {
@@ -98,6 +102,7 @@ impl Default for BenchConfig {
             transports: vec![Transport::Iceoryx2, Transport::Uds],
             wakes: vec![Wake::Event, Wake::Poll],
             pin: true,
+            gap_us: 0,
         }
     }
 }

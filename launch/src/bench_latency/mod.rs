@@ -28,7 +28,7 @@ use serde::Serialize;
 use crate::bench_ipc::{self, BenchConfig, Transport, Wake, percentile};
 
 mod report;
-pub use report::{frame_csvs, histograms, json, table};
+pub use report::{CopyingOverIdle, copying_over_idle, frame_csvs, histograms, json, table};
 
 /// What runs beside the measured chain.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
@@ -36,6 +36,10 @@ pub use report::{frame_csvs, histograms, json, table};
 pub enum Variant {
     /// Nothing else.
     Idle,
+    /// The idle set with camera frames passed through Unix sockets (`ms3l_ipc::uds`: copied into
+    /// the kernel and out again) instead of shared memory: the peer line the others are read
+    /// against.
+    Copying,
     /// The recorder writing every frame (tele-operation: every frame is a demonstration frame).
     Recorder,
     /// `ms3l-trainer` at background priority training the whole time, on the dataset the
@@ -49,13 +53,14 @@ pub enum Variant {
 impl Variant {
     /// Every variant, in the order `bench latency` runs them (the trainer needs the recorder's
     /// dataset, so it comes after it).
-    pub const ALL: [Variant; 4] =
-        [Variant::Idle, Variant::Recorder, Variant::Trainer, Variant::Visualizer];
+    pub const ALL: [Variant; 5] =
+        [Variant::Idle, Variant::Copying, Variant::Recorder, Variant::Trainer, Variant::Visualizer];
 
     /// The variant's name in tables and JSON.
     pub fn name(self) -> &'static str {
         match self {
             Variant::Idle => "idle",
+            Variant::Copying => "copying",
             Variant::Recorder => "recorder",
             Variant::Trainer => "trainer",
             Variant::Visualizer => "visualizer",
@@ -78,6 +83,8 @@ pub struct LatencyConfig {
     pub height: u32,
     /// 64 B Unix-socket round trips for the wake-up floor.
     pub floor_samples: usize,
+    /// `ms3l-inference --spin-us` (0: it sleeps on each frame's event).
+    pub spin_us: u64,
     /// Where the launch files, traces and run folders go.
     pub work_dir: PathBuf,
     /// The `ms3l` executable (it launches the sets and the floor's peer).
@@ -235,6 +242,10 @@ pub struct LatencyReport {
     pub floor_p99_us: f64,
     /// Its median (µs).
     pub floor_p50_us: f64,
+    /// The same wake-up after the peer slept a 30 fps frame period between messages, as the
+    /// pipeline's threads do (µs): (p50, p99). On CPUs that halt when idle it is several times
+    /// the back-to-back floor.
+    pub sleeping_floor_us: (f64, f64),
     /// Per variant.
     pub variants: Vec<VariantResult>,
 }
@@ -368,10 +379,25 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
+/// Where the copying variant's sockets go: a short path (a socket address holds 107 bytes, the
+/// work folder may be deep).
+fn socket_dir() -> PathBuf {
+    std::env::temp_dir().join(format!("ms3l-lat-{}", std::process::id()))
+}
+
 /// The launch file of a variant (`port`: the visualizer's).
 fn launch_file(variant: Variant, config: &LatencyConfig, dir: &Path, port: u16) -> String {
     let link = dir.join("create2");
     let q = |p: &Path| p.display().to_string().replace('\\', "\\\\").replace('"', "\\\"");
+    // The copying variant's frames go over sockets; the simulator is ready at its first frame's
+    // truth (no `camera/left` in shared memory then).
+    let (sim_extra, inference_extra, sim_ready) = match variant {
+        Variant::Copying => {
+            let uds = format!(r#", "--camera-uds", "{}""#, q(&socket_dir()));
+            (uds.clone(), uds, "sim/truth")
+        }
+        _ => (String::new(), String::new(), "camera/left"),
+    };
     let mut text = format!(
         r#"[launch]
 name = "latency-{name}"
@@ -392,15 +418,15 @@ ready = {{ topic = "base/state" }}
 [[process]]
 name = "sim"
 command = "ms3l-sim"
-args = ["--realtime", "--no-base-state", "--scene", "hallway", "--width", "{w}", "--height", "{h}", "--mode", "teleop"]
+args = ["--realtime", "--no-base-state", "--scene", "hallway", "--width", "{w}", "--height", "{h}", "--mode", "teleop"{sim_extra}]
 priority = "realtime"
 after = ["base"]
-ready = {{ topic = "camera/left" }}
+ready = {{ topic = "{sim_ready}" }}
 
 [[process]]
 name = "inference"
 command = "ms3l-inference"
-args = ["--preset", "quick", "--mode", "teleop"]
+args = ["--preset", "quick", "--mode", "teleop", "--spin-us", "{spin}"{inference_extra}]
 priority = "realtime"
 after = ["sim"]
 ready = {{ topic = "policy/decision" }}
@@ -411,9 +437,10 @@ ready = {{ topic = "policy/decision" }}
         base = q(&dir.join("base.csv")),
         w = config.width,
         h = config.height,
+        spin = config.spin_us,
     );
     match variant {
-        Variant::Idle => {}
+        Variant::Idle | Variant::Copying => {}
         // Into D_n⁰'s place, so the trainer variant trains on it.
         Variant::Recorder => text.push_str(
             r#"
@@ -656,6 +683,9 @@ pub fn run_variant(variant: Variant, config: &LatencyConfig) -> Result<VariantRe
         ensure!(messages > 0, "the Foxglove client received nothing from the visualizer");
     }
     stop_launch(&mut child)?;
+    if variant == Variant::Copying {
+        let _ = std::fs::remove_dir_all(socket_dir());
+    }
     let base = read_base_trace(&dir.join("base.csv"))?;
     let reads = read_emulator_trace(&dir.join("emulator.csv"))?;
     // The window: `frames` decisions after the warm-up.
@@ -671,15 +701,16 @@ pub fn run_variant(variant: Variant, config: &LatencyConfig) -> Result<VariantRe
 }
 
 /// The wake-up floor of this machine now: 64 B over a Unix socket, event wake-up, as
-/// `ms3l bench ipc` measures it. Returns (p50, p99) in µs.
-pub fn floor(config: &LatencyConfig) -> Result<(f64, f64)> {
+/// `ms3l bench ipc` measures it, with `gap` between round trips. Returns (p50, p99) in µs.
+pub fn floor(config: &LatencyConfig, samples: usize, gap: Duration) -> Result<(f64, f64)> {
     let bench = BenchConfig {
-        samples: config.floor_samples,
-        warmup: config.floor_samples / 10,
+        samples,
+        warmup: samples / 10,
         payloads: vec![64],
         transports: vec![Transport::Uds],
         wakes: vec![Wake::Event],
         pin: true,
+        gap_us: gap.as_micros() as u64,
     };
     let mut peer = Command::new(&config.ms3l);
     peer.args(["bench", "ipc-peer"]);
@@ -690,9 +721,18 @@ pub fn floor(config: &LatencyConfig) -> Result<(f64, f64)> {
 
 /// Runs the floor and every variant.
 pub fn run(config: &LatencyConfig, mut progress: impl FnMut(&str)) -> Result<LatencyReport> {
-    let (floor_p50_us, floor_p99_us) = floor(config).context("wake-up floor")?;
+    let (floor_p50_us, floor_p99_us) =
+        floor(config, config.floor_samples, Duration::ZERO).context("wake-up floor")?;
     progress(&format!(
         "floor: 64 B Unix-socket wake-up p50 {floor_p50_us:.1} µs, p99 {floor_p99_us:.1} µs"
+    ));
+    // A tenth of the samples: each waits a frame period.
+    let sleeping_floor_us =
+        floor(config, (config.floor_samples / 10).max(20), Duration::from_nanos(33_333_333))
+            .context("wake-up floor after a frame period of sleep")?;
+    progress(&format!(
+        "the same after 33 ms of sleep: p50 {:.1} µs, p99 {:.1} µs",
+        sleeping_floor_us.0, sleeping_floor_us.1
     ));
     let mut variants = vec![];
     for &v in &config.variants {
@@ -707,7 +747,7 @@ pub fn run(config: &LatencyConfig, mut progress: impl FnMut(&str)) -> Result<Lat
         ));
         variants.push(r);
     }
-    Ok(LatencyReport { floor_p99_us, floor_p50_us, variants })
+    Ok(LatencyReport { floor_p99_us, floor_p50_us, sleeping_floor_us, variants })
 }
 
 #[cfg(test)]

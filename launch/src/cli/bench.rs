@@ -33,6 +33,10 @@ pub enum Command {
         /// Do not pin the two processes to CPUs 0 and 1.
         #[arg(long)]
         no_pin: bool,
+        /// Pause between round trips (µs): 33333 measures the wake-up of a thread that slept a
+        /// 30 fps frame period, as the pipeline's do (0: back to back).
+        #[arg(long, default_value_t = 0)]
+        gap_us: u64,
     },
     /// Forward pass: Rust (tch) against PyTorch eager on the same network, threads and inputs.
     Inference {
@@ -46,32 +50,7 @@ pub enum Command {
     },
     /// End-to-end latency of a real process set: frame → inference → base driver → the Create 2
     /// emulator's read, per stage, per variant, against the wake-up floor of the same run.
-    Latency {
-        /// Print the JSON instead of the table.
-        #[arg(long)]
-        json: bool,
-        /// Frames measured per variant (after the warm-up).
-        #[arg(long, default_value_t = 900)]
-        frames: usize,
-        /// Frames skipped at the start of each variant.
-        #[arg(long, default_value_t = 60)]
-        warmup: usize,
-        /// Variants (default all).
-        #[arg(long, value_enum, value_delimiter = ',')]
-        variants: Vec<ms3l::bench_latency::Variant>,
-        /// Rendered frame size (the quick preset's 336×188 by default).
-        #[arg(long, default_value_t = 336)]
-        width: u32,
-        #[arg(long, default_value_t = 188)]
-        height: u32,
-        /// Round trips of the 64 B wake-up floor.
-        #[arg(long, default_value_t = 5_000)]
-        floor_samples: usize,
-        /// Folder for the report (latency.md, latency.json, one PNG per variant) and each
-        /// variant's launch file, traces and logs (default: runs/bench-latency-<unix seconds>).
-        #[arg(long)]
-        out: Option<std::path::PathBuf>,
-    },
+    Latency(LatencyArgs),
     /// The dataset writer against the disk's plain sequential write speed, same run.
     Recorder {
         #[arg(long)]
@@ -96,6 +75,38 @@ pub enum Command {
     /// The second process of `bench ipc` (started by it).
     #[command(hide = true)]
     IpcPeer,
+}
+
+#[derive(clap::Args)]
+pub struct LatencyArgs {
+    /// Print the JSON instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Frames measured per variant (after the warm-up).
+    #[arg(long, default_value_t = 900)]
+    pub frames: usize,
+    /// Frames skipped at the start of each variant.
+    #[arg(long, default_value_t = 60)]
+    pub warmup: usize,
+    /// Variants (default all).
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub variants: Vec<ms3l::bench_latency::Variant>,
+    /// Rendered frame size (the quick preset's 336×188 by default).
+    #[arg(long, default_value_t = 336)]
+    pub width: u32,
+    #[arg(long, default_value_t = 188)]
+    pub height: u32,
+    /// Round trips of the 64 B wake-up floor.
+    #[arg(long, default_value_t = 5_000)]
+    pub floor_samples: usize,
+    /// Folder for the report (latency.md, latency.json, one PNG per variant) and each
+    /// variant's launch file, traces and logs (default: runs/bench-latency-<unix seconds>).
+    #[arg(long)]
+    pub out: Option<std::path::PathBuf>,
+    /// `ms3l-inference --spin-us`: busy-poll for each frame from this long before it is due
+    /// (µs; 0 sleeps on the frame's event).
+    #[arg(long, default_value_t = 0)]
+    pub spin_us: u64,
 }
 
 #[derive(clap::Args)]
@@ -138,9 +149,7 @@ pub fn run(what: Command) -> Result<ExitCode> {
     match what {
         Command::Inference { args } => learn_bench(What::Inference, args),
         Command::Training { args } => learn_bench(What::Training, args),
-        Command::Latency { json, frames, warmup, variants, width, height, floor_samples, out } => {
-            latency(json, frames, warmup, variants, (width, height), floor_samples, out)
-        }
+        Command::Latency(args) => latency(args),
         Command::Recorder { json, frames, dir } => {
             let dir = dir
                 .unwrap_or_else(std::env::temp_dir)
@@ -183,9 +192,9 @@ pub fn run(what: Command) -> Result<ExitCode> {
             bench_ipc::run_peer_from_env().context("benchmark peer")?;
             Ok(ExitCode::SUCCESS)
         }
-        Command::Ipc { json, samples, warmup, payloads, transport, wake, no_pin } => {
+        Command::Ipc { json, samples, warmup, payloads, transport, wake, no_pin, gap_us } => {
             let mut config =
-                BenchConfig { samples, warmup, pin: !no_pin, ..BenchConfig::default() };
+                BenchConfig { samples, warmup, pin: !no_pin, gap_us, ..BenchConfig::default() };
             if !payloads.is_empty() {
                 config.payloads = payloads;
             }
@@ -230,16 +239,10 @@ fn default_out(kind: &str) -> std::path::PathBuf {
     std::path::PathBuf::from(format!("runs/{kind}-{secs}"))
 }
 
-fn latency(
-    json: bool,
-    frames: usize,
-    warmup: usize,
-    variants: Vec<ms3l::bench_latency::Variant>,
-    (width, height): (u32, u32),
-    floor_samples: usize,
-    out: Option<std::path::PathBuf>,
-) -> Result<ExitCode> {
+fn latency(args: LatencyArgs) -> Result<ExitCode> {
     use ms3l::bench_latency::{self as lat, LatencyConfig, Variant};
+    let LatencyArgs { json, frames, warmup, variants, width, height, floor_samples, out, spin_us } =
+        args;
     anyhow::ensure!(frames > 0, "--frames must be at least 1");
     let out = out.unwrap_or_else(|| default_out("bench-latency"));
     std::fs::create_dir_all(&out).with_context(|| format!("create {}", out.display()))?;
@@ -251,6 +254,7 @@ fn latency(
         width,
         height,
         floor_samples: floor_samples.max(100),
+        spin_us,
         work_dir: out.clone(),
         ms3l: std::env::current_exe().context("locate the ms3l executable")?,
     };

@@ -122,6 +122,59 @@ impl ModelLoader {
     }
 }
 
+/// When to busy-poll for the next camera frame instead of sleeping on its event. A thread that
+/// slept a whole frame period wakes late on a machine whose idle CPUs halt (on the 2-core VM:
+/// 64 B Unix-socket wake-up p50 118 µs after a 33 ms sleep against 15 µs back to back, `ms3l bench
+/// ipc --gap-us 33333`), so inference sleeps until shortly before the next frame is due and spins
+/// from there. The period is learnt from the frames' own stamps; a frame later than the window
+/// falls back to sleeping, so a stalled camera costs no more than one window of spinning.
+#[derive(Debug, Clone)]
+pub struct FramePacer {
+    lead_ns: u64,
+    period_ns: Option<f64>,
+    last_stamp_ns: Option<u64>,
+}
+
+impl FramePacer {
+    /// Spins from `lead` before a frame is due to `lead` after; a zero lead never spins.
+    pub fn new(lead: std::time::Duration) -> Self {
+        Self {
+            lead_ns: u64::try_from(lead.as_nanos()).unwrap_or(u64::MAX),
+            period_ns: None,
+            last_stamp_ns: None,
+        }
+    }
+
+    /// Learns from a frame's capture stamp (ns, CLOCK_MONOTONIC). A gap of more than 1.5 periods
+    /// (a dropped frame, a paused episode) restarts the count without changing the period.
+    pub fn observe(&mut self, stamp_ns: u64) {
+        if let Some(last) = self.last_stamp_ns.filter(|&last| stamp_ns > last) {
+            let delta = (stamp_ns - last) as f64;
+            self.period_ns = match self.period_ns {
+                // A camera's period lies between 5 ms (200 fps) and 1 s.
+                None if (5e6..1e9).contains(&delta) => Some(delta),
+                Some(p) if delta < 1.5 * p => Some(p + 0.05 * (delta - p)),
+                p => p,
+            };
+        }
+        self.last_stamp_ns = Some(stamp_ns);
+    }
+
+    /// The learnt frame period (ns).
+    pub fn period_ns(&self) -> Option<f64> {
+        self.period_ns
+    }
+
+    /// The busy-poll window `(start, end)` for the next frame (ns), once the period is known.
+    pub fn window(&self) -> Option<(u64, u64)> {
+        if self.lead_ns == 0 {
+            return None;
+        }
+        let due = self.last_stamp_ns? + self.period_ns? as u64;
+        Some((due.saturating_sub(self.lead_ns), due.saturating_add(self.lead_ns)))
+    }
+}
+
 /// What the operator's buttons impose on a decision.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Overrides {
@@ -152,6 +205,40 @@ pub fn apply_overrides(cmd: &mut BaseCmd, decision: &mut PolicyDecision, overrid
 mod tests {
     use super::*;
     use ms3l_schemas::FixedPath;
+
+    #[test]
+    fn the_pacer_learns_the_period_and_spins_around_the_next_frame() {
+        use std::time::Duration;
+        const MS: u64 = 1_000_000;
+        let mut p = FramePacer::new(Duration::from_micros(1500));
+        assert_eq!(p.window(), None, "nothing known yet");
+        p.observe(100 * MS);
+        assert_eq!(p.window(), None, "one frame gives no period");
+        p.observe(133 * MS);
+        assert_eq!(p.window(), Some((164_500_000, 167_500_000)));
+        // Jitter moves the estimate slowly; a dropped frame (a 2-period gap) does not move it.
+        p.observe(167 * MS);
+        assert!((p.period_ns().unwrap() - 33.05e6).abs() < 1.0, "{:?}", p.period_ns());
+        p.observe(233 * MS);
+        assert!((p.period_ns().unwrap() - 33.05e6).abs() < 1.0);
+        let (start, end) = p.window().unwrap();
+        assert_eq!(
+            (start, end),
+            (233 * MS + 33_050_000 - 1_500_000, 233 * MS + 33_050_000 + 1_500_000)
+        );
+        // A clock that does not advance (a repeated stamp) teaches nothing.
+        p.observe(233 * MS);
+        assert!((p.period_ns().unwrap() - 33.05e6).abs() < 1.0);
+        // No lead, no spinning; a first gap outside 5 ms–1 s is no camera period.
+        let mut off = FramePacer::new(Duration::ZERO);
+        off.observe(0);
+        off.observe(33 * MS);
+        assert_eq!(off.window(), None);
+        let mut odd = FramePacer::new(Duration::from_millis(1));
+        odd.observe(0);
+        odd.observe(MS);
+        assert_eq!(odd.period_ns(), None);
+    }
 
     #[test]
     fn the_estop_stops_and_unrecords_whatever_was_decided() {

@@ -12,15 +12,19 @@
 //! `--lockstep` produces frame N+1 only once the command for frame N has arrived, which makes a
 //! run deterministic for a given scene, seed and command sequence.
 
+use std::cell::RefCell;
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, ValueEnum};
 use ms3l_ipc::topics::{self, Delivery};
+use ms3l_ipc::uds::{self, UdsListener, UdsSender};
 use ms3l_ipc::{
     CallbackProgression, ImageLimits, ImagePublisher, Ipc, Publisher, Subscriber, monotonic_ns,
     shutdown,
 };
+use ms3l_runtime::logging::error_chain;
 use ms3l_schemas::limits::create2;
 use ms3l_schemas::*;
 use ms3l_sim::{DepthMode, Direction, Sim, SimConfig, Twist};
@@ -70,6 +74,11 @@ struct Args {
     /// the dead-man only in `teleop` and `dagger`.
     #[arg(long, default_value = "teleop")]
     mode: ControlMode,
+    /// Send camera frames over Unix sockets in DIR (`camera_left.sock`, `camera_depth.sock`; one
+    /// consumer each, `ms3l-inference --camera-uds DIR`) instead of shared memory: the copying
+    /// baseline of `ms3l bench latency`. Every other topic stays in shared memory.
+    #[arg(long, value_name = "DIR")]
+    camera_uds: Option<std::path::PathBuf>,
 }
 
 /// The episode state that `run/control` changes.
@@ -94,9 +103,92 @@ enum Drive {
     Expert,
 }
 
+/// Where camera frames go.
+enum Camera {
+    /// Shared memory: rendered in place into loaned samples.
+    Shm { left: ImagePublisher, depth: ImagePublisher },
+    /// The copying baseline (a `RefCell`: sending needs `&mut`, the topics are shared).
+    Uds(RefCell<CopyingCamera>),
+}
+
+/// Frames rendered into buffers of the simulator's own and written into Unix sockets.
+struct CopyingCamera {
+    left: SocketOut,
+    depth: SocketOut,
+    rgb: Vec<u8>,
+    depth_map: Vec<f32>,
+    /// The next frame's number (kept across consumers, as a topic's publisher keeps its count).
+    seq: u64,
+}
+
+/// One socket with at most one consumer.
+struct SocketOut {
+    listener: UdsListener,
+    peer: Option<UdsSender>,
+    topic: &'static str,
+}
+
+impl SocketOut {
+    fn bind(dir: &Path, topic: &'static str) -> Result<Self> {
+        let path = uds::socket_path(dir, topic)?;
+        Ok(Self { listener: UdsListener::bind(&path)?, peer: None, topic })
+    }
+
+    /// Sends `image` to the consumer, taking one that connected since; a consumer that went away
+    /// is dropped (the next one may connect).
+    fn send(&mut self, image: ImageHeader, bytes: &[u8]) -> Result<()> {
+        if self.peer.is_none()
+            && let Some(c) = self.listener.accept(Duration::ZERO, 0)?
+        {
+            tracing::info!(topic = self.topic, "socket consumer connected");
+            self.peer = Some(c.sender);
+        }
+        if let Some(peer) = &mut self.peer {
+            peer.set_next_seq(image.header.seq);
+            if let Err(e) = peer.send_image(image, bytes) {
+                tracing::warn!(topic = self.topic, error = %error_chain(&e), "socket consumer gone");
+                self.peer = None;
+            }
+        }
+        Ok(())
+    }
+}
+
+impl CopyingCamera {
+    fn new(dir: &Path, width: u32, height: u32) -> Result<Self> {
+        std::fs::create_dir_all(dir).with_context(|| format!("create {}", dir.display()))?;
+        let pixels = width as usize * height as usize;
+        Ok(Self {
+            left: SocketOut::bind(dir, topics::CAMERA_LEFT.name)?,
+            depth: SocketOut::bind(dir, topics::CAMERA_DEPTH.name)?,
+            rgb: vec![0; pixels * 3],
+            depth_map: vec![0.0; pixels],
+            seq: 0,
+        })
+    }
+
+    /// Renders, stamps when rendering ends, and sends the frame then its depth map; returns the
+    /// frame's header and the render time (ns).
+    fn publish(&mut self, sim: &mut Sim, born: Header) -> Result<(Header, u64)> {
+        let cam = *sim.camera();
+        let render_start = monotonic_ns();
+        sim.render(&mut self.rgb, &mut self.depth_map)?;
+        let mut frame = Header { stamp_ns: monotonic_ns(), seq: self.seq, ..born };
+        self.seq += 1;
+        let left = ImageHeader::packed(frame, cam.width, cam.height, ImageEncoding::Rgb8);
+        self.left.send(left, &self.rgb)?;
+        frame = left.header;
+        let mut depth = born;
+        depth.seq = frame.seq;
+        depth.derive_from_frame(&frame);
+        let map = ImageHeader::packed(depth, cam.width, cam.height, ImageEncoding::Depth32F);
+        self.depth.send(map, bytemuck::cast_slice(&self.depth_map))?;
+        Ok((frame, frame.stamp_ns.saturating_sub(render_start)))
+    }
+}
+
 struct Topics {
-    left: ImagePublisher,
-    depth: ImagePublisher,
+    camera: Camera,
     ranges: Publisher<UltrasonicRanges>,
     state: Option<Publisher<BaseState>>,
     truth: Publisher<SimTruth>,
@@ -106,17 +198,25 @@ struct Topics {
 }
 
 impl Topics {
-    fn new(ipc: &Ipc, width: u32, height: u32, base_state: bool) -> Result<Self> {
+    fn new(ipc: &Ipc, args: &Args) -> Result<Self> {
+        let (width, height) = (args.width, args.height);
         let limits = ImageLimits { width, height };
+        let camera = match &args.camera_uds {
+            Some(dir) => Camera::Uds(RefCell::new(CopyingCamera::new(dir, width, height)?)),
+            None => Camera::Shm {
+                left: ipc.image_publisher(
+                    topics::CAMERA_LEFT,
+                    limits.max_payload_bytes(&topics::CAMERA_LEFT),
+                )?,
+                depth: ipc.image_publisher(
+                    topics::CAMERA_DEPTH,
+                    limits.max_payload_bytes(&topics::CAMERA_DEPTH),
+                )?,
+            },
+        };
+        let base_state = !args.no_base_state;
         Ok(Self {
-            left: ipc.image_publisher(
-                topics::CAMERA_LEFT,
-                limits.max_payload_bytes(&topics::CAMERA_LEFT),
-            )?,
-            depth: ipc.image_publisher(
-                topics::CAMERA_DEPTH,
-                limits.max_payload_bytes(&topics::CAMERA_DEPTH),
-            )?,
+            camera,
             ranges: ipc.publisher()?,
             state: if base_state { Some(ipc.publisher()?) } else { None },
             truth: ipc.publisher()?,
@@ -130,8 +230,10 @@ impl Topics {
     /// sent: in lockstep the next frame waits for a command on this one, so a late inference
     /// process must get it.
     fn update_connections(&self) -> Result<()> {
-        self.left.update_connections()?;
-        self.depth.update_connections()?;
+        if let Camera::Shm { left, depth } = &self.camera {
+            left.update_connections()?;
+            depth.update_connections()?;
+        }
         self.ranges.update_connections()?;
         if let Some(state) = &self.state {
             state.update_connections()?;
@@ -155,17 +257,23 @@ impl Topics {
         if let Some(r) = sim.take_sonar() {
             self.ranges.publish(born, &r)?;
         }
-        let mut left = self.left.loan(born, cam.width, cam.height, ImageEncoding::Rgb8)?;
-        let mut depth = self.depth.loan(born, cam.width, cam.height, ImageEncoding::Depth32F)?;
-        let render_start = monotonic_ns();
-        sim.render(left.pixels_mut(), depth.depth_mut())?;
-        // Stamped when rendering ends: the moment a camera would deliver the frame.
-        let rendered = monotonic_ns();
-        left.header_mut().header.stamp_ns = rendered;
-        let frame = left.send()?.header;
-        let render_us = (rendered.saturating_sub(render_start) / 1000) as u32;
-        depth.header_mut().header.derive_from_frame(&frame);
-        depth.send()?;
+        let (frame, render_ns) = match &self.camera {
+            Camera::Shm { left, depth } => {
+                let mut left = left.loan(born, cam.width, cam.height, ImageEncoding::Rgb8)?;
+                let mut depth = depth.loan(born, cam.width, cam.height, ImageEncoding::Depth32F)?;
+                let render_start = monotonic_ns();
+                sim.render(left.pixels_mut(), depth.depth_mut())?;
+                // Stamped when rendering ends: the moment a camera would deliver the frame.
+                let rendered = monotonic_ns();
+                left.header_mut().header.stamp_ns = rendered;
+                let frame = left.send()?.header;
+                depth.header_mut().header.derive_from_frame(&frame);
+                depth.send()?;
+                (frame, rendered.saturating_sub(render_start))
+            }
+            Camera::Uds(copying) => copying.borrow_mut().publish(sim, born)?,
+        };
+        let render_us = (render_ns / 1000) as u32;
         let mut derived = born;
         derived.derive_from_frame(&frame);
         if let Some(state) = &self.state {
@@ -198,7 +306,7 @@ fn main() -> Result<()> {
     let mut episode = Episode { mode: args.mode, number: 0, frames_left: None, paused: false };
     let world = World { scene, config };
     let ipc = Ipc::new("sim").context("join the iceoryx2 domain")?;
-    let topics = Topics::new(&ipc, args.width, args.height, !args.no_base_state)?;
+    let topics = Topics::new(&ipc, &args)?;
     tracing::info!(
         scene = %path.display(),
         seed = args.seed,
