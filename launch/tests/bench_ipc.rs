@@ -44,8 +44,12 @@ fn one_transport_and_wake_style_alone() {
         transports: vec![Transport::Uds],
         wakes: vec![Wake::Poll],
         pin: false,
+        gap_us: 2_000,
     };
+    let start = std::time::Instant::now();
     let results = bench_ipc::run(&config, peer(), |_| {}).unwrap();
+    // 55 round trips, each after a 2 ms pause.
+    assert!(start.elapsed() >= std::time::Duration::from_millis(110), "{:?}", start.elapsed());
     assert_eq!(results.len(), 1);
     assert_eq!((results[0].transport, results[0].wake), (Transport::Uds, Wake::Poll));
     // Neither target can be judged on this run.

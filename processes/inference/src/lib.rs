@@ -3,6 +3,8 @@
 #![warn(missing_docs)]
 #![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used))]
 
+pub mod control_loop;
+
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 

@@ -104,6 +104,8 @@ enum Drive {
 }
 
 /// Where camera frames go.
+// One per process, built once: the size difference between the variants costs nothing.
+#[allow(clippy::large_enum_variant)]
 enum Camera {
     /// Shared memory: rendered in place into loaned samples.
     Shm { left: ImagePublisher, depth: ImagePublisher },
