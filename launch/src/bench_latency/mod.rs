@@ -406,6 +406,7 @@ name = "latency-{name}"
 name = "create2"
 command = "ms3l-create2-emu"
 args = ["--link", "{link}", "--trace", "{emu}"]
+priority = "realtime"
 
 [[process]]
 name = "base"

@@ -219,19 +219,16 @@ impl ControlLoop {
                     return Ok(false);
                 };
                 let taken_ns = monotonic_ns();
-                drain_side_topics(topics, state)?;
-                swap_in_loaded_model(state);
                 let image = *frame.header();
                 image
                     .validate(frame.pixels().len())
                     .map_err(|source| LoopError::BadFrame { seq: image.header.seq, source })?;
-                pacer.observe(image.header.stamp_ns);
-                let join_start = monotonic_ns();
-                let map = depth.take(image.header.seq, state.depth_wait)?;
-                let map = found(state, image.header.seq, map);
-                let depth = map.as_ref().and_then(|d| d.depth().map(|v| (v, size(d.header()))));
-                let times = Times { taken_ns, join_ns: monotonic_ns() - join_start };
-                step(topics, state, &image, frame.pixels(), depth, times)?
+                let frame_in = FrameIn { image: &image, pixels: frame.pixels(), taken_ns };
+                // Moving the reference in makes the closure FnOnce, so the map may borrow it.
+                run_frame(topics, state, pacer, frame_in, move |seq, wait| {
+                    let join = depth;
+                    join.take(seq, wait)
+                })?
             }
             Source::Uds { left, depth } => {
                 let Some(frame) = next_uds(left, pacer)? else {
@@ -240,21 +237,65 @@ impl ControlLoop {
                 };
                 let taken_ns = monotonic_ns();
                 let frame = UdsImage::parse(frame, topics::CAMERA_LEFT.name)?;
-                drain_side_topics(topics, state)?;
-                swap_in_loaded_model(state);
-                let image = *frame.header();
-                pacer.observe(image.header.stamp_ns);
-                let join_start = monotonic_ns();
-                let map = depth.take(image.header.seq, state.depth_wait)?;
-                let map = found(state, image.header.seq, map);
-                let depth = map.as_ref().and_then(|d| d.depth().map(|v| (v, size(d.header()))));
-                let times = Times { taken_ns, join_ns: monotonic_ns() - join_start };
-                step(topics, state, &image, frame.pixels(), depth, times)?
+                let frame_in = FrameIn { image: frame.header(), pixels: frame.pixels(), taken_ns };
+                run_frame(topics, state, pacer, frame_in, move |seq, wait| {
+                    let join = depth;
+                    join.take(seq, wait)
+                })?
             }
         };
         *frames += u64::from(stepped);
         Ok(stepped)
     }
+}
+
+/// A camera frame as taken: its header, its pixels, and when inference took it.
+struct FrameIn<'a> {
+    image: &'a ImageHeader,
+    pixels: &'a [u8],
+    taken_ns: u64,
+}
+
+/// A depth map as either transport delivers it.
+trait DepthMap {
+    /// The values and their grid, for a `Depth32F` map.
+    fn values(&self) -> Option<(&[f32], (usize, usize))>;
+}
+
+impl DepthMap for ms3l_ipc::ImageSample {
+    fn values(&self) -> Option<(&[f32], (usize, usize))> {
+        self.depth().map(|v| (v, size(self.header())))
+    }
+}
+
+impl DepthMap for UdsImage<'_> {
+    fn values(&self) -> Option<(&[f32], (usize, usize))> {
+        self.depth().map(|v| (v, size(self.header())))
+    }
+}
+
+/// The rest of a turn once a frame is taken: the side topics, a model that finished loading, the
+/// frame's depth map (`take_depth(frame, wait)`), the control step.
+fn run_frame<D: DepthMap>(
+    topics: &Topics,
+    state: &mut Loop,
+    pacer: &mut FramePacer,
+    frame: FrameIn<'_>,
+    take_depth: impl FnOnce(
+        u64,
+        Duration,
+    ) -> std::result::Result<std::result::Result<D, Missing>, IpcError>,
+) -> Result<bool> {
+    drain_side_topics(topics, state)?;
+    swap_in_loaded_model(state);
+    let seq = frame.image.header.seq;
+    pacer.observe(frame.image.header.stamp_ns);
+    let join_start = monotonic_ns();
+    let map = take_depth(seq, state.depth_wait)?;
+    let map = found(state, seq, map);
+    let depth = map.as_ref().and_then(DepthMap::values);
+    let times = Times { taken_ns: frame.taken_ns, join_ns: monotonic_ns() - join_start };
+    step(topics, state, frame.image, frame.pixels, depth, times)
 }
 
 /// The next shared-memory frame: sleeps until the pacer's window opens, spins through it, and

@@ -42,6 +42,12 @@ fn main() -> Result<()> {
     emu.corrupt_every = args.corrupt_every;
     emu.drop_every = args.drop_every;
     let rx = ms3l_driver_processes::stdin_commands::<Fault>();
+    // It stands in for the robot's hardware, which no load on the computer delays: launched
+    // `realtime` (as `bench latency` does), its loop takes SCHED_FIFO like the drivers'.
+    ms3l_runtime::priority::apply_requested_realtime(
+        ms3l_runtime::priority::DRIVER_FIFO_PRIORITY,
+        "emulator loop",
+    );
     tracing::info!(link = %args.link.display(), "Create 2 emulator up");
     let mut trace = match &args.trace {
         Some(path) => Some(std::io::BufWriter::new(
