@@ -147,7 +147,7 @@ impl UdsConnection {
     fn from_stream(stream: UnixStream, max_payload: usize) -> Result<Self, IpcError> {
         let reader = stream.try_clone().map_err(|e| io_err("uds: duplicate socket", e))?;
         Ok(Self {
-            sender: UdsSender { stream, seq: 0 },
+            sender: UdsSender { stream, seq: 0, send_timeout: None },
             receiver: UdsReceiver::new(reader, max_payload),
         })
     }
@@ -158,6 +158,8 @@ impl UdsConnection {
 pub struct UdsSender {
     stream: UnixStream,
     seq: u64,
+    /// `SO_SNDTIMEO`: how long a sleeping send may wait for the peer to read.
+    send_timeout: Option<Duration>,
 }
 
 impl UdsSender {
@@ -203,6 +205,15 @@ impl UdsSender {
         self.seq = seq;
     }
 
+    /// Bounds how long a sleeping send ([`UdsSender::send`], [`UdsSender::send_image`]) waits for
+    /// the peer to read: past it the send fails with `TimedOut`, and since part of the frame may
+    /// be written, the connection is out of step (drop it). `None` waits for as long as it takes.
+    pub fn set_send_timeout(&mut self, timeout: Option<Duration>) -> Result<(), IpcError> {
+        self.stream.set_write_timeout(timeout).map_err(|e| io_err("uds: set send timeout", e))?;
+        self.send_timeout = timeout;
+        Ok(())
+    }
+
     /// Like [`UdsSender::send`], but never sleeps: spins while the socket buffer is full (the
     /// busy-poll style).
     pub fn send_spinning(&mut self, header: Header, payload: &[u8]) -> Result<Header, IpcError> {
@@ -230,6 +241,11 @@ impl UdsSender {
                     return Err(io_err("uds: send", io::Error::from(ErrorKind::WriteZero)));
                 }
                 Ok(n) => IoSlice::advance_slices(&mut parts, n),
+                // A sleeping send with a timeout: SO_SNDTIMEO passed with the peer not reading.
+                Err(e) if e.kind() == ErrorKind::WouldBlock && wait == Wait::Sleep => {
+                    let why = format!("the peer read nothing for {:?}", self.send_timeout);
+                    return Err(io_err("uds: send", io::Error::new(ErrorKind::TimedOut, why)));
+                }
                 Err(e) if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::Interrupted) => {}
                 Err(e) => return Err(io_err("uds: send", e)),
             }
@@ -293,9 +309,10 @@ pub struct UdsReceiver {
     stream: UnixStream,
     prefix: [u8; FRAME_PREFIX_BYTES],
     /// The payload buffer, in `u64`s so a payload starts 8-byte aligned (an image's pixels, after
-    /// its 64-byte [`ImageHeader`], can be read as `f32` in place).
+    /// its 64-byte [`ImageHeader`], can be read as `f32` in place). It grows to the largest frame
+    /// seen (allocating only when a frame is larger than every one before).
     buf: Vec<u64>,
-    /// Largest payload accepted (bytes; `buf` holds at least this many).
+    /// Largest payload accepted (bytes).
     max_payload: usize,
     /// Bytes of the current frame read so far, prefix included.
     got: usize,
@@ -312,7 +329,7 @@ impl UdsReceiver {
         Self {
             stream,
             prefix: [0; FRAME_PREFIX_BYTES],
-            buf: vec![0; max_payload.div_ceil(size_of::<u64>())],
+            buf: Vec::new(),
             max_payload,
             got: 0,
             len: None,
@@ -324,6 +341,19 @@ impl UdsReceiver {
     /// Largest payload this receiver accepts (bytes); a larger frame is an error.
     pub fn max_payload(&self) -> usize {
         self.max_payload
+    }
+
+    /// Reads whatever has arrived without sleeping, keeping only the newest whole frame (for
+    /// [`UdsReceiver::last`]): a consumer that is not ready for this stream's frames still drains
+    /// it, so a producer blocked on a full socket buffer can go on to its other streams.
+    pub fn pump(&mut self) -> Result<(), IpcError> {
+        while self.read(Wait::Spin)?.is_some() {}
+        Ok(())
+    }
+
+    /// The socket's descriptor, for a `poll(2)` over several receivers.
+    pub fn as_raw_fd(&self) -> RawFd {
+        self.stream.as_raw_fd()
     }
 
     /// Sleeps in the kernel until a whole frame is in; returns `None` when no byte arrived for
@@ -382,7 +412,12 @@ impl UdsReceiver {
                     self.last = None;
                     self.got += n;
                     if self.len.is_none() && self.got == FRAME_PREFIX_BYTES {
-                        self.len = Some(self.payload_len()?);
+                        let len = self.payload_len()?;
+                        let words = len.div_ceil(size_of::<u64>());
+                        if self.buf.len() < words {
+                            self.buf.resize(words, 0);
+                        }
+                        self.len = Some(len);
                     }
                 }
                 Err(e) if e.kind() == ErrorKind::Interrupted => {}
@@ -571,6 +606,13 @@ mod tests {
         // And the next frame starts clean.
         raw.write_all(&wire(header(10), b"x")).unwrap();
         assert_eq!(rx.receive().unwrap().unwrap().payload, b"x");
+        // The last frame stays readable until a byte of the next one arrives.
+        assert_eq!(rx.last().unwrap().payload, b"x");
+        assert_eq!(rx.receive().unwrap(), None);
+        assert_eq!(rx.last().unwrap().header, header(10));
+        raw.write_all(&wire(header(11), b"yz")[..3]).unwrap();
+        assert_eq!(rx.receive().unwrap(), None);
+        assert_eq!(rx.last(), None, "its bytes are being overwritten");
     }
 
     #[test]
@@ -639,6 +681,32 @@ mod tests {
         let err = UdsImage::parse(frame, "camera/left").unwrap_err();
         let cause = std::error::Error::source(&err).unwrap().to_string();
         assert!(cause.contains("needs 30000 B, payload has 8 B"), "{cause}");
+    }
+
+    #[test]
+    fn a_send_to_a_peer_that_does_not_read_times_out() {
+        let (mut a, _b) = UdsConnection::pair(8).unwrap();
+        a.sender.set_send_timeout(Some(Duration::from_millis(50))).unwrap();
+        let big = vec![0u8; 4 << 20]; // larger than any socket buffer
+        let start = Instant::now();
+        let err = a.sender.send(header(1), &big).unwrap_err();
+        assert!(
+            matches!(&err, IpcError::Io { source, .. } if source.kind() == ErrorKind::TimedOut),
+            "{err:?}"
+        );
+        assert!(start.elapsed() < Duration::from_secs(5), "{:?}", start.elapsed());
+    }
+
+    #[test]
+    fn pumping_keeps_the_newest_whole_frame() {
+        let (mut a, mut b) = UdsConnection::pair(16).unwrap();
+        for i in 0..3 {
+            a.sender.send(header(i), &[i as u8; 4]).unwrap();
+        }
+        b.receiver.pump().unwrap();
+        let last = b.receiver.last().unwrap();
+        assert_eq!((last.header.stamp_ns, last.payload), (2, &[2u8; 4][..]));
+        assert_eq!(b.receiver.receive().unwrap(), None);
     }
 
     #[test]

@@ -140,6 +140,18 @@ impl UdsFrameJoin {
         Self { receiver, topic }
     }
 
+    /// Drains what has arrived without waiting, keeping the newest map for its frame's turn: the
+    /// consumer calls it while it waits for the next frame, so a producer blocked writing a map
+    /// into a full socket can finish it and send the frame after.
+    pub fn pump(&mut self) -> Result<(), IpcError> {
+        self.receiver.pump()
+    }
+
+    /// The socket's descriptor, for a `poll(2)` beside the frames' socket.
+    pub fn as_raw_fd(&self) -> std::os::fd::RawFd {
+        self.receiver.as_raw_fd()
+    }
+
     /// The image of camera frame `frame`, waiting at most `wait` for it to arrive.
     pub fn take(
         &mut self,

@@ -277,7 +277,8 @@ impl IoxPing {
     }
 }
 
-/// Sleeps the configured pause between round trips (the peer sleeps waiting meanwhile).
+/// Sleeps the configured pause between round trips (meanwhile the peer sleeps on its event, or,
+/// measuring busy-polling, keeps polling).
 fn gap(config: &BenchConfig) {
     if config.gap_us > 0 {
         std::thread::sleep(Duration::from_micros(config.gap_us));

@@ -379,6 +379,15 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
+/// Removes a folder when dropped.
+struct RemoveOnDrop(PathBuf);
+
+impl Drop for RemoveOnDrop {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
 /// Where the copying variant's sockets go: a short path (a socket address holds 107 bytes, the
 /// work folder may be deep).
 fn socket_dir() -> PathBuf {
@@ -623,6 +632,8 @@ pub fn run_variant(variant: Variant, config: &LatencyConfig) -> Result<VariantRe
             std::os::unix::fs::symlink("dn-0000", &dr).context("link D_r to D_n⁰")?;
         }
     }
+    // The copying variant's sockets go however the run ends.
+    let _sockets = (variant == Variant::Copying).then(|| RemoveOnDrop(socket_dir()));
     let collector = Collector::start(&prefix)?;
     let log = std::fs::File::create(dir.join("launch.log"))?;
     let mut child = Command::new(&config.ms3l)
@@ -684,9 +695,6 @@ pub fn run_variant(variant: Variant, config: &LatencyConfig) -> Result<VariantRe
         ensure!(messages > 0, "the Foxglove client received nothing from the visualizer");
     }
     stop_launch(&mut child)?;
-    if variant == Variant::Copying {
-        let _ = std::fs::remove_dir_all(socket_dir());
-    }
     let base = read_base_trace(&dir.join("base.csv"))?;
     let reads = read_emulator_trace(&dir.join("emulator.csv"))?;
     // The window: `frames` decisions after the warm-up.

@@ -18,8 +18,9 @@ use ms3l_schemas::*;
 
 use crate::{FramePacer, LoadedModel, ModelLoader, Overrides, apply_overrides};
 
-/// A turn of the loop failed; the process ends with it (a bad frame from another process is
-/// skipped, not an error).
+/// A turn of the loop failed; the process ends with it. (A frame the control step cannot use is
+/// skipped and logged; a frame whose header does not describe its bytes, or a failed port, is
+/// this error.)
 #[derive(Debug, thiserror::Error)]
 pub enum LoopError {
     /// A topic or socket failed.
@@ -58,8 +59,8 @@ pub struct Camera(Source);
 enum Source {
     /// Shared memory: frames read in place.
     Shm { left: ms3l_ipc::ImageSubscriber, depth: FrameJoin<ms3l_ipc::ImageSubscriber> },
-    /// The copying baseline: frames copied out of Unix sockets.
-    Uds { left: UdsReceiver, depth: UdsFrameJoin },
+    /// The copying baseline: frames copied out of Unix sockets in `dir`.
+    Uds { left: UdsReceiver, depth: UdsFrameJoin, dir: std::path::PathBuf },
 }
 
 impl Camera {
@@ -77,10 +78,11 @@ impl Camera {
     /// Connects to the producer's sockets in `dir` (`ms3l-sim --camera-uds`), waiting up to 30 s
     /// for them to appear. `None` when shutdown was asked for first.
     pub fn uds(dir: &Path) -> Result<Option<Self>> {
-        let limits = ImageLimits::default();
+        // A bound against a corrupt length, not the producer's size: the receive buffer grows
+        // to the largest frame that arrives (4096×4096 and the image header at most).
+        let limits = ImageLimits { width: 4096, height: 4096 };
         let connect = |topic: &TopicSpec| -> Result<Option<UdsReceiver>> {
             let path = uds::socket_path(dir, topic.name)?;
-            // The image header travels in front of the pixels.
             let max = size_of::<ImageHeader>() + limits.max_payload_bytes(topic);
             let start = std::time::Instant::now();
             loop {
@@ -96,7 +98,15 @@ impl Camera {
         let Some(depth) = connect(&topics::CAMERA_DEPTH)? else { return Ok(None) };
         tracing::info!(dir = %dir.display(), "camera frames over Unix sockets (copying)");
         let depth = UdsFrameJoin::new(depth, topics::CAMERA_DEPTH.name);
-        Ok(Some(Self(Source::Uds { left, depth })))
+        Ok(Some(Self(Source::Uds { left, depth, dir: dir.to_path_buf() })))
+    }
+
+    /// The socket folder of the copying transport.
+    fn socket_dir(&self) -> Option<&Path> {
+        match &self.0 {
+            Source::Shm { .. } => None,
+            Source::Uds { dir, .. } => Some(dir),
+        }
     }
 
     /// Frames the shared-memory subscriber skipped for a newer one (the sockets skip none).
@@ -152,6 +162,7 @@ pub struct ControlLoop {
     topics: Topics,
     state: Loop,
     pacer: FramePacer,
+    spin: Duration,
     frames: u64,
 }
 
@@ -189,6 +200,7 @@ impl ControlLoop {
                 depth_wait: settings.depth_wait,
             },
             pacer: FramePacer::new(settings.spin),
+            spin: settings.spin,
             frames: 0,
         })
     }
@@ -211,7 +223,25 @@ impl ControlLoop {
     /// open) and runs it, or only drains the side topics when none came. Returns whether a
     /// command went out.
     pub fn turn(&mut self) -> Result<bool> {
-        let Self { camera, topics, state, pacer, frames } = self;
+        match self.turn_once() {
+            // The socket producer went away (ended, restarted, or dropped this consumer after a
+            // stall): connect again, as a shared-memory subscriber would simply wait.
+            Err(LoopError::Ipc(e @ IpcError::Io { .. })) if self.camera.socket_dir().is_some() => {
+                tracing::warn!(error = %error_chain(&e), "camera sockets lost; reconnecting");
+                let dir = self.camera.socket_dir().map(Path::to_path_buf).unwrap_or_default();
+                match Camera::uds(&dir)? {
+                    Some(camera) => self.camera = camera,
+                    None => return Ok(false), // shutdown asked for meanwhile
+                }
+                self.pacer = FramePacer::new(self.spin);
+                Ok(false)
+            }
+            other => other,
+        }
+    }
+
+    fn turn_once(&mut self) -> Result<bool> {
+        let Self { camera, topics, state, pacer, frames, .. } = self;
         let stepped = match &mut camera.0 {
             Source::Shm { left, depth } => {
                 let Some(frame) = next_shm(left, pacer)? else {
@@ -230,8 +260,8 @@ impl ControlLoop {
                     join.take(seq, wait)
                 })?
             }
-            Source::Uds { left, depth } => {
-                let Some(frame) = next_uds(left, pacer)? else {
+            Source::Uds { left, depth, .. } => {
+                let Some(frame) = next_uds(left, depth, pacer)? else {
                     drain_side_topics(topics, state)?;
                     return Ok(false);
                 };
@@ -323,20 +353,66 @@ fn next_shm(
     left.wait(FRAME_WAIT).map_err(Into::into)
 }
 
-/// The same over the copying transport.
-fn next_uds<'a>(left: &'a mut UdsReceiver, pacer: &FramePacer) -> Result<Option<UdsFrame<'a>>> {
+/// The same over the copying transport. While it waits for the frame it also drains the depth
+/// socket: the producer writes a map whole before the next frame, and a map larger than the
+/// socket's buffer would otherwise hold both ends (it blocked on the map, this on the frame).
+fn next_uds<'a>(
+    left: &'a mut UdsReceiver,
+    depth: &mut UdsFrameJoin,
+    pacer: &FramePacer,
+) -> Result<Option<UdsFrame<'a>>> {
+    let mut got = false;
     if let Some((start, end)) = pacer.window() {
-        let now = monotonic_ns();
-        let mut got = now < start && left.wait(Duration::from_nanos(start - now))?.is_some();
+        if monotonic_ns() < start {
+            got = poll_both(left, depth, start)?;
+        }
         while !got && monotonic_ns() < end {
+            depth.pump()?;
             got = left.receive()?.is_some();
             std::hint::spin_loop();
         }
-        if got {
-            return Ok(left.last());
+    }
+    if !got {
+        let wait = u64::try_from(FRAME_WAIT.as_nanos()).unwrap_or(u64::MAX);
+        got = poll_both(left, depth, monotonic_ns().saturating_add(wait))?;
+    }
+    Ok(if got { left.last() } else { None })
+}
+
+/// Sleeps in `poll(2)` on both sockets until a whole frame is in on `left` or `until` (ns)
+/// passes, draining `depth` whenever it has bytes. Returns whether the frame is in.
+fn poll_both(left: &mut UdsReceiver, depth: &mut UdsFrameJoin, until: u64) -> Result<bool> {
+    loop {
+        depth.pump()?;
+        if left.receive()?.is_some() {
+            return Ok(true);
+        }
+        let now = monotonic_ns();
+        if now >= until {
+            return Ok(false);
+        }
+        let mut fds = [
+            libc::pollfd { fd: left.as_raw_fd(), events: libc::POLLIN, revents: 0 },
+            libc::pollfd { fd: depth.as_raw_fd(), events: libc::POLLIN, revents: 0 },
+        ];
+        // Rounded up, so a wait shorter than a millisecond still sleeps instead of spinning.
+        let ms =
+            libc::c_int::try_from((until - now).div_ceil(1_000_000)).unwrap_or(libc::c_int::MAX);
+        // SAFETY: two valid pollfds for sockets this process owns; poll only writes `revents`.
+        if unsafe { libc::poll(fds.as_mut_ptr(), 2, ms) } < 0 {
+            let e = std::io::Error::last_os_error();
+            if e.kind() != std::io::ErrorKind::Interrupted {
+                return Err(IpcError::Io {
+                    context: "uds: poll the camera sockets".into(),
+                    source: e,
+                }
+                .into());
+            }
+            if shutdown::requested() {
+                return Ok(false);
+            }
         }
     }
-    left.wait(FRAME_WAIT).map_err(Into::into)
 }
 
 fn size(image: &ImageHeader) -> (usize, usize) {

@@ -135,6 +135,8 @@ pub struct FramePacer {
     lead_ns: u64,
     period_ns: Option<f64>,
     last_stamp_ns: Option<u64>,
+    /// Gaps of more than 1.5 periods in a row: a few mean the rate changed, not a drop.
+    long_gaps: u32,
 }
 
 impl FramePacer {
@@ -144,19 +146,33 @@ impl FramePacer {
             lead_ns: u64::try_from(lead.as_nanos()).unwrap_or(u64::MAX),
             period_ns: None,
             last_stamp_ns: None,
+            long_gaps: 0,
         }
     }
 
     /// Learns from a frame's capture stamp (ns, CLOCK_MONOTONIC). A gap of more than 1.5 periods
-    /// (a dropped frame, a paused episode) restarts the count without changing the period.
+    /// (a dropped frame, a paused episode) leaves the period as it is; three in a row mean the
+    /// rate changed, and the next plausible gap seeds the period anew.
     pub fn observe(&mut self, stamp_ns: u64) {
         if let Some(last) = self.last_stamp_ns.filter(|&last| stamp_ns > last) {
             let delta = (stamp_ns - last) as f64;
+            // A camera's period lies between 5 ms (200 fps) and 1 s.
+            let plausible = (5e6..1e9).contains(&delta);
             self.period_ns = match self.period_ns {
-                // A camera's period lies between 5 ms (200 fps) and 1 s.
-                None if (5e6..1e9).contains(&delta) => Some(delta),
-                Some(p) if delta < 1.5 * p => Some(p + 0.05 * (delta - p)),
-                p => p,
+                Some(p) if delta < 1.5 * p => {
+                    self.long_gaps = 0;
+                    Some(p + 0.05 * (delta - p))
+                }
+                Some(_) if self.long_gaps >= 3 && plausible => {
+                    self.long_gaps = 0;
+                    Some(delta)
+                }
+                Some(p) => {
+                    self.long_gaps += 1;
+                    Some(p)
+                }
+                None if plausible => Some(delta),
+                None => None,
             };
         }
         self.last_stamp_ns = Some(stamp_ns);
@@ -231,6 +247,17 @@ mod tests {
         // A clock that does not advance (a repeated stamp) teaches nothing.
         p.observe(233 * MS);
         assert!((p.period_ns().unwrap() - 33.05e6).abs() < 1.0);
+        // The camera slows to 15 fps: three long gaps, then the period follows.
+        let mut slower = FramePacer::new(Duration::from_millis(1));
+        for i in 0..3 {
+            slower.observe(i * 33 * MS);
+        }
+        for i in 1..=3 {
+            slower.observe(66 * MS + i * 66 * MS);
+            assert!((slower.period_ns().unwrap() - 33e6).abs() < 1.0, "gap {i} is a drop");
+        }
+        slower.observe(66 * MS + 4 * 66 * MS);
+        assert!((slower.period_ns().unwrap() - 66e6).abs() < 1.0, "{:?}", slower.period_ns());
         // No lead, no spinning; a first gap outside 5 ms–1 s is no camera period.
         let mut off = FramePacer::new(Duration::ZERO);
         off.observe(0);

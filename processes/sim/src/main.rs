@@ -77,7 +77,9 @@ struct Args {
     /// Send camera frames over Unix sockets in DIR (`camera_left.sock`, `camera_depth.sock`; one
     /// consumer each, `ms3l-inference --camera-uds DIR`) instead of shared memory: the copying
     /// baseline of `ms3l bench latency`. Every other topic stays in shared memory.
-    #[arg(long, value_name = "DIR")]
+    /// Realtime only: a lockstep frame sent before its consumer connected would never be sent
+    /// again (shared memory hands its history to late subscribers; a socket has none).
+    #[arg(long, value_name = "DIR", conflicts_with = "lockstep")]
     camera_uds: Option<std::path::PathBuf>,
 }
 
@@ -123,6 +125,9 @@ struct CopyingCamera {
     seq: u64,
 }
 
+/// How long a frame's send may wait for a socket consumer that does not read.
+const SOCKET_SEND_TIMEOUT: Duration = Duration::from_millis(500);
+
 /// One socket with at most one consumer.
 struct SocketOut {
     listener: UdsListener,
@@ -143,7 +148,10 @@ impl SocketOut {
             && let Some(c) = self.listener.accept(Duration::ZERO, 0)?
         {
             tracing::info!(topic = self.topic, "socket consumer connected");
-            self.peer = Some(c.sender);
+            let mut sender = c.sender;
+            // A consumer that stops reading must not stop the world: past this it is dropped.
+            sender.set_send_timeout(Some(SOCKET_SEND_TIMEOUT))?;
+            self.peer = Some(sender);
         }
         if let Some(peer) = &mut self.peer {
             peer.set_next_seq(image.header.seq);
