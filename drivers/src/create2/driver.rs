@@ -124,9 +124,58 @@ pub struct BaseDriver {
     last_write: Option<DriveWrite>,
     timeout_reported: bool,
     state: BaseState,
-    last_frame_ns: Option<u64>,
-    last_pose: (f64, f64, f64),
+    /// The poses of the last frames (receive time, x, y, θ), oldest first once full.
+    recent: PoseWindow,
     meter: EpisodeMeter,
+}
+
+/// The last [`PoseWindow::LEN`] frames' poses: v and ω are taken across them on the robot's
+/// clock (the OI sends a frame every 15 ms), not on the host's receive times, which jitter by
+/// milliseconds on a USB serial link (one frame's speed read 0.32 m/s at a steady 0.25). Where the
+/// receive times say frames were lost (their span is off the frames' by more than half), the
+/// receive times are used.
+#[derive(Debug, Clone, Copy, Default)]
+struct PoseWindow {
+    poses: [(u64, f64, f64, f64); PoseWindow::LEN],
+    /// Poses held (≤ LEN).
+    len: usize,
+    /// Where the next pose goes.
+    next: usize,
+}
+
+impl PoseWindow {
+    /// 8 frames: 105 ms of a 15 ms stream.
+    const LEN: usize = 8;
+    /// The OI's stream period.
+    const FRAME_NS: u64 = 15_000_000;
+
+    /// Seconds between the oldest pose and one received at `now_ns`, `len` frames on.
+    fn span_s(&self, then_ns: u64, now_ns: u64) -> f64 {
+        let received = now_ns.saturating_sub(then_ns) as f64;
+        let frames = (self.len as u64 * Self::FRAME_NS) as f64;
+        let dt = if (0.5 * frames..=1.5 * frames).contains(&received) { frames } else { received };
+        dt / 1e9
+    }
+
+    fn clear(&mut self) {
+        self.len = 0;
+        self.next = 0;
+    }
+
+    /// The oldest pose held.
+    fn oldest(&self) -> Option<(u64, f64, f64, f64)> {
+        match self.len {
+            0 => None,
+            n if n < Self::LEN => Some(self.poses[0]),
+            _ => Some(self.poses[self.next]),
+        }
+    }
+
+    fn push(&mut self, pose: (u64, f64, f64, f64)) {
+        self.poses[self.next] = pose;
+        self.next = (self.next + 1) % Self::LEN;
+        self.len = (self.len + 1).min(Self::LEN);
+    }
 }
 
 impl BaseDriver {
@@ -146,8 +195,7 @@ impl BaseDriver {
             last_write: None,
             timeout_reported: false,
             state: BaseState::default(),
-            last_frame_ns: None,
-            last_pose: (0.0, 0.0, 0.0),
+            recent: PoseWindow::default(),
             meter: EpisodeMeter::new(now_ns),
         })
     }
@@ -162,7 +210,7 @@ impl BaseDriver {
         self.command = None;
         self.armed = false;
         self.sent = None;
-        self.last_frame_ns = None;
+        self.recent.clear();
         let mode = if self.config.full_mode { opcode::FULL } else { opcode::SAFE };
         let mut bytes = vec![opcode::START, mode];
         bytes.extend_from_slice(&oi::STOP_WHEELS);
@@ -324,18 +372,16 @@ impl BaseDriver {
             (s.requested_left_mmps, s.requested_right_mmps),
         );
         let o = &self.odometry;
-        if let Some(before) = self.last_frame_ns {
-            let dt = now_ns.saturating_sub(before) as f64 / 1e9;
+        if let Some((before, x0, y0, th0)) = self.recent.oldest() {
+            let dt = self.recent.span_s(before, now_ns);
             if dt > 0.0 {
-                let (x0, y0, th0) = self.last_pose;
                 let ds = ((o.x - x0).powi(2) + (o.y - y0).powi(2)).sqrt();
                 let forward = (o.x - x0) * th0.cos() + (o.y - y0) * th0.sin();
                 s.v_mps = (ds.copysign(forward) / dt) as f32;
                 s.omega_radps = ((o.theta - th0) / dt) as f32;
             }
         }
-        self.last_frame_ns = Some(now_ns);
-        self.last_pose = (o.x, o.y, o.theta);
+        self.recent.push((now_ns, o.x, o.y, o.theta));
         (s.x_m, s.y_m, s.theta_rad) = (o.x, o.y, o.theta);
 
         let mut events = [None, None];
@@ -602,6 +648,33 @@ mod tests {
         assert_eq!(m.collisions, 2);
         assert!((m.travelled_m - 0.7).abs() < 0.01, "{m:?}");
         assert_eq!(b.driver.stream_stats().bad_checksum, 0);
+    }
+
+    #[test]
+    fn speed_is_steady_when_frames_arrive_in_bursts() {
+        // The stream's bytes reach the driver in lumps at irregular times (a USB serial
+        // adapter's latency timer, a busy host): 1–25 ms apart, pseudo-randomly.
+        let mut b = Bench::new(DriverConfig::default());
+        let mut pending = vec![];
+        let mut speeds = vec![];
+        for ms in 1..=1500u64 {
+            b.now = ms * MS;
+            b.driver.on_command(b.now, &cmd(0.25, 0.0));
+            let mut out = vec![];
+            b.driver.tick(b.now, &mut out);
+            b.emu.receive(&out);
+            b.emu.advance(0.001, &mut pending);
+            let lump = (ms.wrapping_mul(2_654_435_761) >> 7) % 25 == 0 || ms % 25 == 0;
+            if lump {
+                let bytes = std::mem::take(&mut pending);
+                b.driver.on_bytes(b.now, &bytes, |s| speeds.push((ms, s.v_mps)), |_| {});
+            }
+        }
+        let steady: Vec<f32> = speeds.iter().filter(|(ms, _)| *ms > 600).map(|s| s.1).collect();
+        assert!(steady.len() > 50, "{} states", steady.len());
+        for v in &steady {
+            assert!((v - 0.25).abs() < 0.01, "v {v} at a steady 0.25 m/s: {steady:?}");
+        }
     }
 
     #[test]
