@@ -162,7 +162,6 @@ pub struct ControlLoop {
     topics: Topics,
     state: Loop,
     pacer: FramePacer,
-    spin: Duration,
     frames: u64,
 }
 
@@ -200,7 +199,6 @@ impl ControlLoop {
                 depth_wait: settings.depth_wait,
             },
             pacer: FramePacer::new(settings.spin),
-            spin: settings.spin,
             frames: 0,
         })
     }
@@ -233,7 +231,7 @@ impl ControlLoop {
                     Some(camera) => self.camera = camera,
                     None => return Ok(false), // shutdown asked for meanwhile
                 }
-                self.pacer = FramePacer::new(self.spin);
+                self.pacer.reset();
                 Ok(false)
             }
             other => other,

@@ -178,6 +178,11 @@ impl FramePacer {
         self.last_stamp_ns = Some(stamp_ns);
     }
 
+    /// Forgets the frames seen (a new producer), keeping the lead.
+    pub fn reset(&mut self) {
+        *self = Self::new(std::time::Duration::from_nanos(self.lead_ns));
+    }
+
     /// The learnt frame period (ns).
     pub fn period_ns(&self) -> Option<f64> {
         self.period_ns
@@ -258,6 +263,9 @@ mod tests {
         }
         slower.observe(66 * MS + 4 * 66 * MS);
         assert!((slower.period_ns().unwrap() - 66e6).abs() < 1.0, "{:?}", slower.period_ns());
+        // A new producer: nothing learnt survives.
+        slower.reset();
+        assert_eq!((slower.window(), slower.period_ns()), (None, None));
         // No lead, no spinning; a first gap outside 5 ms–1 s is no camera period.
         let mut off = FramePacer::new(Duration::ZERO);
         off.observe(0);
