@@ -20,7 +20,7 @@ export VIRTUAL_ENV := $(VENV)
 export PATH := $(VENV)/bin:$(HOME)/.cargo/bin:$(PATH)
 export LIBTORCH_USE_PYTORCH := 1
 
-.PHONY: demo test build bootstrap deb venv lint bench bench-ipc doctor experiment clean
+.PHONY: demo test build bootstrap deb venv lint check-links bench bench-ipc doctor experiment clean
 
 demo: build
 	scripts/demo.sh
@@ -29,6 +29,11 @@ test: build
 	cargo fmt --all -- --check
 	cargo clippy $(CARGO_FLAGS) --all-targets -- -D warnings
 	cargo test $(CARGO_FLAGS)
+	scripts/check-links.sh target/release
+
+# libtorch only in the binaries that run a net (readelf -d of each built binary).
+check-links: build
+	scripts/check-links.sh target/release
 
 build: bootstrap
 	cargo build $(CARGO_FLAGS) --bins

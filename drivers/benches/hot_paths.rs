@@ -2,6 +2,9 @@
 //! stream parser, the base driver's frame handling and tick, the sonar line parser.
 //! `cargo bench -p ms3l-drivers` (release profile).
 
+// A developer tool on fixed inputs: a failed unwrap is a bug to see at once, with its location.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use ms3l_drivers::create2::driver::{BaseDriver, DriverConfig, STREAM_IDS};
 use ms3l_drivers::create2::emulator::Emulator;

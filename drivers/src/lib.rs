@@ -1,8 +1,6 @@
 //! ms3l-drivers: device protocols and sensor processing, without processes: stereo depth by OpenCV
 //! StereoSGBM (shared by the camera driver and the simulator's `sgbm` depth mode) and the Create 2
 //! Open Interface (commands, stream parser, odometry, the drive kinematics the simulator shares).
-#![warn(missing_docs)]
-#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used))]
 
 pub mod create2;
 pub mod pty;
@@ -13,14 +11,9 @@ pub mod teleop;
 pub mod ultrasonic;
 pub mod zed;
 
-/// CLOCK_MONOTONIC in nanoseconds: the clock every ms3l stamp uses (`ms3l_ipc::monotonic_ns`),
-/// so stamps from the emulators compare with the pipeline's.
-pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: clock_gettime writes the struct; CLOCK_MONOTONIC always exists on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
+/// CLOCK_MONOTONIC in nanoseconds: the clock every ms3l stamp uses, so stamps from the
+/// emulators compare with the pipeline's.
+pub use ms3l_schemas::clock::monotonic_ns;
 
 /// A driver operation failed.
 #[derive(Debug, thiserror::Error)]

@@ -1,12 +1,17 @@
-//! Pseudo-terminal pairs for the device emulators (hardware.md §2.1): the emulator owns the
+//! Pseudo-terminal pairs for the device emulators: the emulator owns the
 //! master end and publishes the slave's path under a stable symlink, which the driver opens with
 //! `serialport` exactly as it opens `/dev/ttyUSB0`. Closing the pair and removing the link is a
 //! USB disconnect; a new pair under the same link is the device coming back.
 
 use std::fs::File;
 use std::io;
-use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
+use std::os::fd::{AsFd, AsRawFd, OwnedFd, RawFd};
 use std::path::{Path, PathBuf};
+
+use nix::fcntl::{FcntlArg, OFlag, fcntl};
+use nix::pty::{OpenptyResult, openpty};
+use nix::sys::termios::{SetArg, cfmakeraw, tcgetattr, tcsetattr};
+use nix::unistd::ttyname;
 
 /// One pseudo-terminal pair.
 pub struct Pty {
@@ -21,34 +26,13 @@ impl Pty {
     /// A new pair in raw mode (no echo, no line editing), its master non-blocking; with `link`,
     /// a symlink at that path names the slave (replacing an old link atomically).
     pub fn open(link: Option<&Path>) -> io::Result<Self> {
-        let (mut master, mut slave) = (-1, -1);
-        // SAFETY: openpty writes two descriptors; name, termios and winsize may be null.
-        let rc = unsafe {
-            libc::openpty(
-                &mut master,
-                &mut slave,
-                std::ptr::null_mut(),
-                std::ptr::null(),
-                std::ptr::null(),
-            )
-        };
-        if rc != 0 {
-            return Err(io::Error::last_os_error());
-        }
-        // SAFETY: both descriptors were just opened and are owned here.
-        let (master, slave) = unsafe { (File::from_raw_fd(master), OwnedFd::from_raw_fd(slave)) };
-        set_raw(slave.as_raw_fd())?;
-        set_raw(master.as_raw_fd())?;
-        // SAFETY: fcntl on an owned descriptor.
-        unsafe {
-            let flags = libc::fcntl(master.as_raw_fd(), libc::F_GETFL);
-            if flags < 0
-                || libc::fcntl(master.as_raw_fd(), libc::F_SETFL, flags | libc::O_NONBLOCK) < 0
-            {
-                return Err(io::Error::last_os_error());
-            }
-        }
-        let slave_path = tty_name(slave.as_raw_fd())?;
+        let OpenptyResult { master, slave } = openpty(None, None)?;
+        let master = File::from(master);
+        set_raw(&slave)?;
+        set_raw(&master)?;
+        let flags = OFlag::from_bits_retain(fcntl(&master, FcntlArg::F_GETFL)?);
+        fcntl(&master, FcntlArg::F_SETFL(flags | OFlag::O_NONBLOCK))?;
+        let slave_path = ttyname(&slave)?;
         if let Some(link) = link {
             let tmp = link.with_extension(format!("tmp{}", std::process::id()));
             let _ = std::fs::remove_file(&tmp);
@@ -85,32 +69,11 @@ impl Drop for Pty {
     }
 }
 
-fn set_raw(fd: RawFd) -> io::Result<()> {
-    let mut t = std::mem::MaybeUninit::<libc::termios>::uninit();
-    // SAFETY: tcgetattr fills the struct on success; it is only read after that.
-    unsafe {
-        if libc::tcgetattr(fd, t.as_mut_ptr()) != 0 {
-            return Err(io::Error::last_os_error());
-        }
-        let mut t = t.assume_init();
-        libc::cfmakeraw(&mut t);
-        if libc::tcsetattr(fd, libc::TCSANOW, &t) != 0 {
-            return Err(io::Error::last_os_error());
-        }
-    }
+fn set_raw(fd: impl AsFd) -> io::Result<()> {
+    let mut t = tcgetattr(&fd)?;
+    cfmakeraw(&mut t);
+    tcsetattr(&fd, SetArg::TCSANOW, &t)?;
     Ok(())
-}
-
-fn tty_name(fd: RawFd) -> io::Result<PathBuf> {
-    let mut buf = [0 as libc::c_char; 128];
-    // SAFETY: ttyname_r writes a NUL-terminated name of at most buf.len() bytes.
-    let rc = unsafe { libc::ttyname_r(fd, buf.as_mut_ptr(), buf.len()) };
-    if rc != 0 {
-        return Err(io::Error::from_raw_os_error(rc));
-    }
-    // SAFETY: NUL-terminated on success.
-    let name = unsafe { std::ffi::CStr::from_ptr(buf.as_ptr()) };
-    Ok(PathBuf::from(name.to_string_lossy().into_owned()))
 }
 
 #[cfg(test)]

@@ -14,7 +14,7 @@ const IO_TIMEOUT: Duration = Duration::from_millis(20);
 pub const RETRY: Duration = Duration::from_millis(250);
 
 /// Opens `path` at `baud`, 8N1 without flow control. `dtr` false keeps DTR low on open, so an
-/// Arduino on the port is not reset by opening it (hardware.md §3.3).
+/// Arduino on the port is not reset by opening it (an Arduino resets on the DTR edge).
 pub fn open(path: &str, baud: u32, dtr: bool) -> serialport::Result<TTYPort> {
     serialport::new(path, baud)
         .data_bits(DataBits::Eight)

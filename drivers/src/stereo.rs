@@ -13,7 +13,7 @@ fn cv(context: &'static str) -> impl FnOnce(opencv::Error) -> DriverError {
     move |source| DriverError::OpenCv { context, source }
 }
 
-/// StereoSGBM parameters (see `shared/reference/hardware.md` §4.3 for values people use).
+/// StereoSGBM parameters (the defaults are values commonly used with the ZED at these sizes).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SgbmParams {
     /// Multiple of 16; sets the nearest measurable depth (fx·B / num_disparities).

@@ -1,4 +1,4 @@
-//! The two front ultrasonic sensors (hardware.md §3): the line protocol of the microcontroller
+//! The two front ultrasonic sensors: the line protocol of the microcontroller
 //! that reads them, MaxBotix `R####` lines, and what becomes of each reading.
 //!
 //! ## The ms3l sonar line protocol (115200 8N1, ASCII, one line per pair of readings)

@@ -1,4 +1,4 @@
-//! The ZED stereo camera as a UVC webcam (hardware.md §4): the factory calibration file
+//! The ZED stereo camera as a UVC webcam: the factory calibration file
 //! (`SN<serial>.conf`), rectification maps from it, and the side-by-side frame split. The raw UVC
 //! frames are not rectified; depth needs rectified pairs.
 

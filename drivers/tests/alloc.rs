@@ -1,7 +1,10 @@
-//! Zero heap allocations per frame in the base driver's loop (issue 11 §4), counted by a counting
+//! Zero heap allocations per frame in the base driver's loop, counted by a counting
 //! global allocator around the calls the `ms3l-base` loop makes per stream frame and per command:
 //! `on_command`, `on_bytes` (parse, odometry, state, events) and `tick` (watchdog, wheel bytes).
 //! The emulator that produces the bytes runs outside the counted region.
+
+// Test code: a failed unwrap is a failed test, with its location.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use ms3l_drivers::create2::driver::{BaseDriver, DriverConfig};
 use ms3l_drivers::create2::emulator::Emulator;

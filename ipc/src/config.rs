@@ -100,6 +100,32 @@ impl IpcConfig {
     }
 }
 
+/// A unique prefix ([`IpcConfig::unique`]) whose iceoryx2 files are removed when it is dropped,
+/// however the holder ends (a failed assertion included). Every test that uses shared memory runs
+/// in one, so tests run in parallel and leave nothing behind. Declare it before the nodes and child
+/// processes that use it, so it is dropped after them.
+#[derive(Debug)]
+pub struct ScopedDomain(IpcConfig);
+
+impl ScopedDomain {
+    /// A fresh domain `<tag>_<pid>_<n>_`.
+    pub fn new(tag: &str) -> Result<Self, IpcError> {
+        IpcConfig::unique(tag).map(Self)
+    }
+
+    /// The domain's configuration, for `Ipc::with_config` or a child's `MS3L_IPC_PREFIX`.
+    pub fn config(&self) -> &IpcConfig {
+        &self.0
+    }
+}
+
+impl Drop for ScopedDomain {
+    fn drop(&mut self) {
+        // Teardown: a file that cannot be removed is left, never a panic in a destructor.
+        let _ = self.0.remove_leftover_files();
+    }
+}
+
 fn remove_matching(dir: &std::path::Path, prefix: &str) -> std::io::Result<usize> {
     let mut removed = 0;
     let entries = match std::fs::read_dir(dir) {
@@ -126,6 +152,24 @@ fn remove_matching(dir: &std::path::Path, prefix: &str) -> std::io::Result<usize
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_scoped_domain_removes_its_files_and_only_its_own() {
+        let (a, b) =
+            (ScopedDomain::new("ms3l_scoped").unwrap(), ScopedDomain::new("ms3l_scoped").unwrap());
+        assert_ne!(a.config().prefix(), b.config().prefix());
+        let file = |d: &ScopedDomain| {
+            std::path::Path::new("/dev/shm").join(format!("{}probe", d.config().prefix()))
+        };
+        let (fa, fb) = (file(&a), file(&b));
+        std::fs::write(&fa, b"x").unwrap();
+        std::fs::write(&fb, b"x").unwrap();
+        drop(a);
+        assert!(!fa.exists(), "the dropped domain's file is gone");
+        assert!(fb.exists(), "another domain's file is kept");
+        drop(b);
+        assert!(!fb.exists());
+    }
 
     #[test]
     fn prefixes_are_validated() {

@@ -18,7 +18,7 @@ use iceoryx2::service::header::publish_subscribe::Header as IoxHeader;
 use ms3l_schemas::{Header, ImageEncoding, ImageHeader};
 
 use crate::IpcError;
-use crate::pubsub::{SeqGaps, Svc, drain_listener, port_err, wait_on};
+use crate::port::{SeqGaps, Svc, drain_listener, port_err, wait_on};
 use crate::topics::{Delivery, TopicSpec};
 
 /// Image payloads start on a cache line, so a depth map can be read as `&[f32]` in place and SIMD

@@ -1,27 +1,25 @@
 //! ms3l-ipc: typed, zero-copy topics over iceoryx2 0.10.
 //!
-//! - [`topics`]: the topics of DESIGN.md §3 with their QoS, and the shared-memory plan.
+//! - [`topics`]: the topics (ARCHITECTURE.md) with their QoS, and the shared-memory plan.
 //! - [`pubsub`]: publishers that write in place and notify, subscribers that wake on events,
 //!   latest-wins or buffered delivery with exact drop counts, dead-node cleanup.
 //! - [`image`]: image topics, frames written and read in place in shared memory.
 //! - [`config`]: isolation by prefix (`MS3L_IPC_PREFIX`).
 //! - [`uds`]: the copying baseline, frames over a Unix stream socket, for latency comparisons.
 //!
-//! The latency benchmark that compares the two (`ms3l bench ipc`) lives in the CLI crate.
-
-#![warn(missing_docs)]
-#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used))]
+//! The latency benchmark that compares the two (`ms3l bench ipc`) lives in `ms3l-bench`.
 
 pub mod clock;
 pub mod config;
 pub mod image;
+mod port;
 pub mod pubsub;
 pub mod shutdown;
 pub mod topics;
 pub mod uds;
 
 pub use clock::monotonic_ns;
-pub use config::IpcConfig;
+pub use config::{IpcConfig, ScopedDomain};
 /// What a WaitSet callback returns.
 pub use iceoryx2::prelude::CallbackProgression;
 pub use image::{ImageLoan, ImagePublisher, ImageSample, ImageSubscriber};

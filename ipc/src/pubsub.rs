@@ -3,10 +3,10 @@
 //! event (directly or through a WaitSet) and drains its queue. Nothing sleeps or spins.
 
 use std::cell::{Cell, RefCell};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use iceoryx2::node::NodeView;
-use iceoryx2::port::listener::{Listener, ListenerWaitError};
+use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::{Publisher as IoxPublisher, PublisherCreateError};
 use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
@@ -22,9 +22,8 @@ use crate::IpcError;
 use crate::clock::monotonic_ns;
 use crate::config::IpcConfig;
 use crate::image::{CacheLine, ImagePublisher, ImageSubscriber, cache_lines};
+use crate::port::{SeqGaps, Svc, drain_listener, port_err, wait_on};
 use crate::topics::{Delivery, Message, TopicSpec};
-
-pub(crate) type Svc = ipc::Service;
 
 /// Attempts to open a service while another process may be creating or cleaning it up
 /// (iceoryx2 pitfall: `ServiceInCorruptedState` / `IsMarkedForDestruction` are transient).
@@ -307,14 +306,6 @@ fn service_name(spec: &TopicSpec) -> Result<ServiceName, IpcError> {
     ServiceName::new(spec.name).map_err(|e| port_err(spec, "service name", e))
 }
 
-pub(crate) fn port_err(
-    spec: &TopicSpec,
-    op: &'static str,
-    e: impl std::error::Error + Send + Sync + 'static,
-) -> IpcError {
-    IpcError::Port { topic: spec.name.to_string(), op, source: Box::new(e) }
-}
-
 /// Failures to open or create a service that heal by themselves: another process is creating
 /// or removing the same service right now (iceoryx2 pitfall). Incompatible QoS or types never heal.
 trait OpenRace {
@@ -394,58 +385,6 @@ fn buffer_size(spec: &TopicSpec, delivery: Delivery) -> Result<usize, IpcError> 
             reason: format!("buffer {n} outside 1..={}", spec.max_buffer),
         }),
     }
-}
-
-/// Counts samples a subscriber never saw, from per-publisher sequence gaps. Exact, because every
-/// publisher numbers its samples +1 and iceoryx2 delivers each publisher's samples in order.
-#[derive(Debug, Default)]
-pub(crate) struct SeqGaps {
-    last: Vec<(iceoryx2::identifiers::UniquePublisherId, u64)>,
-    pub(crate) dropped: u64,
-}
-
-impl SeqGaps {
-    pub(crate) fn observe(&mut self, origin: iceoryx2::identifiers::UniquePublisherId, seq: u64) {
-        match self.last.iter_mut().find(|(id, _)| *id == origin) {
-            Some((_, last)) => {
-                if seq > *last + 1 {
-                    self.dropped += seq - *last - 1;
-                }
-                *last = seq.max(*last);
-            }
-            None => self.last.push((origin, seq)),
-        }
-    }
-}
-
-/// Receives, or sleeps on the topic's event until something arrives, `timeout` passes or a signal
-/// arrives (then the caller's loop checks `shutdown::requested`).
-pub(crate) fn wait_on<T>(
-    listener: &Listener<Svc>,
-    spec: &TopicSpec,
-    timeout: Duration,
-    mut receive: impl FnMut() -> Result<Option<T>, IpcError>,
-) -> Result<Option<T>, IpcError> {
-    let deadline = Instant::now() + timeout;
-    loop {
-        if let Some(s) = receive()? {
-            return Ok(Some(s));
-        }
-        let left = deadline.saturating_duration_since(Instant::now());
-        if left.is_zero() {
-            return Ok(None);
-        }
-        match listener.timed_wait(|_| {}, left) {
-            Ok(_) => {}
-            // A signal (SIGTERM, SIGINT) woke the wait: return so the caller sees the request.
-            Err(ListenerWaitError::InterruptSignal) => return receive(),
-            Err(e) => return Err(port_err(spec, "wait", e)),
-        }
-    }
-}
-
-pub(crate) fn drain_listener(listener: &Listener<Svc>, spec: &TopicSpec) -> Result<(), IpcError> {
-    listener.try_wait(|_| {}).map(|_| ()).map_err(|e| port_err(spec, "drain", e))
 }
 
 /// Typed publisher of a fixed-size message.

@@ -9,11 +9,9 @@ static REQUESTED: AtomicBool = AtomicBool::new(false);
 /// it took to wind down.
 static REQUESTED_AT_NS: AtomicU64 = AtomicU64::new(0);
 
+/// Never 0 (0 marks "not requested").
 fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: clock_gettime is async-signal-safe and writes only `ts`.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    (ts.tv_sec as u64).saturating_mul(1_000_000_000).saturating_add(ts.tv_nsec as u64).max(1)
+    crate::clock::monotonic_ns().max(1)
 }
 
 fn mark_requested() {

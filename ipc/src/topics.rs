@@ -1,4 +1,4 @@
-//! The topics of DESIGN.md §3 and their QoS. Every process builds a service from the same spec, so
+//! The topics of the pipeline (who publishes and reads each: ARCHITECTURE.md) and their QoS. Every process builds a service from the same spec, so
 //! the creator's QoS always satisfies the openers (iceoryx2 treats an opener's values as minimum
 //! requirements).
 

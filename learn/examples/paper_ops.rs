@@ -7,6 +7,9 @@
 //! .venv/bin/python scripts/paper_ops.py DIR      # the same ops in PyTorch, same weights and input
 //! ```
 
+// A developer tool on fixed inputs: a failed unwrap is a bug to see at once, with its location.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::error::Error;
 use std::path::PathBuf;
 use std::time::Instant;

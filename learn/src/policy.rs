@@ -220,6 +220,16 @@ fn exchange(a: &Path, b: &Path) -> std::io::Result<()> {
     if rc == 0 { Ok(()) } else { Err(std::io::Error::last_os_error()) }
 }
 
+impl ms3l_policy::control::Networks for Policy {
+    fn input_side(&self) -> usize {
+        self.input() as usize
+    }
+
+    fn act_on_image(&self, hwc: &[u8]) -> Result<([f32; 2], f32), ms3l_policy::control::NetError> {
+        Policy::act_on_image(self, hwc).map_err(Into::into)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -6,10 +6,10 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use crate::checkpoint::{CheckpointError, CheckpointMeta, FORMAT_VERSION};
-use crate::dataset::{DatasetError, SampleSet};
 use crate::device::{DeviceChoice, pick};
 use crate::policy::Policy;
 use crate::train::{self, EpochStats, Hooks, TrainConfig, TrainError, TrainReport};
+use ms3l_formats::dataset::{DatasetError, SampleSet};
 
 /// What to train on and where to write.
 #[derive(Debug, Clone)]
@@ -277,7 +277,7 @@ mod tests {
         }
         let cfg = TrainConfig {
             val_fraction: 0.5,
-            ..crate::profile::Profile::builtin("quick").unwrap().train
+            ..ms3l_policy::profile::Profile::builtin("quick").unwrap().train
         };
         let b = constant_baseline(&set, &cfg).unwrap();
         assert!((b - 0.5).abs() < 1e-9, "{b}");

@@ -13,11 +13,12 @@ use ms3l_schemas::{TrainerPhase, TrainerStatus};
 use tch::nn;
 use tch::{Device, Kind, Reduction, Tensor};
 
-pub use crate::config::TrainConfig;
-use crate::dataset::{Batches, SampleSet};
-use crate::objectives::{DeviationParams, deviation};
+use crate::batch::Batches;
 use crate::optim::Adam;
 use crate::policy::Policy;
+use ms3l_formats::dataset::SampleSet;
+pub use ms3l_policy::config::TrainConfig;
+use ms3l_policy::objectives::{DeviationParams, deviation};
 
 /// Frames per validation block (one second at 30 fps).
 pub const VAL_BLOCK: usize = 30;
@@ -28,10 +29,10 @@ pub struct EpochStats {
     /// Epoch number, counted from 1.
     pub epoch: u32,
     /// Mean training loss over the epoch's batches (imitation loss for π_θn, BCE for π_θr).
-    #[serde(deserialize_with = "crate::json::f64_or_nan")]
+    #[serde(deserialize_with = "ms3l_formats::json::f64_or_nan")]
     pub train_loss: f64,
     /// NaN when nothing is held out.
-    #[serde(deserialize_with = "crate::json::f64_or_nan")]
+    #[serde(deserialize_with = "ms3l_formats::json::f64_or_nan")]
     pub val_loss: f64,
     /// Recording head: fraction of validation samples whose ε it predicts (p > 0.5).
     pub val_accuracy: Option<f64>,

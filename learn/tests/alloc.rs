@@ -1,13 +1,16 @@
-//! Heap allocations per frame on inference's control path (issue 11 §4), counted by a counting
+//! Heap allocations per frame on inference's control path, counted by a counting
 //! global allocator: `Controller::step` (image into the input tensor, π_θn and π_θr, π_s, the
 //! decision) in the self-supervised mode, on frames of the quick preset's 336×188. libtorch's
 //! own C++ allocations do not go through Rust's allocator and are not counted; what the tch
 //! wrapper allocates on the Rust side is (it is reported separately from ours).
 
-use ms3l_learn::control::{Controller, Observation};
+// Test code: a failed unwrap is a failed test, with its location.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use ms3l_learn::nets::Arch;
 use ms3l_learn::policy::Policy;
-use ms3l_learn::profile::Profile;
+use ms3l_policy::control::{Controller, Observation};
+use ms3l_policy::profile::Profile;
 use ms3l_schemas::{BaseState, ControlMode};
 
 #[global_allocator]

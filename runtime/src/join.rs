@@ -7,7 +7,6 @@
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
-use ms3l_ipc::uds::{UdsImage, UdsReceiver};
 use ms3l_ipc::{ImageSample, ImageSubscriber, IpcError};
 
 /// A stream of samples that name their source frame.
@@ -126,78 +125,15 @@ impl<S: FrameSource> FrameJoin<S> {
     }
 }
 
-/// The same join over the copying transport (`ms3l_ipc::uds`, the latency baseline): a stream
-/// socket delivers every map in order, so the map of frame N is the first one whose frame is ≥ N.
-/// A map read for a later frame stays in the receiver's buffer for that frame's turn.
-pub struct UdsFrameJoin {
-    receiver: UdsReceiver,
-    topic: &'static str,
-}
-
-impl UdsFrameJoin {
-    /// Joins on `receiver`, which carries images of `topic` (named in errors).
-    pub fn new(receiver: UdsReceiver, topic: &'static str) -> Self {
-        Self { receiver, topic }
-    }
-
-    /// Drains what has arrived without waiting, keeping the newest map for its frame's turn: the
-    /// consumer calls it while it waits for the next frame, so a producer blocked writing a map
-    /// into a full socket can finish it and send the frame after.
-    pub fn pump(&mut self) -> Result<(), IpcError> {
-        self.receiver.pump()
-    }
-
-    /// The socket's descriptor, for a `poll(2)` beside the frames' socket.
-    pub fn as_raw_fd(&self) -> std::os::fd::RawFd {
-        self.receiver.as_raw_fd()
-    }
-
-    /// The image of camera frame `frame`, waiting at most `wait` for it to arrive.
-    pub fn take(
-        &mut self,
-        frame: u64,
-        wait: Duration,
-    ) -> Result<Result<UdsImage<'_>, Missing>, IpcError> {
-        let deadline = Instant::now() + wait;
-        loop {
-            let held = self.receiver.last().map(|f| f.header.source_frame().map(|(seq, _)| seq));
-            match held {
-                Some(Some(seq)) if seq == frame => break,
-                Some(Some(later)) if later > frame => return Ok(Err(Missing::Skipped { later })),
-                // Nothing held, an older frame's map, or one that names no frame: read on.
-                _ => {}
-            }
-            let left = deadline.saturating_duration_since(Instant::now());
-            if self.receiver.wait(left)?.is_none() {
-                return Ok(Err(Missing::Timeout));
-            }
-        }
-        match self.receiver.last() {
-            Some(f) => UdsImage::parse(f, self.topic).map(Ok),
-            None => Ok(Err(Missing::Timeout)),
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ms3l_ipc::{Delivery, Ipc, IpcConfig, topics};
+    use ms3l_ipc::{Delivery, Ipc, ScopedDomain, topics};
     use ms3l_schemas::{Header, ImageEncoding};
-
-    struct Domain {
-        config: IpcConfig,
-    }
-
-    impl Drop for Domain {
-        fn drop(&mut self) {
-            let _ = self.config.remove_leftover_files();
-        }
-    }
 
     #[test]
     fn depth_is_joined_to_its_frame_through_shared_memory() {
-        let domain = Domain { config: IpcConfig::unique("ms3l_join").unwrap() };
+        let domain = ScopedDomain::new("ms3l_join").unwrap();
         let send = |publisher: &ms3l_ipc::ImagePublisher, frame: u64, value: f32| {
             let mut header = Header::default();
             let source = Header { seq: frame, stamp_ns: frame * 10, ..Default::default() };
@@ -206,7 +142,7 @@ mod tests {
             loan.depth_mut().fill(value);
             loan.send().unwrap();
         };
-        let ipc = Ipc::with_config("join-test", domain.config.clone()).unwrap();
+        let ipc = Ipc::with_config("join-test", domain.config().clone()).unwrap();
         let subscriber = ipc.image_subscriber(topics::CAMERA_DEPTH, Delivery::Buffered(4)).unwrap();
         let mut join = FrameJoin::new(subscriber, 3);
         let depth = |r: Result<ImageSample, Missing>| r.map(|s| s.depth().unwrap()[0]);
@@ -235,7 +171,7 @@ mod tests {
         }
         // A depth map that arrives during the wait (from another thread's publisher) is taken as
         // soon as it arrives.
-        let config = domain.config.clone();
+        let config = domain.config().clone();
         std::thread::scope(|s| {
             s.spawn(move || {
                 let ipc = Ipc::with_config("join-test-late", config).unwrap();
@@ -248,41 +184,6 @@ mod tests {
             assert_eq!(depth(join.take(7, Duration::from_secs(5)).unwrap()), Ok(7.0));
             assert!(start.elapsed() < Duration::from_secs(1));
         });
-    }
-
-    #[test]
-    fn depth_is_joined_to_its_frame_through_a_unix_socket() {
-        use ms3l_ipc::uds::UdsConnection;
-        let (mut tx, rx) = UdsConnection::pair(64 + 4 * 4 * 4).unwrap();
-        let mut send = |frame: u64, value: f32| {
-            let mut header = Header::default();
-            header.derive_from_frame(&Header {
-                seq: frame,
-                stamp_ns: frame * 10,
-                ..Default::default()
-            });
-            let image = ms3l_schemas::ImageHeader::packed(header, 4, 4, ImageEncoding::Depth32F);
-            tx.sender.send_image(image, bytemuck::cast_slice(&[value; 16])).unwrap();
-        };
-        let mut join = UdsFrameJoin::new(rx.receiver, "camera/depth");
-        let mut depth = |frame: u64, wait: Duration| {
-            join.take(frame, wait).unwrap().map(|image| image.depth().unwrap()[0])
-        };
-        send(1, 1.0);
-        assert_eq!(depth(1, Duration::from_millis(100)), Ok(1.0));
-        // Two queued: each found in turn.
-        send(2, 2.0);
-        send(3, 3.0);
-        assert_eq!(depth(2, Duration::ZERO), Ok(2.0));
-        assert_eq!(depth(3, Duration::ZERO), Ok(3.0));
-        let start = Instant::now();
-        assert_eq!(depth(4, Duration::from_millis(30)), Err(Missing::Timeout));
-        assert!(start.elapsed() >= Duration::from_millis(25));
-        // An older map is passed over; a later one proves frame 5's lost and waits for its turn.
-        send(4, 4.0);
-        send(6, 6.0);
-        assert_eq!(depth(5, Duration::from_secs(5)), Err(Missing::Skipped { later: 6 }));
-        assert_eq!(depth(6, Duration::ZERO), Ok(6.0));
     }
 
     /// A scripted source, to test the bookkeeping without timing.

@@ -2,8 +2,6 @@
 //! (SCHED_FIFO for the control path, SCHED_IDLE for the trainer, with fallbacks that say what they
 //! got), logging set-up (colour only on a terminal), freshness of the latest reading of a topic, and
 //! the launch-file model that `ms3l launch` supervises.
-#![warn(missing_docs)]
-#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used))]
 
 pub mod alloc_count;
 pub mod freshness;

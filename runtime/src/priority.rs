@@ -1,10 +1,12 @@
-//! Priority classes (DESIGN.md §6): `realtime` — SCHED_FIFO for the control path and the drivers,
+//! Priority classes (see ARCHITECTURE.md, real-time rules): `realtime` — SCHED_FIFO for the control path and the drivers,
 //! where the OS permits it; `normal`; `background` — SCHED_IDLE for the trainer, nice 19 where
 //! SCHED_IDLE is refused. Applied per thread, so a process can run its control loop at SCHED_FIFO
 //! while libtorch's worker threads stay at normal priority and cannot starve the machine. A class
 //! that cannot be had falls back and says so: the caller logs the `Outcome`, nothing fails.
 
 use std::io;
+
+use nix::sys::resource::{Resource, getrlimit};
 
 /// What a process or thread asks for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, serde::Deserialize)]
@@ -97,8 +99,7 @@ pub fn apply_requested_realtime(fifo_priority: i32, what: &str) {
 
 /// The calling thread's kernel id.
 fn tid() -> libc::pid_t {
-    // SAFETY: gettid has no preconditions.
-    unsafe { libc::gettid() }
+    nix::unistd::gettid().as_raw()
 }
 
 /// The calling thread's scheduling.
@@ -185,10 +186,8 @@ pub fn apply_to_current_thread(class: PriorityClass, fifo_priority: i32) -> Outc
 
 /// The soft RLIMIT_RTPRIO: the highest SCHED_FIFO priority an unprivileged process may take.
 pub fn rtprio_limit() -> u64 {
-    let mut rl = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
-    // SAFETY: getrlimit writes into `rl`, which we own.
-    unsafe { libc::getrlimit(libc::RLIMIT_RTPRIO, &mut rl) };
-    rl.rlim_cur
+    // An error cannot happen for a valid resource; 0 (no real-time priority) is the safe reading.
+    getrlimit(Resource::RLIMIT_RTPRIO).map_or(0, |(soft, _hard)| soft)
 }
 
 /// Whether this process may use SCHED_FIFO, tried on a scratch thread so the caller's own

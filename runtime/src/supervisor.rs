@@ -9,6 +9,8 @@
 //! nice 19, before `exec`); `realtime` is passed as `MS3L_PRIORITY_CLASS=realtime`, for the process
 //! to apply to its control thread only (its libtorch or worker threads must stay at normal priority).
 
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::{Path, PathBuf};
@@ -424,10 +426,9 @@ impl<'a> Supervisor<'a> {
             if !r.alive {
                 continue;
             }
-            let (pid, generation) = (r.pid as libc::pid_t, r.generation);
+            let (pid, generation) = (r.pid as i32, r.generation);
             let name = self.file.processes[index].name.clone();
-            // SAFETY: signals a child we started and have not reaped (its waiter thread reaps it).
-            unsafe { libc::kill(pid, libc::SIGTERM) };
+            let _ = kill(Pid::from_raw(pid), Signal::SIGTERM);
             let deadline = Instant::now() + STOP_GRACE;
             let mut stopped = false;
             while let Ok(ev) =
@@ -441,8 +442,7 @@ impl<'a> Supervisor<'a> {
             }
             if !stopped {
                 tracing::warn!(process = %name, "did not stop within {STOP_GRACE:?}: SIGKILL");
-                // SAFETY: as above.
-                unsafe { libc::kill(pid, libc::SIGKILL) };
+                let _ = kill(Pid::from_raw(pid), Signal::SIGKILL);
                 let _ = self.events.recv_timeout(Duration::from_secs(2));
             }
             tracing::info!(process = %name, "stopped");

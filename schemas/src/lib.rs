@@ -1,8 +1,7 @@
 //! ms3l message schemas: every message that crosses a process boundary, its units, and the physical
 //! limits of the robot. Types here are plain data, laid out for iceoryx2 zero-copy transport.
-#![warn(missing_docs)]
-#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used))]
 
+pub mod clock;
 pub mod limits;
 pub mod messages;
 

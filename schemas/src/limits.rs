@@ -1,5 +1,5 @@
-//! Physical limits of the hardware, in SI units. Sources: `shared/reference/hardware.md`
-//! (Create 2 Open Interface spec §1, sonar §3, ZED §4).
+//! Physical limits of the hardware, in SI units. Sources: iRobot's Create 2 Open Interface
+//! specification, the sonar modules' data sheets and the ZED's (docs/robot.md lists the parts).
 
 /// iRobot Create 2 base.
 pub mod create2 {

@@ -1,4 +1,4 @@
-//! Every message of DESIGN.md §3. All types are `#[repr(C)]`, `Pod` (no implicit padding, any bit
+//! Every message of the pipeline (the topic table is in ARCHITECTURE.md). All types are `#[repr(C)]`, `Pod` (no implicit padding, any bit
 //! pattern valid) and `ZeroCopySend`, so they live in iceoryx2 shared memory as they are. Enum-like
 //! fields are stored as integers and read through checked accessors, because a value coming from
 //! another process must never be transmuted into a Rust enum.

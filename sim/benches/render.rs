@@ -1,6 +1,9 @@
 //! Criterion bench of the renderer (colour and modelled depth at 336×188, the quick preset's
 //! frame), so a regression shows. `cargo bench -p ms3l-sim` (release profile).
 
+// A developer tool on fixed inputs: a failed unwrap is a bug to see at once, with its location.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use criterion::{Criterion, criterion_group, criterion_main};
 use ms3l_sim::{DepthMode, Sim, SimConfig};
 

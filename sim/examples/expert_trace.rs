@@ -1,4 +1,7 @@
 //! Prints the expert's pose and the nearest person every few seconds (debugging aid).
+
+// A developer tool on fixed inputs: a failed unwrap is a bug to see at once, with its location.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let scene_name = args.get(1).map(String::as_str).unwrap_or("hallway");

@@ -1,5 +1,8 @@
 //! The simulated operator's skill: distance to the first collision and collisions per scene and
 //! noise σ, over seeds (`cargo run --release -p ms3l-sim --example operator_skill -- SECONDS SEEDS`).
+
+// A developer tool on fixed inputs: a failed unwrap is a bug to see at once, with its location.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 use ms3l_sim::OperatorModel;
 use ms3l_sim::base::{CODE_OMEGA_NOISE_RADPS, PAPER_OMEGA_NOISE_RADPS};
 

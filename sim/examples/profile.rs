@@ -1,4 +1,7 @@
 //! Splits a simulation step into its parts (render, depth model, physics + expert).
+
+// A developer tool on fixed inputs: a failed unwrap is a bug to see at once, with its location.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 use std::time::Instant;
 
 fn main() {

@@ -1,9 +1,7 @@
 //! ms3l-sim: the robot without the robot. Scenes from TOML, a ZED-like stereo renderer, the two
 //! sonars, Create 2 kinematics with bumpers and odometry, pedestrians and an expert tele-operator.
-//! No tch here, so the simulator builds and tests fast. The tools built on it (snapshots, the
-//! simulation benchmark) live in the `ms3l` CLI crate.
-#![warn(missing_docs)]
-#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used))]
+//! No tch here, so the simulator builds and tests fast. `snapshot` draws what the robot sees and
+//! where it is as PNG files (`ms3l sim snapshot`); the simulation benchmark is in ms3l-bench.
 
 pub mod base;
 pub mod depth;
@@ -14,6 +12,7 @@ pub mod pedestrians;
 pub mod render;
 pub mod rng;
 pub mod scene;
+pub mod snapshot;
 pub mod sonar;
 pub mod world;
 

@@ -1,10 +1,14 @@
 //! Helpers for ms3l's multi-process tests: an isolated iceoryx2 domain per test and a peer process
 //! (`ms3l-test-peer`) that plays the other side.
 
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
 use std::io::{BufRead, BufReader, Write};
 use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 use std::sync::mpsc;
 use std::time::Duration;
+
+pub mod layout;
 
 use anyhow::{Context, Result, anyhow, bail};
 use ms3l_ipc::IpcConfig;
@@ -30,28 +34,11 @@ pub fn echo_topic(spec: TopicSpec) -> TopicSpec {
     spec.renamed(name)
 }
 
-/// Every topic of DESIGN.md §3, for tests that must cover all of them.
+/// Every topic of the pipeline, for tests that must cover all of them.
 pub fn all_topics() -> Vec<TopicSpec> {
     let mut v: Vec<TopicSpec> = topics::IMAGE_TOPICS.to_vec();
     v.extend(topics::MESSAGE_TOPICS.iter().map(|(t, _)| *t));
     v
-}
-
-/// A unique iceoryx2 prefix whose files are removed when the test ends.
-pub struct Domain {
-    pub config: IpcConfig,
-}
-
-impl Domain {
-    pub fn new(tag: &str) -> Self {
-        Self { config: IpcConfig::unique(tag).expect("valid test prefix") }
-    }
-}
-
-impl Drop for Domain {
-    fn drop(&mut self) {
-        let _ = self.config.remove_leftover_files();
-    }
 }
 
 /// A running `ms3l-test-peer`. It reports on stdout, one line per event; closing its stdin asks it
@@ -70,6 +57,7 @@ impl Peer {
         Self::spawn_with_env(exe, role, domain, args, &[])
     }
 
+    /// [`Peer::spawn`] with extra environment variables for the peer.
     pub fn spawn_with_env(
         exe: &str,
         role: &str,
@@ -122,16 +110,14 @@ impl Peer {
         }
     }
 
+    /// The peer's process id.
     pub fn pid(&self) -> i32 {
         self.child.id() as i32
     }
 
     /// SIGKILL, then reap it, so it is dead (not a zombie) when this returns.
     pub fn kill_hard(mut self) -> Result<()> {
-        // SAFETY: plain kill(2) on our own child.
-        if unsafe { libc::kill(self.pid(), libc::SIGKILL) } != 0 {
-            return Err(anyhow!("kill: {}", std::io::Error::last_os_error()));
-        }
+        kill(Pid::from_raw(self.pid()), Signal::SIGKILL).map_err(|e| anyhow!("kill: {e}"))?;
         self.child.wait().context("reap killed peer")?;
         Ok(())
     }

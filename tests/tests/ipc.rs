@@ -1,12 +1,16 @@
 //! Multi-process tests of the iceoryx2 transport: every test runs in its own prefix, so they run
 //! in parallel with each other and with a launched pipeline.
 
+// Test code: a failed unwrap is a failed test, with its location.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::time::Duration;
 
+use ms3l_ipc::ScopedDomain;
 use ms3l_ipc::topics::{self, Delivery, Message};
 use ms3l_ipc::{Ipc, Subscriber};
 use ms3l_schemas::*;
-use ms3l_tests::{Domain, Peer, all_topics, echo_topic};
+use ms3l_tests::{Peer, all_topics, echo_topic};
 
 const PEER: &str = env!("CARGO_BIN_EXE_ms3l-test-peer");
 const WAIT: Duration = Duration::from_secs(10);
@@ -48,8 +52,8 @@ fn echo_sub<M: Message>(ipc: &Ipc) -> Subscriber<M> {
 
 #[test]
 fn every_message_type_round_trips_between_processes() {
-    let domain = Domain::new("t_roundtrip");
-    let ipc = Ipc::with_config("test-main", domain.config.clone()).unwrap();
+    let domain = ScopedDomain::new("t_roundtrip").unwrap();
+    let ipc = Ipc::with_config("test-main", domain.config().clone()).unwrap();
     // Subscribe to the echoes before the peer exists, so nothing can be missed.
     let e_ranges = echo_sub::<UltrasonicRanges>(&ipc);
     let e_state = echo_sub::<BaseState>(&ipc);
@@ -65,7 +69,7 @@ fn every_message_type_round_trips_between_processes() {
         ipc.image_subscriber(echo_topic(topics::CAMERA_LEFT), Delivery::Buffered(1)).unwrap();
     let e_depth =
         ipc.image_subscriber(echo_topic(topics::CAMERA_DEPTH), Delivery::Buffered(1)).unwrap();
-    let peer = Peer::spawn(PEER, "echo", &domain.config, &[]).unwrap();
+    let peer = Peer::spawn(PEER, "echo", domain.config(), &[]).unwrap();
 
     round_trip(&ipc, &e_ranges, 1);
     round_trip(&ipc, &e_state, 2);
@@ -119,14 +123,14 @@ fn every_message_type_round_trips_between_processes() {
 
 #[test]
 fn domains_with_the_same_service_names_do_not_see_each_other() {
-    let a = Domain::new("t_iso_a");
-    let b = Domain::new("t_iso_b");
-    let ipc_a = Ipc::with_config("test-a", a.config.clone()).unwrap();
-    let ipc_b = Ipc::with_config("test-b", b.config.clone()).unwrap();
+    let a = ScopedDomain::new("t_iso_a").unwrap();
+    let b = ScopedDomain::new("t_iso_b").unwrap();
+    let ipc_a = Ipc::with_config("test-a", a.config().clone()).unwrap();
+    let ipc_b = Ipc::with_config("test-b", b.config().clone()).unwrap();
     let echo_a = echo_sub::<BaseCmd>(&ipc_a);
     let echo_b = echo_sub::<BaseCmd>(&ipc_b);
-    let peer_a = Peer::spawn(PEER, "echo", &a.config, &[]).unwrap();
-    let peer_b = Peer::spawn(PEER, "echo", &b.config, &[]).unwrap();
+    let peer_a = Peer::spawn(PEER, "echo", a.config(), &[]).unwrap();
+    let peer_b = Peer::spawn(PEER, "echo", b.config(), &[]).unwrap();
 
     let pub_a = ipc_a.publisher::<BaseCmd>().unwrap();
     let pub_b = ipc_b.publisher::<BaseCmd>().unwrap();
@@ -153,8 +157,8 @@ fn domains_with_the_same_service_names_do_not_see_each_other() {
 
 #[test]
 fn a_killed_subscriber_holding_a_frame_does_not_block_the_publisher() {
-    let domain = Domain::new("t_kill");
-    let ipc = Ipc::with_config("test-camera", domain.config.clone()).unwrap();
+    let domain = ScopedDomain::new("t_kill").unwrap();
+    let ipc = Ipc::with_config("test-camera", domain.config().clone()).unwrap();
     let (w, h) = (672u32, 376u32);
     let camera = ipc.image_publisher(topics::CAMERA_LEFT, (w * h * 3) as usize).unwrap();
     let send = |value: u8| {
@@ -170,7 +174,7 @@ fn a_killed_subscriber_holding_a_frame_does_not_block_the_publisher() {
         loan.send().unwrap().header.seq
     };
 
-    let mut holder = Peer::spawn(PEER, "hold", &domain.config, &[]).unwrap();
+    let mut holder = Peer::spawn(PEER, "hold", domain.config(), &[]).unwrap();
     send(1);
     let held = holder.expect_line("holding", WAIT).unwrap();
     assert_eq!(held, "0");
@@ -191,7 +195,7 @@ fn a_killed_subscriber_holding_a_frame_does_not_block_the_publisher() {
     assert_eq!(ipc.cleanup_dead_nodes().unwrap().dead, 0);
 
     // A new subscriber attaches and gets fresh frames.
-    let mut receiver = Peer::spawn(PEER, "recv-image", &domain.config, &[]).unwrap();
+    let mut receiver = Peer::spawn(PEER, "recv-image", domain.config(), &[]).unwrap();
     let seq = send(42);
     let got = receiver.expect_line("got", WAIT).unwrap();
     let mut parts = got.split_whitespace();
@@ -205,9 +209,9 @@ fn a_killed_subscriber_holding_a_frame_does_not_block_the_publisher() {
 
 #[test]
 fn latest_wins_sees_only_the_newest_and_buffered_counts_drops_exactly() {
-    let domain = Domain::new("t_qos");
-    let producer = Ipc::with_config("test-producer", domain.config.clone()).unwrap();
-    let consumer = Ipc::with_config("test-consumer", domain.config.clone()).unwrap();
+    let domain = ScopedDomain::new("t_qos").unwrap();
+    let producer = Ipc::with_config("test-producer", domain.config().clone()).unwrap();
+    let consumer = Ipc::with_config("test-consumer", domain.config().clone()).unwrap();
     let publisher = producer.publisher::<BaseState>().unwrap();
     let latest = consumer.subscriber::<BaseState>(Delivery::LatestWins).unwrap();
     let buffered = consumer.subscriber::<BaseState>(Delivery::Buffered(4)).unwrap();
@@ -242,8 +246,8 @@ fn latest_wins_sees_only_the_newest_and_buffered_counts_drops_exactly() {
 
 #[test]
 fn drops_are_counted_per_publisher() {
-    let domain = Domain::new("t_twopub");
-    let ipc = Ipc::with_config("test-teleop", domain.config.clone()).unwrap();
+    let domain = ScopedDomain::new("t_twopub").unwrap();
+    let ipc = Ipc::with_config("test-teleop", domain.config().clone()).unwrap();
     let pad = ipc.publisher::<TeleopCmd>().unwrap();
     let expert = ipc.publisher::<TeleopCmd>().unwrap();
     let sub = ipc.subscriber::<TeleopCmd>(Delivery::Buffered(4)).unwrap();
@@ -265,15 +269,15 @@ fn drops_are_counted_per_publisher() {
 
 #[test]
 fn a_waitset_wakes_on_the_topic_that_got_data() {
-    let domain = Domain::new("t_waitset");
-    let ipc = Ipc::with_config("test-ws", domain.config.clone()).unwrap();
+    let domain = ScopedDomain::new("t_waitset").unwrap();
+    let ipc = Ipc::with_config("test-ws", domain.config().clone()).unwrap();
     let ranges = ipc.subscriber::<UltrasonicRanges>(Delivery::LatestWins).unwrap();
     let state = ipc.subscriber::<BaseState>(Delivery::LatestWins).unwrap();
     let waitset = ipc.waitset().unwrap();
     let g_ranges = waitset.attach_notification(ranges.listener()).unwrap();
     let g_state = waitset.attach_notification(state.listener()).unwrap();
 
-    let other = Ipc::with_config("test-ws-pub", domain.config.clone()).unwrap();
+    let other = Ipc::with_config("test-ws-pub", domain.config().clone()).unwrap();
     let sonar = other.publisher::<UltrasonicRanges>().unwrap();
     sonar
         .publish_now(&UltrasonicRanges { left_m: 1.25, right_m: 2.5, ..Default::default() })
@@ -300,8 +304,8 @@ fn a_waitset_wakes_on_the_topic_that_got_data() {
 
 #[test]
 fn oversized_frames_and_bad_buffers_are_refused_with_the_topic_named() {
-    let domain = Domain::new("t_limits");
-    let ipc = Ipc::with_config("test-limits", domain.config.clone()).unwrap();
+    let domain = ScopedDomain::new("t_limits").unwrap();
+    let ipc = Ipc::with_config("test-limits", domain.config().clone()).unwrap();
     let camera = ipc.image_publisher(topics::CAMERA_LEFT, 128 * 128 * 3).unwrap();
     let err = camera.loan(Header::default(), 672, 376, ImageEncoding::Rgb8).err().unwrap();
     let text = err.to_string();
@@ -318,11 +322,11 @@ fn oversized_frames_and_bad_buffers_are_refused_with_the_topic_named() {
 fn the_prefix_comes_from_the_environment() {
     // A child finds its domain through MS3L_IPC_PREFIX alone (`Peer::spawn` sets nothing else):
     // its node shows up in that domain and not in another one.
-    let domain = Domain::new("t_env");
-    let elsewhere = Domain::new("t_env_other");
-    let ipc = Ipc::with_config("test-env", domain.config.clone()).unwrap();
-    let other = Ipc::with_config("test-env-other", elsewhere.config.clone()).unwrap();
-    let peer = Peer::spawn(PEER, "echo", &domain.config, &[]).unwrap();
+    let domain = ScopedDomain::new("t_env").unwrap();
+    let elsewhere = ScopedDomain::new("t_env_other").unwrap();
+    let ipc = Ipc::with_config("test-env", domain.config().clone()).unwrap();
+    let other = Ipc::with_config("test-env-other", elsewhere.config().clone()).unwrap();
+    let peer = Peer::spawn(PEER, "echo", domain.config(), &[]).unwrap();
     assert!(ipc.live_nodes().unwrap().iter().any(|n| n == "test-echo"));
     assert!(!other.live_nodes().unwrap().iter().any(|n| n == "test-echo"));
     // And it talks on that domain's services.

@@ -2,7 +2,7 @@
 //! what to publish, given the commands, the gamepad's e-stop and the bytes the robot streamed.
 //! The `ms3l-base` process only moves bytes between this, the serial port and shared memory.
 //!
-//! Safety rules (issue 10, hardware.md §1.2):
+//! Safety rules (the Open Interface's Safe mode and its lack of a command watchdog):
 //! * the wheels get zero until the first `base/cmd`, and again when none arrived for the command
 //!   timeout (the OI has no watchdog of its own: the last Drive Direct keeps executing);
 //! * zero while the e-stop is held, whatever `base/cmd` says (held until a gamepad message
@@ -18,7 +18,7 @@ use super::oi::{self, opcode};
 use super::stream::{SensorFrame, StreamError, StreamParser};
 use ms3l_schemas::{BaseCmd, BaseState, OiMode};
 
-/// Packets the driver streams (hardware.md §1.5): bumps and wheel drops, the four cliffs,
+/// Packets the driver streams (Open Interface spec, sensor packets): bumps and wheel drops, the four cliffs,
 /// charging state, battery voltage / current / temperature / charge / capacity, OI mode,
 /// requested right / left velocity, both encoders, light bumper, stasis: 50-byte frames every
 /// 15 ms, 29 % of 115200 baud.

@@ -1,4 +1,4 @@
-//! A Create 2 that follows the Open Interface spec as hardware.md §1 states it, without I/O:
+//! A Create 2 that follows the Open Interface specification, without I/O:
 //! bytes in (`receive`), time advanced (`advance`) and bytes out (stream frames every 15 ms). The
 //! emulator binary puts it behind one end of a pseudo-terminal pair so the base driver's real
 //! serial code talks to it; tests drive it directly. Fault injection: a Safe-mode trip (wheel drop),

@@ -1,6 +1,6 @@
 //! The iRobot Create 2 Open Interface (OI): command bytes, the sensor-stream parser and odometry
-//! from the wheel encoders, as `../shared/reference/hardware.md` §1 gives them (spec pages cited
-//! there). No I/O here: the base driver process and the emulator put these on a serial port.
+//! from the wheel encoders, as iRobot's Create 2 Open Interface
+//! specification gives them. No I/O here: the base driver process and the emulator put these on a serial port.
 //! The differential-drive kinematics (`wheel_speeds_mps`) live here once and the simulator's base
 //! uses them too.
 

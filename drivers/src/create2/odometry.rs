@@ -1,4 +1,4 @@
-//! Odometry from the wheel encoders (packets 43/44, hardware.md §1.5): 16-bit counters that wrap
+//! Odometry from the wheel encoders (packets 43/44): 16-bit counters that wrap
 //! at ≈ 14.5 m, unwrapped by wrapping subtraction. They are not quadrature: the OI takes the
 //! direction from the commanded wheel velocity and counts up when a wheel turns with none
 //! commanded, so counts are ignored for a wheel commanded to 0.

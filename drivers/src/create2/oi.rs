@@ -1,4 +1,4 @@
-//! OI commands as bytes (hardware.md §1.3). Multi-byte values are big-endian two's complement.
+//! OI commands as bytes (the Open Interface spec's command list). Multi-byte values are big-endian two's complement.
 
 use super::wheel_speeds_mps;
 
@@ -61,7 +61,7 @@ mod tests {
 
     #[test]
     fn drive_direct_bytes_are_right_wheel_first_and_clamped() {
-        // hardware.md §1.3: right +200, left −200 (spin CCW) → 145 0 200 255 56.
+        // The spec's Drive Direct example: right +200, left −200 (spin CCW) → 145 0 200 255 56.
         assert_eq!(drive_direct_mmps(200, -200), [145, 0, 200, 255, 56]);
         assert_eq!(drive_direct_mmps(900, -900), [145, 1, 244, 254, 12]); // ±500
         assert_eq!(STOP_WHEELS, drive_direct_mmps(0, 0));

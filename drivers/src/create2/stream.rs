@@ -1,4 +1,4 @@
-//! The sensor stream (hardware.md §1.4–1.5): frames `[19][N][id][data…]…[checksum]` every 15 ms,
+//! The sensor stream (Open Interface spec, Stream and sensor packets): frames `[19][N][id][data…]…[checksum]` every 15 ms,
 //! parsed from whatever pieces the serial port delivers. Header 19 also occurs inside data, so
 //! the parser checks N against the requested packets, the ids and sizes in order and the checksum,
 //! and on any mismatch drops one byte and looks for the next header (as libcreate does).
@@ -200,7 +200,7 @@ fn decode(ids: &[u8], body: &[u8], values: &mut Vec<(u8, i32)>) -> bool {
 mod tests {
     use super::*;
 
-    /// hardware.md §1.4: 7, 43, 44, 35 with bumps = left, left enc 1000, right enc −2, mode Safe.
+    /// The spec's stream: 7, 43, 44, 35 with bumps = left, left enc 1000, right enc −2, mode Safe.
     const VECTOR: [u8; 13] = [19, 10, 7, 2, 43, 3, 232, 44, 255, 254, 35, 2, 118];
 
     fn frames(p: &mut StreamParser, bytes: &[u8]) -> Vec<SensorFrame> {
@@ -219,7 +219,7 @@ mod tests {
             (Some(2), Some(1000), Some(-2), Some(2))
         );
         // The spec's own example: [148][2][29][13] → 19 5 29 2 25 13 0 163 (decimal bytes, the
-        // sum is 256). Packet 29 is 2·256 + 25 = 537; hardware.md's "0x0225 = 549" reads the 25
+        // sum is 256). Packet 29 is 2·256 + 25 = 537; a reading of "0x0225 = 549" takes the 25
         // as hex, which the checksum rules out.
         let mut p = StreamParser::new(&[29, 13]).unwrap();
         let f = frames(&mut p, &[19, 5, 29, 2, 25, 13, 0, 163]);

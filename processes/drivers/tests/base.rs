@@ -2,6 +2,11 @@
 //! memory: no hardware, no mock of the port. The test plays inference (base/cmd) and the gamepad
 //! (teleop/cmd) and reads what the emulated robot executed from the emulator's JSON log.
 
+// Test code: a failed unwrap is a failed test, with its location.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
 use std::io::{BufRead, BufReader, Write};
 use std::process::{Child, ChildStdin, Command, Stdio};
 use std::sync::mpsc::{Receiver, channel};
@@ -11,6 +16,7 @@ use ms3l_ipc::topics::Delivery;
 use ms3l_ipc::{Ipc, IpcConfig};
 use ms3l_schemas::*;
 
+#[path = "drivers/common.rs"]
 mod common;
 use common::Kill;
 
@@ -182,8 +188,7 @@ fn the_base_driver_drives_the_emulated_robot_safely_and_survives_a_disconnect() 
     // SIGTERM: wheels stopped, Passive, Stop, in that order, and the metrics on stdout.
     send(0.2);
     emu.until(Duration::from_secs(2), |v| is_drive(v, 200, 200));
-    // SAFETY: signalling our own child.
-    assert_eq!(unsafe { libc::kill(pid, libc::SIGTERM) }, 0);
+    assert_eq!(kill(Pid::from_raw(pid), Signal::SIGTERM), Ok(()));
     let mut tail = vec![];
     emu.until(Duration::from_secs(5), |v| {
         if let Some(op) = opcode(v) {

@@ -1,9 +1,9 @@
 //! The logic of `ms3l-inference` that is not wiring: loading announced weights off the control
 //! thread, and the operator's overrides applied to what the control step decided.
-#![warn(missing_docs)]
-#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used))]
 
+pub mod camera;
 pub mod control_loop;
+pub mod copying;
 
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;

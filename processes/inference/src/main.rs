@@ -9,13 +9,15 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use clap::Parser;
 use ms3l_inference::ModelLoader;
-use ms3l_inference::control_loop::{Camera, ControlLoop, LoopSettings};
+use ms3l_inference::camera::{CameraSource, ShmCamera};
+use ms3l_inference::control_loop::{ControlLoop, LoopCounts, LoopSettings};
+use ms3l_inference::copying::UdsCamera;
 use ms3l_ipc::{Ipc, shutdown};
-use ms3l_learn::control::{Controller, Observation};
 use ms3l_learn::device::{DeviceChoice, pick};
 use ms3l_learn::policy::Policy;
-use ms3l_learn::profile::Profile;
-use ms3l_learn::sensor_policy::CameraMount;
+use ms3l_policy::control::{Controller, Observation};
+use ms3l_policy::profile::Profile;
+use ms3l_policy::sensor_policy::CameraMount;
 use ms3l_runtime::priority::{self, PriorityClass};
 use ms3l_schemas::{BaseState, ControlMode};
 
@@ -119,20 +121,21 @@ fn main() -> Result<()> {
         networks = controller.policy().is_some(),
         "inference up"
     );
-    let camera = match &args.camera_uds {
-        None => Some(Camera::shm(&ipc)?),
-        Some(dir) => Camera::uds(dir).context("the frame producer's sockets")?,
-    };
-    let Some(camera) = camera else { return Ok(()) };
     let settings = LoopSettings {
         depth_wait: Duration::from_millis(args.depth_wait_ms),
         spin: Duration::from_micros(args.spin_us),
     };
-    let mut control = ControlLoop::new(&ipc, camera, controller, loader, settings)?;
-    while !shutdown::requested() {
-        control.turn()?;
-    }
-    let counts = control.counts();
+    // The transport is chosen here, once: each loop is compiled for its own camera source.
+    let counts = match &args.camera_uds {
+        None => {
+            let camera = ShmCamera::new(&ipc)?;
+            run(ControlLoop::new(&ipc, camera, controller, loader, settings)?)?
+        }
+        Some(dir) => match UdsCamera::connect(dir).context("the frame producer's sockets")? {
+            Some(camera) => run(ControlLoop::new(&ipc, camera, controller, loader, settings)?)?,
+            None => return Ok(()),
+        },
+    };
     tracing::info!(
         frames = counts.frames,
         dropped_frames = counts.dropped_frames,
@@ -142,9 +145,17 @@ fn main() -> Result<()> {
     Ok(())
 }
 
+/// Turns the loop until shutdown is asked for.
+fn run<C: CameraSource>(mut control: ControlLoop<C>) -> Result<LoopCounts> {
+    while !shutdown::requested() {
+        control.turn()?;
+    }
+    Ok(control.counts())
+}
+
 /// One step on a dummy frame: builds the resize tables and libtorch's pool before the loop, so the
 /// first real frame costs what every other one does.
-fn warm_up(controller: &mut Controller) -> Result<()> {
+fn warm_up(controller: &mut Controller<Policy>) -> Result<()> {
     let (w, h) = (64, 48);
     let rgb = vec![0u8; w * h * 3];
     let depth = vec![f32::NAN; w * h];

@@ -1,4 +1,4 @@
-//! Heap allocations per frame in inference's whole loop (issue 11 §4), counted by a counting
+//! Heap allocations per frame in inference's whole loop, counted by a counting
 //! global allocator around `ControlLoop::turn`: the camera frame taken from real shared memory,
 //! the side topics drained (tele-op, sonar, base state), the depth map joined, the control step in
 //! the self-supervised mode with both networks, `base/cmd` and `policy/decision` published. The
@@ -7,46 +7,42 @@
 //! its shared state in an `Rc` (48 B, `SampleMutUninit::new`, sample_mut_uninit.rs:327), one per
 //! message published; the test measures that apart and allows exactly that, nothing of ours.
 
+// Test code: a failed unwrap is a failed test, with its location.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::time::Duration;
 
 use ms3l_inference::ModelLoader;
-use ms3l_inference::control_loop::{Camera, ControlLoop, LoopSettings};
+use ms3l_inference::camera::ShmCamera;
+use ms3l_inference::control_loop::{ControlLoop, LoopSettings};
 use ms3l_ipc::topics::{self, Delivery};
-use ms3l_ipc::{Ipc, IpcConfig, monotonic_ns};
-use ms3l_learn::control::Controller;
+use ms3l_ipc::{Ipc, ScopedDomain, monotonic_ns};
 use ms3l_learn::nets::Arch;
 use ms3l_learn::policy::Policy;
-use ms3l_learn::profile::Profile;
+use ms3l_policy::control::Controller;
+use ms3l_policy::profile::Profile;
 use ms3l_runtime::alloc_count::{CountingAllocator, count};
 use ms3l_schemas::*;
 
 #[global_allocator]
 static ALLOCATOR: CountingAllocator = CountingAllocator;
 
-struct Domain(IpcConfig);
-
-impl Drop for Domain {
-    fn drop(&mut self) {
-        let _ = self.0.remove_leftover_files();
-    }
-}
-
 #[test]
 fn a_turn_of_the_control_loop_allocates_nothing_of_its_own_per_frame() {
     tch::set_num_threads(1);
-    let domain = Domain(IpcConfig::unique("ms3l_inference_alloc").unwrap());
-    let ipc = Ipc::with_config("inference", domain.0.clone()).unwrap();
+    let domain = ScopedDomain::new("ms3l_inference_alloc").unwrap();
+    let ipc = Ipc::with_config("inference", domain.config().clone()).unwrap();
     let profile = Profile::load("quick").unwrap();
     tch::manual_seed(5);
     let policy = Policy::new(Arch::Code, profile.train.input, tch::Device::Cpu);
     let controller = Controller::new(profile.control, ControlMode::SelfSupervised, Some(policy));
     let loader = ModelLoader::spawn(tch::Device::Cpu).unwrap();
     let settings = LoopSettings { depth_wait: Duration::from_millis(50), spin: Duration::ZERO };
-    let camera = Camera::shm(&ipc).unwrap();
+    let camera = ShmCamera::new(&ipc).unwrap();
     let mut control = ControlLoop::new(&ipc, camera, controller, loader, settings).unwrap();
 
     // The producer: the simulator's topics, in another node of the same domain.
-    let sim = Ipc::with_config("sim", domain.0.clone()).unwrap();
+    let sim = Ipc::with_config("sim", domain.config().clone()).unwrap();
     let (w, h) = (336u32, 188u32);
     let left = sim.image_publisher(topics::CAMERA_LEFT, (w * h * 3) as usize).unwrap();
     let depth = sim.image_publisher(topics::CAMERA_DEPTH, (w * h * 4) as usize).unwrap();

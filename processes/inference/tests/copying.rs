@@ -1,32 +1,28 @@
 //! The copying transport end to end in one process: a producer thread plays the simulator's
 //! `--camera-uds` side (a frame, then its depth map, each a whole socket write) and the control
-//! loop reads them with `Camera::uds`. The depth maps are larger than a socket buffer and the
+//! loop reads them with `UdsCamera`. The depth maps are larger than a socket buffer and the
 //! loop does not wait for them at all (`depth_wait` zero): a consumer that stopped reading the
 //! depth socket after a missed join would leave the producer blocked on the map and itself waiting
 //! for the next frame. Every frame must still get its command.
 
+// Test code: a failed unwrap is a failed test, with its location.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::time::{Duration, Instant};
 
 use ms3l_inference::ModelLoader;
-use ms3l_inference::control_loop::{Camera, ControlLoop, LoopSettings};
+use ms3l_inference::control_loop::{ControlLoop, LoopSettings};
+use ms3l_inference::copying::UdsCamera;
 use ms3l_ipc::topics::{self, Delivery};
 use ms3l_ipc::uds::{UdsListener, socket_path};
-use ms3l_ipc::{Ipc, IpcConfig, monotonic_ns};
-use ms3l_learn::control::Controller;
-use ms3l_learn::profile::Profile;
+use ms3l_ipc::{Ipc, ScopedDomain, monotonic_ns};
+use ms3l_policy::control::Controller;
+use ms3l_policy::profile::Profile;
 use ms3l_schemas::*;
-
-struct Domain(IpcConfig);
-
-impl Drop for Domain {
-    fn drop(&mut self) {
-        let _ = self.0.remove_leftover_files();
-    }
-}
 
 #[test]
 fn depth_maps_larger_than_the_socket_buffer_never_stall_the_frames() {
-    let domain = Domain(IpcConfig::unique("ms3l_inference_copying").unwrap());
+    let domain = ScopedDomain::new("ms3l_inference_copying").unwrap();
     let dir = std::env::temp_dir().join(format!("ms3l-copying-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     const FRAMES: u64 = 30;
@@ -66,14 +62,14 @@ fn depth_maps_larger_than_the_socket_buffer_never_stall_the_frames() {
             let _ = released.recv();
         })
     };
-    let ipc = Ipc::with_config("inference", domain.0.clone()).unwrap();
+    let ipc = Ipc::with_config("inference", domain.config().clone()).unwrap();
     let profile = Profile::load("quick").unwrap();
     let controller = Controller::new(profile.control, ControlMode::Sensor, None);
     let loader = ModelLoader::spawn(tch::Device::Cpu).unwrap();
     let settings = LoopSettings { depth_wait: Duration::ZERO, spin: Duration::ZERO };
-    let camera = Camera::uds(&dir).unwrap().expect("connected");
+    let camera = UdsCamera::connect(&dir).unwrap().expect("connected");
     let mut control = ControlLoop::new(&ipc, camera, controller, loader, settings).unwrap();
-    let observer = Ipc::with_config("observer", domain.0.clone()).unwrap();
+    let observer = Ipc::with_config("observer", domain.config().clone()).unwrap();
     let decisions = observer.subscriber::<PolicyDecision>(Delivery::Buffered(16)).unwrap();
     let deadline = Instant::now() + Duration::from_secs(30);
     let mut seen = Vec::new();

@@ -1,18 +1,16 @@
 //! The logic of `ms3l-recorder` that is not wiring: the cache of recent frames brought to the
 //! network's input size, the dataset record built from a decision exactly as inference made it,
 //! and the writer thread that compresses and writes episodes off the receiving thread.
-#![warn(missing_docs)]
-#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used))]
 
-pub mod full;
+pub mod full_thread;
 
 use std::collections::{BTreeMap, VecDeque};
 use std::path::PathBuf;
 use std::sync::mpsc;
 
-use ms3l_learn::dataset::{DatasetError, DatasetWriter, EpisodeEntry, EpisodeMeta, Frame};
-use ms3l_learn::image::{ImageError, Resizer, resize_depth_nearest};
-use ms3l_learn::sample::{LabelSource, SampleRecord};
+use ms3l_formats::dataset::{DatasetError, DatasetWriter, EpisodeEntry, EpisodeMeta, Frame};
+use ms3l_formats::image::{ImageError, Resizer, resize_depth_nearest};
+use ms3l_formats::sample::{LabelSource, SampleRecord};
 use ms3l_runtime::logging::error_chain;
 use ms3l_schemas::{CommandSource, ControlMode, Header, LabelOrigin, PolicyDecision};
 
@@ -359,7 +357,7 @@ fn write_loop(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ms3l_learn::dataset::SampleSet;
+    use ms3l_formats::dataset::SampleSet;
 
     fn frame_header(seq: u64) -> Header {
         let frame = Header { seq, stamp_ns: 1000 + seq, ..Default::default() };

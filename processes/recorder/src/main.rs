@@ -14,11 +14,12 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::Parser;
+use ms3l_formats::dataset::EpisodeMeta;
+use ms3l_formats::full::FullLogOptions;
 use ms3l_ipc::topics::{self, Delivery};
 use ms3l_ipc::{Ipc, shutdown};
-use ms3l_learn::dataset::EpisodeMeta;
-use ms3l_learn::profile::Profile;
-use ms3l_recorder::full::{FullLogOptions, FullLogThread};
+use ms3l_policy::profile::Profile;
+use ms3l_recorder::full_thread::FullLogThread;
 use ms3l_recorder::{FrameCache, Job, Refused, Report, WriterThread, sample_record};
 use ms3l_schemas::*;
 

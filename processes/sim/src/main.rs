@@ -13,21 +13,21 @@
 //! run deterministic for a given scene, seed and command sequence.
 
 use std::cell::RefCell;
-use std::path::Path;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::{Parser, ValueEnum};
-use ms3l_ipc::topics::{self, Delivery};
-use ms3l_ipc::uds::{self, UdsListener, UdsSender};
+use ms3l_ipc::topics::Delivery;
 use ms3l_ipc::{
-    CallbackProgression, ImageLimits, ImagePublisher, Ipc, Publisher, Subscriber, monotonic_ns,
-    shutdown,
+    CallbackProgression, ImageLimits, Ipc, Publisher, Subscriber, monotonic_ns, shutdown,
 };
-use ms3l_runtime::logging::error_chain;
 use ms3l_schemas::limits::create2;
 use ms3l_schemas::*;
 use ms3l_sim::{DepthMode, Direction, Sim, SimConfig, Twist};
+
+mod camera;
+
+use camera::{CameraOut, CopyingCamera, ShmCameraOut};
 
 #[derive(Parser)]
 #[command(name = "ms3l-sim", version, about = "The ms3l simulator process")]
@@ -105,100 +105,9 @@ enum Drive {
     Expert,
 }
 
-/// Where camera frames go.
-// One per process, built once: the size difference between the variants costs nothing.
-#[allow(clippy::large_enum_variant)]
-enum Camera {
-    /// Shared memory: rendered in place into loaned samples.
-    Shm { left: ImagePublisher, depth: ImagePublisher },
-    /// The copying baseline (a `RefCell`: sending needs `&mut`, the topics are shared).
-    Uds(RefCell<CopyingCamera>),
-}
-
-/// Frames rendered into buffers of the simulator's own and written into Unix sockets.
-struct CopyingCamera {
-    left: SocketOut,
-    depth: SocketOut,
-    rgb: Vec<u8>,
-    depth_map: Vec<f32>,
-    /// The next frame's number (kept across consumers, as a topic's publisher keeps its count).
-    seq: u64,
-}
-
-/// How long a frame's send may wait for a socket consumer that does not read.
-const SOCKET_SEND_TIMEOUT: Duration = Duration::from_millis(500);
-
-/// One socket with at most one consumer.
-struct SocketOut {
-    listener: UdsListener,
-    peer: Option<UdsSender>,
-    topic: &'static str,
-}
-
-impl SocketOut {
-    fn bind(dir: &Path, topic: &'static str) -> Result<Self> {
-        let path = uds::socket_path(dir, topic)?;
-        Ok(Self { listener: UdsListener::bind(&path)?, peer: None, topic })
-    }
-
-    /// Sends `image` to the consumer, taking one that connected since; a consumer that went away
-    /// is dropped (the next one may connect).
-    fn send(&mut self, image: ImageHeader, bytes: &[u8]) -> Result<()> {
-        if self.peer.is_none()
-            && let Some(c) = self.listener.accept(Duration::ZERO, 0)?
-        {
-            tracing::info!(topic = self.topic, "socket consumer connected");
-            let mut sender = c.sender;
-            // A consumer that stops reading must not stop the world: past this it is dropped.
-            sender.set_send_timeout(Some(SOCKET_SEND_TIMEOUT))?;
-            self.peer = Some(sender);
-        }
-        if let Some(peer) = &mut self.peer {
-            peer.set_next_seq(image.header.seq);
-            if let Err(e) = peer.send_image(image, bytes) {
-                tracing::warn!(topic = self.topic, error = %error_chain(&e), "socket consumer gone");
-                self.peer = None;
-            }
-        }
-        Ok(())
-    }
-}
-
-impl CopyingCamera {
-    fn new(dir: &Path, width: u32, height: u32) -> Result<Self> {
-        std::fs::create_dir_all(dir).with_context(|| format!("create {}", dir.display()))?;
-        let pixels = width as usize * height as usize;
-        Ok(Self {
-            left: SocketOut::bind(dir, topics::CAMERA_LEFT.name)?,
-            depth: SocketOut::bind(dir, topics::CAMERA_DEPTH.name)?,
-            rgb: vec![0; pixels * 3],
-            depth_map: vec![0.0; pixels],
-            seq: 0,
-        })
-    }
-
-    /// Renders, stamps when rendering ends, and sends the frame then its depth map; returns the
-    /// frame's header and the render time (ns).
-    fn publish(&mut self, sim: &mut Sim, born: Header) -> Result<(Header, u64)> {
-        let cam = *sim.camera();
-        let render_start = monotonic_ns();
-        sim.render(&mut self.rgb, &mut self.depth_map)?;
-        let mut frame = Header { stamp_ns: monotonic_ns(), seq: self.seq, ..born };
-        self.seq += 1;
-        let left = ImageHeader::packed(frame, cam.width, cam.height, ImageEncoding::Rgb8);
-        self.left.send(left, &self.rgb)?;
-        frame = left.header;
-        let mut depth = born;
-        depth.seq = frame.seq;
-        depth.derive_from_frame(&frame);
-        let map = ImageHeader::packed(depth, cam.width, cam.height, ImageEncoding::Depth32F);
-        self.depth.send(map, bytemuck::cast_slice(&self.depth_map))?;
-        Ok((frame, frame.stamp_ns.saturating_sub(render_start)))
-    }
-}
-
 struct Topics {
-    camera: Camera,
+    /// In a `RefCell`: sending needs `&mut`, while the topics are shared by the clock's callbacks.
+    camera: RefCell<Box<dyn CameraOut>>,
     ranges: Publisher<UltrasonicRanges>,
     state: Option<Publisher<BaseState>>,
     truth: Publisher<SimTruth>,
@@ -211,22 +120,13 @@ impl Topics {
     fn new(ipc: &Ipc, args: &Args) -> Result<Self> {
         let (width, height) = (args.width, args.height);
         let limits = ImageLimits { width, height };
-        let camera = match &args.camera_uds {
-            Some(dir) => Camera::Uds(RefCell::new(CopyingCamera::new(dir, width, height)?)),
-            None => Camera::Shm {
-                left: ipc.image_publisher(
-                    topics::CAMERA_LEFT,
-                    limits.max_payload_bytes(&topics::CAMERA_LEFT),
-                )?,
-                depth: ipc.image_publisher(
-                    topics::CAMERA_DEPTH,
-                    limits.max_payload_bytes(&topics::CAMERA_DEPTH),
-                )?,
-            },
+        let camera: Box<dyn CameraOut> = match &args.camera_uds {
+            Some(dir) => Box::new(CopyingCamera::new(dir, width, height)?),
+            None => Box::new(ShmCameraOut::new(ipc, limits)?),
         };
         let base_state = !args.no_base_state;
         Ok(Self {
-            camera,
+            camera: RefCell::new(camera),
             ranges: ipc.publisher()?,
             state: if base_state { Some(ipc.publisher()?) } else { None },
             truth: ipc.publisher()?,
@@ -240,10 +140,7 @@ impl Topics {
     /// sent: in lockstep the next frame waits for a command on this one, so a late inference
     /// process must get it.
     fn update_connections(&self) -> Result<()> {
-        if let Camera::Shm { left, depth } = &self.camera {
-            left.update_connections()?;
-            depth.update_connections()?;
-        }
+        self.camera.borrow().update_connections()?;
         self.ranges.update_connections()?;
         if let Some(state) = &self.state {
             state.update_connections()?;
@@ -255,7 +152,6 @@ impl Topics {
 
     /// Renders the current state straight into loaned shared memory and publishes every sensor.
     fn publish(&self, sim: &mut Sim, episode: &Episode) -> Result<Header> {
-        let cam = *sim.camera();
         let mut born = sim.header();
         born.stamp_ns = monotonic_ns();
         // The gamepad and the sonar go out before the frame that wakes inference, so the frame is
@@ -267,22 +163,7 @@ impl Topics {
         if let Some(r) = sim.take_sonar() {
             self.ranges.publish(born, &r)?;
         }
-        let (frame, render_ns) = match &self.camera {
-            Camera::Shm { left, depth } => {
-                let mut left = left.loan(born, cam.width, cam.height, ImageEncoding::Rgb8)?;
-                let mut depth = depth.loan(born, cam.width, cam.height, ImageEncoding::Depth32F)?;
-                let render_start = monotonic_ns();
-                sim.render(left.pixels_mut(), depth.depth_mut())?;
-                // Stamped when rendering ends: the moment a camera would deliver the frame.
-                let rendered = monotonic_ns();
-                left.header_mut().header.stamp_ns = rendered;
-                let frame = left.send()?.header;
-                depth.header_mut().header.derive_from_frame(&frame);
-                depth.send()?;
-                (frame, rendered.saturating_sub(render_start))
-            }
-            Camera::Uds(copying) => copying.borrow_mut().publish(sim, born)?,
-        };
+        let (frame, render_ns) = self.camera.borrow_mut().publish(sim, born)?;
         let render_us = (render_ns / 1000) as u32;
         let mut derived = born;
         derived.derive_from_frame(&frame);

@@ -1,5 +1,8 @@
 //! `ms3l-sim --lockstep` driven across processes by this test acting as the inference process.
 
+// Test code: a failed unwrap is a failed test, with its location.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 use std::process::{Command, Stdio};
 use std::time::Duration;
 

@@ -1,15 +1,13 @@
 //! The logic of `ms3l-trainer` that is not wiring: which data an iteration trains on, where the
 //! new model goes and how it is announced.
-#![warn(missing_docs)]
-#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used))]
 
 use std::path::Path;
 
 use ms3l_learn::device::DeviceChoice;
 use ms3l_learn::policy::{NAV_FILE, RECORD_FILE};
-use ms3l_learn::protocol::{RunLayout, has_episodes};
 use ms3l_learn::retrain::TrainJob;
 use ms3l_learn::train::TrainConfig;
+use ms3l_policy::protocol::{RunLayout, has_episodes};
 use ms3l_schemas::{FixedPath, ModelAnnounce, SchemaError};
 
 /// The job after iteration `iteration`'s data closed: π_θn on D_n⁰ … D_nⁱ, π_θr on D_r ∪ those,
@@ -63,7 +61,7 @@ pub fn announcement(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ms3l_learn::dataset::{DatasetWriter, EpisodeMeta};
+    use ms3l_formats::dataset::{DatasetWriter, EpisodeMeta};
 
     #[test]
     fn an_iteration_trains_on_everything_collected_so_far_into_the_next_version() {
@@ -77,7 +75,7 @@ mod tests {
             ds.finish(ep).unwrap();
         }
         std::fs::create_dir_all(layout.model(1)).unwrap();
-        let config = ms3l_learn::profile::Profile::builtin("quick").unwrap().train;
+        let config = ms3l_policy::profile::Profile::builtin("quick").unwrap().train;
         let (version, job) = job_for(&layout, 2, &config, DeviceChoice::Cpu);
         assert_eq!(version, 2);
         assert_eq!(job.out, layout.model(2));

@@ -14,15 +14,12 @@
 //! # Timestamps
 //!
 //! Foxglove orders and displays messages by Unix time, ms3l stamps are `CLOCK_MONOTONIC`
-//! (DESIGN.md §3). So: the Foxglove *log time* of every message is the wall-clock time at which
+//! (every `Header` stamp). So: the Foxglove *log time* of every message is the wall-clock time at which
 //! the visualizer forwarded it (the SDK's default), and the *message timestamps* inside Foxglove
 //! schemas (`RawImage.timestamp`, `FrameTransform.timestamp`) are the sample's header `stamp_ns`
 //! moved onto the wall clock by the `CLOCK_REALTIME − CLOCK_MONOTONIC` offset measured once at
 //! start-up ([`clock::WallClock`]). JSON messages carry the untouched monotonic stamps in their
 //! `header` object, so latencies can be read off directly.
-
-#![warn(missing_docs)]
-#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used))]
 
 pub mod clock;
 pub mod depth;

@@ -1,6 +1,11 @@
 //! The real `ms3l-visualizer` binary between real iceoryx2 publishers (this test) and a real
 //! WebSocket client speaking the Foxglove protocol (this test again).
 
+// Test code: a failed unwrap is a failed test, with its location.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
 use std::io::{BufRead, BufReader};
 use std::net::TcpStream;
 use std::process::{Child, Command, Stdio};
@@ -10,7 +15,7 @@ use std::time::{Duration, Instant};
 use foxglove::Decode;
 use foxglove::schemas::{FrameTransform, RawImage, SceneUpdate};
 use ms3l_ipc::topics;
-use ms3l_ipc::{Ipc, IpcConfig};
+use ms3l_ipc::{Ipc, ScopedDomain};
 use ms3l_schemas::*;
 use tungstenite::Message;
 use tungstenite::client::IntoClientRequest;
@@ -18,25 +23,6 @@ use tungstenite::client::IntoClientRequest;
 const WAIT: Duration = Duration::from_secs(30);
 const WIDTH: u32 = 64;
 const HEIGHT: u32 = 48;
-
-/// Removes the domain's iceoryx2 files when the test ends, however it ends. Declared before the
-/// child and the node, so it drops after both.
-struct Domain(IpcConfig);
-
-impl Domain {
-    fn new(tag: &str) -> Self {
-        Self(
-            IpcConfig::with_prefix(&format!("ms3l_test_vis_{}_{tag}_", std::process::id()))
-                .unwrap(),
-        )
-    }
-}
-
-impl Drop for Domain {
-    fn drop(&mut self) {
-        let _ = self.0.remove_leftover_files();
-    }
-}
 
 /// The visualizer process: killed on drop, so a failed assertion leaves nothing running.
 struct Visualizer {
@@ -46,11 +32,11 @@ struct Visualizer {
 
 impl Visualizer {
     /// Starts the binary and waits for its `listening on` line.
-    fn start(domain: &Domain, port: u16, args: &[&str]) -> Self {
+    fn start(domain: &ScopedDomain, port: u16, args: &[&str]) -> Self {
         let mut child = Command::new(env!("CARGO_BIN_EXE_ms3l-visualizer"))
             .args(["--port", &port.to_string()])
             .args(args)
-            .env(ms3l_ipc::config::PREFIX_ENV, domain.0.prefix())
+            .env(ms3l_ipc::config::PREFIX_ENV, domain.config().prefix())
             .env("RUST_LOG", "warn")
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
@@ -164,9 +150,9 @@ fn publish_depth(depth: &ms3l_ipc::ImagePublisher) {
 
 #[test]
 fn topics_reach_a_foxglove_client() {
-    let domain = Domain::new("e2e");
+    let domain = ScopedDomain::new("ms3l_test_vis_e2e").unwrap();
     let mut vis = Visualizer::start(&domain, 0, &["--scene", "hallway"]);
-    let ipc = Ipc::with_config("test-producer", domain.0.clone()).unwrap();
+    let ipc = Ipc::with_config("test-producer", domain.config().clone()).unwrap();
     let left = ipc.image_publisher(topics::CAMERA_LEFT, (WIDTH * HEIGHT * 3) as usize).unwrap();
     let depth = ipc.image_publisher(topics::CAMERA_DEPTH, (WIDTH * HEIGHT * 4) as usize).unwrap();
     let decisions = ipc.publisher::<PolicyDecision>().unwrap();
@@ -278,19 +264,18 @@ fn topics_reach_a_foxglove_client() {
         }
     }
     publish_frame(&left, 0);
-    // SAFETY: sending a signal to our own child process.
-    assert_eq!(unsafe { libc::kill(vis.child.id() as libc::pid_t, libc::SIGTERM) }, 0);
+    assert_eq!(kill(Pid::from_raw(vis.child.id() as i32), Signal::SIGTERM), Ok(()));
     let status = vis.wait(Duration::from_secs(10));
     assert!(status.success(), "exit after SIGTERM: {status}");
 }
 
 #[test]
 fn a_busy_port_is_one_clear_error() {
-    let domain = Domain::new("busy");
+    let domain = ScopedDomain::new("ms3l_test_vis_busy").unwrap();
     let first = Visualizer::start(&domain, 0, &[]);
     let second = Command::new(env!("CARGO_BIN_EXE_ms3l-visualizer"))
         .args(["--port", &first.port.to_string()])
-        .env(ms3l_ipc::config::PREFIX_ENV, domain.0.prefix())
+        .env(ms3l_ipc::config::PREFIX_ENV, domain.config().prefix())
         .env("RUST_LOG", "warn")
         .env_remove("RUST_BACKTRACE")
         .output()

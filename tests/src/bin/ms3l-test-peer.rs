@@ -3,7 +3,7 @@
 //! - `hold`: takes one `camera/left` frame and holds it until killed;
 //! - `recv-image`: prints the sequence number and size of the next `camera/left` frame.
 //!
-//! (The ponger of `ms3l bench ipc` is `ms3l bench ipc-peer`; its test is in `launch/tests/`.)
+//! (The ponger of `ms3l bench ipc` is `ms3l bench ipc-peer`; its test is in `cli/tests/system/`.)
 //!
 //! Prints `ready` once its ports exist; exits when stdin closes or gets a line.
 

@@ -61,7 +61,7 @@ fn main() -> Result<()> {
     shutdown::install();
     let baud = args.baud.unwrap_or(if args.protocol == Protocol::Pair { 115_200 } else { 9600 });
     let start = if args.protocol == Protocol::Pair { b'$' } else { b'R' };
-    // DTR stays low: opening the port must not reset an Arduino (hardware.md §3.3).
+    // DTR stays low: opening the port must not reset an Arduino (an Arduino resets on the DTR edge).
     let side = |port: &str| Side {
         link: Link::new(port, baud, false),
         lines: LineSplitter::starting_with(start),

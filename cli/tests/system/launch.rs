@@ -1,0 +1,176 @@
+//! `ms3l launch` with real children: the simulator process, shell commands, SIGINT from outside.
+
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn ms3l() -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_ms3l"));
+    cmd.env_clear().env("PATH", "/usr/bin:/bin");
+    cmd
+}
+
+use crate::common::{alive, ipc_files};
+
+fn scratch(tag: &str) -> PathBuf {
+    crate::common::scratch("launch", tag)
+}
+
+#[test]
+fn a_launch_waits_for_readiness_stops_on_sigint_and_leaves_nothing() {
+    let bin = Path::new(env!("CARGO_BIN_EXE_ms3l")).parent().unwrap().join("ms3l-sim");
+    assert!(bin.is_file(), "{} missing: build the workspace's binaries first", bin.display());
+    let dir = scratch("sigint");
+    let prefix = format!("ms3l_test_launch_{}_", std::process::id());
+    // The watcher must start only once the simulator's first frame is out: it prints its pid and
+    // then waits; the launcher must stop both.
+    let file = dir.join("sim.toml");
+    std::fs::write(
+        &file,
+        r#"
+[launch]
+name = "test-sim"
+
+[[process]]
+name = "sim"
+command = "ms3l-sim"
+args = ["--realtime", "--drive", "expert", "--width", "64", "--height", "48"]
+env = { RUST_LOG = "warn" }
+ready = { topic = "camera/left" }
+
+[[process]]
+name = "watcher"
+command = "sh"
+args = ["-c", "echo pid $$; exec sleep 600"]
+priority = "background"
+after = ["sim"]
+"#,
+    )
+    .unwrap();
+    let run_dir = dir.join("run");
+    let mut launcher = ms3l()
+        .arg("launch")
+        .arg(&file)
+        .arg("--run-dir")
+        .arg(&run_dir)
+        .args(["--prefix", &prefix])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stdout = BufReader::new(launcher.stdout.take().unwrap());
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in stdout.lines().map_while(Result::ok) {
+            let _ = tx.send(line);
+        }
+    });
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mut lines = Vec::new();
+    let watcher_pid = loop {
+        let line = rx.recv_timeout(deadline.saturating_duration_since(Instant::now()));
+        let line = line.unwrap_or_else(|_| panic!("no watcher output; got {lines:?}"));
+        if let Some(pid) = line.strip_prefix("[watcher] pid ") {
+            break pid.trim().parse::<i32>().unwrap();
+        }
+        lines.push(line);
+    };
+    assert!(lines[0].contains(&format!("MS3L_IPC_PREFIX={prefix}")), "{lines:?}");
+    // The simulator publishes in the launch's domain: its files exist while it runs.
+    assert!(!ipc_files(&prefix).is_empty(), "no iceoryx2 files of {prefix}");
+    assert!(alive(watcher_pid));
+    let _ = kill(Pid::from_raw(launcher.id() as i32), Signal::SIGINT);
+    let status = launcher.wait().unwrap();
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(&mut launcher.stderr.take().unwrap(), &mut stderr).unwrap();
+    assert!(status.success(), "{status}: {stderr}");
+    assert!(!alive(watcher_pid), "the watcher outlived the launch");
+    assert_eq!(ipc_files(&prefix), Vec::<PathBuf>::new(), "iceoryx2 files left behind");
+    // The run folder: the launch file as given, the prefix, a log per process.
+    assert_eq!(std::fs::read_to_string(run_dir.join("prefix")).unwrap().trim(), prefix);
+    assert!(std::fs::read_to_string(run_dir.join("launch.toml")).unwrap().contains("test-sim"));
+    let watcher_log = std::fs::read_to_string(run_dir.join("logs/watcher.log")).unwrap();
+    assert_eq!(watcher_log.trim(), format!("pid {watcher_pid}"));
+    assert!(run_dir.join("logs/sim.log").is_file());
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn a_failing_process_is_restarted_per_policy_then_fails_the_launch() {
+    let dir = scratch("restart");
+    let count = dir.join("runs.txt");
+    let file = dir.join("flaky.toml");
+    std::fs::write(
+        &file,
+        format!(
+            r#"
+[launch]
+name = "flaky"
+
+[[process]]
+name = "flaky"
+command = "sh"
+args = ["-c", "echo run >> {}; exit 3"]
+restart = "on-failure"
+backoff_ms = 10
+max_restarts = 2
+"#,
+            count.display()
+        ),
+    )
+    .unwrap();
+    let out = ms3l()
+        .arg("launch")
+        .arg(&file)
+        .arg("--run-dir")
+        .arg(dir.join("run"))
+        .args(["--prefix", &format!("ms3l_test_flaky_{}_", std::process::id())])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("process \"flaky\" failed (exit 3) after 2 restart(s)"), "{stderr}");
+    assert_eq!(std::fs::read_to_string(&count).unwrap().lines().count(), 3, "1 run + 2 restarts");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn bad_launch_files_and_missing_binaries_get_one_clear_error() {
+    let dir = scratch("bad");
+    let run = |text: &str| {
+        let file = dir.join("x.toml");
+        std::fs::write(&file, text).unwrap();
+        let out = ms3l()
+            .arg("launch")
+            .arg(&file)
+            .arg("--run-dir")
+            .arg(dir.join("run"))
+            .args(["--prefix", &format!("ms3l_test_bad_{}_", std::process::id())])
+            .output()
+            .unwrap();
+        (out.status.code(), String::from_utf8_lossy(&out.stderr).into_owned())
+    };
+    let (code, err) = run(
+        "[launch]\nname = \"x\"\n[[process]]\nname = \"a\"\ncommand = \"no-such-program-ms3l\"\n",
+    );
+    assert_eq!(code, Some(1), "{err}");
+    assert!(
+        err.contains("cannot start \"no-such-program-ms3l\"") && err.contains("No such file"),
+        "{err}"
+    );
+    let (code, err) = run(
+        "[launch]\nname = \"x\"\n[[process]]\nname = \"a\"\ncommand = \"sh\"\nrestart = \"maybe\"\n",
+    );
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("x.toml: line 6:") && err.contains("maybe"), "{err}");
+    let (code, err) = run(
+        "[launch]\nname = \"x\"\n[[process]]\nname = \"a\"\ncommand = \"sh\"\nargs = [\"-c\", \"exit 0\"]\n\
+         ready = { topic = \"camera/left\" }\n",
+    );
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("process \"a\" exited before it was ready (exit 0)"), "{err}");
+    let _ = std::fs::remove_dir_all(dir);
+}

@@ -1,0 +1,503 @@
+//! Episodes in the simulator in one process, driven through the control step (`control`) exactly
+//! as the inference process drives the robot: the expert as the human (teleop), the sensor policy,
+//! the networks (autonomous), self-supervised MS3L or DAgger. Optionally records the frames the step
+//! keeps into an MCAP dataset. 250 s by default, with the paper's metrics. The in-process twin of
+//! the process set, for experiments that need many episodes fast (`ms3l sim episode`).
+
+use std::path::PathBuf;
+
+use ms3l_schemas::{CommandSource, ControlMode};
+
+use ms3l_formats::sample::LabelSource;
+use ms3l_sim::{DepthMode, Direction, Metrics, Scene, Sim, SimConfig, SimError, Twist};
+
+use ms3l_formats::dataset::{DatasetError, DatasetWriter, EpisodeEntry, EpisodeMeta, Frame};
+use ms3l_formats::image::{ImageError, resize_depth_nearest};
+use ms3l_learn::policy::Policy;
+use ms3l_policy::config::CRASH_FRAMES;
+use ms3l_policy::control::{ControlConfig, ControlError, Controller, Observation};
+use ms3l_policy::sensor_policy::CameraMount;
+
+/// How to run an episode.
+#[derive(Debug)]
+pub struct EpisodeOptions {
+    /// Episode seed.
+    pub seed: u64,
+    /// Length (s).
+    pub seconds: f64,
+    /// The noise task's σ on the commanded ω (rad/s, 0: none; `ms3l_sim::base::PAPER_OMEGA_NOISE_RADPS`).
+    pub omega_noise_radps: f32,
+    /// Route direction.
+    pub direction: Direction,
+    /// Control mode.
+    pub mode: ControlMode,
+    /// Camera resolution rendered (the network input is resized from it).
+    pub camera: (u32, u32),
+    /// How the depth π_s sees is made: `Sgbm` runs the camera driver's matcher on the rendered
+    /// pair (what the robot's π_s gets); `Model` is faster and fails differently on plain walls.
+    pub depth_mode: DepthMode,
+    /// Sensor policy, β, γ/τ, recovery.
+    pub control: ControlConfig,
+    /// Where recorded frames go (`None`: nothing is written).
+    pub record: Option<PathBuf>,
+    /// Name of the scene, for the dataset index.
+    pub scene_name: String,
+    /// Name of the preset, for the dataset index.
+    pub preset: String,
+    /// MS3L iteration of the recorded data.
+    pub iteration: u32,
+}
+
+/// Bins of [`EpisodeStats::p_record_histogram`] on [0, 1].
+pub const P_RECORD_BINS: usize = 20;
+/// Bins of [`EpisodeStats::recorded_omega_histogram`] on [-1, 1] (odd: ω = 0 is the middle bin's
+/// centre).
+pub const OMEGA_BINS: usize = 21;
+
+/// What the policies did over an episode, for the report: π_s's states, the recording head's
+/// outputs, the ω of the recorded labels.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EpisodeStats {
+    /// Frames per π_s FSM state (on every frame, whoever drove).
+    pub sensor_states: std::collections::BTreeMap<String, u64>,
+    /// p_record over the frames the networks ran on, [`P_RECORD_BINS`] bins on [0, 1].
+    pub p_record_histogram: Vec<u64>,
+    /// Largest p_record seen (NaN when the networks did not run).
+    #[serde(deserialize_with = "ms3l_formats::json::f64_or_nan")]
+    pub p_record_max: f64,
+    /// Normalised ω of the recorded labels, [`OMEGA_BINS`] bins on [-1, 1].
+    pub recorded_omega_histogram: Vec<u64>,
+    /// Recorded labels whose ω is exactly 0 (the stick at rest, π_s cruising).
+    pub recorded_omega_zero: u64,
+    /// Frames recorded by the crash-frame rule (`ControlConfig::crash_frames`), included in the
+    /// recorded counts.
+    #[serde(default)]
+    pub crash_frames: u64,
+}
+
+impl EpisodeStats {
+    fn new() -> Self {
+        Self {
+            p_record_histogram: vec![0; P_RECORD_BINS],
+            p_record_max: f64::NAN,
+            recorded_omega_histogram: vec![0; OMEGA_BINS],
+            ..Self::default()
+        }
+    }
+
+    /// Adds `other`'s counts to these.
+    pub fn add(&mut self, other: &EpisodeStats) {
+        for (state, n) in &other.sensor_states {
+            *self.sensor_states.entry(state.clone()).or_default() += n;
+        }
+        let sum = |a: &mut Vec<u64>, b: &[u64]| {
+            a.resize(a.len().max(b.len()), 0);
+            a.iter_mut().zip(b).for_each(|(x, y)| *x += y);
+        };
+        sum(&mut self.p_record_histogram, &other.p_record_histogram);
+        sum(&mut self.recorded_omega_histogram, &other.recorded_omega_histogram);
+        self.p_record_max = self.p_record_max.max(other.p_record_max);
+        self.recorded_omega_zero += other.recorded_omega_zero;
+        self.crash_frames += other.crash_frames;
+    }
+}
+
+/// The bin of `x` among `bins` equal bins on [lo, hi] (the ends clamp).
+pub fn bin_of(x: f32, lo: f32, hi: f32, bins: usize) -> usize {
+    let t = ((x - lo) / (hi - lo) * bins as f32).floor();
+    (t.max(0.0) as usize).min(bins - 1)
+}
+
+/// The frames the network drove just before now, for the crash-frame rule: fixed slots reused
+/// frame after frame (no allocation once full).
+struct CrashRing {
+    slots: Vec<CrashSlot>,
+    /// Slots filled, oldest first from `start`.
+    len: usize,
+    start: usize,
+}
+
+struct CrashSlot {
+    out: Option<ms3l_policy::control::StepOutput>,
+    frame: u64,
+    stamp_ns: u64,
+    sonar: (Option<f32>, Option<f32>),
+    /// Whether the frame was recorded already (p_record > β).
+    recorded: bool,
+    image: Vec<u8>,
+    depth: Vec<f32>,
+}
+
+impl CrashRing {
+    fn new() -> Self {
+        Self { slots: Vec::with_capacity(CRASH_FRAMES), len: 0, start: 0 }
+    }
+
+    fn clear(&mut self) {
+        self.len = 0;
+        self.start = 0;
+    }
+
+    /// The slot the next frame goes into (the oldest once full).
+    fn push(&mut self) -> &mut CrashSlot {
+        if self.slots.len() < CRASH_FRAMES {
+            self.slots.push(CrashSlot {
+                out: None,
+                frame: 0,
+                stamp_ns: 0,
+                sonar: (None, None),
+                recorded: false,
+                image: Vec::new(),
+                depth: Vec::new(),
+            });
+        }
+        let i = if self.len < CRASH_FRAMES {
+            self.len += 1;
+            (self.start + self.len - 1) % CRASH_FRAMES
+        } else {
+            let i = self.start;
+            self.start = (self.start + 1) % CRASH_FRAMES;
+            i
+        };
+        &mut self.slots[i]
+    }
+
+    /// The frames in order, oldest first.
+    fn frames(&self) -> impl Iterator<Item = &CrashSlot> {
+        (0..self.len).map(|k| &self.slots[(self.start + k) % CRASH_FRAMES])
+    }
+}
+
+/// What an episode did.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct EpisodeResult {
+    /// The simulator's metrics.
+    #[serde(flatten)]
+    pub metrics: Metrics,
+    /// Frames run.
+    pub frames: u64,
+    /// Frames recorded.
+    pub recorded: u64,
+    /// Frames per executed command source.
+    pub executed: std::collections::BTreeMap<String, u64>,
+    /// The recorded episode's index entry.
+    pub episode: Option<EpisodeEntry>,
+    /// The policies' statistics.
+    pub stats: EpisodeStats,
+}
+
+/// An episode that could not be run to its end.
+#[derive(Debug, thiserror::Error)]
+pub enum EpisodeError {
+    /// The simulator refused the scene or a buffer.
+    #[error("simulator")]
+    Sim(#[from] SimError),
+    /// The control step failed.
+    #[error("control step")]
+    Control(#[from] ControlError),
+    /// The depth map could not be resized for the dataset.
+    #[error("resizing the depth map")]
+    Image(#[from] ImageError),
+    /// The dataset could not be written.
+    #[error("recording")]
+    Dataset(#[from] DatasetError),
+}
+
+/// The modes in which the (simulated) operator holds the dead-man: it drives or it labels.
+pub fn operator_drives(mode: ControlMode) -> bool {
+    matches!(mode, ControlMode::Teleop | ControlMode::Dagger)
+}
+
+/// Runs one episode with `policy` (required by the network modes).
+pub fn run(
+    scene: Scene,
+    policy: Option<Policy>,
+    opts: &EpisodeOptions,
+) -> Result<EpisodeResult, EpisodeError> {
+    let (width, height) = opts.camera;
+    let mut config = SimConfig {
+        seed: opts.seed,
+        width,
+        height,
+        direction: opts.direction,
+        depth_mode: opts.depth_mode,
+        ..SimConfig::default()
+    };
+    config.base.omega_noise_radps = opts.omega_noise_radps;
+    let mut control = opts.control;
+    if control.camera_mount.is_some() {
+        // π_s knows the mount of the robot it runs on: the scene's.
+        control.camera_mount = Some(CameraMount {
+            height_m: scene.robot.camera_height_m,
+            tilt_rad: scene.robot.camera_tilt_rad,
+        });
+    }
+    let mut sim = Sim::new(scene, config)?;
+    let mut controller = Controller::new(control, opts.mode, policy);
+    let side = controller.input_side();
+    let mut writer = match &opts.record {
+        None => None,
+        Some(dir) => {
+            let mut ds = DatasetWriter::open(dir)?;
+            let meta = EpisodeMeta {
+                mode: opts.mode.as_str().into(),
+                iteration: opts.iteration,
+                scene: Some(opts.scene_name.clone()),
+                seed: Some(opts.seed),
+                direction: Some(format!("{:?}", opts.direction).to_lowercase()),
+                preset: Some(opts.preset.clone()),
+            };
+            let ep = ds.begin(meta)?;
+            Some((ds, ep))
+        }
+    };
+    let n = sim.camera().pixels();
+    let (mut left, mut depth) = (vec![0u8; n * 3], vec![0f32; n]);
+    let mut small_depth = vec![0f32; side * side];
+    let mut sonar = (None, None);
+    let crash_rule = control.crash_frames && opts.mode == ControlMode::SelfSupervised;
+    let mut crash_ring = CrashRing::new();
+    // Frames per `CommandSource` (by raw value), named once at the end.
+    let mut executed = [0u64; 256];
+    let mut result = EpisodeResult {
+        metrics: sim.metrics(),
+        frames: 0,
+        recorded: 0,
+        executed: Default::default(),
+        episode: None,
+        stats: EpisodeStats::new(),
+    };
+    for frame in 0..(opts.seconds * 30.0).round() as u64 {
+        sim.render(&mut left, &mut depth)?;
+        if let Some(r) = sim.take_sonar() {
+            sonar = (r.left().ok().flatten(), r.right().ok().flatten());
+        }
+        let teleop = sim.expert_command();
+        // The operator holds the dead-man only while it drives (teleop) or labels (DAgger), as in
+        // the process set: no hidden human command may reach the other modes.
+        let human = (operator_drives(opts.mode) && teleop.deadman_held())
+            .then_some([teleop.linear, teleop.angular]);
+        let obs = Observation {
+            rgb: &left,
+            rgb_size: (width as usize, height as usize),
+            rgb_stride: width as usize * 3,
+            depth: &depth,
+            depth_size: (width as usize, height as usize),
+            sonar,
+            human,
+            takeover: false,
+            base: sim.base_state(),
+        };
+        let out = controller.step(&obs)?;
+        executed[out.command.source().unwrap_or(CommandSource::Stop).raw() as usize] += 1;
+        let stats = &mut result.stats;
+        *stats.sensor_states.entry(format!("{:?}", out.sensor.state)).or_default() += 1;
+        if out.decision.flags & ms3l_schemas::PolicyDecision::HAS_NAV != 0 {
+            let p = out.decision.p_record;
+            stats.p_record_histogram[bin_of(p, 0.0, 1.0, P_RECORD_BINS)] += 1;
+            stats.p_record_max = stats.p_record_max.max(f64::from(p));
+        }
+        let stamp_ns = sim.time_ns();
+        let record = out.sample_record(frame, stamp_ns, sonar);
+        let recorded = record.is_some();
+        if let (Some(record), Some((_, ep))) = (record, writer.as_mut()) {
+            resize_depth_nearest(
+                &depth,
+                (width as usize, height as usize),
+                &mut small_depth,
+                (side, side),
+            )?;
+            ep.write(&Frame {
+                image: controller.net_input(),
+                image_size: (side as u32, side as u32),
+                depth: Some((&small_depth, (side as u32, side as u32))),
+                record: &record,
+            })?;
+            result.recorded += 1;
+            let omega = record.label[1];
+            result.stats.recorded_omega_histogram[bin_of(omega, -1.0, 1.0, OMEGA_BINS)] += 1;
+            result.stats.recorded_omega_zero += u64::from(omega == 0.0);
+        }
+        let nav_drove = out.command.source().is_ok_and(|s| s == CommandSource::Nav);
+        if crash_rule && nav_drove {
+            let slot = crash_ring.push();
+            slot.out = Some(out);
+            (slot.frame, slot.stamp_ns, slot.sonar, slot.recorded) =
+                (frame, stamp_ns, sonar, recorded);
+            // A frame already recorded is not written again on a crash: keep only its place.
+            if !recorded {
+                slot.image.clear();
+                slot.image.extend_from_slice(controller.net_input());
+                slot.depth.resize(side * side, 0.0);
+                resize_depth_nearest(
+                    &depth,
+                    (width as usize, height as usize),
+                    &mut slot.depth,
+                    (side, side),
+                )?;
+            }
+        } else {
+            crash_ring.clear();
+        }
+        let collisions = sim.metrics().collisions;
+        sim.step(Twist::from(out.command));
+        result.frames += 1;
+        if crash_rule && sim.metrics().collisions > collisions {
+            // recorder.py: the frames before the bump, v falling to 0 towards it, π_s's ω.
+            if let Some((_, ep)) = writer.as_mut() {
+                let n = crash_ring.len;
+                for (i, slot) in crash_ring.frames().enumerate() {
+                    let i = i + CRASH_FRAMES - n;
+                    let Some(mut labelled) = slot.out.filter(|_| !slot.recorded) else {
+                        continue;
+                    };
+                    let v = 1.0 - (i + 1) as f32 / CRASH_FRAMES as f32;
+                    let omega = labelled.sensor.omega.clamp(-1.0, 1.0);
+                    labelled.record = Some(([v, omega], LabelSource::Sensor));
+                    if let Some(record) =
+                        labelled.sample_record(slot.frame, slot.stamp_ns, slot.sonar)
+                    {
+                        ep.write(&Frame {
+                            image: &slot.image,
+                            image_size: (side as u32, side as u32),
+                            depth: Some((&slot.depth, (side as u32, side as u32))),
+                            record: &record,
+                        })?;
+                        result.recorded += 1;
+                        result.stats.crash_frames += 1;
+                        result.stats.recorded_omega_histogram
+                            [bin_of(omega, -1.0, 1.0, OMEGA_BINS)] += 1;
+                        result.stats.recorded_omega_zero += u64::from(omega == 0.0);
+                    }
+                }
+            }
+            crash_ring.clear();
+        }
+    }
+    if let Some((mut ds, ep)) = writer {
+        result.episode = Some(ds.finish(ep)?);
+    }
+    result.executed = CommandSource::ALL
+        .iter()
+        .filter(|s| executed[s.raw() as usize] > 0)
+        .map(|s| (s.name().to_lowercase(), executed[s.raw() as usize]))
+        .collect();
+    result.metrics = sim.metrics();
+    Ok(result)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ms3l_formats::dataset::SampleSet;
+    use ms3l_formats::sample::LabelSource;
+
+    fn hallway() -> Scene {
+        ms3l_sim::scene::load(&ms3l_sim::scene::resolve("hallway").unwrap()).unwrap()
+    }
+
+    fn options(mode: ControlMode, seconds: f64) -> EpisodeOptions {
+        EpisodeOptions {
+            seed: 1,
+            seconds,
+            omega_noise_radps: 0.0,
+            direction: Direction::Normal,
+            mode,
+            camera: (128, 96),
+            depth_mode: DepthMode::Sgbm,
+            control: ms3l_policy::profile::Profile::builtin("code").unwrap().control,
+            record: None,
+            scene_name: "hallway".into(),
+            preset: "code".into(),
+            iteration: 0,
+        }
+    }
+
+    #[test]
+    fn the_sensor_policy_drives_the_simulated_robot() {
+        let sensor = run(hallway(), None, &options(ControlMode::Sensor, 40.0)).unwrap();
+        // It moves along the corridor on its own sensors (how well is the evaluation's business).
+        assert!(sensor.metrics.travelled_m > 8.0, "{sensor:?}");
+        assert_eq!(sensor.recorded, 0);
+        let expert = run(hallway(), None, &options(ControlMode::Teleop, 40.0)).unwrap();
+        assert!(
+            expert.metrics.travelled_m > sensor.metrics.travelled_m,
+            "the expert is the better driver: {expert:?} vs {sensor:?}"
+        );
+    }
+
+    #[test]
+    fn no_human_command_reaches_a_self_supervised_episode() {
+        let dir = std::env::temp_dir().join(format!("ms3l-episode-ss-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        tch::manual_seed(3);
+        let policy = Policy::new(ms3l_learn::nets::Arch::Code, 64, tch::Device::Cpu);
+        let mut opts = EpisodeOptions {
+            record: Some(dir.clone()),
+            ..options(ControlMode::SelfSupervised, 3.0)
+        };
+        opts.control.beta = 0.0; // keep every frame the network drives
+        let r = run(hallway(), Some(policy), &opts).unwrap();
+        assert!(r.recorded > 0, "{r:?}");
+        let set = SampleSet::load(std::slice::from_ref(&dir), 64).unwrap();
+        assert!(set.sources.iter().all(|s| *s == LabelSource::Sensor));
+        assert!(set.human.iter().all(Option::is_none), "a human command leaked into the data");
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn crash_frames_record_the_frames_before_a_bump_slowing_to_zero() {
+        let dir = std::env::temp_dir().join(format!("ms3l-episode-crash-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        // A network that drives straight on at full speed into a wall 1.5 m ahead.
+        let policy = Policy::new(ms3l_learn::nets::Arch::Code, 64, tch::Device::Cpu);
+        tch::no_grad(|| {
+            for (name, mut t) in policy.nav_vs.variables() {
+                match name.as_str() {
+                    "out.weight" => _ = t.zero_(),
+                    "out.bias" => t.copy_(&tch::Tensor::from_slice(&[3.0f32, 0.0])),
+                    _ => {}
+                }
+            }
+        });
+        let scene = ms3l_sim::scene::wall_ahead("paint", 1.5).unwrap();
+        let mut opts = EpisodeOptions {
+            record: Some(dir.clone()),
+            depth_mode: DepthMode::Model,
+            ..options(ControlMode::SelfSupervised, 6.0)
+        };
+        opts.control.beta = 1.0; // the head keeps nothing: every recorded frame is a crash frame
+        assert!(opts.control.crash_frames, "the code preset records crash frames");
+        let r = run(scene, Some(policy), &opts).unwrap();
+        assert!(r.metrics.collisions >= 1, "{r:?}");
+        assert!(r.recorded > 0 && r.recorded == r.stats.crash_frames, "{r:?}");
+        assert!(r.recorded <= 8 * u64::from(r.metrics.collisions), "{r:?}");
+        let set = SampleSet::load(std::slice::from_ref(&dir), 64).unwrap();
+        assert!(set.sources.iter().all(|s| *s == LabelSource::Sensor));
+        // v falls to 0 at the bump in steps of 1/8; ω is π_s's.
+        let first: Vec<f32> = set.labels.iter().take(8).map(|l| l[0]).collect();
+        let want: Vec<f32> = (0..8).map(|i| 1.0 - (i + 1) as f32 / 8.0).collect();
+        assert_eq!(first, want[8 - first.len()..]);
+        assert!(set.labels.iter().zip(&set.sensor).all(|(l, s)| l[1] == s[1]));
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn a_teleop_episode_records_the_expert_into_a_dataset() {
+        let dir = std::env::temp_dir().join(format!("ms3l-episode-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let opts =
+            EpisodeOptions { record: Some(dir.clone()), ..options(ControlMode::Teleop, 4.0) };
+        let r = run(hallway(), None, &opts).unwrap();
+        assert_eq!(r.frames, 120);
+        // The expert holds the dead-man throughout, so every frame is a human-labelled sample.
+        assert_eq!(r.recorded, 120);
+        let set = SampleSet::load(std::slice::from_ref(&dir), 64).unwrap();
+        assert_eq!(set.len(), 120);
+        assert!(set.sources.iter().all(|s| *s == LabelSource::Human));
+        // The expert drives forward down the corridor: labels are mostly positive speed.
+        let mean_v: f32 = set.labels.iter().map(|l| l[0]).sum::<f32>() / 120.0;
+        assert!(mean_v > 0.3, "{mean_v}");
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+}

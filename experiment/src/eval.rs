@@ -1,0 +1,351 @@
+//! The paper's evaluation (§IV.C, Fig. 7): a driver on three tasks — the busy hallway, the
+//! classroom, the hallway with controller noise — over several trials, each measured by the
+//! distance and time until the first collision within the 250 s cap (plus the total distance and
+//! the collision count), reported as means with 95 % confidence intervals.
+
+use std::path::PathBuf;
+
+use ms3l_schemas::ControlMode;
+use ms3l_sim::base::PAPER_OMEGA_NOISE_RADPS;
+use ms3l_sim::world::EPISODE_CAP_S;
+use ms3l_sim::{DepthMode, Direction, Scene};
+
+use crate::episode::{EpisodeError, EpisodeOptions, EpisodeResult, run};
+use ms3l_learn::policy::Policy;
+use ms3l_policy::config::ControlConfig;
+
+/// One of the paper's three evaluation tasks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Task {
+    /// The training route as it was driven (`hallway`, no noise): the per-iteration evaluation
+    /// (Fig. 4b), not one of the three comparison tasks.
+    Hallway,
+    /// The hallway with people walking (`hallway-busy`).
+    BusyHallway,
+    /// The classroom: tables, chairs, their legs.
+    Classroom,
+    /// The hallway with the paper's noise on ω (σ 4.25 rad/s).
+    Noise,
+}
+
+impl Task {
+    /// The paper's three comparison tasks, in its order.
+    pub const ALL: [Task; 3] = [Task::BusyHallway, Task::Classroom, Task::Noise];
+
+    /// The scene the task runs in.
+    pub fn scene(self) -> &'static str {
+        match self {
+            Task::BusyHallway => "hallway-busy",
+            Task::Classroom => "classroom",
+            Task::Noise | Task::Hallway => "hallway",
+        }
+    }
+
+    /// The noise task's σ on ω (rad/s; 0 for the others).
+    pub fn omega_noise_radps(self) -> f32 {
+        match self {
+            Task::Noise => PAPER_OMEGA_NOISE_RADPS,
+            _ => 0.0,
+        }
+    }
+
+    /// The task's name on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Task::Hallway => "hallway",
+            Task::BusyHallway => "busy-hallway",
+            Task::Classroom => "classroom",
+            Task::Noise => "noise",
+        }
+    }
+}
+
+impl std::str::FromStr for Task {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        [Task::Hallway, Task::BusyHallway, Task::Classroom, Task::Noise]
+            .into_iter()
+            .find(|t| t.name() == s)
+            .ok_or_else(|| {
+                format!("unknown task {s:?} (busy-hallway | classroom | noise | hallway)")
+            })
+    }
+}
+
+/// Who drives.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Driver {
+    /// The simulated operator (the human baseline).
+    Operator,
+    /// The sensor policy π_s.
+    Sensor,
+    /// The navigation network of a checkpoint folder, loaded afresh for every trial.
+    Network(PathBuf),
+}
+
+impl Driver {
+    fn mode(&self) -> ControlMode {
+        match self {
+            Driver::Operator => ControlMode::Teleop,
+            Driver::Sensor => ControlMode::Sensor,
+            Driver::Network(_) => ControlMode::Autonomous,
+        }
+    }
+}
+
+/// An evaluation that could not be run.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    /// An episode failed.
+    #[error("episode")]
+    Episode(#[from] EpisodeError),
+    /// The checkpoint could not be loaded.
+    #[error("loading the model")]
+    Checkpoint(#[from] ms3l_learn::checkpoint::CheckpointError),
+}
+
+/// Mean, spread and 95 % confidence interval of one metric over the trials.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Summary {
+    /// Trials.
+    pub n: usize,
+    /// Mean.
+    #[serde(deserialize_with = "ms3l_formats::json::f64_or_nan")]
+    pub mean: f64,
+    /// Sample standard deviation (0 for one trial).
+    #[serde(deserialize_with = "ms3l_formats::json::f64_or_nan")]
+    pub std: f64,
+    /// Half-width of the 95 % confidence interval of the mean (Student's t; ∞ for one trial,
+    /// stored as `null` and read back as NaN).
+    #[serde(deserialize_with = "ms3l_formats::json::f64_or_nan")]
+    pub ci95: f64,
+}
+
+/// The 97.5 % quantile of Student's t with `df` degrees of freedom.
+pub fn t975(df: usize) -> f64 {
+    const TABLE: [f64; 10] =
+        [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228];
+    match df {
+        0 => f64::INFINITY,
+        1..=10 => TABLE[df - 1],
+        11..=20 => 2.086 + (2.228 - 2.086) * (20 - df) as f64 / 10.0,
+        21..=30 => 2.042 + (2.086 - 2.042) * (30 - df) as f64 / 10.0,
+        _ => 1.96,
+    }
+}
+
+impl Summary {
+    /// The summary of `values` (`n` = 0 gives NaNs).
+    pub fn of(values: &[f64]) -> Self {
+        let n = values.len();
+        let mean = values.iter().sum::<f64>() / n as f64;
+        let std = if n > 1 {
+            (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
+        } else {
+            0.0
+        };
+        let ci95 = if n > 1 { t975(n - 1) * std / (n as f64).sqrt() } else { f64::INFINITY };
+        Self { n, mean, std, ci95 }
+    }
+}
+
+/// A driver's trials on one task.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct TaskReport {
+    /// The task.
+    pub task: Task,
+    /// Every trial's result, in seed order.
+    pub trials: Vec<EpisodeResult>,
+    /// Distance until the first collision (m, within the cap).
+    pub distance_to_first_collision_m: Summary,
+    /// Time until the first collision (s, capped).
+    pub time_to_first_collision_s: Summary,
+    /// Distance over the whole episode (m).
+    pub travelled_m: Summary,
+    /// Collisions per episode.
+    pub collisions: Summary,
+    /// Trials with at least one collision.
+    pub trials_with_collision: usize,
+}
+
+/// How to evaluate.
+#[derive(Debug, Clone)]
+pub struct EvalOptions {
+    /// Trials per task (seeds `first_seed`, `first_seed + 1`, …).
+    pub trials: u32,
+    /// The first trial's seed (evaluation seeds should differ from the training runs').
+    pub first_seed: u64,
+    /// Episode length (s; the paper's cap is 250 s).
+    pub seconds: f64,
+    /// Camera resolution rendered.
+    pub camera: (u32, u32),
+    /// Depth π_s (and the recovery) see.
+    pub depth_mode: DepthMode,
+    /// Sensor policy, recovery, β (unused: nothing is recorded).
+    pub control: ControlConfig,
+}
+
+impl EvalOptions {
+    /// `trials` trials of 250 s from seed 1000, 336×188 with SGBM depth.
+    pub fn new(control: ControlConfig, trials: u32) -> Self {
+        Self {
+            trials,
+            first_seed: 1000,
+            seconds: EPISODE_CAP_S,
+            camera: (336, 188),
+            depth_mode: DepthMode::Sgbm,
+            control,
+        }
+    }
+}
+
+/// Runs `driver` on `task` (in `scene`) for the trials of `opts` on `device`; `on_trial` hears
+/// of each finished trial.
+pub fn evaluate(
+    task: Task,
+    scene: &Scene,
+    driver: &Driver,
+    device: tch::Device,
+    opts: &EvalOptions,
+    mut on_trial: impl FnMut(u32, &EpisodeResult),
+) -> Result<TaskReport, EvalError> {
+    let mut trials = Vec::with_capacity(opts.trials as usize);
+    for k in 0..opts.trials {
+        let episode = EpisodeOptions {
+            seed: opts.first_seed + k as u64,
+            seconds: opts.seconds,
+            omega_noise_radps: task.omega_noise_radps(),
+            direction: Direction::Normal,
+            mode: driver.mode(),
+            camera: opts.camera,
+            depth_mode: opts.depth_mode,
+            control: opts.control,
+            record: None,
+            scene_name: task.scene().into(),
+            preset: String::new(),
+            iteration: 0,
+        };
+        let net = match driver {
+            Driver::Network(dir) => Some(Policy::load(dir, device)?.0),
+            _ => None,
+        };
+        let result = run(scene.clone(), net, &episode)?;
+        on_trial(k, &result);
+        trials.push(result);
+    }
+    let metric =
+        |f: fn(&EpisodeResult) -> f64| Summary::of(&trials.iter().map(f).collect::<Vec<_>>());
+    Ok(TaskReport {
+        task,
+        distance_to_first_collision_m: metric(|r| r.metrics.distance_to_first_collision_m),
+        time_to_first_collision_s: metric(|r| r.metrics.time_to_first_collision_s),
+        travelled_m: metric(|r| r.metrics.travelled_m),
+        collisions: metric(|r| r.metrics.collisions as f64),
+        trials_with_collision: trials.iter().filter(|r| r.metrics.collisions > 0).count(),
+        trials,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn summaries_give_the_t_interval_of_the_mean() {
+        let s = Summary::of(&[1.0, 2.0, 3.0, 4.0, 5.0]);
+        assert_eq!((s.n, s.mean), (5, 3.0));
+        assert!((s.std - 2.5f64.sqrt()).abs() < 1e-12);
+        assert!((s.ci95 - 2.776 * 2.5f64.sqrt() / 5f64.sqrt()).abs() < 1e-9);
+        let one = Summary::of(&[7.0]);
+        assert_eq!((one.mean, one.std), (7.0, 0.0));
+        assert!(one.ci95.is_infinite());
+    }
+
+    #[test]
+    fn tasks_by_name() {
+        assert_eq!("noise".parse::<Task>().unwrap().omega_noise_radps(), 4.25);
+        assert_eq!("busy-hallway".parse::<Task>().unwrap().scene(), "hallway-busy");
+        assert!("corridor".parse::<Task>().unwrap_err().contains("busy-hallway"));
+    }
+
+    fn quick_opts(trials: u32, seconds: f64) -> EvalOptions {
+        let control = ms3l_policy::profile::Profile::builtin("quick").unwrap().control;
+        EvalOptions {
+            seconds,
+            camera: (96, 64),
+            depth_mode: DepthMode::Model,
+            ..EvalOptions::new(control, trials)
+        }
+    }
+
+    fn scene(task: Task) -> Scene {
+        ms3l_sim::scene::load(&ms3l_sim::scene::resolve(task.scene()).unwrap()).unwrap()
+    }
+
+    #[test]
+    fn an_evaluation_summarises_its_trials() {
+        let opts = quick_opts(3, 6.0);
+        let mut heard = Vec::new();
+        let r = evaluate(
+            Task::Classroom,
+            &scene(Task::Classroom),
+            &Driver::Sensor,
+            tch::Device::Cpu,
+            &opts,
+            |k, _| heard.push(k),
+        )
+        .unwrap();
+        assert_eq!(heard, vec![0, 1, 2]);
+        assert_eq!(r.trials.len(), 3);
+        let d: Vec<f64> =
+            r.trials.iter().map(|t| t.metrics.distance_to_first_collision_m).collect();
+        assert_eq!(r.distance_to_first_collision_m, Summary::of(&d));
+        assert_eq!(
+            r.trials_with_collision,
+            r.trials.iter().filter(|t| t.metrics.collisions > 0).count()
+        );
+        // Different seeds, different trials; nothing recorded, π_s drove.
+        assert!(r.trials.iter().all(|t| t.recorded == 0 && t.executed.contains_key("sensor")));
+        assert!(r.trials.iter().all(|t| t.metrics.time_to_first_collision_s <= 6.0 + 1e-6));
+    }
+
+    #[test]
+    fn a_checkpoint_drives_the_noise_task() {
+        let dir = std::env::temp_dir().join(format!("ms3l-eval-model-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        tch::manual_seed(5);
+        let policy = Policy::new(ms3l_learn::nets::Arch::Code, 64, tch::Device::Cpu);
+        let meta = ms3l_learn::checkpoint::CheckpointMeta {
+            format: ms3l_learn::checkpoint::FORMAT_VERSION,
+            network: "navigation".into(),
+            architecture: ms3l_learn::nets::Arch::Code,
+            preset: "quick".into(),
+            input_size: 64,
+            iteration: 0,
+            datasets: vec![],
+            validation_losses: Default::default(),
+        };
+        policy.save(&dir, &meta).unwrap();
+        let r = evaluate(
+            Task::Noise,
+            &scene(Task::Noise),
+            &Driver::Network(dir.clone()),
+            tch::Device::Cpu,
+            &quick_opts(1, 3.0),
+            |_, _| {},
+        )
+        .unwrap();
+        assert!(r.trials[0].executed.contains_key("nav"), "{:?}", r.trials[0].executed);
+        let missing = evaluate(
+            Task::Noise,
+            &scene(Task::Noise),
+            &Driver::Network(dir.join("nothing")),
+            tch::Device::Cpu,
+            &quick_opts(1, 1.0),
+            |_, _| {},
+        );
+        assert!(matches!(missing, Err(EvalError::Checkpoint(_))));
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+}

@@ -1,0 +1,191 @@
+//! `ms3l experiment` end to end on the `tiny` preset: every phase runs, the report, figures, CSV
+//! and JSON exist and agree with the stored steps, an interrupted run resumes from its last
+//! finished step reusing the stored outputs, and no self-supervised sample carries a human label.
+
+// Test code: a failed unwrap is a failed test, with its location.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::{Path, PathBuf};
+
+use ms3l_experiment::report::Results;
+use ms3l_experiment::{Event, ExperimentError, ExperimentOptions, StepOutput, plan, run};
+use ms3l_formats::dataset::SampleSet;
+use ms3l_formats::sample::LabelSource;
+use ms3l_policy::profile::Profile;
+
+fn options(out: &Path, stop_after: Option<usize>) -> ExperimentOptions {
+    ExperimentOptions {
+        preset: "tiny".into(),
+        profile: Profile::builtin("tiny").unwrap(),
+        out: out.to_path_buf(),
+        seeds: 1,
+        device: ms3l_learn::device::DeviceChoice::Cpu,
+        stop_after,
+    }
+}
+
+fn step_files(out: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut files = vec![];
+    let mut dirs = vec![out.join("steps")];
+    while let Some(d) = dirs.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                dirs.push(p);
+            } else {
+                let bytes = std::fs::read(&p).unwrap();
+                files.push((p, bytes));
+            }
+        }
+    }
+    files.sort();
+    files
+}
+
+fn png_size(path: &Path) -> (u32, u32) {
+    let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
+    let reader = decoder.read_info().unwrap();
+    let info = reader.info();
+    (info.width, info.height)
+}
+
+#[test]
+fn the_tiny_experiment_runs_resumes_and_reports() {
+    let out = std::env::temp_dir().join(format!("ms3l-experiment-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let opts = options(&out, Some(9));
+    let steps = plan(&opts.profile.experiment, opts.profile.control.beta, 0);
+    assert_eq!(steps.len(), 46, "{steps:?}");
+
+    // Interrupted after 9 steps.
+    let mut names = vec![];
+    let err = run(&opts, &mut |e| {
+        if let Event::Step { name, reused, .. } = e {
+            names.push((name.to_string(), reused));
+        }
+    })
+    .unwrap_err();
+    assert!(matches!(err, ExperimentError::Interrupted { steps: 9 }), "{err}");
+    let stored = step_files(&out);
+    assert_eq!(stored.len(), 9);
+    assert!(names.iter().all(|(_, reused)| !reused));
+
+    // Resumed: the 9 stored steps are reused as they are, the rest run.
+    let mut reused = vec![];
+    let outcome = run(&options(&out, None), &mut |e| {
+        if let Event::Step { name, reused: r, .. } = e {
+            reused.push((name.to_string(), r));
+        }
+    })
+    .unwrap();
+    assert_eq!(outcome.steps.len(), 46);
+    assert_eq!(outcome.fresh, 46 - 9);
+    assert_eq!(reused.iter().filter(|r| r.1).count(), 9);
+    assert!(reused[..9].iter().all(|r| r.1) && reused[9..].iter().all(|r| !r.1));
+    assert_eq!(reused.iter().map(|r| r.0.clone()).collect::<Vec<_>>(), steps);
+    let after = step_files(&out);
+    assert_eq!(after.len(), 46);
+    for (path, bytes) in &stored {
+        let now = after.iter().find(|(p, _)| p == path).unwrap();
+        assert_eq!(&now.1, bytes, "{} changed on resume", path.display());
+    }
+    let log = std::fs::read_to_string(out.join("steps.log")).unwrap();
+    assert_eq!(log.lines().filter(|l| l.contains(" reused ")).count(), 9);
+
+    // The report and what it is made of.
+    for f in [
+        "report.md",
+        "results.json",
+        "config.json",
+        "table1.csv",
+        "recording.csv",
+        "losses.csv",
+        "per_iteration.csv",
+        "beta.csv",
+        "comparison.csv",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    for f in [
+        "fig4a_losses.png",
+        "fig4b_collision.png",
+        "fig5_omega.png",
+        "fig6_beta_samples.png",
+        "fig7_comparison.png",
+        "beta.png",
+        "p_record.png",
+    ] {
+        let (w, h) = png_size(&out.join(f));
+        assert!(w >= 300 && h >= 100, "{f}: {w}×{h}");
+    }
+    let results: Results =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    let recorded = |name: &str| match outcome.get(name) {
+        Some(StepOutput::Episodes(e)) => e.recorded as f64,
+        other => panic!("{name}: {other:?}"),
+    };
+    assert_eq!(results.table1.ms3l[0], recorded("seed-0/collect-dn0"));
+    for i in 1..=4 {
+        assert_eq!(results.table1.ms3l[i], recorded(&format!("seed-0/ms3l/iter-{i}")));
+        assert_eq!(results.table1.dagger[i], recorded(&format!("seed-0/dagger/iter-{i}")));
+        // DAgger keeps every frame; the operator labels them all.
+        assert_eq!(results.table1.dagger[i], 60.0);
+    }
+    assert_eq!(results.table1.ms3l_total, results.table1.ms3l.iter().sum::<f64>());
+    assert!(
+        (results.table1.ratio - results.table1.dagger_total / results.table1.ms3l_total).abs()
+            < 1e-12
+    );
+    assert_eq!(results.comparison.len(), 12);
+    assert_eq!(results.per_iteration.len(), 10);
+    assert_eq!(results.beta_study.len(), 3);
+    assert!(results.comparison.iter().all(|e| e.trials == 2));
+    assert!(!results.claims.is_empty());
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    let row = results.table1.ms3l.iter().map(|x| format!("{x:.0}")).collect::<Vec<_>>().join(" | ");
+    assert!(md.contains(&format!("| MS3L here | {row} |")), "{md}");
+    for c in &results.claims {
+        assert!(md.contains(&c.claim), "claim {:?} not in the report", c.claim);
+    }
+    let csv = std::fs::read_to_string(out.join("table1.csv")).unwrap();
+    let line1: Vec<&str> = csv.lines().nth(2).unwrap().split(',').collect();
+    assert_eq!(line1[0], "1");
+    assert_eq!(line1[1].parse::<f64>().unwrap(), results.table1.ms3l[1]);
+    assert_eq!(line1[3], "351");
+    let comparison = std::fs::read_to_string(out.join("comparison.csv")).unwrap();
+    assert_eq!(comparison.lines().count(), 13);
+
+    // No human label in a self-supervised dataset; DAgger's are all the operator's.
+    let side = 32;
+    for i in 1..=4 {
+        let ss = out.join(format!("seed-0/ms3l/datasets/dn-{i:04}"));
+        match SampleSet::load(std::slice::from_ref(&ss), side) {
+            Ok(set) => {
+                assert!(set.sources.iter().all(|s| *s == LabelSource::Sensor));
+                assert!(set.human.iter().all(Option::is_none), "a human label in {}", ss.display());
+            }
+            // π_θr kept nothing in this iteration.
+            Err(ms3l_formats::dataset::DatasetError::Empty(_)) => {
+                assert_eq!(results.table1.ms3l[i], 0.0)
+            }
+            Err(e) => panic!("{}: {e}", ss.display()),
+        }
+        let dagger = out.join(format!("seed-0/dagger/datasets/dn-{i:04}"));
+        let set = SampleSet::load(std::slice::from_ref(&dagger), side).unwrap();
+        assert!(set.sources.iter().all(|s| *s == LabelSource::Human));
+    }
+
+    // Run again: nothing to do, the same numbers.
+    let before = std::fs::read_to_string(out.join("results.json")).unwrap();
+    let again = run(&options(&out, None), &mut |_| {}).unwrap();
+    assert_eq!(again.fresh, 0);
+    let after = std::fs::read_to_string(out.join("results.json")).unwrap();
+    assert!(before == after, "results.json changed on a rerun that reused every step");
+
+    // Another run's settings in the same folder are refused, naming what differs.
+    let mut other = options(&out, None);
+    other.profile.experiment.iteration_s = 3.0;
+    let err = run(&other, &mut |_| {}).unwrap_err();
+    assert!(err.to_string().contains("experiment.iteration_s"), "{err}");
+    std::fs::remove_dir_all(&out).unwrap();
+}

@@ -1,0 +1,163 @@
+//! Reading datasets: every frame of every episode into one CHW byte buffer, cut files recovered.
+
+use std::path::{Path, PathBuf};
+
+use crate::image::Resizer;
+use crate::protobuf::decode_raw_image;
+
+use super::*;
+use crate::sample::{Action, LabelSource, SampleRecord, clip};
+
+/// Every sample of one or more datasets, images at `side`×`side`, ready for batching.
+#[derive(Debug, Clone, Default)]
+pub struct SampleSet {
+    /// Side of the square images after resizing (px); the networks' input size.
+    pub side: usize,
+    /// N × 3 × side × side bytes (CHW, the layout of the network's input).
+    pub images: Vec<u8>,
+    /// The training label of each sample.
+    pub labels: Vec<Action>,
+    /// Whose action each label is.
+    pub sources: Vec<LabelSource>,
+    /// π_h's action per sample, where there was one (clipped); a reference of the deviation e.
+    pub human: Vec<Option<Action>>,
+    /// π_s's action per sample (clipped); the other reference of e.
+    pub sensor: Vec<Action>,
+    /// Index into `episodes` per sample.
+    pub episode: Vec<u32>,
+    /// `dataset/file` of each episode read.
+    pub episodes: Vec<String>,
+    /// Labels that were outside [-1, 1] and were clipped.
+    pub clipped: u64,
+    /// Frames lost at the end of cut files.
+    pub lost_frames: u64,
+}
+
+impl SampleSet {
+    /// Number of samples N.
+    pub fn len(&self) -> usize {
+        self.labels.len()
+    }
+
+    /// True when there are no samples.
+    pub fn is_empty(&self) -> bool {
+        self.labels.is_empty()
+    }
+
+    /// Sample `i`'s image: 3 × side × side bytes, CHW. Panics when `i` is out of range.
+    pub fn image(&self, i: usize) -> &[u8] {
+        let n = 3 * self.side * self.side;
+        &self.images[i * n..(i + 1) * n]
+    }
+
+    /// Reads every episode of `dirs` (D_n⁰ ∪ … ∪ D_nⁱ ∪ D_r, in order), resizing images to `side`.
+    pub fn load(dirs: &[PathBuf], side: usize) -> Result<Self, DatasetError> {
+        let mut set = SampleSet { side, ..Default::default() };
+        for dir in dirs {
+            for file in episode_files(dir)? {
+                set.read_episode(dir, &file)?;
+            }
+        }
+        if set.is_empty() {
+            let names: Vec<String> = dirs.iter().map(|d| d.display().to_string()).collect();
+            return Err(DatasetError::Empty(names.join(", ")));
+        }
+        Ok(set)
+    }
+
+    fn read_episode(&mut self, dir: &Path, file: &str) -> Result<(), DatasetError> {
+        let path = dir.join(file);
+        let bytes = std::fs::read(&path).map_err(io(&path))?;
+        let episode = self.episodes.len() as u32;
+        self.episodes.push(format!("{}/{file}", dir.display()));
+        let stream = mcap::read::RawMessageStream::new(&bytes)
+            .map_err(|e| DatasetError::Mcap { path: path.clone(), why: e.to_string() })?;
+        let per_image = 3 * self.side * self.side;
+        let mut resizer: Option<Resizer> = None;
+        let mut hwc = vec![0u8; per_image];
+        let mut pending: Option<u32> = None;
+        let mut stream = stream;
+        loop {
+            let msg = match stream.next() {
+                None => break,
+                Some(Ok(m)) => m,
+                Some(Err(e)) => {
+                    // A cut file: keep what was read, say what was lost.
+                    tracing::warn!(
+                        "{}: read stopped: {e}; frames before it are kept",
+                        path.display()
+                    );
+                    break;
+                }
+            };
+            let Some(channel) = stream.get_channel(msg.header.channel_id) else { continue };
+            let seq = msg.header.sequence;
+            let frame_err = |why: String| DatasetError::Frame { path: path.clone(), seq, why };
+            match channel.topic.as_str() {
+                IMAGE_TOPIC => {
+                    let img = decode_raw_image(&msg.data).map_err(|e| frame_err(e.to_string()))?;
+                    if img.encoding != "rgb8" {
+                        return Err(frame_err(format!(
+                            "image encoding {} (want rgb8)",
+                            img.encoding
+                        )));
+                    }
+                    let (w, h) = (img.width as usize, img.height as usize);
+                    if w == 0 || h == 0 || (img.step as usize) < 3 * w {
+                        return Err(frame_err(format!(
+                            "image {w}×{h} with step {} is not a valid rgb8 image",
+                            img.step
+                        )));
+                    }
+                    if resizer.as_ref().is_none_or(|r| r.source() != (w, h)) {
+                        resizer = Some(Resizer::new((w, h), (self.side, self.side)));
+                    }
+                    if let Some(r) = resizer.as_mut() {
+                        r.resize(img.data, img.step as usize, &mut hwc)
+                            .map_err(|e| frame_err(e.to_string()))?;
+                    }
+                    if pending.is_some() {
+                        self.images.truncate(self.images.len() - per_image);
+                    }
+                    // HWC → CHW, appended to the one buffer.
+                    let plane = self.side * self.side;
+                    let at = self.images.len();
+                    self.images.resize(at + per_image, 0);
+                    let chw = &mut self.images[at..];
+                    for (p, px) in hwc.chunks_exact(3).enumerate() {
+                        chw[p] = px[0];
+                        chw[plane + p] = px[1];
+                        chw[2 * plane + p] = px[2];
+                    }
+                    pending = Some(seq);
+                }
+                SAMPLE_TOPIC => {
+                    if pending != Some(seq) {
+                        return Err(frame_err("sample record without its image".into()));
+                    }
+                    pending = None;
+                    let r: SampleRecord = serde_json::from_slice(&msg.data)
+                        .map_err(|e| frame_err(format!("sample record: {e}")))?;
+                    if !r.label.iter().all(|x| x.is_finite()) {
+                        return Err(frame_err("label is not finite".into()));
+                    }
+                    let label = r.label.map(clip);
+                    if label != r.label {
+                        self.clipped += 1;
+                    }
+                    self.labels.push(label);
+                    self.sources.push(r.label_source);
+                    self.human.push(r.human.map(|h| h.map(clip)));
+                    self.sensor.push(r.sensor.map(clip));
+                    self.episode.push(episode);
+                }
+                _ => {}
+            }
+        }
+        if pending.is_some() {
+            self.images.truncate(self.images.len() - per_image);
+            self.lost_frames += 1;
+        }
+        Ok(())
+    }
+}
