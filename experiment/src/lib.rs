@@ -7,7 +7,7 @@
 //!
 //! `ms3l experiment`: the whole MS3L protocol in one process, in lockstep, through the same
 //! control step as the robot (`episode::run`): the operator's demonstration (D_n⁰ forward, D_r the
-//! route reversed, in every training scene), pre-training, k self-supervised iterations each
+//! route reversed, in every training scene), the held-out set ([`HELDOUT_PARTS`]), pre-training, k self-supervised iterations each
 //! followed by retraining and an evaluation, DAgger on the same schedule with the operator
 //! labelling every frame, the β study at one iteration, and the final comparison of operator, π_s,
 //! MS3L and DAgger on the paper's three tasks. Then the report (`report`).
@@ -37,10 +37,23 @@ pub use store::StepRecord;
 use crate::episode::{EpisodeResult, EpisodeStats};
 use crate::eval::{Task, TaskReport};
 use ms3l_learn::device::DeviceChoice;
+use ms3l_learn::heldout::HeldoutScore;
 use ms3l_learn::train::TrainReport;
 use ms3l_policy::profile::Profile;
 use ms3l_policy::protocol::{Phase, RunLayout, Schedule};
 use store::Store;
+
+/// The scene of the held-out set that no training uses.
+pub const HELDOUT_SCENE: &str = "atrium";
+
+/// The parts of the held-out set, each recorded once per seed by the operator before any
+/// training and scored after every training: the training scenes driven forward with other
+/// seeds (`seen`), the same scenes on their reversed routes, which start elsewhere and look the
+/// other way (`reversed`), and a scene used in no training (`unseen`, [`HELDOUT_SCENE`]).
+pub const HELDOUT_PARTS: [&str; 3] = ["seen", "reversed", "unseen"];
+
+/// The score over every part of the held-out set together, beside the parts' own.
+pub const HELDOUT_ALL: &str = "all";
 
 /// Trainings of one step before the last one is kept whatever it learned.
 pub const TRAIN_ATTEMPTS: u32 = 3;
@@ -115,6 +128,14 @@ pub enum ExperimentError {
         path: PathBuf,
         /// Why.
         source: ms3l_learn::checkpoint::CheckpointError,
+    },
+    /// The held-out set could not be scored.
+    #[error("step {step}: scoring on the held-out set: {why}")]
+    Heldout {
+        /// The step.
+        step: String,
+        /// Why.
+        why: String,
     },
     /// Training failed.
     #[error("step {step}: training")]
@@ -210,6 +231,18 @@ pub struct TrainOutput {
     pub baseline_mse: f64,
     /// Losses per epoch, ε rate, τ.
     pub report: TrainReport,
+    /// π_θn on the held-out set: each of [`HELDOUT_PARTS`], then [`HELDOUT_ALL`].
+    #[serde(default)]
+    pub heldout: Vec<HeldoutResult>,
+}
+
+/// One part of the held-out set, scored.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct HeldoutResult {
+    /// One of [`HELDOUT_PARTS`] or [`HELDOUT_ALL`].
+    pub part: String,
+    /// The scores.
+    pub score: HeldoutScore,
 }
 
 /// The output of any step.
@@ -303,7 +336,10 @@ pub fn plan(cfg: &ExperimentConfig, main_beta: f32, seed: u32) -> Vec<String> {
     for phase in schedule(cfg).phases(&RunLayout::new("")) {
         match phase {
             Phase::Episode { mode: ControlMode::Teleop, reverse, .. } => {
-                steps.push(p((if reverse { "collect-dr" } else { "collect-dn0" }).into()))
+                steps.push(p((if reverse { "collect-dr" } else { "collect-dn0" }).into()));
+                if reverse {
+                    steps.extend(HELDOUT_PARTS.map(|part| p(format!("heldout-{part}"))));
+                }
             }
             Phase::Episode { mode: ControlMode::SelfSupervised, iteration: i, .. } => {
                 steps.push(p(format!("ms3l/iter-{i}")))
@@ -357,7 +393,8 @@ pub fn run(
     let total: usize =
         (0..options.seeds).map(|s| plan(cfg, options.profile.control.beta, s).len()).sum();
     let scenes = runner::load_scenes(cfg)?;
-    let mut runner = runner::Runner { options, cfg, scenes, total, index: 0, on_event };
+    let mut runner =
+        runner::Runner { options, cfg, scenes, total, index: 0, on_event, heldout: vec![] };
     let mut steps = Vec::with_capacity(total);
     for seed in 0..options.seeds {
         runner.seed(seed, &mut store, &mut steps)?;

@@ -9,8 +9,8 @@ use ms3l_sim::{Direction, Scene};
 use super::store::Store;
 use super::{
     COLLAPSE_FACTOR, EpisodesOutput, Event, ExperimentConfig, ExperimentError, ExperimentOptions,
-    Line, Part, SceneEpisode, StepOutput, StepRecord, TRAIN_ATTEMPTS, TrainOutput, drivers,
-    schedule, study_betas,
+    HELDOUT_ALL, HELDOUT_PARTS, HELDOUT_SCENE, HeldoutResult, Line, Part, SceneEpisode, StepOutput,
+    StepRecord, TRAIN_ATTEMPTS, TrainOutput, drivers, schedule, study_betas,
 };
 use crate::episode::{EpisodeOptions, EpisodeStats};
 use crate::eval::{Driver, EvalOptions, Task};
@@ -28,6 +28,7 @@ fn episode_seed(s: u32, phase: u64, scene: usize) -> u64 {
 pub(super) fn load_scenes(cfg: &ExperimentConfig) -> Result<Vec<(String, Scene)>, ExperimentError> {
     let mut names: Vec<String> = cfg.scenes.clone();
     names.extend(Task::ALL.iter().chain([Task::Hallway].iter()).map(|t| t.scene().to_string()));
+    names.push(HELDOUT_SCENE.to_string());
     names.sort();
     names.dedup();
     names
@@ -49,6 +50,8 @@ pub(super) struct Runner<'a> {
     pub(super) total: usize,
     pub(super) index: usize,
     pub(super) on_event: &'a mut dyn FnMut(Event<'_>),
+    /// The current seed's held-out set: (part, dataset folder), in [`HELDOUT_PARTS`] order.
+    pub(super) heldout: Vec<(String, PathBuf)>,
 }
 
 impl Runner<'_> {
@@ -131,10 +134,11 @@ impl Runner<'_> {
         iteration: u32,
         model: Option<&Path>,
         beta: f32,
+        scenes: &[String],
     ) -> Result<StepOutput, ExperimentError> {
         // A step that did not finish may have left part of its dataset: start it afresh.
         remove_dir(&dataset)?;
-        let n = self.cfg.scenes.len();
+        let n = scenes.len();
         let mut out = EpisodesOutput {
             dataset: relative(&self.options.out, &dataset),
             episodes: vec![],
@@ -142,7 +146,7 @@ impl Runner<'_> {
             recorded: 0,
             stats: EpisodeStats::default(),
         };
-        for (j, name) in self.cfg.scenes.clone().iter().enumerate() {
+        for (j, name) in scenes.iter().enumerate() {
             self.progress(j as u64, n as u64, "episodes");
             let episode_seed = episode_seed(seed, phase, j);
             let mut opts = self.episode_options(mode, name, episode_seed, seconds / n as f64);
@@ -213,9 +217,13 @@ impl Runner<'_> {
         // mean label, the training loss flat); a practitioner retrains with another seed. A net
         // merely no better than the mean label on the held-out blocks is kept: that is a
         // generalisation result the report shows, not a failed optimisation.
-        let baseline = ms3l_formats::dataset::SampleSet::load(&job.data, job.config.input as usize)
-            .ok()
-            .and_then(|set| ms3l_learn::retrain::constant_baseline(&set, &job.config));
+        let train_set =
+            ms3l_formats::dataset::SampleSet::load(&job.data, job.config.input as usize).ok();
+        let baseline = train_set
+            .as_ref()
+            .and_then(|set| ms3l_learn::retrain::constant_baseline(set, &job.config));
+        let train_mean = train_set.as_ref().map(ms3l_learn::heldout::mean_label);
+        drop(train_set);
         let base_seed = job.config.seed;
         let mut attempts = 0;
         let mut counts = (0, 0);
@@ -248,6 +256,10 @@ impl Runner<'_> {
             (Some(kept), Some(b)) => kept.val_loss < b,
             _ => true,
         };
+        let heldout = match train_mean {
+            Some(mean) => self.score_heldout(step, &out, &self.heldout, mean)?,
+            None => vec![],
+        };
         Ok(StepOutput::Train(TrainOutput {
             model: relative(&self.options.out, &out),
             nav_samples: counts.0,
@@ -256,7 +268,43 @@ impl Runner<'_> {
             learned,
             baseline_mse: baseline.unwrap_or(f64::NAN),
             report,
+            heldout,
         }))
+    }
+
+    /// The trained π_θn in `model` on each part of the held-out set and on all of it, against
+    /// the training data's mean label.
+    fn score_heldout(
+        &self,
+        step: &str,
+        model: &Path,
+        parts: &[(String, PathBuf)],
+        mean: [f64; 2],
+    ) -> Result<Vec<HeldoutResult>, ExperimentError> {
+        let fail = |why: String| ExperimentError::Heldout { step: step.into(), why };
+        let device = ms3l_learn::device::pick(self.options.device)
+            .map_err(|why| fail(format!("choosing the device: {why}")))?;
+        let (policy, _) = Policy::load(model, device)
+            .map_err(|e| fail(format!("loading {}: {e}", model.display())))?;
+        let side = policy.input() as usize;
+        let score = |part: &str, dirs: &[PathBuf]| -> Result<HeldoutResult, ExperimentError> {
+            let set = ms3l_formats::dataset::SampleSet::load(dirs, side)
+                .map_err(|e| fail(format!("part {part}: {e}")))?;
+            let score = ms3l_learn::heldout::score(&policy, &set, mean)
+                .map_err(|e| fail(format!("part {part}: {e}")))?;
+            Ok(HeldoutResult { part: part.into(), score })
+        };
+        let present: Vec<&(String, PathBuf)> =
+            parts.iter().filter(|(_, dir)| has_episodes(dir)).collect();
+        let mut out = present
+            .iter()
+            .map(|(part, dir)| score(part, std::slice::from_ref(dir)))
+            .collect::<Result<Vec<_>, _>>()?;
+        if !present.is_empty() {
+            let dirs: Vec<PathBuf> = present.iter().map(|(_, d)| d.clone()).collect();
+            out.push(score(HELDOUT_ALL, &dirs)?);
+        }
+        Ok(out)
     }
 
     fn eval(
@@ -293,6 +341,45 @@ impl Runner<'_> {
         Ok(StepOutput::Eval(report))
     }
 
+    /// The held-out set of seed `s`: the operator in each part's scenes, seeds no other step
+    /// uses, `reverse_s` seconds a part (split over its scenes); recorded before any training.
+    fn heldout_steps(
+        &mut self,
+        store: &mut Store,
+        steps: &mut Vec<StepRecord>,
+        s: u32,
+    ) -> Result<(), ExperimentError> {
+        let cfg = self.cfg;
+        for (k, (part, dataset)) in self.heldout.clone().iter().enumerate() {
+            let (scenes, reverse) = match part.as_str() {
+                "unseen" => (vec![HELDOUT_SCENE.to_string()], false),
+                "reversed" => (cfg.scenes.clone(), true),
+                _ => (cfg.scenes.clone(), false),
+            };
+            let step = format!("seed-{s}/heldout-{part}");
+            let st = step.clone();
+            let dataset = dataset.clone();
+            let phase = 900 + 30 * k as u64;
+            let beta = self.options.profile.control.beta;
+            self.step(store, steps, step, |r| {
+                r.episodes(
+                    &st,
+                    dataset,
+                    ControlMode::Teleop,
+                    reverse,
+                    cfg.reverse_s,
+                    phase,
+                    s,
+                    0,
+                    None,
+                    beta,
+                    &scenes,
+                )
+            })?;
+        }
+        Ok(())
+    }
+
     /// The whole protocol for seed `s`.
     pub(super) fn seed(
         &mut self,
@@ -308,6 +395,10 @@ impl Runner<'_> {
         let name = |x: String| format!("seed-{s}/{x}");
         let iteration_seed = 5_000 + 100 * u64::from(s);
         let final_seed = 1_000 + 100 * u64::from(s);
+        self.heldout = HELDOUT_PARTS
+            .iter()
+            .map(|part| (part.to_string(), root.join("heldout").join(part)))
+            .collect();
 
         // One part of a learner's iteration i: the episode (i > 0), the training or the
         // evaluation. The data of a line: its own D_nⁱ, else the main line's (a β branch shares
@@ -354,6 +445,7 @@ impl Runner<'_> {
                         i,
                         Some(&model),
                         beta,
+                        &cfg.scenes,
                     )
                 })?;
             }
@@ -407,8 +499,12 @@ impl Runner<'_> {
                             0,
                             None,
                             main_beta,
+                            &cfg.scenes,
                         )
                     })?;
+                    if reverse {
+                        self.heldout_steps(store, steps, s)?;
+                    }
                 }
                 Phase::Episode { mode: ControlMode::SelfSupervised, iteration: i, .. } => {
                     part(self, store, steps, Line::Ms3l, i, Part::Episode)?

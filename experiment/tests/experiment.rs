@@ -55,7 +55,7 @@ fn the_tiny_experiment_runs_resumes_and_reports() {
     let _ = std::fs::remove_dir_all(&out);
     let opts = options(&out, Some(9));
     let steps = plan(&opts.profile.experiment, opts.profile.control.beta, 0);
-    assert_eq!(steps.len(), 46, "{steps:?}");
+    assert_eq!(steps.len(), 49, "{steps:?}");
 
     // Interrupted after 9 steps.
     let mut names = vec![];
@@ -78,13 +78,13 @@ fn the_tiny_experiment_runs_resumes_and_reports() {
         }
     })
     .unwrap();
-    assert_eq!(outcome.steps.len(), 46);
-    assert_eq!(outcome.fresh, 46 - 9);
+    assert_eq!(outcome.steps.len(), 49);
+    assert_eq!(outcome.fresh, 49 - 9);
     assert_eq!(reused.iter().filter(|r| r.1).count(), 9);
     assert!(reused[..9].iter().all(|r| r.1) && reused[9..].iter().all(|r| !r.1));
     assert_eq!(reused.iter().map(|r| r.0.clone()).collect::<Vec<_>>(), steps);
     let after = step_files(&out);
-    assert_eq!(after.len(), 46);
+    assert_eq!(after.len(), 49);
     for (path, bytes) in &stored {
         let now = after.iter().find(|(p, _)| p == path).unwrap();
         assert_eq!(&now.1, bytes, "{} changed on resume", path.display());
@@ -103,6 +103,7 @@ fn the_tiny_experiment_runs_resumes_and_reports() {
         "per_iteration.csv",
         "beta.csv",
         "comparison.csv",
+        "heldout.csv",
     ] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
@@ -154,6 +155,59 @@ fn the_tiny_experiment_runs_resumes_and_reports() {
     assert_eq!(line1[3], "351");
     let comparison = std::fs::read_to_string(out.join("comparison.csv")).unwrap();
     assert_eq!(comparison.lines().count(), 13);
+
+    // The held-out set: recorded once, before pre-training, in its own folders; every training
+    // scored on each part and on all of it, and the report's rows are the stored scores.
+    assert_eq!(
+        &steps[2..5],
+        ["seed-0/heldout-seen", "seed-0/heldout-reversed", "seed-0/heldout-unseen"]
+    );
+    let heldout_frames = |part: &str| match outcome.get(&format!("seed-0/heldout-{part}")) {
+        Some(StepOutput::Episodes(e)) => {
+            assert_eq!(e.dataset, PathBuf::from(format!("seed-0/heldout/{part}")));
+            e.recorded as usize
+        }
+        other => panic!("{part}: {other:?}"),
+    };
+    let frames: Vec<usize> = ["seen", "reversed", "unseen"].map(heldout_frames).to_vec();
+    assert!(frames.iter().all(|&n| n > 0), "held-out frames {frames:?}");
+    if let Some(StepOutput::Episodes(e)) = outcome.get("seed-0/heldout-unseen") {
+        assert!(e.episodes.iter().all(|ep| ep.scene == "atrium"));
+    }
+    let trainings: Vec<_> = outcome
+        .steps
+        .iter()
+        .filter_map(|s| match &s.output {
+            StepOutput::Train(t) => Some((s.name.clone(), t)),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(trainings.len(), results.losses.len());
+    for (name, t) in &trainings {
+        let parts: Vec<&str> = t.heldout.iter().map(|h| h.part.as_str()).collect();
+        assert_eq!(parts, ["seen", "reversed", "unseen", "all"], "{name}");
+        for (h, n) in t.heldout.iter().zip(frames.iter().chain([&frames.iter().sum()])) {
+            assert_eq!(h.score.samples, *n, "{name} {}", h.part);
+            assert!(h.score.skill.is_finite() && h.score.skill > 0.0, "{name}: {:?}", h.score);
+        }
+    }
+    assert_eq!(results.heldout.len(), 4 * trainings.len());
+    for row in &results.heldout {
+        let step = if row.iteration == 0 {
+            "seed-0/ms3l/train-0".to_string()
+        } else {
+            format!("seed-0/{}/train-{}", row.line, row.iteration)
+        };
+        let (_, t) = trainings.iter().find(|(n, _)| *n == step).unwrap();
+        let stored = t.heldout.iter().find(|h| h.part == row.part).unwrap();
+        assert_eq!(stored.score.skill.to_bits(), row.score.skill.to_bits(), "{step}");
+    }
+    let pretrained = &results.losses[0];
+    let all0 = trainings[0].1.heldout.iter().find(|h| h.part == "all").unwrap().score;
+    assert_eq!(pretrained.heldout_skill, all0.skill);
+    assert!(md.contains("## The held-out set"));
+    let heldout_csv = std::fs::read_to_string(out.join("heldout.csv")).unwrap();
+    assert_eq!(heldout_csv.lines().count(), 1 + results.heldout.len());
 
     // No human label in a self-supervised dataset; DAgger's are all the operator's.
     let side = 32;

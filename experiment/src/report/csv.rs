@@ -74,6 +74,8 @@ pub(super) fn write_csvs(out: &Path, r: &Results) -> Result<(), ExperimentError>
             "line",
             "iteration",
             "nav_val_mse",
+            "baseline_mse",
+            "attempts",
             "record_val_bce",
             "record_accuracy",
             "record_chance",
@@ -82,6 +84,9 @@ pub(super) fn write_csvs(out: &Path, r: &Results) -> Result<(), ExperimentError>
             "nav_samples",
             "record_samples",
             "seconds",
+            "heldout_skill",
+            "heldout_omega_skill",
+            "heldout_turn_agreement",
         ]
         .map(String::from),
     );
@@ -100,9 +105,49 @@ pub(super) fn write_csvs(out: &Path, r: &Results) -> Result<(), ExperimentError>
             x.nav_samples.to_string(),
             x.record_samples.to_string(),
             format!("{:.1}", x.seconds),
+            format!("{:.4}", x.heldout_skill),
+            format!("{:.4}", x.heldout_omega_skill),
+            format!("{:.4}", x.heldout_turn_agreement),
         ]);
     }
     write_file(&out.join("losses.csv"), l.as_bytes())?;
+    let mut h = csv_row(
+        &[
+            "seed",
+            "line",
+            "iteration",
+            "part",
+            "samples",
+            "mse",
+            "baseline_mse",
+            "skill",
+            "omega_mse",
+            "omega_baseline_mse",
+            "omega_skill",
+            "turn_frames",
+            "turn_sign_agreement",
+        ]
+        .map(String::from),
+    );
+    for x in &r.heldout {
+        let sc = &x.score;
+        h += &csv_row(&[
+            x.seed.to_string(),
+            x.line.clone(),
+            x.iteration.to_string(),
+            x.part.clone(),
+            sc.samples.to_string(),
+            format!("{:.6}", sc.mse),
+            format!("{:.6}", sc.baseline_mse),
+            format!("{:.4}", sc.skill),
+            format!("{:.6}", sc.omega_mse),
+            format!("{:.6}", sc.omega_baseline_mse),
+            format!("{:.4}", sc.omega_skill),
+            sc.turn_frames.to_string(),
+            format!("{:.4}", sc.turn_sign_agreement),
+        ]);
+    }
+    write_file(&out.join("heldout.csv"), h.as_bytes())?;
     let mut rec = csv_row(
         &[
             "iteration",

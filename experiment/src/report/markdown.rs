@@ -135,6 +135,35 @@ pub(super) fn markdown(outcome: &Outcome, r: &Results, figures: &[PathBuf]) -> S
         let _ = writeln!(s, "\n![validation losses](fig4a_losses.png)\n");
     }
 
+    // The held-out set.
+    let _ = writeln!(s, "## The held-out set\n");
+    let _ = writeln!(
+        s,
+        "π_θn after every training on operator episodes that no training and no early stopping \
+         sees: the training scenes with other seeds (`seen`), their reversed routes (`reversed`) \
+         and the {} (`unseen`), recorded once per seed before pre-training. The skill ratio is \
+         the net's MSE over that of always answering the training data's mean label on the same \
+         frames (1 = no skill, 0 = perfect); ω alone has its own; the last column is the \
+         fraction of frames where the label turns (|ω| ≥ {}) that the net turns the same way. \
+         Means over seeds; per seed and part in `heldout.csv`.\n",
+        crate::HELDOUT_SCENE,
+        ms3l_learn::heldout::TURN_OMEGA
+    );
+    let _ = writeln!(s, "| line | iteration | skill | ω skill | turn sign agreement |");
+    let _ = writeln!(s, "|---|---|---|---|---|");
+    for x in &r.losses {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {:.3} | {:.3} | {} |",
+            x.line,
+            x.iteration,
+            x.heldout_skill,
+            x.heldout_omega_skill,
+            pct(x.heldout_turn_agreement)
+        );
+    }
+    let _ = writeln!(s);
+
     // Per iteration.
     let _ = writeln!(
         s,

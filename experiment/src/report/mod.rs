@@ -98,6 +98,34 @@ pub struct LossRow {
     /// Validation MSE of always answering the mean label.
     #[serde(deserialize_with = "ms3l_formats::json::f64_or_nan")]
     pub baseline_mse: f64,
+    /// π_θn's skill ratio on the whole held-out set (mean over seeds; 1 = no skill).
+    #[serde(default = "nan", deserialize_with = "ms3l_formats::json::f64_or_nan")]
+    pub heldout_skill: f64,
+    /// The same for ω alone.
+    #[serde(default = "nan", deserialize_with = "ms3l_formats::json::f64_or_nan")]
+    pub heldout_omega_skill: f64,
+    /// Fraction of the held-out frames where the label turns that the net turns the same way.
+    #[serde(default = "nan", deserialize_with = "ms3l_formats::json::f64_or_nan")]
+    pub heldout_turn_agreement: f64,
+}
+
+fn nan() -> f64 {
+    f64::NAN
+}
+
+/// One training's π_θn on one part of the held-out set, for one seed (as stored in its step).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct HeldoutRow {
+    /// The seed.
+    pub seed: u32,
+    /// `ms3l`, `dagger`, `beta-…`.
+    pub line: String,
+    /// Iteration whose data was complete.
+    pub iteration: u32,
+    /// The part (`seen`, `reversed`, `unseen`, `all`).
+    pub part: String,
+    /// The scores.
+    pub score: ms3l_learn::heldout::HeldoutScore,
 }
 
 /// One metric set of evaluation trials.
@@ -168,6 +196,9 @@ pub struct Results {
     pub recording: Vec<RecordingRow>,
     /// Fig. 4a.
     pub losses: Vec<LossRow>,
+    /// Every training's π_θn on the held-out set, per seed and part.
+    #[serde(default)]
+    pub heldout: Vec<HeldoutRow>,
     /// Fig. 4b: the evaluation after every iteration (hallway), MS3L and DAgger.
     pub per_iteration: Vec<EvalRow>,
     /// Fig. 5: ω of the operator's demonstration and of each iteration's MS3L samples
@@ -314,9 +345,29 @@ pub fn results(outcome: &Outcome) -> Results {
         lines.push(Line::Dagger);
     }
     let betas = study_betas(cfg, beta);
+    let all =
+        |t: &TrainOutput| t.heldout.iter().find(|h| h.part == crate::HELDOUT_ALL).map(|h| h.score);
+    let train_step = |line: Line, i: u32| {
+        if i == 0 { "ms3l/train-0".to_string() } else { format!("{}/train-{i}", line.name()) }
+    };
+    let heldout_rows = |line: Line, i: u32| -> Vec<HeldoutRow> {
+        let step = train_step(line, i);
+        seeds
+            .iter()
+            .filter_map(|&s| trained(s, &step).map(|t| (s, t)))
+            .flat_map(|(s, t)| {
+                t.heldout.iter().map(move |h| HeldoutRow {
+                    seed: s,
+                    line: line.name(),
+                    iteration: i,
+                    part: h.part.clone(),
+                    score: h.score,
+                })
+            })
+            .collect()
+    };
     let loss_row = |line: Line, i: u32| {
-        let step =
-            if i == 0 { "ms3l/train-0".to_string() } else { format!("{}/train-{i}", line.name()) };
+        let step = train_step(line, i);
         let m = |f: &dyn Fn(&TrainOutput) -> Option<f64>| {
             mean_over_seeds(&|s| trained(s, &step).and_then(f))
         };
@@ -335,19 +386,24 @@ pub fn results(outcome: &Outcome) -> Results {
             seconds: m(&|t| Some(t.report.seconds)),
             attempts: m(&|t| Some(f64::from(t.attempts))),
             baseline_mse: m(&|t| Some(t.baseline_mse)),
+            heldout_skill: m(&|t| all(t).map(|h| h.skill)),
+            heldout_omega_skill: m(&|t| all(t).map(|h| h.omega_skill)),
+            heldout_turn_agreement: m(&|t| all(t).map(|h| h.turn_sign_agreement)),
         }
     };
-    let mut losses = vec![];
+    let (mut losses, mut heldout) = (vec![], vec![]);
     for &line in &lines {
         for i in 0..=k {
             if line == Line::Dagger && i == 0 {
                 continue;
             }
             losses.push(loss_row(line, i));
+            heldout.extend(heldout_rows(line, i));
         }
     }
     for &b in &betas {
         losses.push(loss_row(Line::Beta(b), cfg.beta_iteration));
+        heldout.extend(heldout_rows(Line::Beta(b), cfg.beta_iteration));
     }
 
     // Per-iteration evaluations (iteration 0 is shared).
@@ -451,6 +507,7 @@ pub fn results(outcome: &Outcome) -> Results {
         table1,
         recording,
         losses,
+        heldout,
         per_iteration,
         omega,
         beta_study,

@@ -1,0 +1,196 @@
+//! The navigation net scored on a fixed held-out set: operator episodes that no training and no
+//! early stopping ever sees, recorded once per run and reused by every training, so scores of
+//! different iterations and lines are measured on the same frames.
+//!
+//! The measure is the *skill ratio*: the net's MSE over the MSE of always answering the training
+//! data's mean label (what a net that learned nothing outputs), on the same frames. 1.0 is no
+//! skill; 0 is perfect. ω alone gets its own ratio (v is nearly constant in a demonstration, so the
+//! pair's ratio hides how well the net steers), and on the frames where the label turns, the
+//! fraction where the net turns the same way.
+
+use tch::{Device, Tensor};
+
+use crate::batch::Batches;
+use crate::policy::Policy;
+use ms3l_formats::dataset::SampleSet;
+use ms3l_formats::sample::Action;
+
+/// A label turns when its normalised |ω| is at least this (0.15 of the base's top turn rate).
+pub const TURN_OMEGA: f32 = 0.15;
+
+/// One network on one held-out set.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct HeldoutScore {
+    /// Frames scored.
+    pub samples: usize,
+    /// The net's MSE, as training measures it (half the squared error of (v, ω), averaged).
+    #[serde(deserialize_with = "ms3l_formats::json::f64_or_nan")]
+    pub mse: f64,
+    /// The same for always answering the training data's mean label.
+    #[serde(deserialize_with = "ms3l_formats::json::f64_or_nan")]
+    pub baseline_mse: f64,
+    /// `mse / baseline_mse`: below 1 the net knows more than the mean label.
+    #[serde(deserialize_with = "ms3l_formats::json::f64_or_nan")]
+    pub skill: f64,
+    /// The net's squared error of ω alone, averaged.
+    #[serde(deserialize_with = "ms3l_formats::json::f64_or_nan")]
+    pub omega_mse: f64,
+    /// The same for the mean label's ω.
+    #[serde(deserialize_with = "ms3l_formats::json::f64_or_nan")]
+    pub omega_baseline_mse: f64,
+    /// `omega_mse / omega_baseline_mse`.
+    #[serde(deserialize_with = "ms3l_formats::json::f64_or_nan")]
+    pub omega_skill: f64,
+    /// Frames whose label turns (|ω| ≥ [`TURN_OMEGA`]).
+    pub turn_frames: usize,
+    /// Of those, the fraction where the net's ω has the label's sign (NaN without any).
+    #[serde(deserialize_with = "ms3l_formats::json::f64_or_nan")]
+    pub turn_sign_agreement: f64,
+}
+
+impl HeldoutScore {
+    /// Scores `predicted` against `labels`, frame by frame, with `mean_label` as the no-skill
+    /// answer. The two slices have one entry per frame.
+    pub fn from_predictions(predicted: &[Action], labels: &[Action], mean_label: [f64; 2]) -> Self {
+        let n = predicted.len().min(labels.len());
+        let (mut sq, mut base_sq, mut w_sq, mut w_base_sq) = (0.0, 0.0, 0.0, 0.0);
+        let (mut turns, mut agree) = (0usize, 0usize);
+        for (p, l) in predicted.iter().zip(labels).take(n) {
+            let (p, l) = (p.map(f64::from), l.map(f64::from));
+            let dw = p[1] - l[1];
+            let bw = mean_label[1] - l[1];
+            sq += ((p[0] - l[0]).powi(2) + dw.powi(2)) / 2.0;
+            base_sq += ((mean_label[0] - l[0]).powi(2) + bw.powi(2)) / 2.0;
+            w_sq += dw.powi(2);
+            w_base_sq += bw.powi(2);
+            if l[1].abs() >= f64::from(TURN_OMEGA) {
+                turns += 1;
+                agree += usize::from(p[1].signum() == l[1].signum());
+            }
+        }
+        let mean = |s: f64| if n == 0 { f64::NAN } else { s / n as f64 };
+        let (mse, baseline_mse) = (mean(sq), mean(base_sq));
+        let (omega_mse, omega_baseline_mse) = (mean(w_sq), mean(w_base_sq));
+        Self {
+            samples: n,
+            mse,
+            baseline_mse,
+            skill: mse / baseline_mse,
+            omega_mse,
+            omega_baseline_mse,
+            omega_skill: omega_mse / omega_baseline_mse,
+            turn_frames: turns,
+            turn_sign_agreement: if turns == 0 { f64::NAN } else { agree as f64 / turns as f64 },
+        }
+    }
+}
+
+/// The mean label of `set`: the answer of a net that learned nothing from it.
+pub fn mean_label(set: &SampleSet) -> [f64; 2] {
+    let n = set.labels.len().max(1) as f64;
+    set.labels
+        .iter()
+        .fold([0.0; 2], |m, l| [m[0] + f64::from(l[0]) / n, m[1] + f64::from(l[1]) / n])
+}
+
+/// π_θn's (v, ω) on every frame of `set`, in evaluation mode.
+pub fn predict(policy: &Policy, set: &SampleSet) -> Result<Vec<Action>, tch::TchError> {
+    if set.is_empty() {
+        return Ok(vec![]);
+    }
+    let dev: Device = policy.device();
+    let data = Batches::new(set, dev)?;
+    let mut out = Vec::with_capacity(set.len());
+    tch::no_grad(|| -> Result<(), tch::TchError> {
+        for start in (0..set.len() as i64).step_by(256) {
+            let end = (start + 256).min(set.len() as i64);
+            let idx: Vec<i64> = (start..end).collect();
+            let (x, _) = data.get(&Tensor::from_slice(&idx).to_device(dev))?;
+            let pred = policy.nav.forward_t(&x, false).0.to_device(Device::Cpu);
+            let flat: Vec<f32> = Vec::try_from(pred.f_flatten(0, -1)?)?;
+            out.extend(flat.chunks_exact(2).map(|c| [c[0], c[1]]));
+        }
+        Ok(())
+    })?;
+    Ok(out)
+}
+
+/// Scores `policy` on `set` against `mean_label`.
+pub fn score(
+    policy: &Policy,
+    set: &SampleSet,
+    mean_label: [f64; 2],
+) -> Result<HeldoutScore, tch::TchError> {
+    Ok(HeldoutScore::from_predictions(&predict(policy, set)?, &set.labels, mean_label))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_mean_label_scores_one_and_a_perfect_net_zero() {
+        let labels: Vec<Action> = (0..40).map(|i| [0.8, ((i as f32) * 0.37).sin()]).collect();
+        let set = SampleSet { labels: labels.clone(), ..Default::default() };
+        let mean = mean_label(&set);
+        let mean_answers = vec![[mean[0] as f32, mean[1] as f32]; labels.len()];
+        let s = HeldoutScore::from_predictions(&mean_answers, &labels, mean);
+        assert!((s.skill - 1.0).abs() < 1e-6 && (s.omega_skill - 1.0).abs() < 1e-6, "{s:?}");
+        let perfect = HeldoutScore::from_predictions(&labels, &labels, mean);
+        assert_eq!((perfect.mse, perfect.skill, perfect.omega_skill), (0.0, 0.0, 0.0));
+        assert_eq!(perfect.turn_sign_agreement, 1.0);
+        assert_eq!(perfect.samples, 40);
+    }
+
+    #[test]
+    fn sign_agreement_counts_only_turning_labels() {
+        // Two turning labels (one matched, one opposed) and one straight label the net gets wrong.
+        let labels = [[0.5, 0.6], [0.5, -0.4], [0.5, 0.05]];
+        let predicted = [[0.5, 0.2], [0.5, 0.3], [0.5, -0.5]];
+        let s = HeldoutScore::from_predictions(&predicted, &labels, [0.5, 0.0]);
+        assert_eq!(s.turn_frames, 2);
+        assert_eq!(s.turn_sign_agreement, 0.5);
+        // ω errors 0.4, 0.7, 0.55 against the mean's 0.6, 0.4, 0.05.
+        let omega_mse = (0.16 + 0.49 + 0.3025) / 3.0;
+        let omega_base = (0.36 + 0.16 + 0.0025) / 3.0;
+        assert!((s.omega_mse - omega_mse).abs() < 1e-6, "{s:?}");
+        assert!((s.omega_skill - omega_mse / omega_base).abs() < 1e-6);
+        assert!((s.skill - s.omega_skill).abs() < 1e-6, "v is exact: both ratios agree");
+    }
+
+    #[test]
+    fn an_empty_set_scores_nan_not_zero() {
+        let s = HeldoutScore::from_predictions(&[], &[], [0.0, 0.0]);
+        assert_eq!(s.samples, 0);
+        assert!(s.skill.is_nan() && s.turn_sign_agreement.is_nan());
+    }
+
+    #[test]
+    fn predictions_come_back_one_per_frame_in_order() {
+        let side = 32;
+        let n = 300;
+        let set = SampleSet {
+            side,
+            images: (0..n * 3 * side * side).map(|k| (k % 253) as u8).collect(),
+            labels: vec![[0.0; 2]; n],
+            episode: vec![0; n],
+            ..Default::default()
+        };
+        tch::manual_seed(3);
+        let policy = Policy::new(crate::nets::Arch::Paper, side as i64, Device::Cpu);
+        let all = predict(&policy, &set).unwrap();
+        assert_eq!(all.len(), n);
+        // Frame 270 alone gives what it got inside the second chunk of 256.
+        let one = SampleSet {
+            side,
+            images: set.image(270).to_vec(),
+            labels: vec![[0.0; 2]],
+            episode: vec![0],
+            ..Default::default()
+        };
+        let single = predict(&policy, &one).unwrap();
+        assert!(
+            (single[0][0] - all[270][0]).abs() < 1e-5 && (single[0][1] - all[270][1]).abs() < 1e-5
+        );
+    }
+}
