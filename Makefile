@@ -19,12 +19,6 @@ CARGO_FLAGS   := --release --locked --workspace
 export VIRTUAL_ENV := $(VENV)
 export PATH := $(VENV)/bin:$(HOME)/.cargo/bin:$(PATH)
 export LIBTORCH_USE_PYTORCH := 1
-# Clippy's lints (and rustc's warnings, as errors) run inside the one release build: clippy-driver
-# compiles the workspace's own crates, so `make test` builds every crate once instead of checking
-# all of them (OpenCV's bindings included) and then building them again. Every target uses the
-# same settings, so switching between them rebuilds nothing. (`cargo clippy` by hand still works.)
-export RUSTC_WORKSPACE_WRAPPER := $(shell command -v clippy-driver 2>/dev/null)
-export CLIPPY_ARGS := -D__CLIPPY_HACKERY__warnings__CLIPPY_HACKERY__
 
 .PHONY: demo test build bootstrap deb venv lint check-links bench bench-ipc doctor experiment clean
 
@@ -33,7 +27,7 @@ demo: build
 
 test: build
 	cargo fmt --all -- --check
-	cargo build $(CARGO_FLAGS) --all-targets
+	cargo clippy $(CARGO_FLAGS) --all-targets -- -D warnings
 	cargo test $(CARGO_FLAGS)
 	scripts/check-links.sh target/release
 
@@ -57,7 +51,6 @@ deb:
 	  DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq $$missing; \
 	fi
 	@command -v cargo >/dev/null || { echo "cargo not found: install Rust >= 1.89 (https://rustup.rs)"; exit 1; }
-	@command -v clippy-driver >/dev/null || { echo "clippy not found: rustup component add clippy"; exit 1; }
 
 # The stamp names what is installed, so adding a package re-runs pip once on existing machines.
 # mcap: the tests read recordings with the Python reader, as a user of the datasets would.
@@ -72,7 +65,7 @@ $(VENV_STAMP):
 
 lint:
 	cargo fmt --all -- --check
-	cargo build $(CARGO_FLAGS) --all-targets
+	cargo clippy $(CARGO_FLAGS) --all-targets -- -D warnings
 
 bench-ipc: build
 	./target/release/ms3l bench ipc
