@@ -46,6 +46,30 @@ pub struct EpisodeOptions {
     pub preset: String,
     /// MS3L iteration of the recorded data.
     pub iteration: u32,
+    /// End the episode at its first collision (an evaluation trial: the paper's metrics are
+    /// distance and time *to* the first collision, so the rest of the cap changes none of them).
+    pub stop_at_first_collision: bool,
+    /// The random-subset control: instead of the recording head's choice, record this many
+    /// frames drawn at random (seeded by the episode seed) among the frames the network drives,
+    /// labelled by π_s as the head's frames are. `None`: the mode's own rule.
+    pub random_subset: Option<u64>,
+}
+
+/// The frames a random subset of `count` records out of `frames`: `count` distinct indices drawn
+/// uniformly (a partial Fisher–Yates shuffle, seeded), as a per-frame mask.
+pub fn random_frames(frames: u64, count: u64, seed: u64) -> Vec<bool> {
+    let mut order: Vec<u64> = (0..frames).collect();
+    let mut rng = ms3l_sim::rng::Rng::new(seed ^ 0x5eed_5b5e_7000_0000);
+    let count = count.min(frames);
+    for i in 0..count {
+        let j = i + rng.next_u64() % (frames - i);
+        order.swap(i as usize, j as usize);
+    }
+    let mut mask = vec![false; frames as usize];
+    for &k in &order[..count as usize] {
+        mask[k as usize] = true;
+    }
+    mask
 }
 
 /// Bins of [`EpisodeStats::p_record_histogram`] on [0, 1].
@@ -73,6 +97,64 @@ pub struct EpisodeStats {
     /// recorded counts.
     #[serde(default)]
     pub crash_frames: u64,
+    /// π_s as the teacher: on each frame the network drove in a self-supervised episode, π_s's
+    /// label against the command of the simulator's operator (the planner that drove the
+    /// demonstration, which knows the scene), per π_s state, for the frames the recording rule
+    /// kept and for those it dropped.
+    #[serde(default)]
+    pub teacher: std::collections::BTreeMap<String, TeacherCell>,
+}
+
+/// [`EpisodeStats::teacher`] for one π_s state.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TeacherCell {
+    /// Frames the recording rule kept (π_s's label went into the data).
+    pub kept: TeacherCounts,
+    /// Frames it dropped.
+    pub dropped: TeacherCounts,
+}
+
+/// π_s's label against the planner's command over some frames (normalised units).
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TeacherCounts {
+    /// Frames.
+    pub frames: u64,
+    /// Of those, frames where the planner turns (normalised |ω| ≥ `heldout::TURN_OMEGA`).
+    pub planner_turns: u64,
+    /// Of those, frames where π_s's ω has the planner's sign.
+    pub sign_agree: u64,
+    /// Σ |ω_πs − ω_planner| over all the frames.
+    pub abs_omega_error_sum: f64,
+}
+
+impl TeacherCounts {
+    /// Adds one frame.
+    pub fn add(&mut self, sensor_omega: f32, planner_omega: f32) {
+        self.frames += 1;
+        self.abs_omega_error_sum += f64::from((sensor_omega - planner_omega).abs());
+        if planner_omega.abs() >= ms3l_learn::heldout::TURN_OMEGA {
+            self.planner_turns += 1;
+            self.sign_agree += u64::from(sensor_omega.signum() == planner_omega.signum());
+        }
+    }
+
+    /// Adds `other`'s frames.
+    pub fn merge(&mut self, other: &TeacherCounts) {
+        self.frames += other.frames;
+        self.planner_turns += other.planner_turns;
+        self.sign_agree += other.sign_agree;
+        self.abs_omega_error_sum += other.abs_omega_error_sum;
+    }
+
+    /// Where the planner turns, the fraction of frames π_s turns its way (NaN: it never turned).
+    pub fn sign_agreement(&self) -> f64 {
+        self.sign_agree as f64 / self.planner_turns as f64
+    }
+
+    /// Mean |Δω| (NaN without frames).
+    pub fn mean_abs_omega_error(&self) -> f64 {
+        self.abs_omega_error_sum / self.frames as f64
+    }
 }
 
 impl EpisodeStats {
@@ -99,6 +181,11 @@ impl EpisodeStats {
         self.p_record_max = self.p_record_max.max(other.p_record_max);
         self.recorded_omega_zero += other.recorded_omega_zero;
         self.crash_frames += other.crash_frames;
+        for (state, cell) in &other.teacher {
+            let mine = self.teacher.entry(state.clone()).or_default();
+            mine.kept.merge(&cell.kept);
+            mine.dropped.merge(&cell.dropped);
+        }
     }
 }
 
@@ -225,6 +312,10 @@ pub fn run(
     };
     config.base.omega_noise_radps = opts.omega_noise_radps;
     let mut control = opts.control;
+    if opts.random_subset.is_some() {
+        // Only the drawn frames are recorded, never the head's.
+        control.beta = f32::INFINITY;
+    }
     if control.camera_mount.is_some() {
         // π_s knows the mount of the robot it runs on: the scene's.
         control.camera_mount = Some(CameraMount {
@@ -255,8 +346,16 @@ pub fn run(
     let (mut left, mut depth) = (vec![0u8; n * 3], vec![0f32; n]);
     let mut small_depth = vec![0f32; side * side];
     let mut sonar = (None, None);
-    let crash_rule = control.crash_frames && opts.mode == ControlMode::SelfSupervised;
+    // The random subset's size already counts the crash frames MS3L recorded.
+    let crash_rule = control.crash_frames
+        && opts.mode == ControlMode::SelfSupervised
+        && opts.random_subset.is_none();
     let mut crash_ring = CrashRing::new();
+    let total_frames = (opts.seconds * 30.0).round() as u64;
+    let random_mask = opts.random_subset.map(|n| random_frames(total_frames, n, opts.seed));
+    // A drawn frame on which the network did not drive (the recovery did) passes to the next one
+    // it drives, so the subset keeps its size.
+    let mut random_owed = 0u64;
     // Frames per `CommandSource` (by raw value), named once at the end.
     let mut executed = [0u64; 256];
     let mut result = EpisodeResult {
@@ -267,7 +366,7 @@ pub fn run(
         episode: None,
         stats: EpisodeStats::new(),
     };
-    for frame in 0..(opts.seconds * 30.0).round() as u64 {
+    for frame in 0..total_frames {
         sim.render(&mut left, &mut depth)?;
         if let Some(r) = sim.take_sonar() {
             sonar = (r.left().ok().flatten(), r.right().ok().flatten());
@@ -288,7 +387,15 @@ pub fn run(
             takeover: false,
             base: sim.base_state(),
         };
-        let out = controller.step(&obs)?;
+        let mut out = controller.step(&obs)?;
+        if let Some(mask) = &random_mask {
+            random_owed += u64::from(mask[frame as usize]);
+            let nav_drives = out.command.source().is_ok_and(|s| s == CommandSource::Nav);
+            if random_owed > 0 && nav_drives {
+                random_owed -= 1;
+                out.record = Some(([out.sensor.v, out.sensor.omega], LabelSource::Sensor));
+            }
+        }
         executed[out.command.source().unwrap_or(CommandSource::Stop).raw() as usize] += 1;
         let stats = &mut result.stats;
         *stats.sensor_states.entry(format!("{:?}", out.sensor.state)).or_default() += 1;
@@ -300,6 +407,12 @@ pub fn run(
         let stamp_ns = sim.time_ns();
         let record = out.sample_record(frame, stamp_ns, sonar);
         let recorded = record.is_some();
+        let nav_drove = out.command.source().is_ok_and(|s| s == CommandSource::Nav);
+        if nav_drove && opts.mode == ControlMode::SelfSupervised {
+            let cell = result.stats.teacher.entry(format!("{:?}", out.sensor.state)).or_default();
+            let counts = if recorded { &mut cell.kept } else { &mut cell.dropped };
+            counts.add(out.sensor.omega, teleop.angular);
+        }
         if let (Some(record), Some((_, ep))) = (record, writer.as_mut()) {
             resize_depth_nearest(
                 &depth,
@@ -318,7 +431,6 @@ pub fn run(
             result.stats.recorded_omega_histogram[bin_of(omega, -1.0, 1.0, OMEGA_BINS)] += 1;
             result.stats.recorded_omega_zero += u64::from(omega == 0.0);
         }
-        let nav_drove = out.command.source().is_ok_and(|s| s == CommandSource::Nav);
         if crash_rule && nav_drove {
             let slot = crash_ring.push();
             slot.out = Some(out);
@@ -342,7 +454,8 @@ pub fn run(
         let collisions = sim.metrics().collisions;
         sim.step(Twist::from(out.command));
         result.frames += 1;
-        if crash_rule && sim.metrics().collisions > collisions {
+        let collided = sim.metrics().collisions > collisions;
+        if crash_rule && collided {
             // recorder.py: the frames before the bump, v falling to 0 towards it, π_s's ω.
             if let Some((_, ep)) = writer.as_mut() {
                 let n = crash_ring.len;
@@ -372,6 +485,9 @@ pub fn run(
                 }
             }
             crash_ring.clear();
+        }
+        if collided && opts.stop_at_first_collision {
+            break;
         }
     }
     if let Some((mut ds, ep)) = writer {
@@ -410,6 +526,8 @@ mod tests {
             scene_name: "hallway".into(),
             preset: "code".into(),
             iteration: 0,
+            stop_at_first_collision: false,
+            random_subset: None,
         }
     }
 

@@ -184,6 +184,13 @@ pub struct EvalOptions {
     pub depth_mode: DepthMode,
     /// Sensor policy, recovery, β (unused: nothing is recorded).
     pub control: ControlConfig,
+    /// Run every trial to the cap, for the total distance and the collision count over the whole
+    /// cap; otherwise a trial ends at its first collision, which changes neither the distance nor
+    /// the time to it (the paper's metrics) and saves the rest of the cap.
+    pub to_cap: bool,
+    /// Trials run at once, each on one thread with one libtorch intra-op thread (0: one per
+    /// core). The numbers do not depend on it: every trial runs single-threaded either way.
+    pub jobs: usize,
 }
 
 impl EvalOptions {
@@ -196,12 +203,22 @@ impl EvalOptions {
             camera: (336, 188),
             depth_mode: DepthMode::Sgbm,
             control,
+            to_cap: false,
+            jobs: 0,
         }
+    }
+
+    /// The trials that run at once: `jobs`, or one per core, never more than there are trials.
+    pub fn workers(&self) -> usize {
+        let cores = std::thread::available_parallelism().map_or(1, usize::from);
+        let jobs = if self.jobs == 0 { cores } else { self.jobs };
+        jobs.clamp(1, (self.trials as usize).max(1))
     }
 }
 
-/// Runs `driver` on `task` (in `scene`) for the trials of `opts` on `device`; `on_trial` hears
-/// of each finished trial.
+/// Runs `driver` on `task` (in `scene`) for the trials of `opts` on `device`, up to
+/// [`EvalOptions::workers`] trials at once; `on_trial` hears of each finished trial (in the order
+/// they finish). The report lists the trials in seed order.
 pub fn evaluate(
     task: Task,
     scene: &Scene,
@@ -210,8 +227,7 @@ pub fn evaluate(
     opts: &EvalOptions,
     mut on_trial: impl FnMut(u32, &EpisodeResult),
 ) -> Result<TaskReport, EvalError> {
-    let mut trials = Vec::with_capacity(opts.trials as usize);
-    for k in 0..opts.trials {
+    let trial = |k: u32| -> Result<EpisodeResult, EvalError> {
         let episode = EpisodeOptions {
             seed: opts.first_seed + k as u64,
             seconds: opts.seconds,
@@ -225,15 +241,54 @@ pub fn evaluate(
             scene_name: task.scene().into(),
             preset: String::new(),
             iteration: 0,
+            stop_at_first_collision: !opts.to_cap,
+            random_subset: None,
         };
         let net = match driver {
             Driver::Network(dir) => Some(Policy::load(dir, device)?.0),
             _ => None,
         };
-        let result = run(scene.clone(), net, &episode)?;
-        on_trial(k, &result);
-        trials.push(result);
-    }
+        Ok(run(scene.clone(), net, &episode)?)
+    };
+    let mut done: Vec<Option<EpisodeResult>> = vec![None; opts.trials as usize];
+    let next = std::sync::atomic::AtomicU32::new(0);
+    let threads_before = tch::get_num_threads();
+    let outcome = std::thread::scope(|s| {
+        let (tx, rx) = std::sync::mpsc::channel();
+        for _ in 0..opts.workers() {
+            let (tx, next, trial) = (tx.clone(), &next, &trial);
+            s.spawn(move || {
+                // One intra-op thread per trial: a trial's floating-point sums then run in the
+                // same order whether it runs alone or beside others, so the numbers are the same.
+                tch::set_num_threads(1);
+                loop {
+                    let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    if k >= opts.trials || tx.send((k, trial(k))).is_err() {
+                        break;
+                    }
+                }
+            });
+        }
+        drop(tx);
+        for (k, result) in rx {
+            match result {
+                Ok(r) => {
+                    on_trial(k, &r);
+                    done[k as usize] = Some(r);
+                }
+                Err(e) => {
+                    // The other workers stop at their next trial.
+                    next.store(opts.trials, std::sync::atomic::Ordering::Relaxed);
+                    return Err(e);
+                }
+            }
+        }
+        Ok(())
+    });
+    // The global intra-op setting is the caller's again (libtorch keeps one per process too).
+    tch::set_num_threads(threads_before);
+    outcome?;
+    let trials: Vec<EpisodeResult> = done.into_iter().flatten().collect();
     let metric =
         |f: fn(&EpisodeResult) -> f64| Summary::of(&trials.iter().map(f).collect::<Vec<_>>());
     Ok(TaskReport {
@@ -250,6 +305,77 @@ pub fn evaluate(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_trial_ended_at_its_first_collision_measures_what_the_full_trial_does() {
+        // π_s in the classroom bumps into furniture within seconds on these seeds.
+        let full = EvalOptions { to_cap: true, ..quick_opts(3, 30.0) };
+        let cut = quick_opts(3, 30.0);
+        let scene = scene(Task::Classroom);
+        let run = |o: &EvalOptions| {
+            evaluate(Task::Classroom, &scene, &Driver::Sensor, tch::Device::Cpu, o, |_, _| {})
+                .unwrap()
+        };
+        let (full, cut) = (run(&full), run(&cut));
+        let mut collided = 0;
+        for (f, c) in full.trials.iter().zip(&cut.trials) {
+            assert_eq!(
+                f.metrics.distance_to_first_collision_m, c.metrics.distance_to_first_collision_m,
+                "{f:?} {c:?}"
+            );
+            assert_eq!(f.metrics.time_to_first_collision_s, c.metrics.time_to_first_collision_s);
+            if f.metrics.collisions > 0 {
+                collided += 1;
+                // It ended on the frame of the bump.
+                assert_eq!(c.metrics.collisions, 1);
+                assert!(c.frames < f.frames, "{} {}", c.frames, f.frames);
+                assert!((c.metrics.time_s - c.metrics.time_to_first_collision_s).abs() < 0.05);
+            } else {
+                assert_eq!(c.frames, f.frames);
+            }
+        }
+        assert!(collided > 0, "no trial collided, so nothing was cut: {full:?}");
+    }
+
+    #[test]
+    fn trials_in_parallel_give_the_serial_numbers() {
+        let dir = std::env::temp_dir().join(format!("ms3l-eval-par-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        tch::manual_seed(11);
+        let policy = Policy::new(ms3l_learn::nets::Arch::Code, 64, tch::Device::Cpu);
+        policy.save(&dir, &meta()).unwrap();
+        let driver = Driver::Network(dir.clone());
+        let scene = scene(Task::Noise);
+        let run = |jobs| {
+            let opts = EvalOptions { jobs, to_cap: true, ..quick_opts(4, 4.0) };
+            let mut order = vec![];
+            let r = evaluate(Task::Noise, &scene, &driver, tch::Device::Cpu, &opts, |k, _| {
+                order.push(k)
+            })
+            .unwrap();
+            order.sort();
+            assert_eq!(order, [0, 1, 2, 3]);
+            serde_json::to_string(&r).unwrap()
+        };
+        let serial = run(1);
+        assert_eq!(run(3), serial);
+        assert_eq!(run(0), serial);
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    fn meta() -> ms3l_learn::checkpoint::CheckpointMeta {
+        ms3l_learn::checkpoint::CheckpointMeta {
+            format: ms3l_learn::checkpoint::FORMAT_VERSION,
+            network: "navigation".into(),
+            architecture: ms3l_learn::nets::Arch::Code,
+            preset: "quick".into(),
+            input_size: 64,
+            iteration: 0,
+            datasets: vec![],
+            validation_losses: Default::default(),
+            record_ranks: vec![],
+        }
+    }
 
     #[test]
     fn summaries_give_the_t_interval_of_the_mean() {
@@ -273,6 +399,7 @@ mod tests {
         let control = ms3l_policy::profile::Profile::builtin("quick").unwrap().control;
         EvalOptions {
             seconds,
+            jobs: 1,
             camera: (96, 64),
             depth_mode: DepthMode::Model,
             ..EvalOptions::new(control, trials)
@@ -325,6 +452,7 @@ mod tests {
             iteration: 0,
             datasets: vec![],
             validation_losses: Default::default(),
+            record_ranks: vec![],
         };
         policy.save(&dir, &meta).unwrap();
         let r = evaluate(

@@ -293,6 +293,9 @@ pub(super) fn draw_all(outcome: &Outcome, r: &Results) -> Result<Vec<PathBuf>, E
     if r.config.dagger {
         lines.push("dagger");
     }
+    if r.config.controls {
+        lines.extend(["no-new-data", "random-subset"]);
+    }
 
     // Fig. 4a: validation losses per iteration.
     let path = out.join("fig4a_losses.png");

@@ -77,6 +77,9 @@ pub struct ExperimentOptions {
     /// Stop (with [`ExperimentError::Interrupted`]) after this many steps have run afresh: how
     /// the tests interrupt a run to resume it.
     pub stop_after: Option<usize>,
+    /// Only the demonstration, the held-out set, pre-training and its evaluation, per seed: what
+    /// a change to the training settings is judged on (the report holds what ran).
+    pub pretrain_only: bool,
 }
 
 /// A run that did not finish.
@@ -266,6 +269,11 @@ pub enum Line {
     Dagger,
     /// The β-study branch with this β.
     Beta(f32),
+    /// Control: every iteration retrains on what exists (D_n⁰), same epochs, nothing added.
+    NoNewData,
+    /// Control: every iteration adds as many self-supervised frames as MS3L recorded in it,
+    /// drawn at random from the frames its own net drives, labelled by π_s.
+    RandomSubset,
 }
 
 impl Line {
@@ -275,7 +283,14 @@ impl Line {
             Line::Ms3l => "ms3l".into(),
             Line::Dagger => "dagger".into(),
             Line::Beta(b) => format!("beta-{b}"),
+            Line::NoNewData => "no-new-data".into(),
+            Line::RandomSubset => "random-subset".into(),
         }
+    }
+
+    /// The control lines a run with `cfg` carries beside MS3L.
+    pub fn controls(cfg: &ExperimentConfig) -> Vec<Line> {
+        if cfg.controls { vec![Line::NoNewData, Line::RandomSubset] } else { vec![] }
     }
 }
 
@@ -325,7 +340,7 @@ pub fn plan(cfg: &ExperimentConfig, main_beta: f32, seed: u32) -> Vec<String> {
     let line = |l: Line, i: u32| {
         let n = l.name();
         let mut v = vec![];
-        if i > 0 {
+        if i > 0 && l != Line::NoNewData {
             v.push(p(format!("{n}/iter-{i}")));
         }
         v.push(p(format!("{n}/train-{i}")));
@@ -360,12 +375,23 @@ pub fn plan(cfg: &ExperimentConfig, main_beta: f32, seed: u32) -> Vec<String> {
             steps.extend(line(Line::Dagger, i));
         }
     }
+    for control in Line::controls(cfg) {
+        for i in 1..=cfg.iterations {
+            steps.extend(line(control, i));
+        }
+    }
     for d in drivers(cfg) {
         for t in Task::ALL {
             steps.push(p(format!("final/{d}-{}", t.name())));
         }
     }
     steps
+}
+
+/// How many of a seed's `plan` steps a pre-training-only run takes: up to the evaluation of
+/// the pre-trained net.
+pub fn pretrain_steps(plan: &[String]) -> usize {
+    plan.iter().position(|s| s.ends_with("/ms3l/eval-0")).map_or(plan.len(), |i| i + 1)
 }
 
 /// The β values of the study other than the main line's.
@@ -390,8 +416,13 @@ pub fn run(
     let cfg = &options.profile.experiment;
     cfg.check().map_err(ExperimentError::Config)?;
     let mut store = Store::open(options)?;
-    let total: usize =
-        (0..options.seeds).map(|s| plan(cfg, options.profile.control.beta, s).len()).sum();
+    let beta = options.profile.control.beta;
+    let total: usize = (0..options.seeds)
+        .map(|s| {
+            let steps = plan(cfg, beta, s);
+            if options.pretrain_only { pretrain_steps(&steps) } else { steps.len() }
+        })
+        .sum();
     let scenes = runner::load_scenes(cfg)?;
     let mut runner =
         runner::Runner { options, cfg, scenes, total, index: 0, on_event, heldout: vec![] };

@@ -117,6 +117,8 @@ impl Runner<'_> {
             scene_name: scene.into(),
             preset: p.train.preset.clone(),
             iteration: 0,
+            stop_at_first_collision: false,
+            random_subset: None,
         }
     }
 
@@ -135,6 +137,7 @@ impl Runner<'_> {
         model: Option<&Path>,
         beta: f32,
         scenes: &[String],
+        random_subset: Option<&[u64]>,
     ) -> Result<StepOutput, ExperimentError> {
         // A step that did not finish may have left part of its dataset: start it afresh.
         remove_dir(&dataset)?;
@@ -154,6 +157,7 @@ impl Runner<'_> {
             opts.record = Some(dataset.clone());
             opts.iteration = iteration;
             opts.control.beta = beta;
+            opts.random_subset = random_subset.map(|counts| counts.get(j).copied().unwrap_or(0));
             let policy = match model {
                 None => None,
                 Some(dir) => Some(
@@ -322,6 +326,8 @@ impl Runner<'_> {
             camera: (self.cfg.camera[0], self.cfg.camera[1]),
             depth_mode: self.cfg.depth.parse().unwrap_or(ms3l_sim::DepthMode::Model),
             control: self.options.profile.control,
+            to_cap: self.cfg.eval_to_cap,
+            jobs: 0,
         };
         let device = ms3l_learn::device::pick(self.options.device)
             .map_err(|why| ExperimentError::Config(format!("choosing the device: {why}")))?;
@@ -374,6 +380,7 @@ impl Runner<'_> {
                     None,
                     beta,
                     &scenes,
+                    None,
                 )
             })?;
         }
@@ -423,13 +430,25 @@ impl Runner<'_> {
                 _ if v == 1 => ms3l.model(1),
                 _ => own.model(u64::from(v)),
             };
-            if part == Part::Episode && i > 0 {
+            if part == Part::Episode && i > 0 && line != Line::NoNewData {
                 let step = name(format!("{prefix}/iter-{i}"));
                 let (mode, beta) = match line {
-                    Line::Ms3l => (ControlMode::SelfSupervised, main_beta),
+                    Line::Ms3l | Line::RandomSubset | Line::NoNewData => {
+                        (ControlMode::SelfSupervised, main_beta)
+                    }
                     Line::Beta(b) => (ControlMode::SelfSupervised, b),
                     Line::Dagger => (ControlMode::Dagger, main_beta),
                 };
+                // The random subset draws as many frames per scene as MS3L recorded there.
+                let random: Option<Vec<u64>> = (line == Line::RandomSubset).then(|| {
+                    let ms3l_step = name(format!("ms3l/iter-{i}"));
+                    match steps.iter().find(|s| s.name == ms3l_step).map(|s| &s.output) {
+                        Some(StepOutput::Episodes(e)) => {
+                            e.episodes.iter().map(|ep| ep.result.recorded).collect()
+                        }
+                        _ => vec![],
+                    }
+                });
                 let model = model_dir(i);
                 let dataset = own.nav_dataset(i);
                 let st = step.clone();
@@ -446,12 +465,16 @@ impl Runner<'_> {
                         Some(&model),
                         beta,
                         &cfg.scenes,
+                        random.as_deref(),
                     )
                 })?;
             }
             let trained = if i == 0 { ms3l.model(1) } else { own.model(u64::from(i) + 1) };
             if part == Part::Train {
-                let data: Vec<PathBuf> = (0..=i).map(nav_dir).collect();
+                let data: Vec<PathBuf> = match line {
+                    Line::NoNewData => vec![nav_dir(0)],
+                    _ => (0..=i).map(nav_dir).collect(),
+                };
                 let mut record_data = vec![ms3l.record_dataset()];
                 record_data.extend(data.iter().cloned());
                 let init = (i > 0).then(|| model_dir(i));
@@ -500,6 +523,7 @@ impl Runner<'_> {
                             None,
                             main_beta,
                             &cfg.scenes,
+                            None,
                         )
                     })?;
                     if reverse {
@@ -514,6 +538,9 @@ impl Runner<'_> {
                 }
                 Phase::Episode { iteration: i, .. } => {
                     part(self, store, steps, Line::Ms3l, i, Part::Eval)?;
+                    if self.options.pretrain_only {
+                        return Ok(());
+                    }
                     if i == cfg.beta_iteration {
                         for b in study_betas(cfg, main_beta) {
                             iteration(self, store, steps, Line::Beta(b), i)?;
@@ -525,6 +552,11 @@ impl Runner<'_> {
         if cfg.dagger {
             for i in 1..=cfg.iterations {
                 iteration(self, store, steps, Line::Dagger, i)?;
+            }
+        }
+        for control in Line::controls(cfg) {
+            for i in 1..=cfg.iterations {
+                iteration(self, store, steps, control, i)?;
             }
         }
         let last = u64::from(cfg.iterations) + 1;

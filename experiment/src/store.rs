@@ -15,12 +15,36 @@ pub struct StepRecord {
     pub wall_s: f64,
     /// When it finished (Unix seconds).
     pub finished_unix_s: u64,
+    /// The commit of the code that ran it (`+dirty` with uncommitted changes; `unknown` outside
+    /// a checkout).
+    #[serde(default)]
+    pub commit: String,
     /// What it produced.
     pub output: StepOutput,
 }
 
+/// The commit of the checkout this binary was built in (it lives under its `target/`), with
+/// `+dirty` when tracked files differ from it: `make` rebuilds before it runs, so that is the code
+/// that runs. `unknown` when the binary is not inside a git checkout.
+pub fn source_commit() -> String {
+    let dir = std::env::current_exe().ok().and_then(|p| p.parent().map(Path::to_path_buf));
+    let Some(dir) = dir else { return "unknown".into() };
+    let git =
+        |args: &[&str]| std::process::Command::new("git").arg("-C").arg(&dir).args(args).output();
+    let head = match git(&["rev-parse", "--short=12", "HEAD"]) {
+        Ok(o) if o.status.success() => String::from_utf8_lossy(&o.stdout).trim().to_string(),
+        _ => return "unknown".into(),
+    };
+    let dirty = git(&["status", "--porcelain", "--untracked-files=no"])
+        .map(|o| !o.stdout.is_empty())
+        .unwrap_or(false);
+    if dirty { format!("{head}+dirty") } else { head }
+}
+
 pub(super) struct Store {
     root: PathBuf,
+    /// [`source_commit`], once.
+    commit: String,
     /// Steps run afresh so far; once one has, no later stored output is trusted.
     pub(super) fresh: usize,
 }
@@ -106,7 +130,7 @@ impl Store {
         });
         let text = serde_json::to_string_pretty(&config).map_err(|e| file_error(&path, e))?;
         write_atomic(&path, text.as_bytes())?;
-        Ok(Self { root, fresh: 0 })
+        Ok(Self { root, fresh: 0, commit: source_commit() })
     }
 
     fn path(&self, name: &str) -> PathBuf {
@@ -149,8 +173,13 @@ impl Store {
         output: StepOutput,
         wall_s: f64,
     ) -> Result<StepRecord, ExperimentError> {
-        let record =
-            StepRecord { name: name.into(), wall_s, finished_unix_s: now_unix_s(), output };
+        let record = StepRecord {
+            name: name.into(),
+            wall_s,
+            finished_unix_s: now_unix_s(),
+            commit: self.commit.clone(),
+            output,
+        };
         let path = self.path(name);
         let text = serde_json::to_string_pretty(&record).map_err(|e| file_error(&path, e))?;
         write_atomic(&path, text.as_bytes())?;

@@ -21,6 +21,7 @@ fn options(out: &Path, stop_after: Option<usize>) -> ExperimentOptions {
         seeds: 1,
         device: ms3l_learn::device::DeviceChoice::Cpu,
         stop_after,
+        pretrain_only: false,
     }
 }
 
@@ -55,7 +56,7 @@ fn the_tiny_experiment_runs_resumes_and_reports() {
     let _ = std::fs::remove_dir_all(&out);
     let opts = options(&out, Some(9));
     let steps = plan(&opts.profile.experiment, opts.profile.control.beta, 0);
-    assert_eq!(steps.len(), 49, "{steps:?}");
+    assert_eq!(steps.len(), 69, "{steps:?}");
 
     // Interrupted after 9 steps.
     let mut names = vec![];
@@ -78,13 +79,13 @@ fn the_tiny_experiment_runs_resumes_and_reports() {
         }
     })
     .unwrap();
-    assert_eq!(outcome.steps.len(), 49);
-    assert_eq!(outcome.fresh, 49 - 9);
+    assert_eq!(outcome.steps.len(), 69);
+    assert_eq!(outcome.fresh, 69 - 9);
     assert_eq!(reused.iter().filter(|r| r.1).count(), 9);
     assert!(reused[..9].iter().all(|r| r.1) && reused[9..].iter().all(|r| !r.1));
     assert_eq!(reused.iter().map(|r| r.0.clone()).collect::<Vec<_>>(), steps);
     let after = step_files(&out);
-    assert_eq!(after.len(), 49);
+    assert_eq!(after.len(), 69);
     for (path, bytes) in &stored {
         let now = after.iter().find(|(p, _)| p == path).unwrap();
         assert_eq!(&now.1, bytes, "{} changed on resume", path.display());
@@ -104,6 +105,7 @@ fn the_tiny_experiment_runs_resumes_and_reports() {
         "beta.csv",
         "comparison.csv",
         "heldout.csv",
+        "teacher.csv",
     ] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
@@ -138,7 +140,13 @@ fn the_tiny_experiment_runs_resumes_and_reports() {
             < 1e-12
     );
     assert_eq!(results.comparison.len(), 12);
-    assert_eq!(results.per_iteration.len(), 10);
+    // MS3L, DAgger and the two control lines, iterations 0–4; one seed, so one sample each.
+    assert_eq!(results.per_iteration.len(), 20);
+    assert!(results.per_iteration.iter().all(|e| e.seed_distances.len() == 1));
+    for e in results.per_iteration.iter().chain(&results.comparison) {
+        let mean = e.distances.iter().sum::<f64>() / e.distances.len() as f64;
+        assert!((e.seed_distances[0] - mean).abs() < 1e-9 && e.distance_m.n == 1, "{e:?}");
+    }
     assert_eq!(results.beta_study.len(), 3);
     assert!(results.comparison.iter().all(|e| e.trials == 2));
     assert!(!results.claims.is_empty());
@@ -209,6 +217,72 @@ fn the_tiny_experiment_runs_resumes_and_reports() {
     let heldout_csv = std::fs::read_to_string(out.join("heldout.csv")).unwrap();
     assert_eq!(heldout_csv.lines().count(), 1 + results.heldout.len());
 
+    // The control lines. No new data: no episodes, every retraining on D_n⁰ alone.
+    let nav_samples = |step: &str| match outcome.get(step) {
+        Some(StepOutput::Train(t)) => t.nav_samples,
+        other => panic!("{step}: {other:?}"),
+    };
+    let demo = nav_samples("seed-0/ms3l/train-0");
+    for i in 1..=4 {
+        assert!(outcome.get(&format!("seed-0/no-new-data/iter-{i}")).is_none());
+        assert_eq!(nav_samples(&format!("seed-0/no-new-data/train-{i}")), demo);
+    }
+    // Random subset: as many frames per scene as MS3L recorded there, short only by frames the
+    // net did not drive (a drawn frame passes to the next it drives), all labelled by π_s.
+    let episodes = |step: &str| match outcome.get(step) {
+        Some(StepOutput::Episodes(e)) => e.clone(),
+        other => panic!("{step}: {other:?}"),
+    };
+    let mut random_total = 0;
+    for i in 1..=4 {
+        let ms3l = episodes(&format!("seed-0/ms3l/iter-{i}"));
+        let random = episodes(&format!("seed-0/random-subset/iter-{i}"));
+        for (m, r) in ms3l.episodes.iter().zip(&random.episodes) {
+            let not_nav = r.result.frames - r.result.executed.get("nav").copied().unwrap_or(0);
+            assert!(r.result.recorded <= m.result.recorded, "iteration {i}: {r:?}");
+            assert!(r.result.recorded + not_nav >= m.result.recorded, "iteration {i}: {r:?}");
+        }
+        random_total += random.recorded;
+        let dir = out.join(format!("seed-0/random-subset/datasets/dn-{i:04}"));
+        if let Ok(set) = SampleSet::load(std::slice::from_ref(&dir), 32) {
+            assert!(set.sources.iter().all(|s| *s == LabelSource::Sensor));
+        }
+        assert_eq!(
+            nav_samples(&format!("seed-0/random-subset/train-{i}")) as u64,
+            demo as u64
+                + (1..=i)
+                    .map(|j| episodes(&format!("seed-0/random-subset/iter-{j}")).recorded)
+                    .sum::<u64>()
+        );
+    }
+    assert!(random_total > 0, "the random subset recorded nothing");
+    assert!(md.contains("no-new-data") && md.contains("random-subset"));
+    assert!(results.claims.iter().any(|c| c.here.contains("random-subset")));
+
+    // The teacher: every frame MS3L's net drove in its iterations, split by what was kept.
+    let ms3l_kept: u64 = (1..=4)
+        .map(|i| {
+            let e = episodes(&format!("seed-0/ms3l/iter-{i}"));
+            e.recorded - e.stats.crash_frames
+        })
+        .sum();
+    let all = results.teacher.iter().find(|t| t.line == "ms3l" && t.state == "all").unwrap();
+    assert_eq!(all.kept.frames, ms3l_kept);
+    assert!(all.dropped.frames > 0 && all.kept.planner_turns <= all.kept.frames);
+    let teacher_csv = std::fs::read_to_string(out.join("teacher.csv")).unwrap();
+    assert_eq!(teacher_csv.lines().count(), 1 + results.teacher.len());
+
+    // The recording rule's threshold was fixed when the head was trained: its rank table is in
+    // the checkpoint the iteration ran with.
+    let sidecar = out.join("seed-0/ms3l/models").read_dir().unwrap().next().unwrap().unwrap();
+    let meta =
+        ms3l_learn::checkpoint::read_meta(&sidecar.path().join("record.safetensors")).unwrap();
+    assert!(meta.record_ranks.len() > 10, "{meta:?}");
+
+    // The report names the code that ran it.
+    assert_eq!(results.commits.len(), 1, "{:?}", results.commits);
+    assert!(md.contains(&format!("Ran on commit {}", results.commits[0])));
+
     // No human label in a self-supervised dataset; DAgger's are all the operator's.
     let side = 32;
     for i in 1..=4 {
@@ -235,6 +309,22 @@ fn the_tiny_experiment_runs_resumes_and_reports() {
     assert_eq!(again.fresh, 0);
     let after = std::fs::read_to_string(out.join("results.json")).unwrap();
     assert!(before == after, "results.json changed on a rerun that reused every step");
+
+    // Pre-training only: the steps up to π_θn⁰'s evaluation, and a report of what ran.
+    let pre = out.with_extension("pretrain");
+    let _ = std::fs::remove_dir_all(&pre);
+    let only = run(&ExperimentOptions { pretrain_only: true, ..options(&pre, None) }, &mut |_| {})
+        .unwrap();
+    let names: Vec<&str> = only.steps.iter().map(|s| s.name.as_str()).collect();
+    assert_eq!(names, steps[..ms3l_experiment::pretrain_steps(&steps)].to_vec());
+    assert_eq!(names.last(), Some(&"seed-0/ms3l/eval-0"));
+    // What did not run is null in the JSON (NaN).
+    let pre_results: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(pre.join("results.json")).unwrap()).unwrap();
+    assert!(pre_results["losses"][0]["heldout_skill"].as_f64().is_some_and(f64::is_finite));
+    assert!(pre_results["table1"]["ms3l"][1].is_null());
+    assert!(pre.join("report.md").is_file());
+    std::fs::remove_dir_all(&pre).unwrap();
 
     // Another run's settings in the same folder are refused, naming what differs.
     let mut other = options(&out, None);

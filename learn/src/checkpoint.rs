@@ -32,7 +32,15 @@ pub struct CheckpointMeta {
     /// Validation metrics of the kept epoch by name (`nav_mse`, `record_bce`, …); unmeasured
     /// ones are left out.
     pub validation_losses: BTreeMap<String, f64>,
+    /// The recording head only, when its profile ranks p_record (`TrainConfig::record_rank`):
+    /// its probabilities over the frames it was trained on, sorted, at most
+    /// [`RANK_TABLE`] evenly spaced quantiles. Empty: p_record is the head's probability.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub record_ranks: Vec<f32>,
 }
+
+/// Quantiles kept of the recording head's probabilities for its rank table.
+pub const RANK_TABLE: usize = 1001;
 
 /// A checkpoint that could not be written or read; the model it was meant for is left as it was.
 #[derive(Debug, thiserror::Error)]
@@ -107,7 +115,57 @@ pub fn read_meta(weights: &Path) -> Result<CheckpointMeta, CheckpointError> {
             why: format!("format {} (this build reads {FORMAT_VERSION})", meta.format),
         });
     }
+    let r = &meta.record_ranks;
+    if r.len() > RANK_TABLE
+        || r.iter().any(|p| !(0.0..=1.0).contains(p))
+        || r.windows(2).any(|w| w[0] > w[1])
+    {
+        return Err(CheckpointError::BadSidecar {
+            path,
+            why: format!(
+                "record_ranks must be at most {RANK_TABLE} sorted probabilities in [0, 1] ({} given)",
+                r.len()
+            ),
+        });
+    }
     Ok(meta)
+}
+
+/// The rank table of probabilities `p` (any order): at most [`RANK_TABLE`] evenly spaced
+/// quantiles, sorted (empty for no data).
+pub fn rank_table(p: &[f32]) -> Vec<f32> {
+    let mut sorted: Vec<f32> = p.iter().copied().filter(|x| x.is_finite()).collect();
+    sorted.sort_by(f32::total_cmp);
+    if sorted.len() <= RANK_TABLE {
+        return sorted.into_iter().map(|x| x.clamp(0.0, 1.0)).collect();
+    }
+    let last = (sorted.len() - 1) as f64;
+    (0..RANK_TABLE)
+        .map(|k| {
+            sorted[(k as f64 * last / (RANK_TABLE - 1) as f64).round() as usize].clamp(0.0, 1.0)
+        })
+        .collect()
+}
+
+/// `p`'s rank among the probabilities a [`rank_table`] summarises, in [0, 1]: the fraction of
+/// them below it, interpolated between neighbours; a table of one value or none gives `p` back.
+/// Ties rank at their lowest place, so a head that says the same for everything never exceeds a
+/// high β by its ties alone.
+pub fn rank_of(table: &[f32], p: f32) -> f32 {
+    if table.len() < 2 {
+        return p;
+    }
+    let i = table.partition_point(|&q| q < p);
+    let last = (table.len() - 1) as f32;
+    if i == 0 {
+        return 0.0;
+    }
+    if i == table.len() {
+        return 1.0;
+    }
+    let (lo, hi) = (table[i - 1], table[i]);
+    let within = if hi > lo { (p - lo) / (hi - lo) } else { 0.0 };
+    ((i - 1) as f32 + within) / last
 }
 
 /// Loads `weights` into `vs`, whose model was built as `network`/`architecture`/`input_size`.
@@ -160,6 +218,25 @@ pub fn load_into(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn ranks_place_a_probability_among_the_training_frames() {
+        let p: Vec<f32> = (0..=100).map(|k| k as f32 / 100.0).rev().collect();
+        let t = rank_table(&p);
+        assert_eq!(t.len(), 101);
+        assert!(t.windows(2).all(|w| w[0] <= w[1]));
+        assert!((rank_of(&t, 0.995) - 0.995).abs() < 1e-4);
+        assert_eq!((rank_of(&t, -1.0), rank_of(&t, 2.0)), (0.0, 1.0));
+        // Thinned to RANK_TABLE quantiles: a uniform sample ranks as its value.
+        let many: Vec<f32> = (0..20_000).map(|k| k as f32 / 19_999.0).collect();
+        let t = rank_table(&many);
+        assert_eq!(t.len(), RANK_TABLE);
+        assert!((rank_of(&t, 0.25) - 0.25).abs() < 2e-3);
+        // A head that says 0.999 for everything: its ties rank lowest.
+        let flat = rank_table(&[0.999; 50]);
+        assert_eq!(rank_of(&flat, 0.999), 0.0);
+        assert_eq!(rank_of(&[], 0.7), 0.7);
+    }
     use crate::nets::NavNet;
     use tch::{Device, Kind, Tensor};
 
@@ -173,6 +250,7 @@ mod tests {
             iteration: 2,
             datasets: vec!["runs/d0".into(), "runs/d1".into()],
             validation_losses: BTreeMap::from([("nav_mse".into(), 0.012)]),
+            record_ranks: vec![],
         }
     }
 

@@ -24,6 +24,9 @@ pub struct Policy {
     pub record_vs: VarStore,
     /// π_θr, the recording head on π_θn's fc5 features.
     pub head: RecordHead,
+    /// The head's rank table (`checkpoint::rank_table`): when not empty, the p_record the
+    /// control step sees is the head's probability ranked among the frames it was trained on.
+    pub record_ranks: Vec<f32>,
 }
 
 /// The two halves of a checkpoint folder must come from one training run.
@@ -55,7 +58,7 @@ impl Policy {
         let nav = NavNet::new(&nav_vs.root(), arch, input);
         let record_vs = VarStore::new(device);
         let head = RecordHead::new(&record_vs.root(), arch);
-        Self { nav_vs, nav, record_vs, head }
+        Self { nav_vs, nav, record_vs, head, record_ranks: Vec::new() }
     }
 
     /// The architecture of both networks.
@@ -94,6 +97,7 @@ impl Policy {
             &dir.join(RECORD_FILE),
         )?;
         same_pair(&meta, &record, dir)?;
+        policy.record_ranks = record.record_ranks;
         Ok((policy, meta))
     }
 
@@ -117,6 +121,7 @@ impl Policy {
             &dir.join(RECORD_FILE),
         )?;
         same_pair(&meta, &record, dir)?;
+        self.record_ranks = record.record_ranks;
         self.nav_vs.copy(&scratch.nav_vs).map_err(|e| CheckpointError::Corrupt {
             path: dir.join(NAV_FILE),
             why: e.to_string(),
@@ -144,8 +149,13 @@ impl Policy {
         let partial = dir.with_file_name(format!(".{name}.partial-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&partial);
         std::fs::create_dir_all(&partial).map_err(io(&partial))?;
-        let nav_meta = CheckpointMeta { network: "navigation".into(), ..meta.clone() };
-        let record_meta = CheckpointMeta { network: "recording".into(), ..meta.clone() };
+        let nav_meta =
+            CheckpointMeta { network: "navigation".into(), record_ranks: vec![], ..meta.clone() };
+        let record_meta = CheckpointMeta {
+            network: "recording".into(),
+            record_ranks: self.record_ranks.clone(),
+            ..meta.clone()
+        };
         checkpoint::save(&self.nav_vs, &nav_meta, &partial.join(NAV_FILE))?;
         checkpoint::save(&self.record_vs, &record_meta, &partial.join(RECORD_FILE))?;
         if dir.exists() {
@@ -170,7 +180,8 @@ impl Policy {
         })
     }
 
-    /// One HWC RGB8 image of the input size → (v, ω, p_record).
+    /// One HWC RGB8 image of the input size → (v, ω, p_record), p_record ranked when the head
+    /// has a rank table.
     /// An image that is not input × input × 3 bytes is an error.
     pub fn act_on_image(&self, hwc: &[u8]) -> Result<([f32; 2], f32), tch::TchError> {
         let s = self.input();
@@ -195,7 +206,7 @@ impl Policy {
         let (mut action, mut record) = ([0f32; 2], [0f32; 1]);
         a.to_device(Device::Cpu).contiguous().f_copy_data(&mut action, 2)?;
         p.to_device(Device::Cpu).contiguous().f_copy_data(&mut record, 1)?;
-        Ok((action, record[0]))
+        Ok((action, checkpoint::rank_of(&self.record_ranks, record[0])))
     }
 }
 
@@ -251,6 +262,7 @@ mod tests {
             iteration,
             datasets: Vec::new(),
             validation_losses: Default::default(),
+            record_ranks: vec![],
         };
         policy.save(&dir, &meta(0)).unwrap();
         let done = AtomicBool::new(false);

@@ -241,6 +241,7 @@ fn checkpoint_meta(job: &TrainJob, report: &TrainReport) -> CheckpointMeta {
         iteration: job.iteration,
         datasets,
         validation_losses: losses,
+        record_ranks: vec![],
     }
 }
 

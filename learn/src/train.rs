@@ -230,6 +230,22 @@ fn augment(x: &Tensor, fraction: f64) -> Tensor {
     &pick * changed + (1.0 - &pick) * x
 }
 
+/// Mirror augmentation of a random `fraction` of the batch: the image flipped left for right and
+/// ω negated, the world seen in a mirror and the turn that goes with it (v unchanged).
+pub fn mirror(x: &Tensor, y: &Tensor, fraction: f64) -> (Tensor, Tensor) {
+    if fraction <= 0.0 {
+        return (x.shallow_clone(), y.shallow_clone());
+    }
+    let (b, dev) = (x.size()[0], x.device());
+    let pick = Tensor::rand([b], (Kind::Float, dev)).lt(fraction).to_kind(Kind::Float);
+    let px = pick.view([b, 1, 1, 1]);
+    let flipped = x.flip([3]);
+    let xm = &px * flipped + (1.0 - &px) * x;
+    // ω's sign per sample: −1 where flipped, +1 elsewhere; v keeps its sign.
+    let sign = Tensor::stack(&[Tensor::ones([b], (Kind::Float, dev)), 1.0 - 2.0 * &pick], 1);
+    (xm, y * sign)
+}
+
 /// The imitation loss: MSE, plus `forward_weight`·MSE(v, 1) (the code preset).
 pub fn nav_loss(pred: &Tensor, target: &Tensor, forward_weight: f64) -> Tensor {
     let mse = pred.mse_loss(target, Reduction::Mean);
@@ -362,6 +378,7 @@ pub fn train_nav(
         let (mut sum, mut n) = (0.0, 0usize);
         for (k, chunk) in batches_of(&train, cfg.batch).enumerate() {
             let (x, y) = data.get(&Tensor::from_slice(chunk).to_device(dev))?;
+            let (x, y) = mirror(&x, &y, cfg.mirror_fraction);
             let x = augment(&x, cfg.augment_fraction);
             let pred = policy.nav.forward_t(&x, true).0;
             let loss = nav_loss(&pred, &y, cfg.forward_weight);
@@ -531,6 +548,15 @@ pub fn train_record(
         }
     }
     early.finish(&policy.record_vs, &mut stats);
+    // The rank table comes from the data the head was trained on: all of it was there before
+    // the iteration the head will gate.
+    policy.record_ranks = if cfg.record_rank {
+        let p =
+            tch::no_grad(|| policy.head.probability(&feats).to_device(Device::Cpu).f_view([-1]))?;
+        crate::checkpoint::rank_table(&Vec::<f32>::try_from(p)?)
+    } else {
+        Vec::new()
+    };
     Ok(RecordTraining {
         network: NetworkTraining { stats, train_samples: train.len(), val_samples: val.len() },
         epsilon_rate,
@@ -568,7 +594,42 @@ pub fn train(
 
 #[cfg(test)]
 mod tests {
-    use super::quantile_tau;
+    use super::{mirror, quantile_tau};
+    use tch::{Kind, Tensor};
+
+    #[test]
+    fn mirroring_flips_the_image_and_negates_omega() {
+        // One 1×3×2×3 image, asymmetric: the left column bright, the rest dark.
+        let mut px = vec![0f32; 3 * 2 * 3];
+        for c in 0..3 {
+            for r in 0..2 {
+                px[c * 6 + r * 3] = 1.0;
+                px[c * 6 + r * 3 + 1] = 0.25;
+            }
+        }
+        let x = Tensor::from_slice(&px).view([1, 3, 2, 3]);
+        let y = Tensor::from_slice(&[0.7f32, 0.4]).view([1, 2]);
+        let (xm, ym) = mirror(&x, &y, 1.0);
+        let got: Vec<f32> = Vec::try_from(xm.view([-1])).unwrap();
+        for c in 0..3 {
+            for r in 0..2 {
+                let row = &got[c * 6 + r * 3..c * 6 + r * 3 + 3];
+                assert_eq!(row, [0.0, 0.25, 1.0], "channel {c} row {r}");
+            }
+        }
+        assert_eq!(Vec::<f32>::try_from(ym.view([-1])).unwrap(), [0.7, -0.4]);
+        // Nothing mirrored at fraction 0; about half at 0.5.
+        let (x0, y0) = mirror(&x, &y, 0.0);
+        assert!(x0.equal(&x) && y0.equal(&y));
+        tch::manual_seed(1);
+        let many = Tensor::ones([2000, 2], (Kind::Float, tch::Device::Cpu));
+        let imgs = Tensor::zeros([2000, 3, 2, 3], (Kind::Float, tch::Device::Cpu));
+        let (_, ym) = mirror(&imgs, &many, 0.5);
+        let negated =
+            f64::try_from(ym.select(1, 1).lt(0.0).to_kind(Kind::Float).mean(Kind::Float)).unwrap();
+        assert!((negated - 0.5).abs() < 0.05, "{negated}");
+        assert_eq!(f64::try_from(ym.select(1, 0).min()).unwrap(), 1.0);
+    }
 
     #[test]
     fn tau_quantiles_interpolate_and_refuse_nothing() {

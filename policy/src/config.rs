@@ -84,6 +84,9 @@ pub struct TrainConfig {
     pub forward_weight: f64,
     /// Fraction of each batch colour-randomised.
     pub augment_fraction: f64,
+    /// Fraction of each batch mirrored: the image flipped left for right and ω negated.
+    #[serde(default)]
+    pub mirror_fraction: f64,
     /// γ of the deviation e = γ‖π_n − π_h‖² + (1 − γ)‖π_n − π_s‖².
     pub gamma: f32,
     /// ε = [e > τ].
@@ -93,6 +96,13 @@ pub struct TrainConfig {
     /// follows worst, whatever the scale of e in this world. `tau` is then unused.
     #[serde(default)]
     pub tau_quantile: Option<f64>,
+    /// The recording rule's threshold fixed in advance: p_record is the head's probability
+    /// ranked among the frames it was trained on (its empirical distribution, stored with the
+    /// head when it is trained, before the iteration it gates), so `p_record > β` keeps the
+    /// frames the head rates above a share β of everything it has seen. `false`: the head's
+    /// probability itself, as the paper.
+    #[serde(default)]
+    pub record_rank: bool,
     /// Seed of shuffles, splits and initial weights.
     pub seed: u64,
 }

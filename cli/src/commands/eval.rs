@@ -27,6 +27,13 @@ pub struct Args {
     /// Episode length (s); the paper's cap is 250.
     #[arg(long, default_value_t = 250.0)]
     pub seconds: f64,
+    /// Run every trial to the cap (total distance and collision count over the whole cap)
+    /// instead of ending it at its first collision.
+    #[arg(long)]
+    pub to_cap: bool,
+    /// Trials at once, each single-threaded (0: one per core); the numbers do not depend on it.
+    #[arg(long, default_value_t = 0)]
+    pub jobs: usize,
     /// Profile for π_s and the recovery.
     #[arg(long, default_value = "code")]
     pub preset: String,
@@ -54,6 +61,8 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let opts = EvalOptions {
         first_seed: args.first_seed,
         seconds: args.seconds,
+        to_cap: args.to_cap,
+        jobs: args.jobs,
         ..EvalOptions::new(control, args.trials)
     };
     let tasks = if args.task.is_empty() { Task::ALL.to_vec() } else { args.task.clone() };

@@ -23,6 +23,10 @@ pub struct Args {
     /// `auto` (CUDA when visible) or `cpu`.
     #[arg(long, default_value = "auto")]
     pub device: ms3l_learn::device::DeviceChoice,
+    /// Stop each seed after pre-training and its evaluation: the demonstration, the held-out
+    /// set, π_θn⁰'s skill ratio and its distance in the hallway (how a training setting is judged).
+    #[arg(long)]
+    pub pretrain_only: bool,
 }
 
 /// Runs `ms3l experiment`.
@@ -36,6 +40,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         seeds: args.seeds,
         device: args.device,
         stop_after: None,
+        pretrain_only: args.pretrain_only,
     };
     let bars = indicatif::MultiProgress::new();
     let steps = bars.add(indicatif::ProgressBar::new(0));

@@ -207,6 +207,8 @@ pub fn run(what: Command) -> Result<ExitCode> {
                 scene_name,
                 preset,
                 iteration,
+                stop_at_first_collision: false,
+                random_subset: None,
             };
             let result = ms3l_experiment::episode::run(scene, policy, &opts)?;
             println!("{}", serde_json::to_string(&result)?);

@@ -114,6 +114,7 @@ fn random_model(dir: &Path, seed: i64) -> PathBuf {
         iteration: 0,
         datasets: Vec::new(),
         validation_losses: Default::default(),
+        record_ranks: vec![],
     };
     let out = dir.join(format!("model-seed{seed}"));
     policy.save(&out, &meta).unwrap();

@@ -1,5 +1,6 @@
 //! The reproduction, claim by claim: each of the paper's findings against ours, with a verdict
-//! from the 95 % Welch interval of the difference.
+//! from the 95 % Welch interval of the difference. The samples are seeds (each seed's mean over
+//! its trials): trials of one seed share its trained nets and say nothing of training noise.
 
 use super::{BetaRow, Claim, EvalRow, Results, m, pct, welch};
 use crate::eval::Task;
@@ -58,7 +59,7 @@ pub(super) fn claims(r: &Results) -> Vec<Claim> {
     let it = |who: &str, i: u32| r.per_iteration.iter().find(|e| e.who == who && e.iteration == i);
     let k = r.config.iterations;
     if let (Some(first), Some(last)) = (it("ms3l", 0), it("ms3l", k)) {
-        let (text, verdict) = verdict_greater(&last.distances, &first.distances);
+        let (text, verdict) = verdict_greater(&last.seed_distances, &first.seed_distances);
         c.push(claim(
             "Self-supervised iterations improve π_θn: distance to collision grows to its best at the last iteration (Fig. 4b)",
             "no gain in the first two iterations, then a linear increase; no collision in 250 s at the last",
@@ -69,6 +70,35 @@ pub(super) fn claims(r: &Results) -> Vec<Claim> {
             ),
             verdict,
         ));
+    }
+    // 3b. The gain comes from the self-supervised data, and the head selects better than chance.
+    if let Some(last) = it("ms3l", k) {
+        for (control, claim_text, paper) in [
+            (
+                "no-new-data",
+                "The gain comes from the self-supervised data: MS3L after the last iteration beats retraining as long on the demonstration alone",
+                "implied: the iterations add data and the distance grows (Fig. 4b)",
+            ),
+            (
+                "random-subset",
+                "The recording head selects better than chance: MS3L beats as many self-supervised frames drawn at random",
+                "implied: the recording policy keeps the frames worth learning from",
+            ),
+        ] {
+            if let Some(other) = it(control, k) {
+                let (text, verdict) = verdict_greater(&last.seed_distances, &other.seed_distances);
+                c.push(claim(
+                    claim_text,
+                    paper,
+                    format!(
+                        "hallway, iteration {k}: MS3L {} m, {control} {} m; {text}",
+                        m(&last.distance_m),
+                        m(&other.distance_m)
+                    ),
+                    verdict,
+                ));
+            }
+        }
     }
     // 4. ω of the self-supervised data is spread.
     if let Some((_, _, zero0)) = r.omega.first() {
@@ -107,7 +137,7 @@ pub(super) fn claims(r: &Results) -> Vec<Claim> {
         let monotone =
             rows.windows(2).all(|w| w[0].eval.distance_m.mean >= w[1].eval.distance_m.mean);
         let (Some(top), Some(bottom)) = (rows.first(), rows.last()) else { return c };
-        let (text, v) = verdict_greater(&top.eval.distances, &bottom.eval.distances);
+        let (text, v) = verdict_greater(&top.eval.seed_distances, &bottom.eval.seed_distances);
         let listed = rows
             .iter()
             .map(|b| {
@@ -134,7 +164,7 @@ pub(super) fn claims(r: &Results) -> Vec<Claim> {
         Task::ALL
             .iter()
             .filter_map(|&t| Some((t, cmp(a, t)?, cmp(b, t)?)))
-            .map(|(t, x, y)| (t, verdict_greater(&x.distances, &y.distances), x, y))
+            .map(|(t, x, y)| (t, verdict_greater(&x.seed_distances, &y.seed_distances), x, y))
             .collect::<Vec<_>>()
     };
     let all_of = |rows: &[(Task, (String, &str), &EvalRow, &EvalRow)]| {

@@ -171,5 +171,35 @@ pub(super) fn write_csvs(out: &Path, r: &Results) -> Result<(), ExperimentError>
             format!("{:.6}", x.head_tau),
         ]);
     }
-    write_file(&out.join("recording.csv"), rec.as_bytes())
+    write_file(&out.join("recording.csv"), rec.as_bytes())?;
+    let mut t = csv_row(
+        &[
+            "line",
+            "state",
+            "kept_frames",
+            "kept_planner_turns",
+            "kept_sign_agreement",
+            "kept_mean_abs_omega_error",
+            "dropped_frames",
+            "dropped_planner_turns",
+            "dropped_sign_agreement",
+            "dropped_mean_abs_omega_error",
+        ]
+        .map(String::from),
+    );
+    for x in &r.teacher {
+        let cells = |c: &crate::episode::TeacherCounts| {
+            [
+                c.frames.to_string(),
+                c.planner_turns.to_string(),
+                format!("{:.4}", c.sign_agreement()),
+                format!("{:.4}", c.mean_abs_omega_error()),
+            ]
+        };
+        let mut row = vec![x.line.clone(), x.state.clone()];
+        row.extend(cells(&x.kept));
+        row.extend(cells(&x.dropped));
+        t += &csv_row(&row);
+    }
+    write_file(&out.join("teacher.csv"), t.as_bytes())
 }

@@ -36,7 +36,23 @@ pub(super) fn markdown(outcome: &Outcome, r: &Results, figures: &[PathBuf]) -> S
     );
     let _ = writeln!(
         s,
-        "Numbers are means over trials (pooled over seeds) ± the half-width of the 95 % confidence interval of the mean (Student's t). Every number is in `results.json` and the CSV files.\n"
+        "Ran on commit {}.\n",
+        if r.commits.is_empty() { "unknown".to_string() } else { r.commits.join(", ") }
+    );
+    let _ = writeln!(
+        s,
+        "The statistical unit is the seed: a seed's trials are pooled into its mean, and numbers \
+         are means over seeds ± the half-width of the 95 % confidence interval of that mean \
+         (Student's t over the seeds; none with one seed). Trials of one seed share its trained \
+         nets, so their spread says nothing about training noise. {} Every number is in \
+         `results.json` and the CSV files.\n",
+        if cfg.eval_to_cap {
+            "Evaluation trials run to the cap."
+        } else {
+            "An evaluation trial ends at its first collision (the distance and time to it are the \
+             paper's metrics), so `travelled` is the distance to it and a trial has at most one \
+             collision."
+        }
     );
 
     // Table 1.
@@ -92,6 +108,40 @@ pub(super) fn markdown(outcome: &Outcome, r: &Results, figures: &[PathBuf]) -> S
     let fig = |name: &str| figures.iter().any(|f| f.file_name().is_some_and(|n| n == name));
     if fig("p_record.png") {
         let _ = writeln!(s, "![p_record per iteration](p_record.png)\n");
+    }
+
+    // The teacher.
+    if !r.teacher.is_empty() {
+        let _ = writeln!(s, "## The teacher: π_s's labels against the planner's\n");
+        let _ = writeln!(
+            s,
+            "On every frame the net drove in the self-supervised iterations (all iterations and \
+             seeds), π_s's ω against the command of the simulator's operator on the same frame, \
+             for the frames the recording rule kept (their labels are the new data) and those it \
+             dropped. *Agreement*: where the planner turns (normalised |ω| ≥ {}), the share of \
+             frames where π_s turns the same way; |Δω|: the mean normalised difference. If the \
+             rule filters π_s's errors, the kept frames agree more than the dropped.\n",
+            ms3l_learn::heldout::TURN_OMEGA
+        );
+        let _ = writeln!(
+            s,
+            "| line | π_s state | kept: frames | turns | agreement | \\|Δω\\| | dropped: frames | turns | agreement | \\|Δω\\| |"
+        );
+        let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
+        for x in &r.teacher {
+            let c = |t: &crate::episode::TeacherCounts| {
+                format!(
+                    "{} | {} | {} | {:.3}",
+                    t.frames,
+                    t.planner_turns,
+                    if t.planner_turns > 0 { pct(t.sign_agreement()) } else { "–".into() },
+                    t.mean_abs_omega_error()
+                )
+            };
+            let _ =
+                writeln!(s, "| {} | {} | {} | {} |", x.line, x.state, c(&x.kept), c(&x.dropped));
+        }
+        let _ = writeln!(s);
     }
 
     // Losses.

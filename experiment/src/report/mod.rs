@@ -149,8 +149,11 @@ pub struct EvalRow {
     pub trials_with_collision: usize,
     /// Trials.
     pub trials: usize,
-    /// Each trial's distance to the first collision.
+    /// Each trial's distance to the first collision, seed after seed.
     pub distances: Vec<f64>,
+    /// Each seed's mean distance to the first collision: the samples of the intervals.
+    #[serde(default)]
+    pub seed_distances: Vec<f64>,
 }
 
 /// The β study (Fig. 6 and the β figure).
@@ -164,6 +167,20 @@ pub struct BetaRow {
     pub fraction: f64,
     /// Evaluation after the study's iteration.
     pub eval: EvalRow,
+}
+
+/// π_s as the teacher on one line's self-supervised frames (all iterations and seeds), for one
+/// π_s state or `all`.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct TeacherRow {
+    /// `ms3l` or `random-subset`.
+    pub line: String,
+    /// π_s's state, or `all`.
+    pub state: String,
+    /// Frames the rule kept.
+    pub kept: crate::episode::TeacherCounts,
+    /// Frames it dropped.
+    pub dropped: crate::episode::TeacherCounts,
 }
 
 /// A claim of the paper checked here.
@@ -210,32 +227,47 @@ pub struct Results {
     pub comparison: Vec<EvalRow>,
     /// π_s's FSM states: (who drove, scene) → state → frames.
     pub sensor_states: Vec<(String, String, BTreeMap<String, u64>)>,
+    /// π_s's labels against the planner's, kept and dropped, per state.
+    #[serde(default)]
+    pub teacher: Vec<TeacherRow>,
     /// The reproduction, claim by claim.
     pub claims: Vec<Claim>,
     /// Seconds the steps took when they ran.
     pub step_seconds: f64,
+    /// The commits whose code ran the steps (one, unless the run was resumed on other code).
+    #[serde(default)]
+    pub commits: Vec<String>,
 }
 
 fn file_error(path: &Path, e: impl std::fmt::Display) -> ExperimentError {
     ExperimentError::File { path: path.into(), why: e.to_string() }
 }
 
+/// One row from each seed's report on one task: the trials pooled inside a seed (its mean is
+/// one sample), the intervals over the seeds' means.
 fn pooled(reports: &[&TaskReport], who: &str, iteration: u32) -> EvalRow {
     let trials: Vec<_> = reports.iter().flat_map(|r| r.trials.iter()).collect();
-    let metric = |f: fn(&crate::episode::EpisodeResult) -> f64| {
-        Summary::of(&trials.iter().map(|t| f(t)).collect::<Vec<_>>())
+    let over_seeds = |f: fn(&crate::episode::EpisodeResult) -> f64| {
+        let means: Vec<f64> = reports
+            .iter()
+            .filter(|r| !r.trials.is_empty())
+            .map(|r| r.trials.iter().map(f).sum::<f64>() / r.trials.len() as f64)
+            .collect();
+        means
     };
+    let summary = |f| Summary::of(&over_seeds(f));
     EvalRow {
         who: who.into(),
         iteration,
         task: reports.first().map_or("", |r| r.task.name()).into(),
-        distance_m: metric(|r| r.metrics.distance_to_first_collision_m),
-        time_s: metric(|r| r.metrics.time_to_first_collision_s),
-        travelled_m: metric(|r| r.metrics.travelled_m),
-        collisions: metric(|r| f64::from(r.metrics.collisions)),
+        distance_m: summary(|r| r.metrics.distance_to_first_collision_m),
+        time_s: summary(|r| r.metrics.time_to_first_collision_s),
+        travelled_m: summary(|r| r.metrics.travelled_m),
+        collisions: summary(|r| f64::from(r.metrics.collisions)),
         trials_with_collision: trials.iter().filter(|t| t.metrics.collisions > 0).count(),
         trials: trials.len(),
         distances: trials.iter().map(|t| t.metrics.distance_to_first_collision_m).collect(),
+        seed_distances: over_seeds(|r| r.metrics.distance_to_first_collision_m),
     }
 }
 
@@ -344,6 +376,7 @@ pub fn results(outcome: &Outcome) -> Results {
     if cfg.dagger {
         lines.push(Line::Dagger);
     }
+    lines.extend(Line::controls(cfg));
     let betas = study_betas(cfg, beta);
     let all =
         |t: &TrainOutput| t.heldout.iter().find(|h| h.part == crate::HELDOUT_ALL).map(|h| h.score);
@@ -394,7 +427,7 @@ pub fn results(outcome: &Outcome) -> Results {
     let (mut losses, mut heldout) = (vec![], vec![]);
     for &line in &lines {
         for i in 0..=k {
-            if line == Line::Dagger && i == 0 {
+            if line != Line::Ms3l && i == 0 {
                 continue;
             }
             losses.push(loss_row(line, i));
@@ -499,6 +532,44 @@ pub fn results(outcome: &Outcome) -> Results {
         sensor_states.push(("π_s".to_string(), task.name().to_string(), states));
     }
 
+    // The teacher, on the lines whose iterations π_s labels.
+    let mut teacher = vec![];
+    let mut teacher_lines = vec![Line::Ms3l];
+    if cfg.controls {
+        teacher_lines.push(Line::RandomSubset);
+    }
+    for line in teacher_lines {
+        let mut cells: BTreeMap<String, crate::episode::TeacherCell> = BTreeMap::new();
+        for &s in &seeds {
+            for i in 1..=k {
+                if let Some(e) = episodes(s, &format!("{}/iter-{i}", line.name())) {
+                    for (state, c) in &e.stats.teacher {
+                        let mine = cells.entry(state.clone()).or_default();
+                        mine.kept.merge(&c.kept);
+                        mine.dropped.merge(&c.dropped);
+                    }
+                }
+            }
+        }
+        let mut all = crate::episode::TeacherCell::default();
+        for (state, c) in &cells {
+            all.kept.merge(&c.kept);
+            all.dropped.merge(&c.dropped);
+            teacher.push(TeacherRow {
+                line: line.name(),
+                state: state.clone(),
+                kept: c.kept,
+                dropped: c.dropped,
+            });
+        }
+        teacher.push(TeacherRow {
+            line: line.name(),
+            state: "all".into(),
+            kept: all.kept,
+            dropped: all.dropped,
+        });
+    }
+
     let mut r = Results {
         preset: o.preset.clone(),
         seeds: o.seeds,
@@ -513,8 +584,15 @@ pub fn results(outcome: &Outcome) -> Results {
         beta_study,
         comparison,
         sensor_states,
+        teacher,
         claims: vec![],
         step_seconds: outcome.steps.iter().map(|s| s.wall_s).sum(),
+        commits: {
+            let mut c: Vec<String> = outcome.steps.iter().map(|s| s.commit.clone()).collect();
+            c.sort();
+            c.dedup();
+            c
+        },
     };
     r.claims = claims::claims(&r);
     r

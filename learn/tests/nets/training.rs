@@ -227,6 +227,7 @@ fn warm_start_and_checkpoints_carry_the_weights() {
         iteration: 0,
         datasets: vec!["synthetic".into()],
         validation_losses: Default::default(),
+        record_ranks: vec![],
     };
     policy.save(&dir, &meta).unwrap();
     let (loaded, m) = Policy::load(&dir, Device::Cpu).unwrap();

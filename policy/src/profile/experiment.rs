@@ -44,6 +44,15 @@ pub struct ExperimentConfig {
     /// Run DAgger on the same schedule (the operator labels every frame).
     #[serde(default = "yes")]
     pub dagger: bool,
+    /// Run evaluation trials to the cap (total distance, collisions over the whole cap) instead
+    /// of ending each at its first collision.
+    #[serde(default)]
+    pub eval_to_cap: bool,
+    /// Run the two control lines beside MS3L on the same seeds and epochs: `no-new-data`
+    /// (iterations retrain on D_n⁰ alone) and `random-subset` (each iteration adds a random
+    /// subset of its own net's frames, as many as MS3L recorded, labelled by π_s).
+    #[serde(default = "yes")]
+    pub controls: bool,
 }
 
 fn yes() -> bool {
@@ -69,6 +78,8 @@ impl Default for ExperimentConfig {
             betas: vec![0.99, 0.5, 0.1],
             beta_iteration: 3,
             dagger: true,
+            eval_to_cap: false,
+            controls: true,
         }
     }
 }

@@ -129,9 +129,11 @@ impl Profile {
         if t.batch < 1
             || !(0.0..1.0).contains(&t.val_fraction)
             || !(0.0..=1.0).contains(&t.augment_fraction)
+            || !(0.0..=1.0).contains(&t.mirror_fraction)
         {
             return Err(invalid(
-                "train.batch ≥ 1, val_fraction in [0, 1), augment_fraction in [0, 1]".into(),
+                "train.batch ≥ 1, val_fraction in [0, 1), augment_fraction and mirror_fraction in [0, 1]"
+                    .into(),
             ));
         }
         if !(t.nav_lr > 0.0 && t.record_lr > 0.0 && t.weight_decay >= 0.0 && t.epochs > 0) {
@@ -228,8 +230,13 @@ mod tests {
         let quick = Profile::load("quick").unwrap();
         assert_eq!((quick.train.input, quick.train.patience), (64, Some(4)));
         assert_eq!(paper.train.weight_decay, 1e-4);
-        // The paper's and the code's τ stay fixed; only `selective` takes τ as a quantile.
-        assert!([&paper, &code, &quick].iter().all(|p| p.train.tau_quantile.is_none()));
+        // The paper's and the code's τ and recording rule stay as published; `quick` takes τ as
+        // a quantile and ranks p_record (the threshold fixed in advance), `selective` only the τ.
+        assert!([&paper, &code].iter().all(|p| p.train.tau_quantile.is_none()));
+        assert!(
+            [&paper, &code].iter().all(|p| !p.train.record_rank && p.train.mirror_fraction == 0.0)
+        );
+        assert_eq!((quick.train.tau_quantile, quick.train.record_rank), (Some(0.5), true));
         let selective = Profile::load("selective").unwrap();
         assert_eq!((selective.train.tau_quantile, selective.control.beta), (Some(0.5), 0.99));
         assert!(paper.control.camera_mount.is_some(), "the floor is open space by default");
