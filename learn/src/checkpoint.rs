@@ -33,13 +33,14 @@ pub struct CheckpointMeta {
     /// ones are left out.
     pub validation_losses: BTreeMap<String, f64>,
     /// The recording head only, when its profile ranks p_record (`TrainConfig::record_rank`):
-    /// its probabilities over the frames it was trained on, sorted, at most
-    /// [`RANK_TABLE`] evenly spaced quantiles. Empty: p_record is the head's probability.
+    /// its logits over the frames it was trained on, sorted, at most [`RANK_TABLE`] evenly
+    /// spaced quantiles (logits, not probabilities: a confident head's sigmoid rounds to exactly
+    /// 1 in f32 and its ties could never rank high). Empty: p_record is the head's probability.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub record_ranks: Vec<f32>,
 }
 
-/// Quantiles kept of the recording head's probabilities for its rank table.
+/// Quantiles kept of the recording head's logits for its rank table.
 pub const RANK_TABLE: usize = 1001;
 
 /// A checkpoint that could not be written or read; the model it was meant for is left as it was.
@@ -116,14 +117,12 @@ pub fn read_meta(weights: &Path) -> Result<CheckpointMeta, CheckpointError> {
         });
     }
     let r = &meta.record_ranks;
-    if r.len() > RANK_TABLE
-        || r.iter().any(|p| !(0.0..=1.0).contains(p))
-        || r.windows(2).any(|w| w[0] > w[1])
+    if r.len() > RANK_TABLE || r.iter().any(|p| !p.is_finite()) || r.windows(2).any(|w| w[0] > w[1])
     {
         return Err(CheckpointError::BadSidecar {
             path,
             why: format!(
-                "record_ranks must be at most {RANK_TABLE} sorted probabilities in [0, 1] ({} given)",
+                "record_ranks must be at most {RANK_TABLE} sorted finite logits ({} given)",
                 r.len()
             ),
         });
@@ -131,24 +130,22 @@ pub fn read_meta(weights: &Path) -> Result<CheckpointMeta, CheckpointError> {
     Ok(meta)
 }
 
-/// The rank table of probabilities `p` (any order): at most [`RANK_TABLE`] evenly spaced
-/// quantiles, sorted (empty for no data).
+/// The rank table of scores `p` (any order; non-finite ones left out): at most [`RANK_TABLE`]
+/// evenly spaced quantiles, sorted (empty for no data).
 pub fn rank_table(p: &[f32]) -> Vec<f32> {
     let mut sorted: Vec<f32> = p.iter().copied().filter(|x| x.is_finite()).collect();
     sorted.sort_by(f32::total_cmp);
     if sorted.len() <= RANK_TABLE {
-        return sorted.into_iter().map(|x| x.clamp(0.0, 1.0)).collect();
+        return sorted;
     }
     let last = (sorted.len() - 1) as f64;
     (0..RANK_TABLE)
-        .map(|k| {
-            sorted[(k as f64 * last / (RANK_TABLE - 1) as f64).round() as usize].clamp(0.0, 1.0)
-        })
+        .map(|k| sorted[(k as f64 * last / (RANK_TABLE - 1) as f64).round() as usize])
         .collect()
 }
 
-/// `p`'s rank among the probabilities a [`rank_table`] summarises, in [0, 1]: the fraction of
-/// them below it, interpolated between neighbours; a table of one value or none gives `p` back.
+/// `p`'s rank among the scores a [`rank_table`] summarises, in [0, 1]: the fraction of them
+/// below it, interpolated between neighbours; a table of one value or none gives `p` back.
 /// Ties rank at their lowest place, so a head that says the same for everything never exceeds a
 /// high β by its ties alone.
 pub fn rank_of(table: &[f32], p: f32) -> f32 {

@@ -24,8 +24,8 @@ pub struct Policy {
     pub record_vs: VarStore,
     /// π_θr, the recording head on π_θn's fc5 features.
     pub head: RecordHead,
-    /// The head's rank table (`checkpoint::rank_table`): when not empty, the p_record the
-    /// control step sees is the head's probability ranked among the frames it was trained on.
+    /// The head's rank table (`checkpoint::rank_table`, logits): when not empty, the p_record
+    /// the control step sees is the rank of the head's logit among the frames it was trained on.
     pub record_ranks: Vec<f32>,
 }
 
@@ -202,11 +202,19 @@ impl Policy {
         .to_device(self.device())
         .to_kind(Kind::Float)
             / 255.0;
-        let (a, p) = self.act(&x);
+        // The head's probability, or the rank of its logit among its training frames'.
+        let ranked = !self.record_ranks.is_empty();
+        let (a, score) = tch::no_grad(|| {
+            let (action, fc5) = self.nav.forward_t(&x, false);
+            let score =
+                if ranked { self.head.forward_t(&fc5, false) } else { self.head.probability(&fc5) };
+            (action, score)
+        });
         let (mut action, mut record) = ([0f32; 2], [0f32; 1]);
         a.to_device(Device::Cpu).contiguous().f_copy_data(&mut action, 2)?;
-        p.to_device(Device::Cpu).contiguous().f_copy_data(&mut record, 1)?;
-        Ok((action, checkpoint::rank_of(&self.record_ranks, record[0])))
+        score.to_device(Device::Cpu).contiguous().f_copy_data(&mut record, 1)?;
+        let p = if ranked { checkpoint::rank_of(&self.record_ranks, record[0]) } else { record[0] };
+        Ok((action, p))
     }
 }
 

@@ -551,9 +551,10 @@ pub fn train_record(
     // The rank table comes from the data the head was trained on: all of it was there before
     // the iteration the head will gate.
     policy.record_ranks = if cfg.record_rank {
-        let p =
-            tch::no_grad(|| policy.head.probability(&feats).to_device(Device::Cpu).f_view([-1]))?;
-        crate::checkpoint::rank_table(&Vec::<f32>::try_from(p)?)
+        let logits = tch::no_grad(|| {
+            policy.head.forward_t(&feats, false).to_device(Device::Cpu).f_view([-1])
+        })?;
+        crate::checkpoint::rank_table(&Vec::<f32>::try_from(logits)?)
     } else {
         Vec::new()
     };

@@ -301,7 +301,7 @@ mod tests {
         let e = &quick.experiment;
         // Shortened, never k = 4, the comparison or fewer than 3 trials.
         assert_eq!((e.iterations, e.trials, e.iteration_trials), (4, 3, 3));
-        assert!(e.dagger && e.betas.len() == 3);
+        assert!(e.dagger && e.betas.len() == 4);
         assert_eq!(quick.train.record_epochs, 50);
         assert!(!quick.train.record_early_stop && quick.train.patience == Some(4));
         assert_eq!(Profile::builtin("selective").unwrap().experiment, quick.experiment);
