@@ -246,6 +246,26 @@ pub fn mirror(x: &Tensor, y: &Tensor, fraction: f64) -> (Tensor, Tensor) {
     (xm, y * sign)
 }
 
+/// Shift augmentation: every sample of the batch moved by its own random whole number of pixels
+/// in [−`max`, `max`] along each axis, the edge pixels repeated into the gap (the camera a little
+/// off its mount; the label kept).
+pub fn shift(x: &Tensor, max: i64) -> Result<Tensor, tch::TchError> {
+    if max <= 0 {
+        return Ok(x.shallow_clone());
+    }
+    let size = x.size();
+    let (b, h, w) = (size[0], size[2], size[3]);
+    let padded = x.f_replication_pad2d([max, max, max, max])?;
+    let offsets: Vec<i64> =
+        Vec::try_from(Tensor::randint(2 * max + 1, [b * 2], (Kind::Int64, Device::Cpu)))?;
+    let parts = (0..b as usize)
+        .map(|i| {
+            padded.get(i as i64).f_narrow(1, offsets[2 * i], h)?.f_narrow(2, offsets[2 * i + 1], w)
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    Tensor::f_stack(&parts, 0)
+}
+
 /// The imitation loss: MSE, plus `forward_weight`·MSE(v, 1) (the code preset).
 pub fn nav_loss(pred: &Tensor, target: &Tensor, forward_weight: f64) -> Tensor {
     let mse = pred.mse_loss(target, Reduction::Mean);
@@ -379,6 +399,7 @@ pub fn train_nav(
         for (k, chunk) in batches_of(&train, cfg.batch).enumerate() {
             let (x, y) = data.get(&Tensor::from_slice(chunk).to_device(dev))?;
             let (x, y) = mirror(&x, &y, cfg.mirror_fraction);
+            let x = shift(&x, cfg.shift_px)?;
             let x = augment(&x, cfg.augment_fraction);
             let pred = policy.nav.forward_t(&x, true).0;
             let loss = nav_loss(&pred, &y, cfg.forward_weight);
@@ -595,8 +616,30 @@ pub fn train(
 
 #[cfg(test)]
 mod tests {
-    use super::{mirror, quantile_tau};
+    use super::{mirror, quantile_tau, shift};
     use tch::{Kind, Tensor};
+
+    #[test]
+    fn shifting_moves_each_sample_by_at_most_max_pixels() {
+        // 64 samples of one bright pixel in the middle of a 1×9×9 image.
+        let mut x = Tensor::zeros([64, 1, 9, 9], (Kind::Float, tch::Device::Cpu));
+        let _ = x.narrow(2, 4, 1).narrow(3, 4, 1).fill_(1.0);
+        tch::manual_seed(3);
+        let y = shift(&x, 2).unwrap();
+        assert_eq!(y.size(), [64, 1, 9, 9]);
+        let mut moved = std::collections::BTreeSet::new();
+        for i in 0..64 {
+            let img: Vec<f32> = Vec::try_from(y.get(i).view([-1])).unwrap();
+            let lit: Vec<usize> = (0..81).filter(|&k| img[k] == 1.0).collect();
+            assert_eq!(lit.len(), 1, "sample {i}: {lit:?}");
+            let (r, c) = (lit[0] / 9, lit[0] % 9);
+            assert!(r.abs_diff(4) <= 2 && c.abs_diff(4) <= 2, "sample {i}: ({r}, {c})");
+            moved.insert((r, c));
+        }
+        // The shifts differ between samples and go both ways.
+        assert!(moved.len() > 10, "{moved:?}");
+        assert!(shift(&x, 0).unwrap().equal(&x));
+    }
 
     #[test]
     fn mirroring_flips_the_image_and_negates_omega() {

@@ -87,6 +87,10 @@ pub struct TrainConfig {
     /// Fraction of each batch mirrored: the image flipped left for right and ω negated.
     #[serde(default)]
     pub mirror_fraction: f64,
+    /// Each training image moved by up to this many pixels along each axis, its own random
+    /// shift, the edges repeated (0: none).
+    #[serde(default)]
+    pub shift_px: i64,
     /// γ of the deviation e = γ‖π_n − π_h‖² + (1 − γ)‖π_n − π_s‖².
     pub gamma: f32,
     /// ε = [e > τ].

@@ -130,9 +130,10 @@ impl Profile {
             || !(0.0..1.0).contains(&t.val_fraction)
             || !(0.0..=1.0).contains(&t.augment_fraction)
             || !(0.0..=1.0).contains(&t.mirror_fraction)
+            || !(0..=t.input / 4).contains(&t.shift_px)
         {
             return Err(invalid(
-                "train.batch ≥ 1, val_fraction in [0, 1), augment_fraction and mirror_fraction in [0, 1]"
+                "train.batch ≥ 1, val_fraction in [0, 1), augment_fraction and mirror_fraction in [0, 1], shift_px in [0, input / 4]"
                     .into(),
             ));
         }
@@ -283,6 +284,42 @@ mod tests {
         assert!(e.contains("beta_iteration 7"), "{e}");
         let bad = quick.replace("depth = \"sgbm\"", "depth = \"lidar\"");
         assert!(Profile::parse(&bad, "m.toml", "m").unwrap_err().to_string().contains("lidar"));
+    }
+
+    #[test]
+    fn every_lever_profile_is_quick_with_one_change() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../profiles/levers");
+        let quick = Profile::builtin("quick").unwrap();
+        let as_table = |p: &Profile| {
+            let t = toml::Value::try_from(&p.train).unwrap();
+            let e = toml::Value::try_from(&p.experiment).unwrap();
+            let mut map: Vec<(String, String)> = vec![];
+            for (section, v) in [("train", t), ("experiment", e)] {
+                for (k, x) in v.as_table().unwrap() {
+                    map.push((format!("{section}.{k}"), x.to_string()));
+                }
+            }
+            map
+        };
+        let base = as_table(&quick);
+        let mut seen = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            let lever = Profile::load(path.to_str().unwrap()).unwrap();
+            assert_eq!(lever.control, quick.control, "{}", path.display());
+            let mine = as_table(&lever);
+            let differ: Vec<&String> = mine
+                .iter()
+                .filter(|(k, v)| {
+                    k != "train.preset"
+                        && base.iter().find(|(b, _)| b == k).map(|(_, w)| w) != Some(v)
+                })
+                .map(|(k, _)| k)
+                .collect();
+            assert_eq!(differ.len(), 1, "{}: {differ:?}", path.display());
+            seen += 1;
+        }
+        assert!(seen >= 5, "{seen} lever profiles");
     }
 
     #[test]

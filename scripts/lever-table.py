@@ -1,0 +1,62 @@
+#!/usr/bin/env python3
+"""The lever table of docs/levers.md from `ms3l experiment --pretrain-only` run folders.
+
+Usage: scripts/lever-table.py RUN_DIR [RUN_DIR ...]
+
+Per run folder (one lever, several seeds): π_θn⁰'s skill ratio on the whole held-out set, the
+same for ω alone, the turn agreement, and its distance to the first collision in the hallway
+(the mean of the seed's trials), each as the mean over seeds ± the half-width of the 95 % t
+interval over seeds. Reads only the stored steps (steps/seed-S/ms3l/{train,eval}-0.json).
+"""
+import json
+import math
+import sys
+from pathlib import Path
+
+T975 = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228]
+
+
+def summary(values):
+    n = len(values)
+    if n == 0:
+        return "–"
+    mean = sum(values) / n
+    if n < 2:
+        return f"{mean:.3g}"
+    sd = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1))
+    half = T975[min(n - 2, len(T975) - 1)] * sd / math.sqrt(n)
+    return f"{mean:.3g} ± {half:.2g}"
+
+
+def lever(run: Path):
+    seeds = sorted(p for p in (run / "steps").glob("seed-*") if p.is_dir())
+    cols = {"skill": [], "omega": [], "turn": [], "distance": [], "seconds": []}
+    for s in seeds:
+        train, ev = s / "ms3l" / "train-0.json", s / "ms3l" / "eval-0.json"
+        if not (train.is_file() and ev.is_file()):
+            continue
+        t = json.loads(train.read_text())
+        e = json.loads(ev.read_text())["output"]
+        score = next(h["score"] for h in t["output"]["heldout"] if h["part"] == "all")
+        cols["skill"].append(score["skill"])
+        cols["omega"].append(score["omega_skill"])
+        cols["turn"].append(score["turn_sign_agreement"])
+        cols["distance"].append(e["distance_to_first_collision_m"]["mean"])
+        cols["seconds"].append(t["wall_s"])
+    return len(cols["skill"]), cols
+
+
+def main():
+    print("| lever | seeds | skill ratio | ω skill ratio | turn agreement | hallway distance (m) | training s |")
+    print("|---|---|---|---|---|---|---|")
+    for arg in sys.argv[1:]:
+        run = Path(arg)
+        n, c = lever(run)
+        print(
+            f"| `{run.name}` | {n} | {summary(c['skill'])} | {summary(c['omega'])} | "
+            f"{summary(c['turn'])} | {summary(c['distance'])} | {summary(c['seconds'])} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
