@@ -80,8 +80,9 @@ doctor: build
 
 # The paper's protocol in the simulator with its report (resumes an interrupted run in the same folder).
 PRESET ?= quick
+SEEDS ?= 2
 experiment: build
-	./target/release/ms3l experiment --preset $(PRESET) --out runs/experiment-$(PRESET)
+	./target/release/ms3l experiment --preset $(PRESET) --seeds $(SEEDS) --out runs/experiment-$(PRESET)
 
 clean:
 	cargo clean

@@ -443,18 +443,7 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
         tch::manual_seed(5);
         let policy = Policy::new(ms3l_learn::nets::Arch::Code, 64, tch::Device::Cpu);
-        let meta = ms3l_learn::checkpoint::CheckpointMeta {
-            format: ms3l_learn::checkpoint::FORMAT_VERSION,
-            network: "navigation".into(),
-            architecture: ms3l_learn::nets::Arch::Code,
-            preset: "quick".into(),
-            input_size: 64,
-            iteration: 0,
-            datasets: vec![],
-            validation_losses: Default::default(),
-            record_ranks: vec![],
-        };
-        policy.save(&dir, &meta).unwrap();
+        policy.save(&dir, &meta()).unwrap();
         let r = evaluate(
             Task::Noise,
             &scene(Task::Noise),

@@ -622,7 +622,7 @@ mod tests {
     #[test]
     fn shifting_moves_each_sample_by_at_most_max_pixels() {
         // 64 samples of one bright pixel in the middle of a 1×9×9 image.
-        let mut x = Tensor::zeros([64, 1, 9, 9], (Kind::Float, tch::Device::Cpu));
+        let x = Tensor::zeros([64, 1, 9, 9], (Kind::Float, tch::Device::Cpu));
         let _ = x.narrow(2, 4, 1).narrow(3, 4, 1).fill_(1.0);
         tch::manual_seed(3);
         let y = shift(&x, 2).unwrap();
