@@ -398,7 +398,8 @@ pub fn run(
         }
         executed[out.command.source().unwrap_or(CommandSource::Stop).raw() as usize] += 1;
         let stats = &mut result.stats;
-        *stats.sensor_states.entry(format!("{:?}", out.sensor.state)).or_default() += 1;
+        let state_name = format!("{:?}", out.sensor.state);
+        *stats.sensor_states.entry(state_name.clone()).or_default() += 1;
         if out.decision.flags & ms3l_schemas::PolicyDecision::HAS_NAV != 0 {
             let p = out.decision.p_record;
             stats.p_record_histogram[bin_of(p, 0.0, 1.0, P_RECORD_BINS)] += 1;
@@ -409,7 +410,7 @@ pub fn run(
         let recorded = record.is_some();
         let nav_drove = out.command.source().is_ok_and(|s| s == CommandSource::Nav);
         if nav_drove && opts.mode == ControlMode::SelfSupervised {
-            let cell = result.stats.teacher.entry(format!("{:?}", out.sensor.state)).or_default();
+            let cell = result.stats.teacher.entry(state_name).or_default();
             let counts = if recorded { &mut cell.kept } else { &mut cell.dropped };
             counts.add(out.sensor.omega, teleop.angular);
         }

@@ -424,8 +424,16 @@ pub fn run(
         })
         .sum();
     let scenes = runner::load_scenes(cfg)?;
-    let mut runner =
-        runner::Runner { options, cfg, scenes, total, index: 0, on_event, heldout: vec![] };
+    let mut runner = runner::Runner {
+        options,
+        cfg,
+        scenes,
+        total,
+        index: 0,
+        on_event,
+        heldout: vec![],
+        heldout_sets: Default::default(),
+    };
     let mut steps = Vec::with_capacity(total);
     for seed in 0..options.seeds {
         runner.seed(seed, &mut store, &mut steps)?;

@@ -14,6 +14,7 @@ use super::{
 };
 use crate::episode::{EpisodeOptions, EpisodeStats};
 use crate::eval::{Driver, EvalOptions, Task};
+use ms3l_formats::dataset::SampleSet;
 use ms3l_learn::policy::Policy;
 use ms3l_learn::retrain::TrainJob;
 use ms3l_learn::train::Hooks;
@@ -52,7 +53,12 @@ pub(super) struct Runner<'a> {
     pub(super) on_event: &'a mut dyn FnMut(Event<'_>),
     /// The current seed's held-out set: (part, dataset folder), in [`HELDOUT_PARTS`] order.
     pub(super) heldout: Vec<(String, PathBuf)>,
+    /// Held-out parts read so far, by (folder, image side): every training scores the same
+    /// frames, so each part is read once per run, not once per training.
+    pub(super) heldout_sets: std::cell::RefCell<HeldoutSets>,
 }
+
+type HeldoutSets = std::collections::BTreeMap<(PathBuf, usize), std::rc::Rc<SampleSet>>;
 
 impl Runner<'_> {
     fn scene(&self, name: &str) -> &Scene {
@@ -221,13 +227,8 @@ impl Runner<'_> {
         // mean label, the training loss flat); a practitioner retrains with another seed. A net
         // merely no better than the mean label on the held-out blocks is kept: that is a
         // generalisation result the report shows, not a failed optimisation.
-        let train_set =
-            ms3l_formats::dataset::SampleSet::load(&job.data, job.config.input as usize).ok();
-        let baseline = train_set
-            .as_ref()
-            .and_then(|set| ms3l_learn::retrain::constant_baseline(set, &job.config));
-        let train_mean = train_set.as_ref().map(ms3l_learn::heldout::mean_label);
-        drop(train_set);
+        // The training data's baseline and mean label, as the training job read it.
+        let (mut baseline, mut train_mean) = (None, None);
         let base_seed = job.config.seed;
         let mut attempts = 0;
         let mut counts = (0, 0);
@@ -239,8 +240,11 @@ impl Runner<'_> {
                 (self.on_event)(Event::Progress { done, total: 1000, unit: "‰ trained" });
             };
             let mut hooks = Hooks { iteration, status: Some(&mut status), stop: None };
-            let report = ms3l_learn::retrain::run(&job, &mut hooks, |d| counts = (d.nav, d.record))
-                .map_err(|source| ExperimentError::Train { step: step.into(), source })?;
+            let report = ms3l_learn::retrain::run(&job, &mut hooks, |d| {
+                counts = (d.nav, d.record);
+                (baseline, train_mean) = (d.baseline_mse, Some(d.mean_label));
+            })
+            .map_err(|source| ExperimentError::Train { step: step.into(), source })?;
             let collapsed = match (report.nav_kept(), baseline) {
                 (Some(kept), Some(b)) => kept.val_loss >= COLLAPSE_FACTOR * b,
                 _ => false,
@@ -291,22 +295,33 @@ impl Runner<'_> {
         let (policy, _) = Policy::load(model, device)
             .map_err(|e| fail(format!("loading {}: {e}", model.display())))?;
         let side = policy.input() as usize;
-        let score = |part: &str, dirs: &[PathBuf]| -> Result<HeldoutResult, ExperimentError> {
-            let set = ms3l_formats::dataset::SampleSet::load(dirs, side)
-                .map_err(|e| fail(format!("part {part}: {e}")))?;
+        let score = |part: &str, dir: &PathBuf| -> Result<HeldoutResult, ExperimentError> {
+            let key = (dir.clone(), side);
+            let cached = self.heldout_sets.borrow().get(&key).cloned();
+            let set = match cached {
+                Some(set) => set,
+                None => {
+                    let mut set = SampleSet::load(std::slice::from_ref(dir), side)
+                        .map_err(|e| fail(format!("part {part}: {e}")))?;
+                    // Standing still before the operator reacts is no navigation decision.
+                    set.drop_idle();
+                    let set = std::rc::Rc::new(set);
+                    self.heldout_sets.borrow_mut().insert(key, set.clone());
+                    set
+                }
+            };
             let score = ms3l_learn::heldout::score(&policy, &set, mean)
                 .map_err(|e| fail(format!("part {part}: {e}")))?;
             Ok(HeldoutResult { part: part.into(), score })
         };
         let present: Vec<&(String, PathBuf)> =
             parts.iter().filter(|(_, dir)| has_episodes(dir)).collect();
-        let mut out = present
-            .iter()
-            .map(|(part, dir)| score(part, std::slice::from_ref(dir)))
-            .collect::<Result<Vec<_>, _>>()?;
+        let mut out =
+            present.iter().map(|(part, dir)| score(part, dir)).collect::<Result<Vec<_>, _>>()?;
         if !present.is_empty() {
-            let dirs: Vec<PathBuf> = present.iter().map(|(_, d)| d.clone()).collect();
-            out.push(score(HELDOUT_ALL, &dirs)?);
+            let parts: Vec<_> = out.iter().map(|r| r.score).collect();
+            let score = ms3l_learn::heldout::HeldoutScore::across_parts(&parts);
+            out.push(HeldoutResult { part: HELDOUT_ALL.into(), score });
         }
         Ok(out)
     }

@@ -5,8 +5,10 @@
 //! The measure is the *skill ratio*: the net's MSE over the MSE of always answering the training
 //! data's mean label (what a net that learned nothing outputs), on the same frames. 1.0 is no
 //! skill; 0 is perfect. ω alone gets its own ratio (v is nearly constant in a demonstration, so the
-//! pair's ratio hides how well the net steers), and on the frames where the label turns, the
-//! fraction where the net turns the same way.
+//! pair's ratio hides how well the net steers), and on the frames where the label turns, how
+//! often the net turns the same way: the mean of the left-turn and the right-turn rates, so a net
+//! that always turns the way the demonstration mostly turned scores 50 %, not the share of that
+//! turn among the labels.
 
 use tch::{Device, Tensor};
 
@@ -15,8 +17,9 @@ use crate::policy::Policy;
 use ms3l_formats::dataset::SampleSet;
 use ms3l_formats::sample::Action;
 
-/// A label turns when its normalised |ω| is at least this (0.15 of the base's top turn rate).
-pub const TURN_OMEGA: f32 = 0.15;
+/// A label turns when its normalised |ω| is at least this: below the simulated operator's
+/// smallest stick step (0.125), so its ordinary corrections count, not only its hard turns.
+pub const TURN_OMEGA: f32 = 0.1;
 
 /// One network on one held-out set.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -43,7 +46,8 @@ pub struct HeldoutScore {
     pub omega_skill: f64,
     /// Frames whose label turns (|ω| ≥ [`TURN_OMEGA`]).
     pub turn_frames: usize,
-    /// Of those, the fraction where the net's ω has the label's sign (NaN without any).
+    /// Of those, where the net's ω has the label's sign: the mean of the rates on left-turning and
+    /// on right-turning labels (the one rate where only one way occurs; NaN without any turn).
     #[serde(deserialize_with = "ms3l_formats::json::f64_or_nan")]
     pub turn_sign_agreement: f64,
 }
@@ -54,7 +58,8 @@ impl HeldoutScore {
     pub fn from_predictions(predicted: &[Action], labels: &[Action], mean_label: [f64; 2]) -> Self {
         let n = predicted.len().min(labels.len());
         let (mut sq, mut base_sq, mut w_sq, mut w_base_sq) = (0.0, 0.0, 0.0, 0.0);
-        let (mut turns, mut agree) = (0usize, 0usize);
+        // [left, right]: turning labels and the net's agreements.
+        let (mut turns, mut agree) = ([0usize; 2], [0usize; 2]);
         for (p, l) in predicted.iter().zip(labels).take(n) {
             let (p, l) = (p.map(f64::from), l.map(f64::from));
             let dw = p[1] - l[1];
@@ -64,8 +69,9 @@ impl HeldoutScore {
             w_sq += dw.powi(2);
             w_base_sq += bw.powi(2);
             if l[1].abs() >= f64::from(TURN_OMEGA) {
-                turns += 1;
-                agree += usize::from(p[1].signum() == l[1].signum());
+                let way = usize::from(l[1] < 0.0);
+                turns[way] += 1;
+                agree[way] += usize::from(p[1].signum() == l[1].signum());
             }
         }
         let mean = |s: f64| if n == 0 { f64::NAN } else { s / n as f64 };
@@ -79,10 +85,48 @@ impl HeldoutScore {
             omega_mse,
             omega_baseline_mse,
             omega_skill: omega_mse / omega_baseline_mse,
-            turn_frames: turns,
-            turn_sign_agreement: if turns == 0 { f64::NAN } else { agree as f64 / turns as f64 },
+            turn_frames: turns[0] + turns[1],
+            turn_sign_agreement: balanced_rate(turns, agree),
         }
     }
+
+    /// One score for several parts of a held-out set, each part weighing the same: the ratios
+    /// and the turn agreement are the means of the parts' (pooling frames instead would let the
+    /// part with the widest labels, e.g. one where the operator got stuck and backed off, decide
+    /// the whole); the MSEs and counts are pooled over frames. Parts without frames are skipped.
+    pub fn across_parts(parts: &[HeldoutScore]) -> Self {
+        let parts: Vec<&HeldoutScore> = parts.iter().filter(|p| p.samples > 0).collect();
+        let samples: usize = parts.iter().map(|p| p.samples).sum();
+        let pooled = |f: fn(&HeldoutScore) -> f64| {
+            if samples == 0 {
+                f64::NAN
+            } else {
+                parts.iter().map(|p| f(p) * p.samples as f64).sum::<f64>() / samples as f64
+            }
+        };
+        let mean_finite = |f: fn(&HeldoutScore) -> f64| {
+            let v: Vec<f64> = parts.iter().map(|p| f(p)).filter(|x| x.is_finite()).collect();
+            if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 }
+        };
+        Self {
+            samples,
+            mse: pooled(|p| p.mse),
+            baseline_mse: pooled(|p| p.baseline_mse),
+            skill: mean_finite(|p| p.skill),
+            omega_mse: pooled(|p| p.omega_mse),
+            omega_baseline_mse: pooled(|p| p.omega_baseline_mse),
+            omega_skill: mean_finite(|p| p.omega_skill),
+            turn_frames: parts.iter().map(|p| p.turn_frames).sum(),
+            turn_sign_agreement: mean_finite(|p| p.turn_sign_agreement),
+        }
+    }
+}
+
+/// The mean of the per-direction agreement rates over the directions that occur.
+fn balanced_rate(turns: [usize; 2], agree: [usize; 2]) -> f64 {
+    let rates: Vec<f64> =
+        (0..2).filter(|&w| turns[w] > 0).map(|w| agree[w] as f64 / turns[w] as f64).collect();
+    if rates.is_empty() { f64::NAN } else { rates.iter().sum::<f64>() / rates.len() as f64 }
 }
 
 /// The mean label of `set`: the answer of a net that learned nothing from it.
@@ -156,6 +200,44 @@ mod tests {
         assert!((s.omega_mse - omega_mse).abs() < 1e-6, "{s:?}");
         assert!((s.omega_skill - omega_mse / omega_base).abs() < 1e-6);
         assert!((s.skill - s.omega_skill).abs() < 1e-6, "v is exact: both ratios agree");
+    }
+
+    #[test]
+    fn a_net_that_always_turns_one_way_agrees_half_the_time() {
+        // Nine left turns and one right turn: always turning left matches 90 % of the turning
+        // labels, but only one of the two ways.
+        let mut labels = vec![[1.0, 0.125]; 9];
+        labels.push([1.0, -0.125]);
+        labels.push([1.0, 0.0]);
+        let always_left = vec![[1.0, 0.05]; labels.len()];
+        let s = HeldoutScore::from_predictions(&always_left, &labels, [1.0, 0.1]);
+        assert_eq!(s.turn_frames, 10, "the operator's smallest stick step counts as a turn");
+        assert_eq!(s.turn_sign_agreement, 0.5);
+        let right = HeldoutScore::from_predictions(&labels, &labels, [1.0, 0.1]);
+        assert_eq!(right.turn_sign_agreement, 1.0);
+    }
+
+    #[test]
+    fn across_parts_each_part_weighs_the_same() {
+        let mean = [1.0, 0.0];
+        // A calm part the net predicts well and a wide one (a stuck operator) it does not.
+        let calm_labels: Vec<Action> = (0..100).map(|i| [1.0, 0.1 * (i % 2) as f32]).collect();
+        let calm = HeldoutScore::from_predictions(&calm_labels, &calm_labels, mean);
+        let wide_labels: Vec<Action> =
+            (0..50).map(|i| [-0.25, if i % 2 == 0 { 1.0 } else { -1.0 }]).collect();
+        let wide = HeldoutScore::from_predictions(&vec![[1.0, 0.0]; 50], &wide_labels, mean);
+        assert_eq!((calm.skill, wide.skill), (0.0, 1.0));
+        let all = HeldoutScore::across_parts(&[
+            calm,
+            wide,
+            HeldoutScore::from_predictions(&[], &[], mean),
+        ]);
+        assert_eq!(all.samples, 150);
+        assert!((all.skill - 0.5).abs() < 1e-12, "{all:?}");
+        let pooled_mse = (calm.mse * 100.0 + wide.mse * 50.0) / 150.0;
+        assert!((all.mse - pooled_mse).abs() < 1e-12);
+        assert_eq!(all.turn_frames, 50 + 50);
+        assert!((all.turn_sign_agreement - 0.75).abs() < 1e-12, "calm 1.0, wide 0.5: {all:?}");
     }
 
     #[test]

@@ -105,7 +105,7 @@ pub enum RetrainError {
 }
 
 /// Samples in the job's datasets, read before training starts.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct JobData {
     /// Navigation samples.
     pub nav: usize,
@@ -113,6 +113,11 @@ pub struct JobData {
     pub record: usize,
     /// Frames of cut files that could not be read.
     pub lost: u64,
+    /// The navigation samples' mean label (after any idle frames were dropped): the answer of a
+    /// net that learned nothing from them.
+    pub mean_label: [f64; 2],
+    /// [`constant_baseline`] of the navigation samples.
+    pub baseline_mse: Option<f64>,
 }
 
 /// Runs `job`; `on_data` is told the sample counts once the datasets are read.
@@ -125,20 +130,34 @@ pub fn run(
     let device = pick(job.device).map_err(RetrainError::Device)?;
     tracing::info!(?device, preset = %cfg.preset, arch = ?cfg.arch, input = cfg.input, "training");
     let side = cfg.input as usize;
-    let nav_set = SampleSet::load(&job.data, side)
-        .map_err(|source| RetrainError::Data { what: "navigation", source })?;
-    let record_set = if job.record_data.is_empty() {
-        None
-    } else {
-        Some(
-            SampleSet::load(&job.record_data, side)
-                .map_err(|source| RetrainError::Data { what: "recording", source })?,
-        )
+    let load = |dirs: &[PathBuf], what: &'static str| {
+        let mut set =
+            SampleSet::load(dirs, side).map_err(|source| RetrainError::Data { what, source })?;
+        if cfg.drop_idle {
+            let idle = set.drop_idle();
+            tracing::info!(what, idle, kept = set.len(), "operator's idle frames dropped");
+            if set.is_empty() {
+                return Err(RetrainError::Data {
+                    what,
+                    source: DatasetError::Empty(format!(
+                        "{} (every frame idle)",
+                        dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ")
+                    )),
+                });
+            }
+        }
+        Ok(set)
     };
+    let nav_set = load(&job.data, "navigation")?;
+    let record_set =
+        if job.record_data.is_empty() { None } else { Some(load(&job.record_data, "recording")?) };
+    let baseline = constant_baseline(&nav_set, cfg);
     on_data(JobData {
         nav: nav_set.len(),
         record: record_set.as_ref().map_or(nav_set.len(), |s| s.len()),
         lost: nav_set.lost_frames,
+        mean_label: crate::heldout::mean_label(&nav_set),
+        baseline_mse: baseline,
     });
     tch::manual_seed(cfg.seed as i64);
     let mut policy = Policy::new(cfg.arch, cfg.input, device);
@@ -152,7 +171,7 @@ pub fn run(
         train::train(&mut policy, &nav_set, record_set.as_ref().unwrap_or(&nav_set), cfg, hooks)?;
     check_finite("navigation", report.nav_kept(), report.nav_val_samples > 0)?;
     check_finite("recording", report.record_kept(), report.record_val_samples > 0)?;
-    if let (Some(baseline), Some(kept)) = (constant_baseline(&nav_set, cfg), report.nav_kept())
+    if let (Some(baseline), Some(kept)) = (baseline, report.nav_kept())
         && let Err(e) = check_learned(kept.val_loss, baseline)
     {
         if job.require_learning {

@@ -254,16 +254,16 @@ pub fn shift(x: &Tensor, max: i64) -> Result<Tensor, tch::TchError> {
         return Ok(x.shallow_clone());
     }
     let size = x.size();
-    let (b, h, w) = (size[0], size[2], size[3]);
+    let (b, c, h, w) = (size[0], size[1], size[2], size[3]);
+    let dev = x.device();
     let padded = x.f_replication_pad2d([max, max, max, max])?;
-    let offsets: Vec<i64> =
-        Vec::try_from(Tensor::randint(2 * max + 1, [b * 2], (Kind::Int64, Device::Cpu)))?;
-    let parts = (0..b as usize)
-        .map(|i| {
-            padded.get(i as i64).f_narrow(1, offsets[2 * i], h)?.f_narrow(2, offsets[2 * i + 1], w)
-        })
-        .collect::<Result<Vec<_>, _>>()?;
-    Tensor::f_stack(&parts, 0)
+    // Two gathers, one per axis, each sample with its own offset: no per-sample loop.
+    let offsets = |shape: [i64; 4]| Tensor::randint(2 * max + 1, shape, (Kind::Int64, dev));
+    let (dy, dx) = (offsets([b, 1, 1, 1]), offsets([b, 1, 1, 1]));
+    let rows = Tensor::arange(h, (Kind::Int64, dev)).view([1, 1, h, 1]) + dy;
+    let padded = padded.f_gather(2, &rows.expand([b, c, h, w + 2 * max], false), false)?;
+    let cols = Tensor::arange(w, (Kind::Int64, dev)).view([1, 1, 1, w]) + dx;
+    padded.f_gather(3, &cols.expand([b, c, h, w], false), false)
 }
 
 /// The imitation loss: MSE, plus `forward_weight`·MSE(v, 1) (the code preset).
@@ -322,6 +322,47 @@ impl EarlyStop {
         for e in stats.iter_mut() {
             e.kept = Some(e.epoch) == kept;
         }
+    }
+}
+
+/// An exponential moving average of a network's weights, updated after every step: the
+/// average of the last ~1 / (1 − decay) steps' weights, smoother than any one of them. The decay
+/// ramps up as (1 + t) / (10 + t) over the first steps, so the average soon forgets the initial
+/// weights.
+struct WeightAverage {
+    decay: f64,
+    steps: u64,
+    shadow: Vec<(String, Tensor)>,
+}
+
+impl WeightAverage {
+    fn new(vs: &nn::VarStore, decay: f64) -> Option<Self> {
+        (decay > 0.0).then(|| Self { decay, steps: 0, shadow: snapshot(vs) })
+    }
+
+    fn update(&mut self, vs: &nn::VarStore) {
+        self.steps += 1;
+        let t = self.steps as f64;
+        let decay = self.decay.min((1.0 + t) / (10.0 + t));
+        let vars = vs.variables();
+        tch::no_grad(|| {
+            for (k, s) in &mut self.shadow {
+                let _ = s.lerp_(&vars[k.as_str()], 1.0 - decay);
+            }
+        });
+    }
+
+    /// Exchanges the network's weights and the average.
+    fn swap(&mut self, vs: &nn::VarStore) {
+        let vars = vs.variables();
+        tch::no_grad(|| {
+            for (k, s) in &mut self.shadow {
+                let live = vars[k.as_str()].shallow_clone();
+                let held = live.detach().copy();
+                let _ = live.shallow_clone().copy_(s);
+                let _ = s.copy_(&held);
+            }
+        });
     }
 }
 
@@ -393,6 +434,7 @@ pub fn train_nav(
     let steps = train.len().div_ceil(cfg.batch as usize) as u64;
     let mut stats = Vec::new();
     let mut early = EarlyStop::new("nav", cfg.patience, !val.is_empty());
+    let mut average = WeightAverage::new(&policy.nav_vs, cfg.weight_average);
     for epoch in 1..=cfg.epochs {
         rng.shuffle(&mut train);
         let (mut sum, mut n) = (0.0, 0usize);
@@ -404,6 +446,9 @@ pub fn train_nav(
             let pred = policy.nav.forward_t(&x, true).0;
             let loss = nav_loss(&pred, &y, cfg.forward_weight);
             opt.backward_step(&loss)?;
+            if let Some(a) = average.as_mut() {
+                a.update(&policy.nav_vs);
+            }
             sum += f64::try_from(&loss)? * chunk.len() as f64;
             n += chunk.len();
             hooks.emit(TrainerStatus {
@@ -420,6 +465,10 @@ pub fn train_nav(
             });
             hooks.check_stop()?;
         }
+        // Validated (and kept by early stopping) is the averaged net, when there is one.
+        if let Some(a) = average.as_mut() {
+            a.swap(&policy.nav_vs);
+        }
         let val_loss = nav_val_loss(policy, &data, &val, cfg.batch.max(64))?;
         stats.push(EpochStats {
             epoch,
@@ -429,9 +478,18 @@ pub fn train_nav(
             kept: false,
         });
         tracing::debug!(epoch, train = sum / n.max(1) as f64, val = val_loss, "nav epoch");
-        if early.stop_after(epoch, val_loss, &policy.nav_vs) {
+        let stop = early.stop_after(epoch, val_loss, &policy.nav_vs);
+        if let Some(a) = average.as_mut() {
+            a.swap(&policy.nav_vs);
+        }
+        if stop {
             break;
         }
+    }
+    if let Some(a) = average.as_mut()
+        && early.saved.is_none()
+    {
+        a.swap(&policy.nav_vs);
     }
     early.finish(&policy.nav_vs, &mut stats);
     Ok(NetworkTraining { stats, train_samples: train.len(), val_samples: val.len() })
@@ -621,24 +679,58 @@ mod tests {
 
     #[test]
     fn shifting_moves_each_sample_by_at_most_max_pixels() {
-        // 64 samples of one bright pixel in the middle of a 1×9×9 image.
-        let x = Tensor::zeros([64, 1, 9, 9], (Kind::Float, tch::Device::Cpu));
+        // 64 samples of one bright pixel in the middle of a 3×9×9 image, and a grey left column
+        // that a shift to the right repeats into the gap.
+        let x = Tensor::zeros([64, 3, 9, 9], (Kind::Float, tch::Device::Cpu));
         let _ = x.narrow(2, 4, 1).narrow(3, 4, 1).fill_(1.0);
+        let _ = x.narrow(3, 0, 1).fill_(0.5);
         tch::manual_seed(3);
         let y = shift(&x, 2).unwrap();
-        assert_eq!(y.size(), [64, 1, 9, 9]);
+        assert_eq!(y.size(), [64, 3, 9, 9]);
         let mut moved = std::collections::BTreeSet::new();
         for i in 0..64 {
-            let img: Vec<f32> = Vec::try_from(y.get(i).view([-1])).unwrap();
-            let lit: Vec<usize> = (0..81).filter(|&k| img[k] == 1.0).collect();
-            assert_eq!(lit.len(), 1, "sample {i}: {lit:?}");
-            let (r, c) = (lit[0] / 9, lit[0] % 9);
-            assert!(r.abs_diff(4) <= 2 && c.abs_diff(4) <= 2, "sample {i}: ({r}, {c})");
-            moved.insert((r, c));
+            let mut at = None;
+            for ch in 0..3 {
+                let img: Vec<f32> = Vec::try_from(y.get(i).get(ch).view([-1])).unwrap();
+                let lit: Vec<usize> = (0..81).filter(|&k| img[k] == 1.0).collect();
+                assert_eq!(lit.len(), 1, "sample {i}: {lit:?}");
+                assert!(at.is_none_or(|a| a == lit[0]), "channels move together");
+                at = Some(lit[0]);
+                let (r, c) = (lit[0] / 9, lit[0] % 9);
+                assert!(r.abs_diff(4) <= 2 && c.abs_diff(4) <= 2, "sample {i}: ({r}, {c})");
+                moved.insert((r, c));
+                // Moved right by c − 4: columns 0..=c−4 all repeat the grey edge.
+                if c >= 4 {
+                    for col in 0..=(c - 4) {
+                        assert_eq!(img[col], 0.5, "sample {i} column {col}");
+                    }
+                }
+            }
         }
         // The shifts differ between samples and go both ways.
         assert!(moved.len() > 10, "{moved:?}");
         assert!(shift(&x, 0).unwrap().equal(&x));
+    }
+
+    #[test]
+    fn the_weight_average_follows_the_steps_and_swaps_back() {
+        let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+        let w = vs.root().zeros("w", &[2]);
+        let mut avg = super::WeightAverage::new(&vs, 0.5).unwrap();
+        assert!(super::WeightAverage::new(&vs, 0.0).is_none(), "0 is off");
+        let value = |t: &Tensor| Vec::<f32>::try_from(t).unwrap();
+        // The decay ramps as (1 + t) / (10 + t): 2/11, 3/12, 4/13 (below the 0.5 asked for).
+        tch::no_grad(|| w.shallow_clone().fill_(1.0));
+        avg.update(&vs);
+        avg.update(&vs);
+        tch::no_grad(|| w.shallow_clone().fill_(3.0));
+        avg.update(&vs);
+        let after_two = 1.0 - (2.0 / 11.0) * (3.0 / 12.0);
+        let expected = (after_two * 4.0 / 13.0 + 3.0 * 9.0 / 13.0) as f32;
+        avg.swap(&vs);
+        assert!((value(&w)[0] - expected).abs() < 1e-6, "{:?} against {expected}", value(&w));
+        avg.swap(&vs);
+        assert_eq!(value(&w), [3.0, 3.0], "swapped back to the live weights");
     }
 
     #[test]

@@ -84,6 +84,16 @@ pub struct TrainConfig {
     pub forward_weight: f64,
     /// Fraction of each batch colour-randomised.
     pub augment_fraction: f64,
+    /// Drop the operator's idle frames (a human label of exactly (0, 0), sticks centred) from
+    /// the training data: a robot at rest before the operator reacts looks like the robot a
+    /// moment later, so these frames contradict the next ones and dominate v's spread (and a
+    /// validation block that holds an episode's start dominates early stopping).
+    #[serde(default)]
+    pub drop_idle: bool,
+    /// π_θn ends as the exponential moving average of its weights over the steps, with this
+    /// decay (0: off, the last step's weights); validation and early stopping see the average.
+    #[serde(default)]
+    pub weight_average: f64,
     /// Fraction of each batch mirrored: the image flipped left for right and ω negated.
     #[serde(default)]
     pub mirror_fraction: f64,

@@ -193,9 +193,10 @@ pub(super) fn markdown(outcome: &Outcome, r: &Results, figures: &[PathBuf]) -> S
          sees: the training scenes with other seeds (`seen`), their reversed routes (`reversed`) \
          and the {} (`unseen`), recorded once per seed before pre-training. The skill ratio is \
          the net's MSE over that of always answering the training data's mean label on the same \
-         frames (1 = no skill, 0 = perfect); ω alone has its own; the last column is the \
-         fraction of frames where the label turns (|ω| ≥ {}) that the net turns the same way. \
-         Means over seeds; per seed and part in `heldout.csv`.\n",
+         frames (1 = no skill, 0 = perfect), averaged over the three parts; ω alone has its \
+         own; the last column is, on frames where the label turns (|ω| ≥ {}), how often the net \
+         turns the same way (the mean of the left-turn and right-turn rates: always turning one \
+         way scores 50 %). Means over seeds; per seed and part in `heldout.csv`.\n",
         crate::HELDOUT_SCENE,
         ms3l_learn::heldout::TURN_OMEGA
     );

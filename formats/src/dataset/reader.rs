@@ -65,6 +65,44 @@ impl SampleSet {
         Ok(set)
     }
 
+    /// Keeps the samples `keep` accepts (by index, in order); returns how many were dropped.
+    pub fn retain(&mut self, mut keep: impl FnMut(usize) -> bool) -> usize {
+        let per_image = 3 * self.side * self.side;
+        let n = self.len();
+        let mut kept = 0;
+        for i in 0..n {
+            if !keep(i) {
+                continue;
+            }
+            if kept != i {
+                self.images.copy_within(i * per_image..(i + 1) * per_image, kept * per_image);
+                self.labels[kept] = self.labels[i];
+                self.sources[kept] = self.sources[i];
+                self.human[kept] = self.human[i];
+                self.sensor[kept] = self.sensor[i];
+                self.episode[kept] = self.episode[i];
+            }
+            kept += 1;
+        }
+        self.images.truncate(kept * per_image);
+        self.labels.truncate(kept);
+        self.sources.truncate(kept);
+        self.human.truncate(kept);
+        self.sensor.truncate(kept);
+        self.episode.truncate(kept);
+        n - kept
+    }
+
+    /// Drops the operator's idle frames: a human label with both sticks centred, (v, ω) = (0, 0),
+    /// as at the start of an episode before the operator reacts. The image shows a scene the
+    /// operator drives through a moment later, so such a frame teaches "stand still here" where
+    /// the next frames teach "go": a contradiction no image can resolve, and in a short
+    /// demonstration it dominates the spread of v. Returns how many were dropped.
+    pub fn drop_idle(&mut self) -> usize {
+        let (labels, sources) = (self.labels.clone(), self.sources.clone());
+        self.retain(|i| !(sources[i] == LabelSource::Human && labels[i] == [0.0, 0.0]))
+    }
+
     fn read_episode(&mut self, dir: &Path, file: &str) -> Result<(), DatasetError> {
         let path = dir.join(file);
         let bytes = std::fs::read(&path).map_err(io(&path))?;

@@ -117,6 +117,35 @@ fn datasets_aggregate_and_resize() {
 }
 
 #[test]
+fn idle_operator_frames_are_dropped_with_their_images() {
+    let (a, b) = (dir("idle-a"), dir("idle-b"));
+    // Frame 0's label is (0, 0): idle for the operator, a real label for π_s.
+    write_episode(&a, 5, LabelSource::Human, 8);
+    write_episode(&b, 4, LabelSource::Sensor, 8);
+    let full = SampleSet::load(&[a.clone(), b.clone()], 8).unwrap();
+    let mut set = full.clone();
+    assert_eq!(set.drop_idle(), 1);
+    assert_eq!(set.len(), 8);
+    assert_eq!(set.images.len(), 8 * 3 * 8 * 8);
+    // Everything after the dropped frame moved up by one, each field with its image.
+    for i in 0..8 {
+        assert_eq!(set.image(i), full.image(i + 1), "image {i}");
+        assert_eq!(set.labels[i], full.labels[i + 1]);
+        assert_eq!(set.sources[i], full.sources[i + 1]);
+        assert_eq!(set.episode[i], full.episode[i + 1]);
+        assert_eq!(set.human[i], full.human[i + 1]);
+    }
+    assert_eq!(set.sources[4], LabelSource::Sensor);
+    assert_eq!(set.labels[4], [0.0, 0.0], "π_s's stop stays");
+    assert_eq!(set.drop_idle(), 0);
+    let mut odd = full.clone();
+    assert_eq!(odd.retain(|i| i % 2 == 1), 5);
+    assert_eq!(odd.image(3), full.image(7));
+    std::fs::remove_dir_all(a).unwrap();
+    std::fs::remove_dir_all(b).unwrap();
+}
+
+#[test]
 fn a_cut_file_keeps_its_frames_and_an_unindexed_file_is_found() {
     let d = dir("cut");
     write_episode(&d, 40, LabelSource::Human, 64);

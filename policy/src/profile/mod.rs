@@ -131,9 +131,10 @@ impl Profile {
             || !(0.0..=1.0).contains(&t.augment_fraction)
             || !(0.0..=1.0).contains(&t.mirror_fraction)
             || !(0..=t.input / 4).contains(&t.shift_px)
+            || !(0.0..1.0).contains(&t.weight_average)
         {
             return Err(invalid(
-                "train.batch ≥ 1, val_fraction in [0, 1), augment_fraction and mirror_fraction in [0, 1], shift_px in [0, input / 4]"
+                "train.batch ≥ 1, val_fraction in [0, 1), augment_fraction and mirror_fraction in [0, 1], shift_px in [0, input / 4], weight_average in [0, 1)"
                     .into(),
             ));
         }
@@ -288,6 +289,8 @@ mod tests {
 
     #[test]
     fn every_lever_profile_is_quick_with_one_change() {
+        // `x.toml` is `quick` with exactly one setting changed; `x+y.toml` is `quick` with the
+        // changes of `x.toml` and `y.toml`, nothing else.
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../profiles/levers");
         let quick = Profile::builtin("quick").unwrap();
         let as_table = |p: &Profile| {
@@ -302,24 +305,37 @@ mod tests {
             map
         };
         let base = as_table(&quick);
-        let mut seen = 0;
-        for entry in std::fs::read_dir(&dir).unwrap() {
-            let path = entry.unwrap().path();
+        let changes = |name: &str| -> Vec<(String, String)> {
+            let path = dir.join(format!("{name}.toml"));
             let lever = Profile::load(path.to_str().unwrap()).unwrap();
             assert_eq!(lever.control, quick.control, "{}", path.display());
-            let mine = as_table(&lever);
-            let differ: Vec<&String> = mine
-                .iter()
+            as_table(&lever)
+                .into_iter()
                 .filter(|(k, v)| {
                     k != "train.preset"
                         && base.iter().find(|(b, _)| b == k).map(|(_, w)| w) != Some(v)
                 })
-                .map(|(k, _)| k)
-                .collect();
-            assert_eq!(differ.len(), 1, "{}: {differ:?}", path.display());
-            seen += 1;
+                .collect()
+        };
+        let (mut single, mut combined) = (0, 0);
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            let name = path.file_stem().unwrap().to_str().unwrap().to_string();
+            let mine = changes(&name);
+            if name.contains('+') {
+                let mut expected: Vec<(String, String)> =
+                    name.split('+').flat_map(|part| changes(part)).collect();
+                let mut mine = mine;
+                expected.sort();
+                mine.sort();
+                assert_eq!(mine, expected, "{}", path.display());
+                combined += 1;
+            } else {
+                assert_eq!(mine.len(), 1, "{}: {mine:?}", path.display());
+                single += 1;
+            }
         }
-        assert!(seen >= 5, "{seen} lever profiles");
+        assert!(single >= 5 && combined >= 1, "{single} lever profiles, {combined} combined");
     }
 
     #[test]
