@@ -3,8 +3,9 @@
 
 Usage: scripts/lever-table.py RUN_DIR [RUN_DIR ...]
 
-Per run folder (one lever, several seeds): π_θn⁰'s skill ratio on the whole held-out set, the
-same for ω alone, the turn agreement, and its distance to the first collision in the hallway
+Per run folder (one lever, several seeds): π_θn⁰'s skill ratio on the whole held-out set (the
+mean of its parts) and on each part, the same for ω alone, the turn agreement (balanced over left
+and right turns), and its distance to the first collision in the hallway
 (the mean of the seed's trials), each as the mean over seeds ± the half-width of the 95 % t
 interval over seeds. Reads only the stored steps (steps/seed-S/ms3l/{train,eval}-0.json).
 """
@@ -13,6 +14,7 @@ import math
 import sys
 from pathlib import Path
 
+PARTS = ["seen", "reversed", "unseen"]
 T975 = [12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228]
 
 
@@ -31,13 +33,17 @@ def summary(values):
 def lever(run: Path):
     seeds = sorted(p for p in (run / "steps").glob("seed-*") if p.is_dir())
     cols = {"skill": [], "omega": [], "turn": [], "distance": [], "seconds": []}
+    cols.update({part: [] for part in PARTS})
     for s in seeds:
         train, ev = s / "ms3l" / "train-0.json", s / "ms3l" / "eval-0.json"
         if not (train.is_file() and ev.is_file()):
             continue
         t = json.loads(train.read_text())
         e = json.loads(ev.read_text())["output"]
-        score = next(h["score"] for h in t["output"]["heldout"] if h["part"] == "all")
+        parts = {h["part"]: h["score"] for h in t["output"]["heldout"]}
+        score = parts["all"]
+        for part in PARTS:
+            cols[part].append(parts[part]["skill"])
         cols["skill"].append(score["skill"])
         cols["omega"].append(score["omega_skill"])
         cols["turn"].append(score["turn_sign_agreement"])
@@ -47,13 +53,18 @@ def lever(run: Path):
 
 
 def main():
-    print("| lever | seeds | skill ratio | ω skill ratio | turn agreement | hallway distance (m) | training s |")
-    print("|---|---|---|---|---|---|---|")
+    print(
+        "| lever | seeds | skill ratio | seen | reversed | unseen | ω skill ratio | turn agreement "
+        "| hallway distance (m) | training s |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for arg in sys.argv[1:]:
         run = Path(arg)
         n, c = lever(run)
         print(
-            f"| `{run.name}` | {n} | {summary(c['skill'])} | {summary(c['omega'])} | "
+            f"| `{run.name}` | {n} | {summary(c['skill'])} | "
+            + " | ".join(summary(c[part]) for part in PARTS)
+            + f" | {summary(c['omega'])} | "
             f"{summary(c['turn'])} | {summary(c['distance'])} | {summary(c['seconds'])} |"
         )
 

@@ -103,6 +103,21 @@ pub struct EpisodeStats {
     /// kept and for those it dropped.
     #[serde(default)]
     pub teacher: std::collections::BTreeMap<String, TeacherCell>,
+    /// Where each collision happened and how near the nearest person was: what the robot hit.
+    #[serde(default)]
+    pub collisions_at: Vec<CollisionAt>,
+}
+
+/// One collision of an episode.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CollisionAt {
+    /// Simulated time (s).
+    pub time_s: f32,
+    /// The robot's true position in the scene (m).
+    pub position_m: [f32; 2],
+    /// From the robot's centre to the nearest person's centre (m; a contact with a person is
+    /// under ≈ 0.5 m, the two radii; `None`: nobody in the scene).
+    pub nearest_person_m: Option<f32>,
 }
 
 /// [`EpisodeStats::teacher`] for one π_s state.
@@ -186,6 +201,7 @@ impl EpisodeStats {
             mine.kept.merge(&cell.kept);
             mine.dropped.merge(&cell.dropped);
         }
+        self.collisions_at.extend_from_slice(&other.collisions_at);
     }
 }
 
@@ -456,6 +472,14 @@ pub fn run(
         sim.step(Twist::from(out.command));
         result.frames += 1;
         let collided = sim.metrics().collisions > collisions;
+        if collided {
+            let p = sim.base.position;
+            result.stats.collisions_at.push(CollisionAt {
+                time_s: sim.metrics().time_s as f32,
+                position_m: [p.x, p.y],
+                nearest_person_m: Some(sim.nearest_person_m()).filter(|d| d.is_finite()),
+            });
+        }
         if crash_rule && collided {
             // recorder.py: the frames before the bump, v falling to 0 towards it, π_s's ω.
             if let Some((_, ep)) = writer.as_mut() {
@@ -589,6 +613,11 @@ mod tests {
         assert!(opts.control.crash_frames, "the code preset records crash frames");
         let r = run(scene, Some(policy), &opts).unwrap();
         assert!(r.metrics.collisions >= 1, "{r:?}");
+        // Each collision is located: the wall 1.5 m ahead, nobody in the scene.
+        assert_eq!(r.stats.collisions_at.len(), r.metrics.collisions as usize);
+        let hit = r.stats.collisions_at[0];
+        assert!(hit.nearest_person_m.is_none() && hit.time_s > 0.0, "{hit:?}");
+        assert!((1.0..1.5).contains(&hit.position_m[0]), "{hit:?}");
         assert!(r.recorded > 0 && r.recorded == r.stats.crash_frames, "{r:?}");
         assert!(r.recorded <= 8 * u64::from(r.metrics.collisions), "{r:?}");
         let set = SampleSet::load(std::slice::from_ref(&dir), 64).unwrap();

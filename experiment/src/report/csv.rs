@@ -44,6 +44,7 @@ pub(super) fn write_csvs(out: &Path, r: &Results) -> Result<(), ExperimentError>
         "travelled_m",
         "collisions",
         "trials_with_collision",
+        "first_collision_with_person",
     ]
     .map(String::from);
     let eval_line = |e: &EvalRow| {
@@ -59,6 +60,7 @@ pub(super) fn write_csvs(out: &Path, r: &Results) -> Result<(), ExperimentError>
             format!("{:.3}", e.travelled_m.mean),
             format!("{:.3}", e.collisions.mean),
             e.trials_with_collision.to_string(),
+            e.first_collision_with_person.to_string(),
         ])
     };
     let table = |rows: &mut dyn Iterator<Item = &EvalRow>| {

@@ -340,10 +340,15 @@ pub(super) fn markdown(outcome: &Outcome, r: &Results, figures: &[PathBuf]) -> S
     s
 }
 
-/// The metric cells of an evaluation row: distance, time, travelled, collisions, trials with one.
+/// The metric cells of an evaluation row: distance, time, travelled, collisions, trials with one
+/// (and how many of those first hit a person).
 fn eval_cells(e: &EvalRow) -> String {
+    let person = match e.first_collision_with_person {
+        0 => String::new(),
+        n => format!(" ({n} a person)"),
+    };
     format!(
-        "{} | {} | {} | {:.1} | {} / {}",
+        "{} | {} | {} | {:.1} | {} / {}{person}",
         m(&e.distance_m),
         m(&e.time_s),
         m(&e.travelled_m),

@@ -154,7 +154,15 @@ pub struct EvalRow {
     /// Each seed's mean distance to the first collision: the samples of the intervals.
     #[serde(default)]
     pub seed_distances: Vec<f64>,
+    /// Trials whose first collision was with a person (the nearest person's centre within
+    /// [`PERSON_CONTACT_M`] of the robot's); the others hit the scene.
+    #[serde(default)]
+    pub first_collision_with_person: usize,
 }
+
+/// A collision this close to a person's centre (m) was with that person: the robot's radius
+/// (0.17 m) and a person's (≤ 0.3 m), with a margin for the step the contact was found in.
+pub const PERSON_CONTACT_M: f32 = 0.6;
 
 /// The β study (Fig. 6 and the β figure).
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
@@ -268,6 +276,11 @@ fn pooled(reports: &[&TaskReport], who: &str, iteration: u32) -> EvalRow {
         trials: trials.len(),
         distances: trials.iter().map(|t| t.metrics.distance_to_first_collision_m).collect(),
         seed_distances: over_seeds(|r| r.metrics.distance_to_first_collision_m),
+        first_collision_with_person: trials
+            .iter()
+            .filter_map(|t| t.stats.collisions_at.first())
+            .filter(|c| c.nearest_person_m.is_some_and(|d| d < PERSON_CONTACT_M))
+            .count(),
     }
 }
 
