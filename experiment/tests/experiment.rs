@@ -177,8 +177,19 @@ fn the_tiny_experiment_runs_resumes_and_reports() {
         }
         other => panic!("{part}: {other:?}"),
     };
-    let frames: Vec<usize> = ["seen", "reversed", "unseen"].map(heldout_frames).to_vec();
-    assert!(frames.iter().all(|&n| n > 0), "held-out frames {frames:?}");
+    let recorded: Vec<usize> = ["seen", "reversed", "unseen"].map(heldout_frames).to_vec();
+    assert!(recorded.iter().all(|&n| n > 0), "held-out frames {recorded:?}");
+    // Scored are the recorded frames less the operator's idle ones (each episode starts with
+    // some: the operator has not reacted yet).
+    let frames: Vec<usize> = ["seen", "reversed", "unseen"]
+        .map(|part| {
+            let mut set =
+                SampleSet::load(&[out.join(format!("seed-0/heldout/{part}"))], 16).unwrap();
+            assert!(set.drop_idle() > 0, "{part}: no idle start");
+            set.len()
+        })
+        .to_vec();
+    assert!(frames.iter().zip(&recorded).all(|(f, r)| f < r && *f > 0), "{frames:?}");
     if let Some(StepOutput::Episodes(e)) = outcome.get("seed-0/heldout-unseen") {
         assert!(e.episodes.iter().all(|ep| ep.scene == "atrium"));
     }
