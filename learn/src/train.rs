@@ -359,8 +359,8 @@ impl WeightAverage {
             for (k, s) in &mut self.shadow {
                 let live = vars[k.as_str()].shallow_clone();
                 let held = live.detach().copy();
-                let _ = live.shallow_clone().copy_(s);
-                let _ = s.copy_(&held);
+                live.shallow_clone().copy_(s);
+                s.copy_(&held);
             }
         });
     }
@@ -701,8 +701,8 @@ mod tests {
                 moved.insert((r, c));
                 // Moved right by c − 4: columns 0..=c−4 all repeat the grey edge.
                 if c >= 4 {
-                    for col in 0..=(c - 4) {
-                        assert_eq!(img[col], 0.5, "sample {i} column {col}");
+                    for (col, px) in img.iter().enumerate().take(c - 3) {
+                        assert_eq!(*px, 0.5, "sample {i} column {col}");
                     }
                 }
             }
@@ -720,10 +720,10 @@ mod tests {
         assert!(super::WeightAverage::new(&vs, 0.0).is_none(), "0 is off");
         let value = |t: &Tensor| Vec::<f32>::try_from(t).unwrap();
         // The decay ramps as (1 + t) / (10 + t): 2/11, 3/12, 4/13 (below the 0.5 asked for).
-        tch::no_grad(|| w.shallow_clone().fill_(1.0));
+        let _ = tch::no_grad(|| w.shallow_clone().fill_(1.0));
         avg.update(&vs);
         avg.update(&vs);
-        tch::no_grad(|| w.shallow_clone().fill_(3.0));
+        let _ = tch::no_grad(|| w.shallow_clone().fill_(3.0));
         avg.update(&vs);
         let after_two = 1.0 - (2.0 / 11.0) * (3.0 / 12.0);
         let expected = (after_two * 4.0 / 13.0 + 3.0 * 9.0 / 13.0) as f32;

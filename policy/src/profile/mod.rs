@@ -324,7 +324,7 @@ mod tests {
             let mine = changes(&name);
             if name.contains('+') {
                 let mut expected: Vec<(String, String)> =
-                    name.split('+').flat_map(|part| changes(part)).collect();
+                    name.split('+').flat_map(&changes).collect();
                 let mut mine = mine;
                 expected.sort();
                 mine.sort();
