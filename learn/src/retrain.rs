@@ -133,8 +133,9 @@ pub fn run(
     let load = |dirs: &[PathBuf], what: &'static str| {
         let mut set =
             SampleSet::load(dirs, side).map_err(|source| RetrainError::Data { what, source })?;
+        let mut idle = 0;
         if cfg.drop_idle {
-            let idle = set.drop_idle();
+            idle = set.drop_idle();
             tracing::info!(what, idle, kept = set.len(), "operator's idle frames dropped");
             if set.is_empty() {
                 return Err(RetrainError::Data {
@@ -146,11 +147,14 @@ pub fn run(
                 });
             }
         }
-        Ok(set)
+        Ok((set, idle))
     };
-    let nav_set = load(&job.data, "navigation")?;
-    let record_set =
-        if job.record_data.is_empty() { None } else { Some(load(&job.record_data, "recording")?) };
+    let (nav_set, nav_idle) = load(&job.data, "navigation")?;
+    let record_set = if job.record_data.is_empty() {
+        None
+    } else {
+        Some(load(&job.record_data, "recording")?.0)
+    };
     let baseline = constant_baseline(&nav_set, cfg);
     on_data(JobData {
         nav: nav_set.len(),
@@ -167,8 +171,9 @@ pub fn run(
             .map_err(|source| RetrainError::Init { path: init.clone(), source })?;
         tracing::info!(from = %init.display(), iteration = meta.iteration, "warm start");
     }
-    let report =
+    let mut report =
         train::train(&mut policy, &nav_set, record_set.as_ref().unwrap_or(&nav_set), cfg, hooks)?;
+    report.nav_idle_dropped = nav_idle;
     check_finite("navigation", report.nav_kept(), report.nav_val_samples > 0)?;
     check_finite("recording", report.record_kept(), report.record_val_samples > 0)?;
     if let (Some(baseline), Some(kept)) = (baseline, report.nav_kept())

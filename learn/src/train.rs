@@ -56,6 +56,10 @@ pub struct TrainReport {
     pub nav_train_samples: usize,
     /// Navigation samples held out for validation.
     pub nav_val_samples: usize,
+    /// The operator's idle frames left out of the navigation data (`drop_idle`), before the
+    /// split: the data's frames are these plus the trained and the validation samples.
+    #[serde(default)]
+    pub nav_idle_dropped: usize,
     /// π_θn, one entry per epoch run.
     pub nav: Vec<EpochStats>,
     /// Recording samples trained on.
@@ -661,6 +665,7 @@ pub fn train(
         device: format!("{:?}", policy.device()),
         nav_train_samples: nav.train_samples,
         nav_val_samples: nav.val_samples,
+        nav_idle_dropped: 0, // the caller knows what it left out
         nav: nav.stats,
         record_train_samples: record.network.train_samples,
         record_val_samples: record.network.val_samples,

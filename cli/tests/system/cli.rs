@@ -187,8 +187,13 @@ fn record_train_and_drive_with_the_trained_networks() {
             .arg(&model),
     );
     assert_eq!(report["nav"].as_array().unwrap().len(), 2, "{report}");
+    // `quick` leaves out the operator's idle start (sticks centred before it reacts).
+    let idle = report["nav_idle_dropped"].as_u64().unwrap();
+    assert!((1..40).contains(&idle), "{report}");
     assert_eq!(
-        report["nav_train_samples"].as_u64().unwrap() + report["nav_val_samples"].as_u64().unwrap(),
+        report["nav_train_samples"].as_u64().unwrap()
+            + report["nav_val_samples"].as_u64().unwrap()
+            + idle,
         240
     );
     for f in ["nav.safetensors", "nav.json", "record.safetensors", "record.json", "report.json"] {
