@@ -222,10 +222,11 @@ pub(super) fn markdown(outcome: &Outcome, r: &Results, figures: &[PathBuf]) -> S
     );
     let _ = writeln!(
         s,
-        "The plain hallway has no people: its trials differ only by the seed's random draws \
-         (sensor noise, depth holes), so a deterministic net drives nearly the same path each time \
-         and the intervals here are narrow; the comparison below (people, furniture, controller \
-         noise) varies more.\n"
+        "The hallway has two people walking its loop, one each way: trials differ by the seed's \
+         random draws (where the people are, sensor noise, depth holes), and a trial often ends \
+         where the net meets the person coming the other way (\"a person\" counts the trials \
+         whose first collision was with one); the busy hallway of the comparison below has more \
+         people and furniture.\n"
     );
     let _ = writeln!(
         s,
