@@ -415,7 +415,12 @@ pub fn run(
         executed[out.command.source().unwrap_or(CommandSource::Stop).raw() as usize] += 1;
         let stats = &mut result.stats;
         let state_name = format!("{:?}", out.sensor.state);
-        *stats.sensor_states.entry(state_name.clone()).or_default() += 1;
+        match stats.sensor_states.get_mut(&state_name) {
+            Some(n) => *n += 1,
+            None => {
+                stats.sensor_states.insert(state_name.clone(), 1);
+            }
+        }
         if out.decision.flags & ms3l_schemas::PolicyDecision::HAS_NAV != 0 {
             let p = out.decision.p_record;
             stats.p_record_histogram[bin_of(p, 0.0, 1.0, P_RECORD_BINS)] += 1;

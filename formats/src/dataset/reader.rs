@@ -99,8 +99,10 @@ impl SampleSet {
     /// the next frames teach "go": a contradiction no image can resolve, and in a short
     /// demonstration it dominates the spread of v. Returns how many were dropped.
     pub fn drop_idle(&mut self) -> usize {
-        let (labels, sources) = (self.labels.clone(), self.sources.clone());
-        self.retain(|i| !(sources[i] == LabelSource::Human && labels[i] == [0.0, 0.0]))
+        let idle: Vec<bool> = (self.sources.iter().zip(&self.labels))
+            .map(|(s, l)| *s == LabelSource::Human && *l == [0.0, 0.0])
+            .collect();
+        self.retain(|i| !idle[i])
     }
 
     fn read_episode(&mut self, dir: &Path, file: &str) -> Result<(), DatasetError> {
