@@ -56,6 +56,9 @@ pub fn run(args: Args) -> Result<ExitCode> {
     };
     anyhow::ensure!(args.trials >= 1, "--trials must be at least 1");
     let control = ms3l_policy::profile::Profile::load(&args.preset)?.control;
+    // Tensor-sized blocks from a warm heap, as `ms3l train` does: without it glibc maps and
+    // unmaps every activation, and the same training ran 1.7× slower here.
+    ms3l_learn::device::tune_allocator();
     let device =
         ms3l_learn::device::pick(args.device).map_err(anyhow::Error::msg).context("device")?;
     let opts = EvalOptions {

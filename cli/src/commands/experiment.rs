@@ -32,6 +32,9 @@ pub struct Args {
 /// Runs `ms3l experiment`.
 pub fn run(args: Args) -> Result<ExitCode> {
     anyhow::ensure!(args.seeds >= 1, "--seeds must be at least 1");
+    // Tensor-sized blocks from a warm heap, as `ms3l train` does: without it glibc maps and
+    // unmaps every activation, and the same training ran 1.7× slower here.
+    ms3l_learn::device::tune_allocator();
     let profile = ms3l_policy::profile::Profile::load(&args.preset)?;
     let options = ExperimentOptions {
         preset: args.preset.clone(),
