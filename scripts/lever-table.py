@@ -7,7 +7,7 @@ Per run folder (one lever, several seeds): π_θn⁰'s skill ratio on the whole 
 mean of its parts) and on each part, the same for ω alone, the turn agreement (balanced over left
 and right turns), and its distance to the first collision in the hallway
 (the mean of the seed's trials), each as the mean over seeds ± the half-width of the 95 % t
-interval over seeds. Reads only the stored steps (steps/seed-S/ms3l/{train,eval}-0.json).
+interval over seeds, and how far along the route that was. Reads only the stored steps (steps/seed-S/ms3l/{train,eval}-0.json).
 """
 import json
 import math
@@ -32,7 +32,7 @@ def summary(values):
 
 def lever(run: Path):
     seeds = sorted(p for p in (run / "steps").glob("seed-*") if p.is_dir())
-    cols = {"skill": [], "omega": [], "turn": [], "distance": [], "seconds": []}
+    cols = {"skill": [], "omega": [], "turn": [], "distance": [], "progress": [], "seconds": []}
     cols.update({part: [] for part in PARTS})
     for s in seeds:
         train, ev = s / "ms3l" / "train-0.json", s / "ms3l" / "eval-0.json"
@@ -48,6 +48,9 @@ def lever(run: Path):
         cols["omega"].append(score["omega_skill"])
         cols["turn"].append(score["turn_sign_agreement"])
         cols["distance"].append(e["distance_to_first_collision_m"]["mean"])
+        # Progress along the route: absent from runs stored before it was measured.
+        if e.get("progress_to_first_collision_m"):
+            cols["progress"].append(e["progress_to_first_collision_m"]["mean"])
         cols["seconds"].append(t["wall_s"])
     return len(cols["skill"]), cols
 
@@ -55,9 +58,9 @@ def lever(run: Path):
 def main():
     print(
         "| lever | seeds | skill ratio | seen | reversed | unseen | ω skill ratio | turn agreement "
-        "| hallway distance (m) | training s |"
+        "| hallway distance (m) | along the route (m) | training s |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for arg in sys.argv[1:]:
         run = Path(arg)
         n, c = lever(run)
@@ -65,7 +68,8 @@ def main():
             f"| `{run.name}` | {n} | {summary(c['skill'])} | "
             + " | ".join(summary(c[part]) for part in PARTS)
             + f" | {summary(c['omega'])} | "
-            f"{summary(c['turn'])} | {summary(c['distance'])} | {summary(c['seconds'])} |"
+            f"{summary(c['turn'])} | {summary(c['distance'])} | {summary(c['progress'])} | "
+            f"{summary(c['seconds'])} |"
         )
 
 

@@ -22,6 +22,8 @@ class NavNet(nn.Module):
         self.dropout = nn.Dropout(0.0 if arch == "paper" else 0.5)
 
     def forward(self, x):
+        # Channels innermost, as the Rust net stores its input: the faster layout for CPU convolutions.
+        x = x.contiguous(memory_format=torch.channels_last)
         if self.arch == "paper":
             x = F.max_pool2d(F.relu(self.conv2(F.relu(self.conv1(x)))), 2)
             x = F.relu(self.conv4(F.relu(self.conv3(x))))

@@ -159,6 +159,10 @@ pub struct TaskReport {
     pub trials: Vec<EpisodeResult>,
     /// Distance until the first collision (m, within the cap).
     pub distance_to_first_collision_m: Summary,
+    /// Progress along the route until the first collision (m, within the cap); `None` in
+    /// results stored before it was measured.
+    #[serde(default)]
+    pub progress_to_first_collision_m: Option<Summary>,
     /// Time until the first collision (s, capped).
     pub time_to_first_collision_s: Summary,
     /// Distance over the whole episode (m).
@@ -294,6 +298,11 @@ pub fn evaluate(
     Ok(TaskReport {
         task,
         distance_to_first_collision_m: metric(|r| r.metrics.distance_to_first_collision_m),
+        progress_to_first_collision_m: trials
+            .iter()
+            .map(|r| r.metrics.progress_to_first_collision_m)
+            .collect::<Option<Vec<f64>>>()
+            .map(|p| Summary::of(&p)),
         time_to_first_collision_s: metric(|r| r.metrics.time_to_first_collision_s),
         travelled_m: metric(|r| r.metrics.travelled_m),
         collisions: metric(|r| r.metrics.collisions as f64),
@@ -324,6 +333,11 @@ mod tests {
                 "{f:?} {c:?}"
             );
             assert_eq!(f.metrics.time_to_first_collision_s, c.metrics.time_to_first_collision_s);
+            assert_eq!(
+                f.metrics.progress_to_first_collision_m,
+                c.metrics.progress_to_first_collision_m
+            );
+            assert!(c.metrics.progress_to_first_collision_m.is_some());
             if f.metrics.collisions > 0 {
                 collided += 1;
                 // It ended on the frame of the bump.

@@ -11,6 +11,7 @@ pub mod operator;
 pub mod pedestrians;
 pub mod render;
 pub mod rng;
+pub mod route;
 pub mod scene;
 pub mod snapshot;
 pub mod sonar;

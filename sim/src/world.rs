@@ -12,6 +12,7 @@ use crate::operator::{OperatorModel, Sight, judged_solids};
 use crate::pedestrians::{Crowd, RADIUS_M};
 use crate::render::{CameraModel, DynamicBody, Renderer};
 use crate::rng::Rng;
+use crate::route::RouteProgress;
 use crate::scene::{Direction, Material, Scene};
 use crate::sonar::{Reflector, SonarParams, measure};
 
@@ -107,6 +108,11 @@ pub struct Metrics {
     /// Odometry path length until the first collision (m), within the 250 s cap: the paper's
     /// "travelled distance" (all of it when there was no collision).
     pub distance_to_first_collision_m: f64,
+    /// Progress along the route the robot was meant to drive until the first collision (m), by
+    /// the same cap: unlike the odometer's distance, turning on the spot or circling gains
+    /// nothing. `None` in results stored before it was measured.
+    #[serde(default)]
+    pub progress_to_first_collision_m: Option<f64>,
     /// Collisions (contacts closer together than 0.5 s count once).
     pub collisions: u32,
     /// Simulated time so far (s).
@@ -139,10 +145,13 @@ pub struct Sim {
     next_sonar_ns: u64,
     fresh_sonar: Option<UltrasonicRanges>,
     last_sonar: UltrasonicRanges,
-    /// Time and odometry path length of the first collision.
-    first_collision: Option<(u64, f64)>,
-    /// Odometry path length when the 250 s cap was reached.
-    travelled_at_cap_m: Option<f64>,
+    /// Time, odometry path length and route progress of the first collision.
+    first_collision: Option<(u64, f64, f64)>,
+    /// Odometry path length and route progress when the 250 s cap was reached.
+    travelled_at_cap_m: Option<(f64, f64)>,
+    /// Progress along the route (from its first waypoint), and where the start pose projects.
+    route: RouteProgress,
+    route_start_m: f64,
     right: Vec<u8>,
     /// Frame whose right image `right` holds.
     right_frame: Option<u64>,
@@ -200,7 +209,11 @@ impl Sim {
             .filter(|s| s.z1 > OCCLUDER_MIN_HEIGHT_M && s.surface.material != Material::Glass)
             .map(|s| s.shape)
             .collect();
+        let mut route = RouteProgress::new(scene.route_for(config.direction), scene.route_closed);
+        let route_start_m = route.update(start.position);
         Ok(Self {
+            route,
+            route_start_m,
             base: Base::new(start.position, start.yaw_rad, config.base),
             crowd,
             expert,
@@ -341,11 +354,12 @@ impl Sim {
         self.crowd.step(dt, self.base.position, create2::FOOTPRINT_RADIUS_M, &mut self.rng_crowd);
         self.time_ns += FRAME_NS;
         self.frame += 1;
+        let progress = self.route.update(self.base.position) - self.route_start_m;
         if collided && self.first_collision.is_none() {
-            self.first_collision = Some((self.time_ns, self.base.odom_travelled_m));
+            self.first_collision = Some((self.time_ns, self.base.odom_travelled_m, progress));
         }
         if self.travelled_at_cap_m.is_none() && self.time_ns >= cap_ns() {
-            self.travelled_at_cap_m = Some(self.base.odom_travelled_m);
+            self.travelled_at_cap_m = Some((self.base.odom_travelled_m, progress));
         }
         self.people_view.clear();
         self.people_view
@@ -504,14 +518,16 @@ impl Sim {
         let time_s = self.time_ns as f64 / 1e9;
         let travelled = self.base.odom_travelled_m;
         // A collision after the cap does not count; without one, the episode up to the cap.
-        let (first_ns, first_m) = match self.first_collision {
-            Some((t, m)) if t <= cap_ns() => (t, m),
-            _ => (self.time_ns.min(cap_ns()), self.travelled_at_cap_m.unwrap_or(travelled)),
+        let now = (travelled, self.route.progress_m() - self.route_start_m);
+        let (first_ns, (first_m, first_progress)) = match self.first_collision {
+            Some((t, m, r)) if t <= cap_ns() => (t, (m, r)),
+            _ => (self.time_ns.min(cap_ns()), self.travelled_at_cap_m.unwrap_or(now)),
         };
         Metrics {
             travelled_m: travelled,
             time_to_first_collision_s: first_ns as f64 / 1e9,
             distance_to_first_collision_m: first_m,
+            progress_to_first_collision_m: Some(first_progress),
             collisions: self.base.collisions,
             time_s,
         }

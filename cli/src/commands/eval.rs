@@ -88,17 +88,18 @@ pub fn run(args: Args) -> Result<ExitCode> {
         println!("{}", serde_json::to_string_pretty(&reports)?);
     } else {
         println!(
-            "| task | trials | distance to first collision (m) | time to first collision (s) | \
-             total distance (m) | collisions | trials with a collision |"
+            "| task | trials | distance to first collision (m) | along the route (m) | \
+             time to first collision (s) | total distance (m) | collisions | trials with a collision |"
         );
-        println!("|---|---|---|---|---|---|---|");
+        println!("|---|---|---|---|---|---|---|---|");
         for r in &reports {
             let ci = |s: &ms3l_experiment::eval::Summary| format!("{:.1} ± {:.1}", s.mean, s.ci95);
             println!(
-                "| {} | {} | {} | {} | {} | {} | {} |",
+                "| {} | {} | {} | {} | {} | {} | {} | {} |",
                 r.task.name(),
                 r.trials.len(),
                 ci(&r.distance_to_first_collision_m),
+                r.progress_to_first_collision_m.as_ref().map_or("–".into(), ci),
                 ci(&r.time_to_first_collision_s),
                 ci(&r.travelled_m),
                 ci(&r.collisions),

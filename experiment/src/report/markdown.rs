@@ -226,13 +226,16 @@ pub(super) fn markdown(outcome: &Outcome, r: &Results, figures: &[PathBuf]) -> S
          random draws (where the people are, sensor noise, depth holes), and a trial often ends \
          where the net meets the person coming the other way (\"a person\" counts the trials \
          whose first collision was with one); the busy hallway of the comparison below has more \
-         people and furniture.\n"
+         people and furniture. *Along the route* is how far the robot got along the loop it was \
+         meant to drive (its position projected onto the route) before that collision: turning on \
+         the spot or circling near the start runs up the odometer's distance without a collision, \
+         and gains nothing there.\n"
     );
     let _ = writeln!(
         s,
-        "| line | iteration | distance (m) | time (s) | travelled (m) | collisions | trials with one |"
+        "| line | iteration | distance (m) | along the route (m) | time (s) | travelled (m) | collisions | trials with one |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
     for e in &r.per_iteration {
         let _ = writeln!(s, "| {} | {} | {} |", e.who, e.iteration, eval_cells(e));
     }
@@ -286,9 +289,9 @@ pub(super) fn markdown(outcome: &Outcome, r: &Results, figures: &[PathBuf]) -> S
     let _ = writeln!(s, "## The comparison (Fig. 7)\n");
     let _ = writeln!(
         s,
-        "| task | driver | distance (m) | time (s) | travelled (m) | collisions | trials with one |"
+        "| task | driver | distance (m) | along the route (m) | time (s) | travelled (m) | collisions | trials with one |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
     for e in &r.comparison {
         let _ = writeln!(s, "| {} | {} | {} |", e.task, e.who, eval_cells(e));
     }
@@ -349,8 +352,9 @@ fn eval_cells(e: &EvalRow) -> String {
         n => format!(" ({n} a person)"),
     };
     format!(
-        "{} | {} | {} | {:.1} | {} / {}{person}",
+        "{} | {} | {} | {} | {:.1} | {} / {}{person}",
         m(&e.distance_m),
+        e.progress_m.as_ref().map_or("–".into(), m),
         m(&e.time_s),
         m(&e.travelled_m),
         e.collisions.mean,

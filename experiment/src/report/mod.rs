@@ -139,6 +139,10 @@ pub struct EvalRow {
     pub task: String,
     /// Distance to the first collision (m, capped episode).
     pub distance_m: Summary,
+    /// Progress along the route to the first collision (m), over seeds; `None` when a trial
+    /// was stored before it was measured.
+    #[serde(default)]
+    pub progress_m: Option<Summary>,
     /// Time to the first collision (s, capped).
     pub time_s: Summary,
     /// Distance over the whole episode (m).
@@ -269,6 +273,10 @@ fn pooled(reports: &[&TaskReport], who: &str, iteration: u32) -> EvalRow {
         iteration,
         task: reports.first().map_or("", |r| r.task.name()).into(),
         distance_m: summary(|r| r.metrics.distance_to_first_collision_m),
+        progress_m: trials
+            .iter()
+            .all(|t| t.metrics.progress_to_first_collision_m.is_some())
+            .then(|| summary(|r| r.metrics.progress_to_first_collision_m.unwrap_or(f64::NAN))),
         time_s: summary(|r| r.metrics.time_to_first_collision_s),
         travelled_m: summary(|r| r.metrics.travelled_m),
         collisions: summary(|r| f64::from(r.metrics.collisions)),

@@ -150,3 +150,28 @@ fn the_operator_leaves_the_turn_stick_centred_on_straights() {
     eprintln!("turn stick centred on {:.1} % of 3600 frames", 100.0 * share);
     assert!(share > 0.5, "{share}");
 }
+
+#[test]
+fn progress_along_the_route_follows_the_operator_and_ignores_circling() {
+    // The operator drives the loop: its progress is about its odometer's distance.
+    let driven =
+        run_operator_episode(load("hallway"), 0, 40.0, 0.0, OperatorModel::Oracle).unwrap();
+    let progress = driven.progress_to_first_collision_m.unwrap();
+    assert!(driven.distance_to_first_collision_m > 10.0, "{driven:?}");
+    assert!(
+        (progress - driven.distance_to_first_collision_m).abs()
+            < 0.15 * driven.distance_to_first_collision_m,
+        "{driven:?}"
+    );
+    // Circling on the spot (0.2 m/s at 1 rad/s: a 0.2 m radius) travels without getting anywhere.
+    let mut sim =
+        Sim::new(load("hallway"), SimConfig { width: 16, height: 16, ..SimConfig::default() })
+            .unwrap();
+    for _ in 0..30 * 40 {
+        sim.step(Twist::new(0.2, 1.0));
+    }
+    // (A person walking by may bump into it: progress then stops where it was, still near 0.)
+    let m = sim.metrics();
+    assert!(m.travelled_m > 5.0, "{m:?}");
+    assert!(m.progress_to_first_collision_m.unwrap().abs() < 0.5, "{m:?}");
+}
