@@ -170,6 +170,10 @@ fn the_base_driver_drives_the_emulated_robot_safely_and_survives_a_disconnect() 
     send(0.3);
     emu.until(Duration::from_millis(300), |v| is_drive(v, 300, 300));
     send(0.0);
+    // Stopped before the cable goes: the Create 2 keeps executing its last Drive while
+    // disconnected, and that motion never reaches the driver's odometry (on a loaded machine
+    // the stop arrived after the disconnect once: 0.15 m driven unseen).
+    emu.until(Duration::from_secs(2), |v| is_drive(v, 0, 0));
 
     // The port disappears for half a second and comes back under the same path.
     emu.send("disconnect 500");
