@@ -414,11 +414,12 @@ pub fn run(
         }
         executed[out.command.source().unwrap_or(CommandSource::Stop).raw() as usize] += 1;
         let stats = &mut result.stats;
-        let state_name = format!("{:?}", out.sensor.state);
-        match stats.sensor_states.get_mut(&state_name) {
+        // The map's key is allocated once per state, not per frame.
+        let state_name = out.sensor.state.name();
+        match stats.sensor_states.get_mut(state_name) {
             Some(n) => *n += 1,
             None => {
-                stats.sensor_states.insert(state_name.clone(), 1);
+                stats.sensor_states.insert(state_name.into(), 1);
             }
         }
         if out.decision.flags & ms3l_schemas::PolicyDecision::HAS_NAV != 0 {
@@ -431,9 +432,19 @@ pub fn run(
         let recorded = record.is_some();
         let nav_drove = out.command.source().is_ok_and(|s| s == CommandSource::Nav);
         if nav_drove && opts.mode == ControlMode::SelfSupervised {
-            let cell = result.stats.teacher.entry(state_name).or_default();
-            let counts = if recorded { &mut cell.kept } else { &mut cell.dropped };
-            counts.add(out.sensor.omega, teleop.angular);
+            let add = |cell: &mut TeacherCell| {
+                let counts = if recorded { &mut cell.kept } else { &mut cell.dropped };
+                counts.add(out.sensor.omega, teleop.angular);
+            };
+            let teacher = &mut result.stats.teacher;
+            match teacher.get_mut(state_name) {
+                Some(cell) => add(cell),
+                None => {
+                    let mut cell = TeacherCell::default();
+                    add(&mut cell);
+                    teacher.insert(state_name.into(), cell);
+                }
+            }
         }
         if let (Some(record), Some((_, ep))) = (record, writer.as_mut()) {
             resize_depth_nearest(

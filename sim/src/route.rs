@@ -4,7 +4,7 @@
 //! the spot or circles near its start travels far without colliding and scores well on that,
 //! without going anywhere; progress along the route it was meant to drive does not reward it.
 
-use crate::geometry::Vec2;
+use crate::geometry::{Shape, Vec2};
 
 /// The robot's progress along a route (a loop when `closed`): its position projected onto the
 /// route, the projection allowed to move on to the next segment only (as the operator does), laps
@@ -65,8 +65,8 @@ impl RouteProgress {
             }
             let (a, b) = self.seg(i);
             let (c, d) = self.seg(i + 1);
-            let to_current = distance_to_segment(p, a, b);
-            let to_next = distance_to_segment(p, c, d);
+            let to_current = Shape::Segment { a, b }.closest(p).1;
+            let to_next = Shape::Segment { a: c, b: d }.closest(p).1;
             if to_next < to_current {
                 self.before_m += f64::from((b - a).length());
                 self.passed += 1;
@@ -82,12 +82,6 @@ impl RouteProgress {
     pub fn progress_m(&self) -> f64 {
         self.progress_m
     }
-}
-
-fn distance_to_segment(p: Vec2, a: Vec2, b: Vec2) -> f32 {
-    let e = b - a;
-    let s = ((p - a).dot(e) / e.dot(e).max(1e-12)).clamp(0.0, 1.0);
-    (p - (a + e * s)).length()
 }
 
 #[cfg(test)]

@@ -148,7 +148,7 @@ pub struct Sim {
     /// Time, odometry path length and route progress of the first collision.
     first_collision: Option<(u64, f64, f64)>,
     /// Odometry path length and route progress when the 250 s cap was reached.
-    travelled_at_cap_m: Option<(f64, f64)>,
+    at_cap: Option<(f64, f64)>,
     /// Progress along the route (from its first waypoint), and where the start pose projects.
     route: RouteProgress,
     route_start_m: f64,
@@ -233,7 +233,7 @@ impl Sim {
             fresh_sonar: None,
             last_sonar: UltrasonicRanges::default(),
             first_collision: None,
-            travelled_at_cap_m: None,
+            at_cap: None,
             right: vec![0; camera.pixels() * 3],
             right_frame: None,
             bodies: Vec::new(),
@@ -358,8 +358,8 @@ impl Sim {
         if collided && self.first_collision.is_none() {
             self.first_collision = Some((self.time_ns, self.base.odom_travelled_m, progress));
         }
-        if self.travelled_at_cap_m.is_none() && self.time_ns >= cap_ns() {
-            self.travelled_at_cap_m = Some((self.base.odom_travelled_m, progress));
+        if self.at_cap.is_none() && self.time_ns >= cap_ns() {
+            self.at_cap = Some((self.base.odom_travelled_m, progress));
         }
         self.people_view.clear();
         self.people_view
@@ -521,7 +521,7 @@ impl Sim {
         let now = (travelled, self.route.progress_m() - self.route_start_m);
         let (first_ns, (first_m, first_progress)) = match self.first_collision {
             Some((t, m, r)) if t <= cap_ns() => (t, (m, r)),
-            _ => (self.time_ns.min(cap_ns()), self.travelled_at_cap_m.unwrap_or(now)),
+            _ => (self.time_ns.min(cap_ns()), self.at_cap.unwrap_or(now)),
         };
         Metrics {
             travelled_m: travelled,
