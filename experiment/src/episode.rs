@@ -82,7 +82,8 @@ pub const OMEGA_BINS: usize = 21;
 /// outputs, the ω of the recorded labels.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct EpisodeStats {
-    /// Frames per π_s FSM state (on every frame, whoever drove).
+    /// Frames per π_s FSM state, on every frame π_s ran (every frame of a recorded episode or of
+    /// π_s driving; where an unrecorded episode could skip it, it did not run).
     pub sensor_states: std::collections::BTreeMap<String, u64>,
     /// p_record over the frames the networks ran on, [`P_RECORD_BINS`] bins on [0, 1].
     pub p_record_histogram: Vec<u64>,
@@ -382,8 +383,16 @@ pub fn run(
         episode: None,
         stats: EpisodeStats::new(),
     };
+    // Stereo matching is most of a frame's cost; an episode that records nothing needs π_s's
+    // depth only where π_s can change the command (`Controller::sensor_matters`), and skipping
+    // it elsewhere leaves every command, and so the whole episode, as it was.
+    let depth_on_demand = opts.record.is_none();
     for frame in 0..total_frames {
-        sim.render(&mut left, &mut depth)?;
+        let sensor_runs = !depth_on_demand || controller.sensor_matters(&sim.base_state());
+        sim.render_view(&mut left, &mut depth)?;
+        if sensor_runs {
+            sim.finish_depth(&left, &mut depth)?;
+        }
         if let Some(r) = sim.take_sonar() {
             sonar = (r.left().ok().flatten(), r.right().ok().flatten());
         }
@@ -403,7 +412,11 @@ pub fn run(
             takeover: false,
             base: sim.base_state(),
         };
-        let mut out = controller.step(&obs)?;
+        let mut out = if sensor_runs {
+            controller.step(&obs)?
+        } else {
+            controller.step_without_sensor(&obs)?
+        };
         if let Some(mask) = &random_mask {
             random_owed += u64::from(mask[frame as usize]);
             let nav_drives = out.command.source().is_ok_and(|s| s == CommandSource::Nav);
@@ -416,10 +429,12 @@ pub fn run(
         let stats = &mut result.stats;
         // The map's key is allocated once per state, not per frame.
         let state_name = out.sensor.state.name();
-        match stats.sensor_states.get_mut(state_name) {
-            Some(n) => *n += 1,
-            None => {
-                stats.sensor_states.insert(state_name.into(), 1);
+        if sensor_runs {
+            match stats.sensor_states.get_mut(state_name) {
+                Some(n) => *n += 1,
+                None => {
+                    stats.sensor_states.insert(state_name.into(), 1);
+                }
             }
         }
         if out.decision.flags & ms3l_schemas::PolicyDecision::HAS_NAV != 0 {

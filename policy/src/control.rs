@@ -24,7 +24,7 @@ use ms3l_formats::sample::{LabelSource, SampleRecord};
 
 pub use crate::config::{ControlConfig, RecoveryParams};
 use crate::objectives::{Action, deviation};
-use crate::sensor_policy::{FloorMask, SensorDecision, decide_masked};
+use crate::sensor_policy::{FloorMask, SensorDecision, SensorReason, SensorState, decide_masked};
 
 /// Why a net's forward pass failed (its own error, boxed: this crate knows no network library).
 pub type NetError = Box<dyn std::error::Error + Send + Sync>;
@@ -249,9 +249,43 @@ impl<N: Networks> Controller<N> {
         Ok(())
     }
 
+    /// Whether π_s's decision can change the command or the label of the next step with the
+    /// base in `base`: it drives (sensor mode, or no networks), it labels (self-supervised), or a
+    /// bump on both sides starts a recovery, which turns the way π_s would. Where it cannot, a
+    /// caller that makes depth on demand (the simulator's evaluation) may skip it with
+    /// [`Self::step_without_sensor`]: the commands are the same.
+    pub fn sensor_matters(&self, base: &BaseState) -> bool {
+        let both = BaseState::BUMP_LEFT | BaseState::BUMP_RIGHT;
+        match self.mode {
+            ControlMode::Teleop => false,
+            ControlMode::Sensor | ControlMode::SelfSupervised => true,
+            _ if self.policy.is_none() => true,
+            _ => self.recovery.is_none() && base.bumpers & both == both,
+        }
+    }
+
     /// One decision. An observation whose buffers do not match their stated sizes (a bad image
     /// header from another process) is an error, not a panic.
     pub fn step(&mut self, obs: &Observation<'_>) -> Result<StepOutput, ControlError> {
+        self.decide(obs, true)
+    }
+
+    /// One decision without running π_s, for a step where [`Self::sensor_matters`] is false
+    /// (checked: where it matters, π_s runs on `obs.depth`). The decision's π_s fields are NaN
+    /// and its state is reported as cruising; the command and label are those of [`Self::step`].
+    pub fn step_without_sensor(
+        &mut self,
+        obs: &Observation<'_>,
+    ) -> Result<StepOutput, ControlError> {
+        let run = self.sensor_matters(&obs.base);
+        self.decide(obs, run)
+    }
+
+    fn decide(
+        &mut self,
+        obs: &Observation<'_>,
+        run_sensor: bool,
+    ) -> Result<StepOutput, ControlError> {
         obs.check()?;
         let start = Instant::now();
         self.prepare(obs)?;
@@ -271,8 +305,19 @@ impl<N: Networks> Controller<N> {
             }
             None => None,
         };
-        let sensor =
-            decide_masked(&self.config.sensor, floor, obs.depth, dw, dh, obs.sonar.0, obs.sonar.1);
+        let sensor = if run_sensor {
+            decide_masked(&self.config.sensor, floor, obs.depth, dw, dh, obs.sonar.0, obs.sonar.1)
+        } else {
+            SensorDecision {
+                v: f32::NAN,
+                omega: f32::NAN,
+                state: SensorState::DepthForward,
+                reason: SensorReason::Clear,
+                valid_fraction: f32::NAN,
+                mean_m: [f32::NAN; 3],
+                near_fraction: [f32::NAN; 3],
+            }
+        };
         let sensor_done = Instant::now();
         let sensor_action = [sensor.v, sensor.omega];
 
@@ -530,6 +575,48 @@ mod tests {
         o.depth_size = (64, 49);
         assert!(c.step(&o).unwrap_err().to_string().contains("depth 64×49"));
         assert!(c.step(&obs(&f, None, BaseState::default())).is_ok());
+    }
+
+    #[test]
+    fn skipping_the_sensor_policy_where_it_cannot_matter_changes_no_command() {
+        // Near depth makes π_s turn, so a recovery's tie-break on a double bump depends on it.
+        let f = frame(0.5);
+        let both = BaseState {
+            bumpers: BaseState::BUMP_LEFT | BaseState::BUMP_RIGHT,
+            ..BaseState::default()
+        };
+        let left = BaseState { bumpers: BaseState::BUMP_LEFT, ..BaseState::default() };
+        let mut bases = vec![BaseState::default(); 3];
+        bases.push(both);
+        bases.extend(vec![BaseState::default(); 100]);
+        bases.push(left);
+        bases.extend(vec![BaseState::default(); 100]);
+        bases.push(both);
+        for mode in [ControlMode::Autonomous, ControlMode::Dagger, ControlMode::Teleop] {
+            let mut full = Controller::new(config(0.99), mode, Some(policy()));
+            let mut lazy = Controller::new(config(0.99), mode, Some(policy()));
+            let mut skipped = 0;
+            for (k, base) in bases.iter().enumerate() {
+                let human = Some([0.4, 0.1]);
+                let matters = lazy.sensor_matters(base);
+                let fresh_double_bump = mode != ControlMode::Teleop && base.bumpers == both.bumpers;
+                assert_eq!(matters, fresh_double_bump, "{mode:?} frame {k}");
+                skipped += usize::from(!matters);
+                let a = full.step(&obs(&f, human, *base)).unwrap();
+                let b = lazy.step_without_sensor(&obs(&f, human, *base)).unwrap();
+                assert_eq!(a.command, b.command, "{mode:?} frame {k}");
+                assert_eq!(a.record, b.record, "{mode:?} frame {k}");
+                assert_eq!(b.sensor.omega.is_nan(), !matters);
+            }
+            assert!(skipped >= bases.len() - 2, "{mode:?}: {skipped}");
+        }
+        // Where π_s drives or labels it always runs.
+        for mode in [ControlMode::Sensor, ControlMode::SelfSupervised] {
+            let c = Controller::new(config(0.99), mode, Some(policy()));
+            assert!(c.sensor_matters(&BaseState::default()), "{mode:?}");
+        }
+        let c = Controller::<FixedNet>::new(config(0.99), ControlMode::Autonomous, None);
+        assert!(c.sensor_matters(&BaseState::default()), "without networks π_s drives");
     }
 
     #[test]

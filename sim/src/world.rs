@@ -275,19 +275,29 @@ impl Sim {
     /// Renders the current state: left RGB8 and depth (per the depth mode) into the caller's
     /// buffers — in the simulator process these are loaned shared-memory samples.
     pub fn render(&mut self, left: &mut [u8], depth: &mut [f32]) -> Result<(), SimError> {
-        let n = self.camera.pixels();
-        let (w, h) = (self.camera.width, self.camera.height);
-        if left.len() != n * 3 {
-            return Err(SimError::Buffer { got: left.len(), need: n * 3, width: w, height: h });
-        }
-        if depth.len() != n {
-            return Err(SimError::Buffer { got: depth.len(), need: n, width: w, height: h });
-        }
+        self.render_view(left, depth)?;
+        self.finish_depth(left, depth)
+    }
+
+    /// The first half of [`Self::render`]: the left RGB8 and the true depth, without the depth
+    /// mode's stereo matching or noise. A caller that needs the depth mode's map only on some
+    /// frames (an evaluation whose driver ignores depth) calls [`Self::finish_depth`] on those;
+    /// skipping it changes nothing else in the world.
+    pub fn render_view(&mut self, left: &mut [u8], depth: &mut [f32]) -> Result<(), SimError> {
+        self.check_buffers(left.len(), depth.len())?;
         self.crowd.fill_bodies(&mut self.bodies);
         let noise = self.noise_seed();
         let (p, yaw) = (self.base.position, self.base.yaw);
         self.renderer.render_left(&self.scene, &self.bodies, p, yaw, noise, left, depth);
         self.right_frame = None;
+        Ok(())
+    }
+
+    /// The second half of [`Self::render`]: turns the true depth [`Self::render_view`] left in
+    /// `depth` into the depth mode's map (stereo matching on `left` and the right eye, or the
+    /// noise model), in place.
+    pub fn finish_depth(&mut self, left: &[u8], depth: &mut [f32]) -> Result<(), SimError> {
+        self.check_buffers(left.len(), depth.len())?;
         // The right eye feeds stereo matching only; in `model` mode it is rendered on demand.
         if self.sgbm.is_some() || self.config.stereo {
             self.render_right();
@@ -301,6 +311,18 @@ impl Sim {
                 self.config.seed,
             ),
             Some(sgbm) => sgbm.compute(&self.camera, left, &self.right, depth)?,
+        }
+        Ok(())
+    }
+
+    fn check_buffers(&self, left: usize, depth: usize) -> Result<(), SimError> {
+        let n = self.camera.pixels();
+        let (w, h) = (self.camera.width, self.camera.height);
+        if left != n * 3 {
+            return Err(SimError::Buffer { got: left, need: n * 3, width: w, height: h });
+        }
+        if depth != n {
+            return Err(SimError::Buffer { got: depth, need: n, width: w, height: h });
         }
         Ok(())
     }

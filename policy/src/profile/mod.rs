@@ -14,10 +14,11 @@ use crate::config::{ControlConfig, RecoveryParams, TrainConfig};
 use crate::sensor_policy::{CameraMount, SensorPolicyParams};
 
 /// The shipped profiles: (name, TOML text).
-pub const BUILTIN: [(&str, &str); 5] = [
+pub const BUILTIN: [(&str, &str); 6] = [
     ("paper", include_str!("../../../profiles/paper.toml")),
     ("code", include_str!("../../../profiles/code.toml")),
     ("quick", include_str!("../../../profiles/quick.toml")),
+    ("paper-cpu", include_str!("../../../profiles/paper-cpu.toml")),
     ("selective", include_str!("../../../profiles/selective.toml")),
     ("tiny", include_str!("../../../profiles/tiny.toml")),
 ];
