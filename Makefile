@@ -1,7 +1,7 @@
 # ms3l: two commands do all the set-up on a fresh Debian machine.
 #   make demo   the main job: the simulated robot learning through the process set (scripts/demo.sh)
 #   make test   the whole test suite (what CI runs)
-#   make experiment [PRESET=quick|code|paper]   the paper's protocol in the simulator, with its report
+#   make experiment [PRESET=quick|paper-cpu|code|paper] [SEEDS=n]   the paper's protocol in the simulator, with its report
 # Both install what is missing (Debian packages, the .venv with torch==2.13.0) and build once,
 # in one profile (release), so the heavy C++ crates (libtorch, OpenCV) are compiled a single time.
 

@@ -37,7 +37,6 @@ pub use store::StepRecord;
 use crate::episode::{EpisodeResult, EpisodeStats};
 use crate::eval::{Task, TaskReport};
 use ms3l_learn::device::DeviceChoice;
-use ms3l_learn::heldout::HeldoutScore;
 use ms3l_learn::train::TrainReport;
 use ms3l_policy::profile::Profile;
 use ms3l_policy::protocol::{Phase, RunLayout, Schedule};
@@ -53,7 +52,7 @@ pub const HELDOUT_SCENE: &str = "atrium";
 pub const HELDOUT_PARTS: [&str; 3] = ["seen", "reversed", "unseen"];
 
 /// The score over every part of the held-out set together, beside the parts' own.
-pub const HELDOUT_ALL: &str = "all";
+pub const HELDOUT_ALL: &str = ms3l_learn::heldout::ALL_PARTS;
 
 /// Trainings of one step before the last one is kept whatever it learned.
 pub const TRAIN_ATTEMPTS: u32 = 3;
@@ -239,14 +238,8 @@ pub struct TrainOutput {
     pub heldout: Vec<HeldoutResult>,
 }
 
-/// One part of the held-out set, scored.
-#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
-pub struct HeldoutResult {
-    /// One of [`HELDOUT_PARTS`] or [`HELDOUT_ALL`].
-    pub part: String,
-    /// The scores.
-    pub score: HeldoutScore,
-}
+/// One part of the held-out set ([`HELDOUT_PARTS`] or [`HELDOUT_ALL`]), scored.
+pub use ms3l_learn::heldout::PartScore as HeldoutResult;
 
 /// The output of any step.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
@@ -322,6 +315,8 @@ pub(crate) fn schedule(cfg: &ExperimentConfig) -> Schedule {
         iterations: cfg.iterations,
         iteration_s: cfg.iteration_s,
         eval_s: cfg.eval_s,
+        // Each seed records its own held-out set, with a part in a scene no training uses.
+        heldout_s: 0.0,
         seed: 0,
     }
 }
@@ -431,8 +426,7 @@ pub fn run(
         total,
         index: 0,
         on_event,
-        heldout: vec![],
-        heldout_sets: Default::default(),
+        heldout: Default::default(),
     };
     let mut steps = Vec::with_capacity(total);
     for seed in 0..options.seeds {

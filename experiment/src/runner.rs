@@ -9,12 +9,11 @@ use ms3l_sim::{Direction, Scene};
 use super::store::Store;
 use super::{
     COLLAPSE_FACTOR, EpisodesOutput, Event, ExperimentConfig, ExperimentError, ExperimentOptions,
-    HELDOUT_ALL, HELDOUT_PARTS, HELDOUT_SCENE, HeldoutResult, Line, Part, SceneEpisode, StepOutput,
-    StepRecord, TRAIN_ATTEMPTS, TrainOutput, drivers, schedule, study_betas,
+    HELDOUT_PARTS, HELDOUT_SCENE, HeldoutResult, Line, Part, SceneEpisode, StepOutput, StepRecord,
+    TRAIN_ATTEMPTS, TrainOutput, drivers, schedule, study_betas,
 };
 use crate::episode::{EpisodeOptions, EpisodeStats};
 use crate::eval::{Driver, EvalOptions, Task};
-use ms3l_formats::dataset::SampleSet;
 use ms3l_learn::policy::Policy;
 use ms3l_learn::retrain::TrainJob;
 use ms3l_learn::train::Hooks;
@@ -51,14 +50,9 @@ pub(super) struct Runner<'a> {
     pub(super) total: usize,
     pub(super) index: usize,
     pub(super) on_event: &'a mut dyn FnMut(Event<'_>),
-    /// The current seed's held-out set: (part, dataset folder), in [`HELDOUT_PARTS`] order.
-    pub(super) heldout: Vec<(String, PathBuf)>,
-    /// Held-out parts read so far, by (folder, image side): every training scores the same
-    /// frames, so each part is read once per run, not once per training.
-    pub(super) heldout_sets: std::cell::RefCell<HeldoutSets>,
+    /// The current seed's held-out set, its parts in [`HELDOUT_PARTS`] order (each read once).
+    pub(super) heldout: ms3l_learn::heldout::HeldoutSet,
 }
-
-type HeldoutSets = std::collections::BTreeMap<(PathBuf, usize), std::rc::Rc<SampleSet>>;
 
 impl Runner<'_> {
     fn scene(&self, name: &str) -> &Scene {
@@ -265,7 +259,7 @@ impl Runner<'_> {
             _ => true,
         };
         let heldout = match train_mean {
-            Some(mean) => self.score_heldout(step, &out, &self.heldout, mean)?,
+            Some(mean) => self.score_heldout(step, &out, mean)?,
             None => vec![],
         };
         Ok(StepOutput::Train(TrainOutput {
@@ -286,7 +280,6 @@ impl Runner<'_> {
         &self,
         step: &str,
         model: &Path,
-        parts: &[(String, PathBuf)],
         mean: [f64; 2],
     ) -> Result<Vec<HeldoutResult>, ExperimentError> {
         let fail = |why: String| ExperimentError::Heldout { step: step.into(), why };
@@ -294,36 +287,7 @@ impl Runner<'_> {
             .map_err(|why| fail(format!("choosing the device: {why}")))?;
         let (policy, _) = Policy::load(model, device)
             .map_err(|e| fail(format!("loading {}: {e}", model.display())))?;
-        let side = policy.input() as usize;
-        let score = |part: &str, dir: &PathBuf| -> Result<HeldoutResult, ExperimentError> {
-            let key = (dir.clone(), side);
-            let cached = self.heldout_sets.borrow().get(&key).cloned();
-            let set = match cached {
-                Some(set) => set,
-                None => {
-                    let mut set = SampleSet::load(std::slice::from_ref(dir), side)
-                        .map_err(|e| fail(format!("part {part}: {e}")))?;
-                    // Standing still before the operator reacts is no navigation decision.
-                    set.drop_idle();
-                    let set = std::rc::Rc::new(set);
-                    self.heldout_sets.borrow_mut().insert(key, set.clone());
-                    set
-                }
-            };
-            let score = ms3l_learn::heldout::score(&policy, &set, mean)
-                .map_err(|e| fail(format!("part {part}: {e}")))?;
-            Ok(HeldoutResult { part: part.into(), score })
-        };
-        let present: Vec<&(String, PathBuf)> =
-            parts.iter().filter(|(_, dir)| has_episodes(dir)).collect();
-        let mut out =
-            present.iter().map(|(part, dir)| score(part, dir)).collect::<Result<Vec<_>, _>>()?;
-        if !present.is_empty() {
-            let parts: Vec<_> = out.iter().map(|r| r.score).collect();
-            let score = ms3l_learn::heldout::HeldoutScore::across_parts(&parts);
-            out.push(HeldoutResult { part: HELDOUT_ALL.into(), score });
-        }
-        Ok(out)
+        self.heldout.score(&policy, mean).map_err(|e| fail(e.to_string()))
     }
 
     fn eval(
@@ -362,6 +326,12 @@ impl Runner<'_> {
         Ok(StepOutput::Eval(report))
     }
 
+    /// Where seed `s` keeps each part of its held-out set, in [`HELDOUT_PARTS`] order.
+    fn heldout_parts(&self, s: u32) -> Vec<(String, PathBuf)> {
+        let root = self.options.out.join(format!("seed-{s}")).join("heldout");
+        HELDOUT_PARTS.iter().map(|part| (part.to_string(), root.join(part))).collect()
+    }
+
     /// The held-out set of seed `s`: the operator in each part's scenes, seeds no other step
     /// uses, `reverse_s` seconds a part (split over its scenes); recorded before any training.
     fn heldout_steps(
@@ -371,7 +341,7 @@ impl Runner<'_> {
         s: u32,
     ) -> Result<(), ExperimentError> {
         let cfg = self.cfg;
-        for (k, (part, dataset)) in self.heldout.clone().iter().enumerate() {
+        for (k, (part, dataset)) in self.heldout_parts(s).into_iter().enumerate() {
             let (scenes, reverse) = match part.as_str() {
                 "unseen" => (vec![HELDOUT_SCENE.to_string()], false),
                 "reversed" => (cfg.scenes.clone(), true),
@@ -379,7 +349,6 @@ impl Runner<'_> {
             };
             let step = format!("seed-{s}/heldout-{part}");
             let st = step.clone();
-            let dataset = dataset.clone();
             let phase = 900 + 30 * k as u64;
             let beta = self.options.profile.control.beta;
             self.step(store, steps, step, |r| {
@@ -417,10 +386,7 @@ impl Runner<'_> {
         let name = |x: String| format!("seed-{s}/{x}");
         let iteration_seed = 5_000 + 100 * u64::from(s);
         let final_seed = 1_000 + 100 * u64::from(s);
-        self.heldout = HELDOUT_PARTS
-            .iter()
-            .map(|part| (part.to_string(), root.join("heldout").join(part)))
-            .collect();
+        self.heldout = ms3l_learn::heldout::HeldoutSet::new(self.heldout_parts(s));
 
         // One part of a learner's iteration i: the episode (i > 0), the training or the
         // evaluation. The data of a line: its own D_nⁱ, else the main line's (a β branch shares

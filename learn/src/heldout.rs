@@ -168,6 +168,104 @@ pub fn score(
     Ok(HeldoutScore::from_predictions(&predict(policy, set)?, &set.labels, mean_label))
 }
 
+/// The name of the score over every part of a held-out set together, beside the parts' own.
+pub const ALL_PARTS: &str = "all";
+
+/// One part's score (or [`ALL_PARTS`]'s).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PartScore {
+    /// The part's name (`seen`, `reversed`, …) or [`ALL_PARTS`].
+    pub part: String,
+    /// The net on it.
+    pub score: HeldoutScore,
+}
+
+/// A held-out part that could not be read or scored.
+#[derive(Debug, thiserror::Error)]
+pub enum HeldoutError {
+    /// The part's dataset could not be read.
+    #[error("held-out part {part} ({dir}): {why}")]
+    Read {
+        /// The part.
+        part: String,
+        /// Its dataset folder.
+        dir: std::path::PathBuf,
+        /// Why.
+        why: String,
+    },
+    /// The net failed on it.
+    #[error("held-out part {part}: {source}")]
+    Net {
+        /// The part.
+        part: String,
+        /// Why.
+        source: tch::TchError,
+    },
+}
+
+/// A held-out set: named parts, each a dataset folder of operator episodes. Each part is read
+/// once per image side (every training scores the same frames) with the operator's idle frames
+/// dropped (standing still before the operator reacts is no navigation decision); parts without
+/// an episode are skipped.
+#[derive(Debug, Default)]
+pub struct HeldoutSet {
+    parts: Vec<(String, std::path::PathBuf)>,
+    read: std::cell::RefCell<std::collections::BTreeMap<(usize, usize), std::rc::Rc<SampleSet>>>,
+}
+
+impl HeldoutSet {
+    /// The set of `parts` (name, dataset folder), in the order scores are reported.
+    pub fn new(parts: Vec<(String, std::path::PathBuf)>) -> Self {
+        Self { parts, read: Default::default() }
+    }
+
+    /// `policy` on every part with an episode, then on all of them ([`ALL_PARTS`], each part weighing
+    /// the same, see [`HeldoutScore::across_parts`]), against the training data's `mean_label`.
+    /// Empty when no part has an episode.
+    pub fn score(
+        &self,
+        policy: &Policy,
+        mean_label: [f64; 2],
+    ) -> Result<Vec<PartScore>, HeldoutError> {
+        let side = policy.input() as usize;
+        let mut out = vec![];
+        for (k, (part, dir)) in self.parts.iter().enumerate() {
+            if !ms3l_formats::dataset::episode_files(dir).is_ok_and(|f| !f.is_empty()) {
+                continue;
+            }
+            let cached = self.read.borrow().get(&(k, side)).cloned();
+            let set = match cached {
+                Some(set) => set,
+                None => {
+                    let mut set =
+                        SampleSet::load(std::slice::from_ref(dir), side).map_err(|e| {
+                            HeldoutError::Read {
+                                part: part.clone(),
+                                dir: dir.clone(),
+                                why: e.to_string(),
+                            }
+                        })?;
+                    set.drop_idle();
+                    let set = std::rc::Rc::new(set);
+                    self.read.borrow_mut().insert((k, side), set.clone());
+                    set
+                }
+            };
+            let score = score(policy, &set, mean_label)
+                .map_err(|source| HeldoutError::Net { part: part.clone(), source })?;
+            out.push(PartScore { part: part.clone(), score });
+        }
+        if !out.is_empty() {
+            let parts: Vec<HeldoutScore> = out.iter().map(|p| p.score).collect();
+            out.push(PartScore {
+                part: ALL_PARTS.into(),
+                score: HeldoutScore::across_parts(&parts),
+            });
+        }
+        Ok(out)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

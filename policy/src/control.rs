@@ -255,12 +255,14 @@ impl<N: Networks> Controller<N> {
     /// caller that makes depth on demand (the simulator's evaluation) may skip it with
     /// [`Self::step_without_sensor`]: the commands are the same.
     pub fn sensor_matters(&self, base: &BaseState) -> bool {
-        let both = BaseState::BUMP_LEFT | BaseState::BUMP_RIGHT;
+        // As `update_recovery` decides: only a bump on exactly one side says which way to turn.
+        let left = base.bumpers & BaseState::BUMP_LEFT != 0;
+        let right = base.bumpers & BaseState::BUMP_RIGHT != 0;
         match self.mode {
             ControlMode::Teleop => false,
             ControlMode::Sensor | ControlMode::SelfSupervised => true,
             _ if self.policy.is_none() => true,
-            _ => self.recovery.is_none() && base.bumpers & both == both,
+            _ => self.recovery.is_none() && base.bumped() && left == right,
         }
     }
 
@@ -271,8 +273,9 @@ impl<N: Networks> Controller<N> {
     }
 
     /// One decision without running π_s, for a step where [`Self::sensor_matters`] is false
-    /// (checked: where it matters, π_s runs on `obs.depth`). The decision's π_s fields are NaN
-    /// and its state is reported as cruising; the command and label are those of [`Self::step`].
+    /// (checked: where it matters, π_s runs on `obs.depth`). The decision's π_s fields and its
+    /// deviation are NaN (so `EPSILON` is never set) and π_s's state is reported as cruising; the
+    /// command and label are those of [`Self::step`].
     pub fn step_without_sensor(
         &mut self,
         obs: &Observation<'_>,

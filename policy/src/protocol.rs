@@ -17,6 +17,11 @@ use std::path::{Path, PathBuf};
 
 use ms3l_schemas::ControlMode;
 
+/// The parts of a live run's held-out set (name, route reversed): the demonstration's scene
+/// driven by the operator forward and reversed, with seeds no other episode of a schedule of
+/// fewer than 990 iterations uses.
+pub const HELDOUT_PARTS: [(&str, bool); 2] = [("seen", false), ("reversed", true)];
+
 /// Paths of one run folder.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct RunLayout {
@@ -38,6 +43,17 @@ impl RunLayout {
     /// D_r.
     pub fn record_dataset(&self) -> PathBuf {
         self.root.join("datasets").join("dr")
+    }
+
+    /// Part `part` of the held-out set: operator episodes no training reads, on which every
+    /// new model is scored.
+    pub fn heldout_dataset(&self, part: &str) -> PathBuf {
+        self.root.join("datasets").join(format!("heldout-{part}"))
+    }
+
+    /// Every part of the held-out set: (name, dataset folder), in [`HELDOUT_PARTS`] order.
+    pub fn heldout_parts(&self) -> Vec<(String, PathBuf)> {
+        HELDOUT_PARTS.iter().map(|(p, _)| (p.to_string(), self.heldout_dataset(p))).collect()
     }
 
     /// Evaluation episodes (recorded for inspection, never trained on).
@@ -118,12 +134,15 @@ pub struct Schedule {
     pub iteration_s: f64,
     /// Length of the evaluation after each training (s; 0 = none).
     pub eval_s: f64,
+    /// Length of each part of the held-out set ([`HELDOUT_PARTS`]; s; 0 = none), driven by the
+    /// operator after D_r and before any training.
+    pub heldout_s: f64,
     /// Base seed; every episode gets its own.
     pub seed: u64,
 }
 
 impl Schedule {
-    /// The phases in order: collection (D_n⁰, D_r), training, then per iteration i = 1..=k an
+    /// The phases in order: collection (D_n⁰, D_r, the held-out parts), training, then per iteration i = 1..=k an
     /// optional evaluation of the current networks, a self-supervised episode into D_nⁱ and
     /// training; a final evaluation.
     pub fn phases(&self, layout: &RunLayout) -> Vec<Phase> {
@@ -149,8 +168,21 @@ impl Schedule {
                 Some(layout.record_dataset()),
                 0,
             ),
-            Phase::Train { iteration: 0 },
         ];
+        if self.heldout_s > 0.0 {
+            for (k, (part, reverse)) in HELDOUT_PARTS.iter().enumerate() {
+                phases.push(episode(
+                    format!("held-out set, {part}"),
+                    ControlMode::Teleop,
+                    self.heldout_s,
+                    self.seed + 2000 + k as u64,
+                    *reverse,
+                    Some(layout.heldout_dataset(part)),
+                    0,
+                ));
+            }
+        }
+        phases.push(Phase::Train { iteration: 0 });
         let eval = |i: u32| {
             episode(
                 format!("evaluation after iteration {i}"),
@@ -203,9 +235,37 @@ mod tests {
             iterations: 2,
             iteration_s: 60.0,
             eval_s: 30.0,
+            heldout_s: 0.0,
             seed: 1,
         };
+        let with_heldout = Schedule { heldout_s: 20.0, ..s }.phases(&layout);
         let phases = s.phases(&layout);
+        // The held-out parts come after D_r, before any training, each into its own folder.
+        assert_eq!(with_heldout.len(), phases.len() + 2);
+        assert_eq!(with_heldout[4..], phases[2..]);
+        let parts: Vec<_> = with_heldout[2..4]
+            .iter()
+            .map(|p| match p {
+                Phase::Episode { mode, reverse, dataset, seconds, .. } => {
+                    (*mode, *reverse, dataset.clone().unwrap(), *seconds)
+                }
+                Phase::Train { .. } => panic!("{p:?}"),
+            })
+            .collect();
+        assert_eq!(
+            parts,
+            [
+                (ControlMode::Teleop, false, PathBuf::from("/r/datasets/heldout-seen"), 20.0),
+                (ControlMode::Teleop, true, PathBuf::from("/r/datasets/heldout-reversed"), 20.0)
+            ]
+        );
+        assert_eq!(
+            layout.heldout_parts().iter().map(|(_, d)| d.clone()).collect::<Vec<_>>(),
+            [
+                PathBuf::from("/r/datasets/heldout-seen"),
+                PathBuf::from("/r/datasets/heldout-reversed")
+            ]
+        );
         let names: Vec<String> = phases
             .iter()
             .map(|p| match p {

@@ -687,7 +687,7 @@ wire_enum! {
 }
 
 /// `trainer/status`: progress of the background trainer.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Pod, Zeroable, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Pod, Zeroable, ZeroCopySend)]
 #[type_name("ms3l::TrainerStatus")]
 #[repr(C)]
 pub struct TrainerStatus {
@@ -709,8 +709,35 @@ pub struct TrainerStatus {
     pub val_loss: f32,
     /// Binary cross-entropy of the recording head.
     pub record_loss: f32,
+    /// The newest announced model's skill ratio on the run's held-out set: its MSE over that of
+    /// always answering the training data's mean label (1: it learned nothing that carries over
+    /// to frames no training saw; 0: perfect), each part weighing the same; carried through the
+    /// next training's progress. NaN until a model was scored, or without a held-out set.
+    pub heldout_skill: f32,
+    /// The same on ω alone.
+    pub heldout_omega_skill: f32,
     /// Training samples in the aggregated dataset.
     pub samples: u64,
+}
+
+impl Default for TrainerStatus {
+    /// Nothing trained yet: zeros, and no held-out score.
+    fn default() -> Self {
+        Self {
+            iteration: 0,
+            epoch: 0,
+            epochs: 0,
+            phase: 0,
+            _pad: [0; 3],
+            progress: 0.0,
+            train_loss: 0.0,
+            val_loss: 0.0,
+            record_loss: 0.0,
+            heldout_skill: f32::NAN,
+            heldout_omega_skill: f32::NAN,
+            samples: 0,
+        }
+    }
 }
 
 impl TrainerStatus {
@@ -870,7 +897,7 @@ assert_layout! {
     PolicyDecision => (92, 4),
     FixedPath => (256, 1),
     ModelAnnounce => (528, 8),
-    TrainerStatus => (40, 8),
+    TrainerStatus => (48, 8),
     SimTruth => (56, 8),
     RunControl => (288, 8),
     RecorderStatus => (312, 8),

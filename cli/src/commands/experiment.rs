@@ -10,7 +10,8 @@ use ms3l_experiment::{Event, ExperimentOptions, run as run_experiment};
 /// comparison) in the simulator and writes the report into `--out`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// `quick` (≈ 30 min for 2 seeds on 2 cores), `selective`, `code`, `paper`, `tiny` (seconds, for tests) or
+    /// `quick` (≈ 25 min for 2 seeds on 2 cores), `paper-cpu` (the paper's schedule, ≈ 1 h a
+    /// seed), `selective`, `code`, `paper`, `tiny` (seconds, for tests) or
     /// a .toml profile; its `[experiment]` section sets the schedule.
     #[arg(long, default_value = "quick")]
     pub preset: String,

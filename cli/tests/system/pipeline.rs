@@ -532,3 +532,75 @@ fn sigterm_stops_the_trainer_between_two_batches_and_announces_nothing() {
     assert!(models.receive().unwrap().is_none(), "a model was announced");
     assert_eq!(layout.latest_model(), None, "a model folder was left");
 }
+
+#[test]
+fn the_live_loop_scores_every_new_model_on_its_held_out_set_and_warm_starts_retraining() {
+    let trainer = r#"[[process]]
+name = "trainer"
+command = "ms3l-trainer"
+args = ["--preset", "quick", "--device", "cpu", "--threads", "1"]
+after = ["sim"]
+ready = { topic = "trainer/status" }
+"#;
+    let processes = format!(
+        "{}\n{}\n{RECORDER}\n{trainer}",
+        sim(r#""--lockstep", "--mode", "teleop""#),
+        inference(r#""--mode", "teleop""#)
+    );
+    let mut set = Set::launch("heldout", &processes);
+    let ipc = set.ipc("test-executor");
+    set.wait_for::<RecorderStatus>(&ipc);
+    set.wait_for::<TrainerStatus>(&ipc);
+    let layout = ms3l_policy::protocol::RunLayout::new(set.run_dir());
+    // The demonstration of `make demo`: shorter ones can teach the net nothing the mean label
+    // does not, and the trainer then rightly refuses to announce it.
+    let schedule = ms3l_policy::protocol::Schedule {
+        demo_s: 90.0,
+        reverse_s: 10.0,
+        heldout_s: 8.0,
+        iterations: 1,
+        iteration_s: 6.0,
+        eval_s: 0.0,
+        seed: 1,
+    };
+    let mut lines: Vec<String> = vec![];
+    let summary =
+        ms3l_protocol::run(&ipc, &layout, &schedule, Limits::default(), |l| lines.push(l.into()))
+            .unwrap_or_else(|e| panic!("{e:#}\n{}", set.log()));
+    // The held-out parts were recorded before any training, each into its own folder.
+    let phases: Vec<&str> = summary.episodes.iter().map(|e| e.phase.as_str()).collect();
+    assert_eq!(phases[2..4], ["held-out set, seen", "held-out set, reversed"], "{phases:?}");
+    for (part, dir) in layout.heldout_parts() {
+        let index = DatasetIndex::read(&dir).unwrap();
+        assert_eq!(index.episodes.len(), 1, "{part}");
+    }
+    assert_eq!(summary.trainings.len(), 2, "{summary:?}");
+    for (k, t) in summary.trainings.iter().enumerate() {
+        assert!(!t.failed, "training {k} failed:\n{}", set.log());
+        let skill = t.heldout_skill.expect("a held-out score");
+        assert!(skill.is_finite() && skill > 0.0, "{t:?}");
+        assert!(t.heldout_omega_skill.is_some_and(f32::is_finite), "{t:?}");
+        // The model folder keeps the scores per part, and the one the status carried.
+        let text = std::fs::read_to_string(layout.model(t.version).join("heldout.json")).unwrap();
+        let parts: Vec<ms3l_learn::heldout::PartScore> = serde_json::from_str(&text).unwrap();
+        let names: Vec<&str> = parts.iter().map(|p| p.part.as_str()).collect();
+        assert_eq!(names, ["seen", "reversed", "all"]);
+        assert_eq!(parts[2].score.skill as f32, skill);
+    }
+    // Printed after each training, for whoever watches.
+    let printed = lines
+        .iter()
+        .filter(|l| l.contains("held-out skill ratio") && !l.contains("no held-out set"))
+        .count();
+    assert_eq!(printed, 2, "{lines:#?}");
+    // The retraining after the self-supervised iteration started from model 1, as the
+    // experiment's do (the quick preset's retrain_epochs).
+    let log = set.log();
+    assert!(
+        log.lines().any(|l| l.contains("warm start") && l.contains("model-0001")),
+        "no warm start in the trainer's log:\n{log}"
+    );
+    drop(ipc);
+    let status = set.stop();
+    assert!(status.success(), "{status:?}");
+}

@@ -33,10 +33,18 @@ pub(super) fn claims(r: &Results) -> Vec<Claim> {
         .iter()
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
     let selects = fractions.iter().all(|&f| (0.02..=0.30).contains(&f));
+    // The paper's own β beside the main line's, where the β study ran it.
+    let at_099 = r
+        .beta_study
+        .iter()
+        .find(|b| (b.beta - 0.99).abs() < 1e-6 && b.beta != r.beta)
+        .map_or(String::new(), |b| {
+            format!("; β 0.99 at iteration {}: {}", r.config.beta_iteration, pct(b.fraction))
+        });
     c.push(claim(
         "The recording policy keeps a small fraction of the self-supervised frames",
         "351–853 of 7,500 per iteration (4.7–11.4 %)",
-        format!("{}–{} per iteration (β {})", pct(lo), pct(hi), r.beta),
+        format!("{}–{} per iteration (β {}){at_099}", pct(lo), pct(hi), r.beta),
         if selects { "reproduces" } else { "does not reproduce" },
     ));
     // 2. DAgger needs more samples.
@@ -99,6 +107,37 @@ pub(super) fn claims(r: &Results) -> Vec<Claim> {
                 ));
             }
         }
+    }
+    // 3c. What the iterations do on frames of a scene no training used (not a claim of the
+    // paper, which had no such set; the learning's question: does the net generalise).
+    let unseen = |i: u32| -> Vec<f64> {
+        r.heldout
+            .iter()
+            .filter(|h| h.line == "ms3l" && h.iteration == i && h.part == "unseen")
+            .map(|h| h.score.skill)
+            .filter(|x| x.is_finite())
+            .collect()
+    };
+    let (before, after) = (unseen(0), unseen(k));
+    if !before.is_empty() && !after.is_empty() {
+        let (d, lo, hi) = welch(&before, &after);
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        c.push(claim(
+            "The self-supervised iterations carry over to a scene no training used: π_θn's held-out skill ratio there falls (lower is better)",
+            "not measured (implied by deploying the net in new places)",
+            format!(
+                "unseen scene, iteration 0: {:.2}, iteration {k}: {:.2} (1 = the mean label); fall {d:+.2}, 95 % CI [{lo:+.2}, {hi:+.2}]",
+                mean(&before),
+                mean(&after)
+            ),
+            if lo > 0.0 {
+                "reproduces"
+            } else if hi < 0.0 {
+                "does not reproduce"
+            } else {
+                "inconclusive"
+            },
+        ));
     }
     // 4. ω of the self-supervised data is spread.
     if let Some((_, _, zero0)) = r.omega.first() {
@@ -198,12 +237,14 @@ pub(super) fn claims(r: &Results) -> Vec<Claim> {
             all_of(&rows),
         ));
     }
-    let busy: Vec<_> =
-        per_task("operator", "ms3l").into_iter().filter(|r| r.0 == Task::BusyHallway).collect();
+    let busy: Vec<_> = per_task("operator", "ms3l")
+        .into_iter()
+        .filter(|r| matches!(r.0, Task::BusyHallway | Task::Classroom))
+        .collect();
     if !busy.is_empty() {
         c.push(claim(
-            "The operator is (slightly) better than MS3L in the busy hallway",
-            "human slightly higher in the first task",
+            "The operator is (slightly) better than MS3L in the busy hallway and the classroom",
+            "human slightly higher in the first task; MS3L \"near-human\" in the first two",
             describe(&busy),
             all_of(&busy),
         ));

@@ -296,3 +296,81 @@ fn a_stop_request_ends_training_after_the_current_batch_and_bad_data_is_an_error
     let e = train::train_nav(&mut wrong, &data, &cfg, &mut Hooks::default()).unwrap_err();
     assert!(e.to_string().contains("the networks take"), "{e}");
 }
+
+/// Writes `frames` operator frames of the two kinds into a dataset folder (HWC images, as the
+/// recorder stores them), labelled by `turn_label`.
+fn write_part(dir: &std::path::Path, frames: usize, seed: u64) {
+    use ms3l_formats::dataset::{DatasetWriter, EpisodeMeta, Frame};
+    use ms3l_formats::sample::SampleRecord;
+    let mut ds = DatasetWriter::open(dir).unwrap();
+    let mut ep = ds.begin(EpisodeMeta { mode: "teleop".into(), ..Default::default() }).unwrap();
+    for f in 0..frames {
+        let kind = f % 2;
+        let chw = image(kind, seed * 1_000_003 + f as u64);
+        let n = SIDE * SIDE;
+        let hwc: Vec<u8> = (0..n * 3).map(|k| chw[(k % 3) * n + k / 3]).collect();
+        let (label, source) = turn_label(kind);
+        let record = SampleRecord {
+            frame_seq: f as u64,
+            stamp_ns: 1_000_000_000 + f as u64 * 33_333_333,
+            mode: "teleop".into(),
+            label,
+            label_source: source,
+            human: Some(label),
+            sensor: [1.0, 0.0],
+            sensor_state: "DepthForward".into(),
+            sensor_reason: "Clear".into(),
+            nav: None,
+            executed: label,
+            executed_source: "human".into(),
+            p_record: None,
+            deviation: None,
+            sonar_m: [None, None],
+        };
+        let frame = Frame {
+            image: &hwc,
+            image_size: (SIDE as u32, SIDE as u32),
+            depth: None,
+            record: &record,
+        };
+        ep.write(&frame).unwrap();
+    }
+    ds.finish(ep).unwrap();
+}
+
+#[test]
+fn a_heldout_set_scores_each_part_with_an_episode_and_all_of_them() {
+    let _turn = torch_turn();
+    tch::set_num_threads(1);
+    let root = std::env::temp_dir().join(format!("ms3l-heldout-set-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let (seen, missing) = (root.join("seen"), root.join("missing"));
+    write_part(&seen, 24, 3);
+    let set = ms3l_learn::heldout::HeldoutSet::new(vec![
+        ("seen".into(), seen.clone()),
+        ("unseen".into(), missing.clone()),
+    ]);
+    // A net trained on the two kinds beats the mean label on frames it never saw.
+    let data = set_of_turns();
+    tch::manual_seed(5);
+    let mut policy = Policy::new(Arch::Code, SIDE as i64, Device::Cpu);
+    train::train_nav(&mut policy, &data, &config(), &mut Hooks::default()).unwrap();
+    let mean = ms3l_learn::heldout::mean_label(&data);
+    let scores = set.score(&policy, mean).unwrap();
+    let names: Vec<&str> = scores.iter().map(|p| p.part.as_str()).collect();
+    assert_eq!(names, ["seen", ms3l_learn::heldout::ALL_PARTS], "the empty part is skipped");
+    let direct = SampleSet::load(std::slice::from_ref(&seen), SIDE).unwrap();
+    let expected = ms3l_learn::heldout::score(&policy, &direct, mean).unwrap();
+    assert_eq!(scores[0].score, expected);
+    assert_eq!(scores[0].score.samples, 24);
+    assert!(scores[0].score.skill < 0.5, "{:?}", scores[0].score);
+    assert_eq!(scores[1].score.skill, scores[0].score.skill);
+    // A part whose episodes are gone is skipped, not an error.
+    std::fs::remove_dir_all(&seen).unwrap();
+    assert!(set.score(&policy, mean).unwrap().is_empty());
+    std::fs::remove_dir_all(&root).unwrap();
+}
+
+fn set_of_turns() -> SampleSet {
+    set(6, 8, 9, turn_label)
+}

@@ -30,6 +30,10 @@ pub struct Args {
     /// Seconds of the autonomous evaluation after each training (0: none).
     #[arg(long, default_value_t = 30.0)]
     pub eval_s: f64,
+    /// Seconds of each part of the held-out set (the route forward and reversed, other seeds),
+    /// on which the trainer scores every new model (0: none).
+    #[arg(long, default_value_t = 30.0)]
+    pub heldout_s: f64,
     /// Base seed of the episodes.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -50,6 +54,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         iterations: args.iterations,
         iteration_s: args.iteration_s,
         eval_s: args.eval_s,
+        heldout_s: args.heldout_s,
         seed: args.seed,
     };
     let ipc = Ipc::new("executor").context("join the iceoryx2 domain")?;

@@ -52,6 +52,10 @@ pub struct TrainOutcome {
     pub samples: u64,
     /// Navigation validation loss.
     pub val_loss: f32,
+    /// The new model's skill ratio on the held-out set (`None`: none scored).
+    pub heldout_skill: Option<f32>,
+    /// The same on ω alone.
+    pub heldout_omega_skill: Option<f32>,
     /// Wall time (s).
     pub seconds: f64,
 }
@@ -207,6 +211,8 @@ impl Executor {
             failed: announce.is_none(),
             samples: status.samples,
             val_loss: status.val_loss,
+            heldout_skill: finite(status.heldout_skill).filter(|_| announce.is_some()),
+            heldout_omega_skill: finite(status.heldout_omega_skill).filter(|_| announce.is_some()),
             seconds: started.elapsed().as_secs_f64(),
         })
     }
@@ -256,12 +262,32 @@ pub fn run(
                         "  model {} announced after {:.0} s ({} samples, nav val MSE {:.4})",
                         t.version, t.seconds, t.samples, t.val_loss
                     ));
+                    progress(&heldout_line(&t));
                 }
                 summary.trainings.push(t);
             }
         }
     }
     Ok(summary)
+}
+
+fn finite(x: f32) -> Option<f32> {
+    x.is_finite().then_some(x)
+}
+
+/// The held-out line printed after a training, so whoever watches sees whether the net learned.
+fn heldout_line(t: &TrainOutcome) -> String {
+    match (t.heldout_skill, t.heldout_omega_skill) {
+        (Some(s), Some(w)) => format!(
+            "  held-out skill ratio {s:.2} (ω {w:.2}): {}",
+            if s < 1.0 {
+                "better than always answering the mean label"
+            } else {
+                "no better than always answering the mean label"
+            }
+        ),
+        _ => "  held-out skill ratio: no held-out set scored".into(),
+    }
 }
 
 fn fmt1(x: f64) -> String {
@@ -405,18 +431,25 @@ pub fn table(summary: &Summary) -> String {
         ));
     }
     out.push_str(
-        "\n| training after iteration | model | samples | nav val MSE | s |\n|---|---|---|---|---|\n",
+        "\n| training after iteration | model | samples | nav val MSE | held-out skill | held-out ω skill | s |\n|---|---|---|---|---|---|---|\n",
     );
     for t in &summary.trainings {
         if t.failed {
             out.push_str(&format!(
-                "| {} | failed: {} stays | - | - | {:.0} |\n",
+                "| {} | failed: {} stays | - | - | - | - | {:.0} |\n",
                 t.iteration, t.version, t.seconds
             ));
         } else {
+            let skill = |x: Option<f32>| x.map_or("-".into(), |x| format!("{x:.2}"));
             out.push_str(&format!(
-                "| {} | {} | {} | {:.4} | {:.0} |\n",
-                t.iteration, t.version, t.samples, t.val_loss, t.seconds
+                "| {} | {} | {} | {:.4} | {} | {} | {:.0} |\n",
+                t.iteration,
+                t.version,
+                t.samples,
+                t.val_loss,
+                skill(t.heldout_skill),
+                skill(t.heldout_omega_skill),
+                t.seconds
             ));
         }
     }

@@ -1,7 +1,8 @@
 //! `ms3l-trainer`: the lowest-priority process of the set. When `run/control` says an iteration's
 //! data is closed, it trains π_θn on the aggregated D_n, then π_θr on D_r ∪ D_n with ε from the new
-//! π_θn, into the next versioned folder (`models/model-0001/`, …), complete before it is announced
-//! on `policy/model`. Progress goes to `trainer/status`. SIGTERM stops it between two batches; the
+//! π_θn, into the next versioned folder (`models/model-0001/`, …), scores π_θn on the run's
+//! held-out set (`datasets/heldout-*`, when the executor recorded one) into the folder's
+//! `heldout.json` and `trainer/status`, and announces the complete folder on `policy/model`. Progress goes to `trainer/status`. SIGTERM stops it between two batches; the
 //! last announced model stays the active one.
 
 use std::path::PathBuf;
@@ -18,7 +19,7 @@ use ms3l_policy::profile::Profile;
 use ms3l_policy::protocol::RunLayout;
 use ms3l_runtime::priority;
 use ms3l_schemas::*;
-use ms3l_trainer::{announcement, job_for};
+use ms3l_trainer::{announcement, job_for, score_heldout};
 
 #[derive(Parser)]
 #[command(name = "ms3l-trainer", version, about = "Retrains the networks from recorded data")]
@@ -67,6 +68,11 @@ fn main() -> Result<()> {
     let model = ipc.publisher::<ModelAnnounce>()?;
     tracing::info!(prefix = ipc.config().prefix(), run = %root.display(), threads, "trainer up");
     status.publish_now(&TrainerStatus::default())?;
+    // Read once, scored after every training.
+    let heldout_set = ms3l_learn::heldout::HeldoutSet::new(layout.heldout_parts());
+    let mut announced: Option<PathBuf> = None;
+    // The last announced model's held-out skill ratio (overall, ω).
+    let mut scored = (f32::NAN, f32::NAN);
     while !shutdown::requested() {
         let Some((_, c)) = control.wait(Duration::from_millis(200))? else { continue };
         match c.command() {
@@ -77,7 +83,22 @@ fn main() -> Result<()> {
                 continue;
             }
         }
-        let (version, job) = job_for(&layout, c.iteration, &profile.train, args.device);
+        // The model inference runs: the last one announced, or after a restart the newest
+        // complete folder.
+        let active = announced.clone().or_else(|| {
+            layout.latest_model().map(|(_, dir)| dir).filter(|dir| {
+                dir.join(ms3l_learn::policy::NAV_FILE).is_file()
+                    && dir.join(ms3l_learn::policy::RECORD_FILE).is_file()
+            })
+        });
+        let (version, job) = job_for(
+            &layout,
+            c.iteration,
+            &profile.train,
+            profile.experiment.retrain_epochs,
+            active.as_deref(),
+            args.device,
+        );
         tracing::info!(
             iteration = c.iteration,
             version,
@@ -98,7 +119,10 @@ fn main() -> Result<()> {
             last_batch_end = Some(Instant::now());
             // At most 10 reports a second: the visualizer wants progress, not every batch.
             if last_status.elapsed() >= Duration::from_millis(100) {
-                let _ = status.publish_now(s);
+                // The running model's held-out score stays visible while the next one trains.
+                let s =
+                    TrainerStatus { heldout_skill: scored.0, heldout_omega_skill: scored.1, ..*s };
+                let _ = status.publish_now(&s);
                 last_status = Instant::now();
             }
         };
@@ -107,7 +131,9 @@ fn main() -> Result<()> {
             status: Some(&mut on_status),
             stop: Some(shutdown::flag()),
         };
+        let mut mean_label = None;
         let result = retrain::run(&job, &mut hooks, |data| {
+            mean_label = Some(data.mean_label);
             tracing::info!(
                 nav = data.nav,
                 record = data.record,
@@ -117,6 +143,29 @@ fn main() -> Result<()> {
         });
         match result {
             Ok(report) => {
+                // Scored before the announcement, so the status that goes with it carries it.
+                let heldout = match (mean_label, ms3l_learn::device::pick(args.device)) {
+                    (Some(mean), Ok(device)) => {
+                        match score_heldout(&job.out, &heldout_set, mean, device) {
+                            Ok(score) => score,
+                            Err(e) => {
+                                tracing::warn!(error = %format!("{e:#}"), "held-out set not scored");
+                                None
+                            }
+                        }
+                    }
+                    _ => None,
+                };
+                if let Some(h) = &heldout {
+                    tracing::info!(
+                        version,
+                        skill = h.skill,
+                        omega_skill = h.omega_skill,
+                        turn_sign_agreement = h.turn_sign_agreement,
+                        frames = h.samples,
+                        "held-out set scored (skill < 1: better than the mean label)"
+                    );
+                }
                 let idle = TrainerStatus {
                     iteration: c.iteration,
                     phase: TrainerPhase::Idle.raw(),
@@ -125,6 +174,8 @@ fn main() -> Result<()> {
                     train_loss: report.nav_kept().map_or(f32::NAN, |e| e.train_loss as f32),
                     val_loss: report.nav_kept().map_or(f32::NAN, |e| e.val_loss as f32),
                     record_loss: report.record_kept().map_or(f32::NAN, |e| e.val_loss as f32),
+                    heldout_skill: heldout.map_or(f32::NAN, |h| h.skill as f32),
+                    heldout_omega_skill: heldout.map_or(f32::NAN, |h| h.omega_skill as f32),
                     ..Default::default()
                 };
                 // The final status goes first, so whoever waits for the model finds it current.
@@ -132,6 +183,8 @@ fn main() -> Result<()> {
                 let announce =
                     announcement(version, c.iteration, &job.out).context("naming the new model")?;
                 model.publish_now(&announce)?;
+                announced = Some(job.out.clone());
+                scored = (idle.heldout_skill, idle.heldout_omega_skill);
                 tracing::info!(
                     version,
                     dir = %job.out.display(),

@@ -418,6 +418,10 @@ pub struct TrainerStatusJson {
     pub val_loss: f32,
     /// Binary cross-entropy of the recording head.
     pub record_loss: f32,
+    /// The newest model's skill ratio on the held-out set (null: none scored yet).
+    pub heldout_skill: Option<f32>,
+    /// The same on ω alone.
+    pub heldout_omega_skill: Option<f32>,
     /// Training samples in the aggregated dataset.
     pub samples: u64,
 }
@@ -435,6 +439,8 @@ impl TrainerStatusJson {
             train_loss: t.train_loss,
             val_loss: t.val_loss,
             record_loss: t.record_loss,
+            heldout_skill: t.heldout_skill.is_finite().then_some(t.heldout_skill),
+            heldout_omega_skill: t.heldout_omega_skill.is_finite().then_some(t.heldout_omega_skill),
             samples: t.samples,
         }
     }
@@ -448,6 +454,8 @@ impl JsonMessage for TrainerStatusJson {
             train_loss: 0.5,
             val_loss: 0.5,
             record_loss: 0.5,
+            heldout_skill: 0.8,
+            heldout_omega_skill: 0.9,
             ..TrainerStatus::default()
         };
         Self { header: HeaderJson::example(), ..Self::new(&Header::default(), &t) }
