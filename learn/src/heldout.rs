@@ -230,7 +230,7 @@ impl HeldoutSet {
         let side = policy.input() as usize;
         let mut out = vec![];
         for (k, (part, dir)) in self.parts.iter().enumerate() {
-            if !ms3l_formats::dataset::episode_files(dir).is_ok_and(|f| !f.is_empty()) {
+            if !ms3l_policy::protocol::has_episodes(dir) {
                 continue;
             }
             let cached = self.read.borrow().get(&(k, side)).cloned();

@@ -121,6 +121,20 @@ fn random_model(dir: &Path, seed: i64) -> PathBuf {
     out
 }
 
+/// The lockstep simulator and inference in teleop, then `rest` (the recorder and whatever else
+/// the test runs); the set and the test's executor node, once the recorder has reported.
+fn teleop_set(tag: &str, rest: &str) -> (Set, Ipc) {
+    let processes = format!(
+        "{}\n{}\n{rest}",
+        sim(r#""--lockstep", "--mode", "teleop""#),
+        inference(r#""--mode", "teleop""#)
+    );
+    let set = Set::launch(tag, &processes);
+    let ipc = set.ipc("test-executor");
+    set.wait_for::<RecorderStatus>(&ipc);
+    (set, ipc)
+}
+
 fn spec(mode: ControlMode, frames: u64, dataset: Option<PathBuf>) -> EpisodeSpec {
     EpisodeSpec {
         name: mode.as_str().into(),
@@ -137,14 +151,7 @@ fn spec(mode: ControlMode, frames: u64, dataset: Option<PathBuf>) -> EpisodeSpec
 fn a_teleop_episode_through_the_set_lands_in_a_dataset_and_sigint_leaves_nothing() {
     // The recorder also keeps the full log of every topic.
     let recorder = RECORDER.replace(r#""16"]"#, r#""16", "--full", "full"]"#);
-    let processes = format!(
-        "{}\n{}\n{recorder}",
-        sim(r#""--lockstep", "--mode", "teleop""#),
-        inference(r#""--mode", "teleop""#)
-    );
-    let mut set = Set::launch("teleop", &processes);
-    let ipc = set.ipc("test-executor");
-    set.wait_for::<RecorderStatus>(&ipc);
+    let (mut set, ipc) = teleop_set("teleop", &recorder);
     let dataset = set.run_dir().join("datasets/demo");
     let mut executor = Executor::new(&ipc, Limits::default()).unwrap();
     let frames = 120;
@@ -342,14 +349,7 @@ fn hot_reload_switches_networks_at_one_frame_and_misses_none_in_real_time() {
 fn a_recorder_killed_mid_episode_leaves_files_python_mcap_reads_and_a_consistent_index() {
     let python = Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python");
     assert!(python.is_file(), "{} missing: `make test` creates the .venv", python.display());
-    let processes = format!(
-        "{}\n{}\n{RECORDER}",
-        sim(r#""--lockstep", "--mode", "teleop""#),
-        inference(r#""--mode", "teleop""#)
-    );
-    let set = Set::launch("kill", &processes);
-    let ipc = set.ipc("test-executor");
-    set.wait_for::<RecorderStatus>(&ipc);
+    let (set, ipc) = teleop_set("kill", RECORDER);
     let dataset = set.run_dir().join("datasets/demo");
     let mut executor = Executor::new(&ipc, Limits::default()).unwrap();
     let closed = executor.episode(&spec(ControlMode::Teleop, 60, Some(dataset.clone()))).unwrap();
@@ -459,14 +459,7 @@ fn the_shipped_launch_files_parse_and_name_built_programs() {
 #[test]
 fn sigterm_stops_the_trainer_between_two_batches_and_announces_nothing() {
     // A dataset to train on: a short teleop episode through the set.
-    let processes = format!(
-        "{}\n{}\n{RECORDER}",
-        sim(r#""--lockstep", "--mode", "teleop""#),
-        inference(r#""--mode", "teleop""#)
-    );
-    let set = Set::launch("trainer-stop", &processes);
-    let ipc = set.ipc("test-executor");
-    set.wait_for::<RecorderStatus>(&ipc);
+    let (set, ipc) = teleop_set("trainer-stop", RECORDER);
     let layout = ms3l_policy::protocol::RunLayout::new(set.run_dir());
     let mut executor = Executor::new(&ipc, Limits::default()).unwrap();
     executor.episode(&spec(ControlMode::Teleop, 200, Some(layout.nav_dataset(0)))).unwrap();
@@ -542,14 +535,7 @@ args = ["--preset", "quick", "--device", "cpu", "--threads", "1"]
 after = ["sim"]
 ready = { topic = "trainer/status" }
 "#;
-    let processes = format!(
-        "{}\n{}\n{RECORDER}\n{trainer}",
-        sim(r#""--lockstep", "--mode", "teleop""#),
-        inference(r#""--mode", "teleop""#)
-    );
-    let mut set = Set::launch("heldout", &processes);
-    let ipc = set.ipc("test-executor");
-    set.wait_for::<RecorderStatus>(&ipc);
+    let (mut set, ipc) = teleop_set("heldout", &format!("{RECORDER}\n{trainer}"));
     set.wait_for::<TrainerStatus>(&ipc);
     let layout = ms3l_policy::protocol::RunLayout::new(set.run_dir());
     // The demonstration of `make demo`: shorter ones can teach the net nothing the mean label
