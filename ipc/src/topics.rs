@@ -113,6 +113,21 @@ pub const RUN_CONTROL: TopicSpec =
 pub const RECORDER_STATUS: TopicSpec =
     TopicSpec { max_buffer: 16, ..TopicSpec::new("recorder/status") };
 
+/// `health/heartbeat`: every process of a launch beats here (its pid in the payload), the
+/// launcher listens. Not in [`MESSAGE_TOPICS`]: a liveness signal of this run's processes, which
+/// the full log does not record and replay must not republish.
+pub const HEARTBEAT: TopicSpec = TopicSpec {
+    max_publishers: 32,
+    max_subscribers: 4,
+    max_buffer: 8,
+    history: 0,
+    ..TopicSpec::new("health/heartbeat")
+};
+
+impl Message for ms3l_schemas::Heartbeat {
+    const TOPIC: TopicSpec = HEARTBEAT;
+}
+
 /// Image topics, in the order the doctor reports them.
 pub const IMAGE_TOPICS: [TopicSpec; 2] = [CAMERA_LEFT, CAMERA_DEPTH];
 

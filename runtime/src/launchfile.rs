@@ -15,8 +15,10 @@
 //! priority = "realtime"        # realtime | normal | background
 //! restart = "on-failure"       # never | on-failure | always
 //! backoff_ms = 500             # first restart delay, doubled each time
-//! max_restarts = 3
+//! max_restarts = 3             # restarts in a row; one that then runs `stable_s` starts over
+//! stable_s = 60
 //! ready = { topic = "camera/left" }   # its first sample; absent: ready once started
+//! heartbeat_ms = 500           # no beat on health/heartbeat this long: killed, restarted per policy
 //!
 //! [[process]]
 //! name = "inference"
@@ -74,9 +76,19 @@ pub struct ProcessSpec {
     /// Delay before the first restart (ms), doubled for each further one.
     #[serde(default = "default_backoff_ms")]
     pub backoff_ms: u64,
-    /// Restarts allowed before the process counts as failed.
+    /// Restarts in a row allowed before the process counts as failed.
     #[serde(default = "default_max_restarts")]
     pub max_restarts: u32,
+    /// A process that has run this long since its last (re)start counts as recovered: its
+    /// restart count and backoff start over, so a robot that runs for hours is not given up on
+    /// for faults hours apart.
+    #[serde(default = "default_stable_s")]
+    pub stable_s: f64,
+    /// Liveness: the process beats on `health/heartbeat` (`ms3l_runtime::heartbeat`); silent
+    /// this long (ms) once it has beaten, or this long past `ready`'s timeout before its first
+    /// beat, it counts as hung: SIGKILL, then its restart policy. `None`: not watched.
+    #[serde(default)]
+    pub heartbeat_ms: Option<u64>,
     /// Readiness; `None`: ready once started.
     #[serde(default)]
     pub ready: Option<Ready>,
@@ -96,6 +108,14 @@ fn default_backoff_ms() -> u64 {
 fn default_max_restarts() -> u32 {
     3
 }
+
+fn default_stable_s() -> f64 {
+    60.0
+}
+
+/// The shortest heartbeat timeout a launch file may ask for: two beat periods, so one late wake-up
+/// of a loaded machine is not a hang.
+pub const MIN_HEARTBEAT_MS: u64 = 2 * ms3l_schemas::Heartbeat::PERIOD_MS;
 
 /// `[launch]`.
 #[derive(Debug, Clone, PartialEq, serde::Deserialize)]
@@ -224,6 +244,23 @@ impl LaunchFile {
                     ),
                 ));
             }
+            if let Some(ms) = p.heartbeat_ms
+                && ms < MIN_HEARTBEAT_MS
+            {
+                return Err(invalid(
+                    line,
+                    format!(
+                        "process {:?}: heartbeat_ms = {ms} is under {MIN_HEARTBEAT_MS} (two beat periods)",
+                        p.name
+                    ),
+                ));
+            }
+            if !(p.stable_s.is_finite() && p.stable_s >= 0.0) {
+                return Err(invalid(
+                    line,
+                    format!("process {:?}: stable_s = {} is not a duration", p.name, p.stable_s),
+                ));
+            }
             if p.env.contains_key("MS3L_IPC_PREFIX") {
                 return Err(invalid(
                     line,
@@ -349,6 +386,10 @@ after = ["inference"]
             (PriorityClass::Background, Restart::Always)
         );
         assert_eq!((trainer.backoff_ms, trainer.max_restarts), (100, 10));
+        assert_eq!((sim.stable_s, sim.heartbeat_ms), (60.0, None), "unwatched by default");
+        let watched = SIM.replace("max_restarts = 10", "max_restarts = 10\nheartbeat_ms = 30000");
+        let f = LaunchFile::parse(&watched, "sim.toml").unwrap();
+        assert_eq!(f.processes[2].heartbeat_ms, Some(30_000));
     }
 
     #[test]
@@ -403,6 +444,10 @@ after = ["inference"]
             &SIM.replace("env = { RUST_LOG = \"info\" }", "env = { MS3L_IPC_PREFIX = \"x_\" }"),
         );
         assert!(e.contains("[launch] prefix"), "{e}");
+        let e = error(&SIM.replace("max_restarts = 10", "max_restarts = 10\nheartbeat_ms = 150"));
+        assert!(e.contains("line 19:") && e.contains("heartbeat_ms = 150 is under 200"), "{e}");
+        let e = error(&SIM.replace("max_restarts = 10", "max_restarts = 10\nstable_s = -1"));
+        assert!(e.contains("stable_s = -1 is not a duration"), "{e}");
         assert!(error("process = []\n[launch]\nname = \"x\"\n").contains("no [[process]]"));
         assert!(error("[launch]\nname = \"x\"\n").contains("process"));
     }

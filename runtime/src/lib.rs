@@ -5,6 +5,7 @@
 
 pub mod alloc_count;
 pub mod freshness;
+pub mod heartbeat;
 pub mod inputs;
 pub mod join;
 pub mod launchfile;

@@ -5,6 +5,12 @@
 //! every child as `MS3L_IPC_PREFIX`; when the set is down, nodes of dead children are cleaned and the
 //! prefix's files removed.
 //!
+//! Liveness: a process with `heartbeat_ms` is watched on `health/heartbeat` (each beat carries its
+//! pid); one silent past its timeout is hung (stopped, deadlocked, stuck in a call): it gets
+//! SIGKILL and its restart policy, and the log says how long it was silent and how long it took
+//! to beat again. A process that ran `stable_s` counts as recovered and its restart count starts
+//! over.
+//!
 //! Priority classes: `background` is applied by the supervisor to the whole child (SCHED_IDLE, else
 //! nice 19, before `exec`); `realtime` is passed as `MS3L_PRIORITY_CLASS=realtime`, for the process
 //! to apply to its control thread only (its libtorch or worker threads must stay at normal priority).
@@ -18,13 +24,20 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use ms3l_ipc::{Delivery, Ipc, IpcConfig, IpcError, Message, topics};
+use std::collections::VecDeque;
+
+use ms3l_ipc::{Delivery, Ipc, IpcConfig, IpcError, Message, Subscriber, topics};
+use ms3l_schemas::Heartbeat;
 
 use crate::launchfile::{LaunchFile, ProcessSpec, Ready, Restart};
 use crate::priority::PriorityClass;
 
 /// How long a stopping child gets between SIGTERM and SIGKILL.
 pub const STOP_GRACE: Duration = Duration::from_secs(5);
+
+/// How often the supervisor looks at heartbeats and due restarts: a hung process is killed at
+/// most this long after its timeout.
+pub const TICK: Duration = Duration::from_millis(20);
 
 /// Where and how a launch runs.
 #[derive(Debug, Clone)]
@@ -173,6 +186,23 @@ struct Running {
     restarts: u32,
     /// Still running (no `Exited` received for this generation).
     alive: bool,
+    started: Instant,
+    /// Its last beat on `health/heartbeat`.
+    last_beat: Option<Instant>,
+    /// When the supervisor killed this generation for silence, and how long it had been silent.
+    killed_hung: Option<(Instant, Duration)>,
+    /// When an earlier generation was killed for silence and this one has not beaten yet.
+    recovering_since: Option<Instant>,
+}
+
+/// What the supervisor does after a child's exit.
+enum AfterExit {
+    /// Nothing (an old generation, or an end the policy accepts).
+    Nothing,
+    /// Start it again at this instant, as restart number `restarts`.
+    Restart { index: usize, at: Instant, restarts: u32 },
+    /// The launch is over (a process with `ends_launch` succeeded).
+    EndLaunch,
 }
 
 /// Copies a child's output line by line to our stream and its log, prefixed with its name.
@@ -206,6 +236,10 @@ pub struct Supervisor<'a> {
     running: Vec<Option<Running>>,
     events_tx: mpsc::Sender<Exited>,
     events: mpsc::Receiver<Exited>,
+    /// Exits seen while waiting for another process to become ready, handled by `watch`.
+    deferred: VecDeque<Exited>,
+    /// `health/heartbeat`, subscribed before the first process starts.
+    beats: Option<Subscriber<Heartbeat>>,
 }
 
 impl<'a> Supervisor<'a> {
@@ -227,7 +261,15 @@ impl<'a> Supervisor<'a> {
         std::fs::write(&prefix, format!("{}\n", options.ipc.prefix())).map_err(io(&prefix))?;
         let (events_tx, events) = mpsc::channel();
         let running = file.processes.iter().map(|_| None).collect();
-        Ok(Self { file, options, running, events_tx, events })
+        Ok(Self {
+            file,
+            options,
+            running,
+            events_tx,
+            events,
+            deferred: VecDeque::new(),
+            beats: None,
+        })
     }
 
     fn spawn(&mut self, index: usize, restarts: u32) -> Result<(), SupervisorError> {
@@ -265,7 +307,10 @@ impl<'a> Supervisor<'a> {
         if let Some(err) = child.stderr.take() {
             pump(spec.name.clone(), err, log, true);
         }
-        let generation = self.running[index].as_ref().map_or(0, |r| r.generation + 1);
+        let previous = self.running[index].as_ref();
+        let generation = previous.map_or(0, |r| r.generation + 1);
+        let recovering_since =
+            previous.and_then(|r| r.killed_hung.map(|(at, _)| at).or(r.recovering_since));
         let pid = child.id();
         let tx = self.events_tx.clone();
         std::thread::spawn(move || {
@@ -273,7 +318,16 @@ impl<'a> Supervisor<'a> {
             let _ = tx.send(Exited { index, generation, status });
         });
         tracing::info!(process = %spec.name, pid, restarts, "started");
-        self.running[index] = Some(Running { pid, generation, restarts, alive: true });
+        self.running[index] = Some(Running {
+            pid,
+            generation,
+            restarts,
+            alive: true,
+            started: Instant::now(),
+            last_beat: None,
+            killed_hung: None,
+            recovering_since,
+        });
         Ok(())
     }
 
@@ -304,13 +358,16 @@ impl<'a> Supervisor<'a> {
                 tracing::info!(process = %name, topic, "ready");
                 return Ok(());
             }
-            if let Ok(ev) = self.events.try_recv() {
-                self.mark_exited(&ev);
+            while let Ok(ev) = self.events.try_recv() {
                 if ev.index == index {
+                    self.mark_exited(&ev);
                     let status = ev.status.map_or_else(|e| e.to_string(), describe);
                     return Err(SupervisorError::DiedStarting { name, status });
                 }
+                // Another process ended meanwhile: `watch` applies its policy.
+                self.deferred.push_back(ev);
             }
+            self.check_heartbeats();
             if ms3l_ipc::shutdown::requested() {
                 return Ok(());
             }
@@ -338,6 +395,14 @@ impl<'a> Supervisor<'a> {
         let ipc = Ipc::with_config("ms3l-launch", self.options.ipc.clone()).map_err(|source| {
             SupervisorError::Probe { name: "launch".into(), topic: String::new(), source }
         })?;
+        let beats = ipc.subscriber::<Heartbeat>(Delivery::Buffered(8)).map_err(|source| {
+            SupervisorError::Probe {
+                name: "launch".into(),
+                topic: topics::HEARTBEAT.name.into(),
+                source,
+            }
+        })?;
+        self.beats = Some(beats);
         let mut result = Ok(());
         for &index in &self.file.start_order.clone() {
             if ms3l_ipc::shutdown::requested() {
@@ -352,75 +417,159 @@ impl<'a> Supervisor<'a> {
             result = self.watch(&ipc);
         }
         self.stop_all();
+        self.beats = None;
         drop(ipc);
         self.clean_ipc();
         result
     }
 
-    /// Waits for exits and restarts per policy until a stop request or a final failure.
+    /// Waits for exits and hangs and restarts per policy until a stop request or a final failure.
     fn watch(&mut self, ipc: &Ipc) -> Result<(), SupervisorError> {
+        // Restarts waiting out their backoff, so the others stay watched meanwhile.
+        let mut due: Vec<(usize, Instant, u32)> = Vec::new();
         while !ms3l_ipc::shutdown::requested() {
-            let Ok(ev) = self.events.recv_timeout(Duration::from_millis(100)) else { continue };
-            let Some(r) = self.running[ev.index].as_ref() else { continue };
-            if r.generation != ev.generation {
-                continue;
-            }
-            let restarts = r.restarts;
-            self.mark_exited(&ev);
-            let spec = &self.file.processes[ev.index];
-            let name = spec.name.clone();
-            let (ok, status) = match &ev.status {
-                Ok(s) => (s.success(), describe(*s)),
-                Err(e) => (false, e.to_string()),
-            };
-            // What the dead child held in shared memory is reclaimed now, so a restarted one (or a
-            // tool) can take its place in the services' publisher and subscriber slots.
-            match ipc.cleanup_dead_nodes() {
-                Ok(report) if report.cleaned > 0 => {
-                    tracing::debug!(process = %name, nodes = report.cleaned, "dead nodes cleaned")
+            let ev = self.deferred.pop_front().or_else(|| self.events.recv_timeout(TICK).ok());
+            if let Some(ev) = ev {
+                match self.after_exit(&ev, ipc)? {
+                    AfterExit::Nothing => {}
+                    AfterExit::EndLaunch => return Ok(()),
+                    AfterExit::Restart { index, at, restarts } => due.push((index, at, restarts)),
                 }
-                Ok(_) => {}
-                Err(e) => tracing::warn!(process = %name, "cleaning dead nodes: {e}"),
             }
-            if spec.ends_launch {
-                if ok {
-                    tracing::info!(process = %name, "exited ({status}): the launch ends");
-                    return Ok(());
+            self.check_heartbeats();
+            let now = Instant::now();
+            while let Some(k) = due.iter().position(|&(_, at, _)| at <= now) {
+                let (index, _, restarts) = due.swap_remove(k);
+                if ms3l_ipc::shutdown::requested() {
+                    break;
                 }
-                return Err(SupervisorError::Failed { name, status, restarts });
+                self.spawn(index, restarts)?;
             }
-            let again = match spec.restart {
-                Restart::Never => false,
-                Restart::OnFailure => !ok,
-                Restart::Always => true,
-            };
-            if !again {
-                if ok {
-                    tracing::info!(process = %name, "exited ({status})");
-                    continue;
-                }
-                return Err(SupervisorError::Failed { name, status, restarts });
-            }
-            if restarts >= spec.max_restarts {
-                return Err(SupervisorError::Failed { name, status, restarts });
-            }
-            let delay =
-                Duration::from_millis(spec.backoff_ms.saturating_mul(1 << restarts.min(16)));
-            tracing::warn!(process = %name, "{status}; restart {} in {delay:?}", restarts + 1);
-            let until = Instant::now() + delay;
-            while Instant::now() < until && !ms3l_ipc::shutdown::requested() {
-                std::thread::sleep(Duration::from_millis(20).min(until - Instant::now()));
-            }
-            if ms3l_ipc::shutdown::requested() {
-                break;
-            }
-            self.spawn(ev.index, restarts + 1)?;
         }
         Ok(())
     }
 
+    /// Applies the restart policy to an exit.
+    fn after_exit(&mut self, ev: &Exited, ipc: &Ipc) -> Result<AfterExit, SupervisorError> {
+        let Some(r) = self.running[ev.index].as_ref() else { return Ok(AfterExit::Nothing) };
+        if r.generation != ev.generation {
+            return Ok(AfterExit::Nothing);
+        }
+        let spec = &self.file.processes[ev.index];
+        // A run of `stable_s` or more was a recovery: the count and backoff start over.
+        let ran = r.started.elapsed();
+        let restarts = if ran.as_secs_f64() >= spec.stable_s { 0 } else { r.restarts };
+        let hung = r.killed_hung;
+        self.mark_exited(ev);
+        let name = spec.name.clone();
+        let (ok, mut status) = match &ev.status {
+            Ok(s) => (s.success(), describe(*s)),
+            Err(e) => (false, e.to_string()),
+        };
+        if let Some((_, silent)) = hung {
+            status = format!("killed as hung: no heartbeat for {} ms", silent.as_millis());
+        }
+        let ok = ok && hung.is_none();
+        // What the dead child held in shared memory is reclaimed now, so a restarted one (or a
+        // tool) can take its place in the services' publisher and subscriber slots.
+        match ipc.cleanup_dead_nodes() {
+            Ok(report) if report.cleaned > 0 => {
+                tracing::debug!(process = %name, nodes = report.cleaned, "dead nodes cleaned")
+            }
+            Ok(_) => {}
+            Err(e) => tracing::warn!(process = %name, "cleaning dead nodes: {e}"),
+        }
+        if spec.ends_launch {
+            if ok {
+                tracing::info!(process = %name, "exited ({status}): the launch ends");
+                return Ok(AfterExit::EndLaunch);
+            }
+            return Err(SupervisorError::Failed { name, status, restarts });
+        }
+        let again = match spec.restart {
+            Restart::Never => false,
+            Restart::OnFailure => !ok,
+            Restart::Always => true,
+        };
+        if !again {
+            if ok {
+                tracing::info!(process = %name, "exited ({status})");
+                return Ok(AfterExit::Nothing);
+            }
+            return Err(SupervisorError::Failed { name, status, restarts });
+        }
+        if restarts >= spec.max_restarts {
+            return Err(SupervisorError::Failed { name, status, restarts });
+        }
+        let delay = Duration::from_millis(spec.backoff_ms.saturating_mul(1 << restarts.min(16)));
+        tracing::warn!(process = %name, "{status}; restart {} in {delay:?}", restarts + 1);
+        Ok(AfterExit::Restart {
+            index: ev.index,
+            at: Instant::now() + delay,
+            restarts: restarts + 1,
+        })
+    }
+
+    /// Takes the beats that arrived and kills each watched process silent past its timeout.
+    fn check_heartbeats(&mut self) {
+        let Some(beats) = self.beats.as_ref() else { return };
+        let now = Instant::now();
+        if let Err(e) = beats.drain_events() {
+            tracing::warn!("health/heartbeat: {e}");
+        }
+        loop {
+            match beats.receive() {
+                Ok(Some((_, beat))) => {
+                    let found = self.running.iter_mut().enumerate().find_map(|(i, r)| {
+                        r.as_mut().filter(|r| r.alive && r.pid == beat.pid).map(|r| (i, r))
+                    });
+                    let Some((index, r)) = found else { continue };
+                    r.last_beat = Some(now);
+                    if let Some(since) = r.recovering_since.take() {
+                        tracing::info!(
+                            process = %self.file.processes[index].name,
+                            "beating again {} ms after it was killed as hung",
+                            now.duration_since(since).as_millis()
+                        );
+                    }
+                }
+                Ok(None) => break,
+                Err(e) => {
+                    tracing::warn!("health/heartbeat: {e}");
+                    break;
+                }
+            }
+        }
+        for (index, slot) in self.running.iter_mut().enumerate() {
+            let spec = &self.file.processes[index];
+            let (Some(r), Some(ms)) = (slot.as_mut(), spec.heartbeat_ms) else { continue };
+            if !r.alive || r.killed_hung.is_some() {
+                continue;
+            }
+            let timeout = Duration::from_millis(ms);
+            // Before its first beat a process is still starting: it gets the ready timeout too.
+            let silent_since =
+                r.last_beat.unwrap_or_else(|| r.started + self.options.ready_timeout);
+            let silent = now.saturating_duration_since(silent_since);
+            if silent <= timeout {
+                continue;
+            }
+            tracing::warn!(
+                process = %spec.name,
+                pid = r.pid,
+                "no heartbeat for {} ms (timeout {ms} ms): hung; SIGKILL",
+                silent.as_millis()
+            );
+            let _ = kill(Pid::from_raw(r.pid as i32), Signal::SIGKILL);
+            r.killed_hung = Some((now, silent));
+        }
+    }
+
     /// SIGTERM to every live child in reverse start order, each given `STOP_GRACE` before SIGKILL.
     fn stop_all(&mut self) {
+        for ev in std::mem::take(&mut self.deferred) {
+            self.mark_exited(&ev);
+        }
         for &index in self.file.start_order.clone().iter().rev() {
             let Some(r) = self.running[index].as_ref() else { continue };
             if !r.alive {
@@ -429,6 +578,8 @@ impl<'a> Supervisor<'a> {
             let (pid, generation) = (r.pid as i32, r.generation);
             let name = self.file.processes[index].name.clone();
             let _ = kill(Pid::from_raw(pid), Signal::SIGTERM);
+            // A stopped (SIGSTOP) child handles its SIGTERM only once it runs again.
+            let _ = kill(Pid::from_raw(pid), Signal::SIGCONT);
             let deadline = Instant::now() + STOP_GRACE;
             let mut stopped = false;
             while let Ok(ev) =

@@ -877,6 +877,26 @@ impl RecorderStatus {
     }
 }
 
+/// `health/heartbeat`: a process's main loop is turning. Every process of a launch publishes one
+/// at least every [`Heartbeat::PERIOD_MS`] from the loop that does its work (not from a thread of
+/// its own, so a deadlocked or stopped loop goes silent), and the launcher kills and restarts one
+/// that stays silent past its `heartbeat` timeout. Independent of the data a process publishes:
+/// a driver whose device is unplugged, or an inference process waiting for a camera, still beats.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Pod, Zeroable, ZeroCopySend)]
+#[type_name("ms3l::Heartbeat")]
+#[repr(C)]
+pub struct Heartbeat {
+    /// The publishing process (`getpid`): how the launcher tells its children apart.
+    pub pid: u32,
+    /// Beats sent by this process so far (from 0).
+    pub beat: u32,
+}
+
+impl Heartbeat {
+    /// The longest a process waits between two beats (ms).
+    pub const PERIOD_MS: u64 = 100;
+}
+
 // Layout is part of the wire format: a change here must be deliberate.
 macro_rules! assert_layout {
     ($($ty:ty => ($size:expr, $align:expr)),+ $(,)?) => {
@@ -898,6 +918,7 @@ assert_layout! {
     FixedPath => (256, 1),
     ModelAnnounce => (528, 8),
     TrainerStatus => (48, 8),
+    Heartbeat => (8, 4),
     SimTruth => (56, 8),
     RunControl => (288, 8),
     RecorderStatus => (312, 8),

@@ -131,6 +131,11 @@ impl Set {
         }
     }
 
+    /// Every pid `name` was started with so far, in order (restarts after the first).
+    pub fn pids(&self, name: &str) -> Vec<i32> {
+        self.pids.lock().unwrap().iter().filter(|(n, _)| n == name).map(|&(_, p)| p).collect()
+    }
+
     /// Waits until a sample of `M` has been published (the set is up to that point).
     pub fn wait_for<M: ms3l_ipc::Message>(&self, ipc: &Ipc) {
         let sub = ipc.subscriber::<M>(Delivery::LatestWins).unwrap();

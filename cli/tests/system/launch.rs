@@ -138,6 +138,59 @@ max_restarts = 2
 }
 
 #[test]
+fn a_process_that_ran_stable_s_has_its_restart_count_start_over() {
+    let dir = scratch("stable");
+    let count = dir.join("runs.txt");
+    let file = dir.join("stable.toml");
+    // Fails after 300 ms each time; with max_restarts = 1 it would fail the launch at its second
+    // failure, but each run outlasts stable_s, so every failure is a first one.
+    std::fs::write(
+        &file,
+        format!(
+            r#"
+[launch]
+name = "stable"
+
+[[process]]
+name = "flaky"
+command = "sh"
+args = ["-c", "echo run >> {}; sleep 0.3; exit 3"]
+restart = "on-failure"
+backoff_ms = 10
+max_restarts = 1
+stable_s = 0.2
+"#,
+            count.display()
+        ),
+    )
+    .unwrap();
+    let mut launcher = ms3l()
+        .arg("launch")
+        .arg(&file)
+        .arg("--run-dir")
+        .arg(dir.join("run"))
+        .args(["--prefix", &format!("ms3l_test_stable_{}_", std::process::id())])
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let runs = || std::fs::read_to_string(&count).map_or(0, |t| t.lines().count());
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while runs() < 4 {
+        assert!(launcher.try_wait().unwrap().is_none(), "the launch gave up after {} runs", runs());
+        assert!(Instant::now() < deadline, "only {} runs", runs());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let _ = kill(Pid::from_raw(launcher.id() as i32), Signal::SIGINT);
+    let status = launcher.wait().unwrap();
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(&mut launcher.stderr.take().unwrap(), &mut stderr).unwrap();
+    assert!(status.success(), "{status}: {stderr}");
+    assert!(stderr.contains("exit 3; restart 1 in 10ms"), "{stderr}");
+    assert!(!stderr.contains("restart 2 in"), "the count never grows: {stderr}");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
 fn bad_launch_files_and_missing_binaries_get_one_clear_error() {
     let dir = scratch("bad");
     let run = |text: &str| {

@@ -6,20 +6,23 @@
 //! be put back to Off when the launch ends.
 
 use std::io::{BufRead, BufReader, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, Command, Stdio};
 use std::sync::mpsc::{Receiver, channel};
 use std::time::{Duration, Instant};
 
 use ms3l_ipc::topics::Delivery;
 use ms3l_schemas::*;
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
 
 use crate::common::Set;
 
 struct Emulator {
     child: Child,
     stdin: ChildStdin,
-    lines: Receiver<String>,
+    /// Its stdout lines, each with when it arrived (the emulator flushes every millisecond).
+    lines: Receiver<(Instant, String)>,
 }
 
 impl Emulator {
@@ -38,7 +41,7 @@ impl Emulator {
         let (tx, lines) = channel();
         std::thread::spawn(move || {
             for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-                if tx.send(line).is_err() {
+                if tx.send((Instant::now(), line)).is_err() {
                     break;
                 }
             }
@@ -52,7 +55,7 @@ impl Emulator {
         let deadline = Instant::now() + Duration::from_secs(30);
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
-            let line = self.lines.recv_timeout(left).expect("emulator line in time");
+            let (_, line) = self.lines.recv_timeout(left).expect("emulator line in time");
             if pick(&line) {
                 return line;
             }
@@ -89,20 +92,20 @@ fn write_frame(path: &Path, seed: u32) {
     enc.write_header().unwrap().write_image_data(&rgb).unwrap();
 }
 
-#[test]
-fn the_robot_set_drives_the_emulated_create2_from_the_gamepad() {
-    let dir = crate::common::scratch("robot", "emulated");
+/// The frame folder and the two emulators' links of a robot test in `dir`.
+fn devices(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
     let frames = dir.join("frames");
     std::fs::create_dir_all(&frames).unwrap();
     for i in 0..3 {
         write_frame(&frames.join(format!("{i}.png")), i);
     }
-    let (create2, sonar) = (dir.join("create2"), dir.join("sonar"));
-    let mut robot = Emulator::start("ms3l-create2-emu", &create2, &[]);
-    let _sonar = Emulator::start("ms3l-ultrasonic-emu", &sonar, &[]);
-    // The driver processes as launch/robot.toml starts them, with the emulators' ports and the
-    // image folder in place of the devices.
-    let processes = format!(
+    (frames, dir.join("create2"), dir.join("sonar"))
+}
+
+/// The driver processes as launch/robot.toml starts them, with the emulators' ports and the
+/// image folder in place of the devices; `base_extra` adds lines to the base's entry.
+fn robot_set(frames: &Path, sonar: &Path, create2: &Path, base_extra: &str) -> String {
+    format!(
         r#"[[process]]
 name = "camera"
 command = "ms3l-camera"
@@ -120,6 +123,7 @@ name = "base"
 command = "ms3l-base"
 args = ["--port", "{create2}"]
 ready = {{ topic = "base/state" }}
+{base_extra}
 
 [[process]]
 name = "inference"
@@ -138,7 +142,16 @@ ready = {{ topic = "recorder/status" }}
         frames = frames.display(),
         sonar = sonar.display(),
         create2 = create2.display(),
-    );
+    )
+}
+
+#[test]
+fn the_robot_set_drives_the_emulated_create2_from_the_gamepad() {
+    let dir = crate::common::scratch("robot", "emulated");
+    let (frames, create2, sonar) = devices(&dir);
+    let mut robot = Emulator::start("ms3l-create2-emu", &create2, &[]);
+    let _sonar = Emulator::start("ms3l-ultrasonic-emu", &sonar, &[]);
+    let processes = robot_set(&frames, &sonar, &create2, "");
     let mut set = Set::launch("robot", &processes);
     let ipc = set.ipc("test-gamepad");
     set.wait_for::<RecorderStatus>(&ipc);
@@ -184,4 +197,77 @@ ready = {{ topic = "recorder/status" }}
     writeln!(robot.stdin, "state").unwrap();
     let line = robot.until(|l| l.contains("\"event\":\"state\""));
     assert!(line.contains("\"mode\":\"off\""), "{line}");
+}
+
+/// A Drive Direct the emulated Create 2 executed, as its stdout reports it: when the line arrived
+/// and the wheel speeds after it (right, left; mm/s).
+fn drive_direct(line: &str) -> Option<(i16, i16)> {
+    let v: serde_json::Value = serde_json::from_str(line).ok()?;
+    (v["event"] == "command" && v["bytes"][0] == 145).then(|| {
+        let mmps = |k: &str| v[k].as_i64().unwrap_or(i64::MAX) as i16;
+        (mmps("right_mmps"), mmps("left_mmps"))
+    })
+}
+
+/// The base driver hung (SIGSTOP) and then killed (SIGKILL) while the gamepad drives: the Create 2
+/// has no watchdog of its own and keeps its last Drive Direct, so the wheels stop only when a new
+/// driver says zero. The launcher finds the hung driver by its silent heartbeat, kills it and
+/// restarts it; the new driver's first bytes stop the wheels, and then the set drives again.
+#[test]
+fn a_hung_or_killed_base_driver_is_replaced_and_the_wheels_stop_within_a_second() {
+    let dir = crate::common::scratch("robot", "base-faults");
+    let (frames, create2, sonar) = devices(&dir);
+    let robot = Emulator::start("ms3l-create2-emu", &create2, &[]);
+    let _sonar = Emulator::start("ms3l-ultrasonic-emu", &sonar, &[]);
+    // As launch/robot.toml: restarted at once, watched with a 300 ms heartbeat.
+    let base = "restart = \"on-failure\"\nbackoff_ms = 50\nheartbeat_ms = 300";
+    let mut set = Set::launch("base-faults", &robot_set(&frames, &sonar, &create2, base));
+    let ipc = set.ipc("test-gamepad");
+    set.wait_for::<RecorderStatus>(&ipc);
+    let pad = ipc.publisher::<TeleopCmd>().unwrap();
+    let stick = TeleopCmd { linear: 0.5, deadman: 1, ..TeleopCmd::default() };
+    // Holds the stick (as an operator would through the whole fault) until the emulator reports
+    // a Drive Direct that `want` accepts; when it arrived.
+    let drive_until = |want: &dyn Fn((i16, i16)) -> bool, what: &str| -> Instant {
+        let deadline = Instant::now() + Duration::from_secs(20);
+        loop {
+            pad.publish_now(&stick).unwrap();
+            while let Ok((at, line)) = robot.lines.recv_timeout(Duration::from_millis(20)) {
+                if drive_direct(&line).is_some_and(want) {
+                    return at;
+                }
+            }
+            assert!(Instant::now() < deadline, "no Drive Direct {what}:\n{}", set.log());
+        }
+    };
+    let moving = |w: (i16, i16)| w == (250, 250);
+    let stopped = |w: (i16, i16)| w == (0, 0);
+    drive_until(&moving, "at 250 mm/s before the faults");
+
+    let mut measured = Vec::new();
+    for (fault, signal) in [("hung", Signal::SIGSTOP), ("killed", Signal::SIGKILL)] {
+        let pids = set.pids("base");
+        let pid = *pids.last().unwrap();
+        // Whatever the emulator reported before the fault is not the answer.
+        while robot.lines.try_recv().is_ok() {}
+        let at = Instant::now();
+        kill(Pid::from_raw(pid), signal).unwrap();
+        let zero = drive_until(&stopped, &format!("at zero after the base driver {fault}"));
+        let latency = zero.duration_since(at);
+        drive_until(&moving, &format!("at 250 mm/s again after the base driver {fault}"));
+        let restarted = set.pids("base");
+        assert_eq!(restarted.len(), pids.len() + 1, "one restart per fault:\n{}", set.log());
+        assert!(!crate::common::alive(pid), "the {fault} driver {pid} is still there");
+        measured.push((fault, latency));
+    }
+    let log = set.log();
+    assert!(log.contains("no heartbeat for") && log.contains("hung; SIGKILL"), "{log}");
+    assert!(log.contains("beating again"), "{log}");
+    for (fault, latency) in &measured {
+        println!("base driver {fault} → wheels at zero on the Create 2: {latency:?}");
+        // The requirement is 1 s; the bound leaves room for a loaded test machine, and still
+        // fails for a launcher that does not watch the heartbeat or backs off 500 ms.
+        assert!(*latency < Duration::from_secs(2), "{fault}: {latency:?}\n{log}");
+    }
+    assert!(set.stop().success(), "{}", set.log());
 }

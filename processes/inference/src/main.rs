@@ -104,6 +104,7 @@ fn main() -> Result<()> {
         ),
     };
     let ipc = Ipc::new("inference").context("join the iceoryx2 domain")?;
+    let mut pulse = ms3l_runtime::heartbeat::Pulse::start(&ipc)?;
     let mut controller = Controller::new(profile.control, args.mode, policy);
     warm_up(&mut controller)?;
     let loader = ModelLoader::spawn(device).context("starting the model loader")?;
@@ -129,10 +130,12 @@ fn main() -> Result<()> {
     let counts = match &args.camera_uds {
         None => {
             let camera = ShmCamera::new(&ipc)?;
-            run(ControlLoop::new(&ipc, camera, controller, loader, settings)?)?
+            run(ControlLoop::new(&ipc, camera, controller, loader, settings)?, &mut pulse)?
         }
         Some(dir) => match UdsCamera::connect(dir).context("the frame producer's sockets")? {
-            Some(camera) => run(ControlLoop::new(&ipc, camera, controller, loader, settings)?)?,
+            Some(camera) => {
+                run(ControlLoop::new(&ipc, camera, controller, loader, settings)?, &mut pulse)?
+            }
             None => return Ok(()),
         },
     };
@@ -145,9 +148,14 @@ fn main() -> Result<()> {
     Ok(())
 }
 
-/// Turns the loop until shutdown is asked for.
-fn run<C: CameraSource>(mut control: ControlLoop<C>) -> Result<LoopCounts> {
+/// Turns the loop until shutdown is asked for; a turn waits at most `camera::FRAME_WAIT` for a
+/// frame, so the heartbeat keeps coming while the camera is silent.
+fn run<C: CameraSource>(
+    mut control: ControlLoop<C>,
+    pulse: &mut ms3l_runtime::heartbeat::Pulse,
+) -> Result<LoopCounts> {
     while !shutdown::requested() {
+        pulse.beat()?;
         control.turn()?;
     }
     Ok(control.counts())

@@ -156,6 +156,9 @@ fn main() -> Result<()> {
     shutdown::install();
     let profile = Profile::load(&args.preset).context("loading the profile")?;
     let ipc = Ipc::new("recorder").context("join the iceoryx2 domain")?;
+    // From the loop that hands frames to the writer thread: a writer stuck on the disk fills
+    // their channel, the loop blocks, and the beat stops.
+    let mut pulse = ms3l_runtime::heartbeat::Pulse::start(&ipc)?;
     let topics = Topics {
         left: ipc.image_subscriber(topics::CAMERA_LEFT, Delivery::Buffered(4))?,
         depth: ipc.image_subscriber(topics::CAMERA_DEPTH, Delivery::Buffered(4))?,
@@ -205,6 +208,7 @@ fn main() -> Result<()> {
     rec.publish_status(&topics, RecorderState::Recording)?;
     let mut last_status = Instant::now();
     while !shutdown::requested() {
+        pulse.beat()?;
         // Decisions come last in a frame's life, so they are the wake-up; frames are drained too.
         let first = topics.decision.wait(Duration::from_millis(50))?;
         rec.drain_control(&topics)?;

@@ -114,6 +114,7 @@ struct Topics {
     teleop: Publisher<TeleopCmd>,
     cmd: Subscriber<BaseCmd>,
     control: Subscriber<RunControl>,
+    pulse: RefCell<ms3l_runtime::heartbeat::Pulse>,
 }
 
 impl Topics {
@@ -133,7 +134,13 @@ impl Topics {
             teleop: ipc.publisher()?,
             cmd: ipc.subscriber(Delivery::LatestWins)?,
             control: ipc.subscriber(Delivery::Buffered(16))?,
+            pulse: RefCell::new(ms3l_runtime::heartbeat::Pulse::start(ipc)?),
         })
+    }
+
+    /// The main loop's heartbeat (every wait below is at most 100 ms).
+    fn beat(&self) -> Result<()> {
+        Ok(self.pulse.borrow_mut().beat()?)
     }
 
     /// Hands the last samples (the topics' history) to subscribers that joined since they were
@@ -302,6 +309,7 @@ fn lockstep(
 ) -> Result<()> {
     let mut waited = Instant::now();
     loop {
+        topics.beat()?;
         handle_control(sim, episode, world, topics)?;
         let Some(frame) = publish_frame(sim, episode, topics)? else {
             // Held between episodes: wake on the next control message (or shutdown).
@@ -320,6 +328,7 @@ fn lockstep(
             Some(sim.expert_twist())
         } else {
             loop {
+                topics.beat()?;
                 if shutdown::requested() {
                     return Ok(());
                 }
@@ -372,6 +381,7 @@ fn realtime(
     let mut failure = None;
     publish_frame(sim, episode, topics)?;
     while !shutdown::requested() && failure.is_none() {
+        topics.beat()?;
         let result = waitset.wait_and_process_once_with_timeout(
             |id| {
                 if !id.has_event_from(&tick) {

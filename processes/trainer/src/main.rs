@@ -66,6 +66,9 @@ fn main() -> Result<()> {
     let control = ipc.subscriber::<RunControl>(Delivery::Buffered(16))?;
     let status = ipc.publisher::<TrainerStatus>()?;
     let model = ipc.publisher::<ModelAnnounce>()?;
+    // Beats while idle and on every batch; loading the data and scoring the held-out set beat
+    // not at all, so the launch files give the trainer a long heartbeat timeout.
+    let mut pulse = ms3l_runtime::heartbeat::Pulse::start(&ipc)?;
     tracing::info!(prefix = ipc.config().prefix(), run = %root.display(), threads, "trainer up");
     status.publish_now(&TrainerStatus::default())?;
     // Read once, scored after every training.
@@ -74,6 +77,7 @@ fn main() -> Result<()> {
     // The last announced model's held-out skill ratio (overall, ω).
     let mut scored = (f32::NAN, f32::NAN);
     while !shutdown::requested() {
+        pulse.beat()?;
         let Some((_, c)) = control.wait(Duration::from_millis(200))? else { continue };
         match c.command() {
             Ok(RunCommand::DatasetClosed) => {}
@@ -117,6 +121,7 @@ fn main() -> Result<()> {
                 longest_step = longest_step.max(end.elapsed());
             }
             last_batch_end = Some(Instant::now());
+            let _ = pulse.beat();
             // At most 10 reports a second: the visualizer wants progress, not every batch.
             if last_status.elapsed() >= Duration::from_millis(100) {
                 // The running model's held-out score stays visible while the next one trains.

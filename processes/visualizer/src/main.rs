@@ -229,8 +229,11 @@ fn run(
     let truth = waitset.attach_notification(t.truth.listener()).map_err(attach_err)?;
     let report = waitset.attach_interval(Duration::from_secs(10)).map_err(attach_err)?;
     let mut complaints = Complaints::default();
-    // The timeout only bounds how late SIGINT/SIGTERM is noticed; samples wake the WaitSet.
+    let mut pulse = ms3l_runtime::heartbeat::Pulse::start(ipc)?;
+    // The timeout bounds how late SIGINT/SIGTERM is noticed and the heartbeat's gaps; samples
+    // wake the WaitSet.
     while !shutdown::requested() {
+        pulse.beat()?;
         waitset
             .wait_and_process_once_with_timeout(
                 |id| {

@@ -52,18 +52,23 @@ fn main() -> Result<()> {
         ms3l_runtime::priority::DRIVER_FIFO_PRIORITY,
         "driver thread",
     );
-    let ipc = Ipc::new("base").context("join the iceoryx2 domain")?;
-    let state = ipc.publisher::<BaseState>()?;
-    let cmd = ipc.subscriber::<BaseCmd>(Delivery::LatestWins)?;
-    let teleop = ipc.subscriber::<TeleopCmd>(Delivery::Buffered(4))?;
-    let control = ipc.subscriber::<RunControl>(Delivery::Buffered(16))?;
-    let mut link = Link::new(&args.port, args.baud, true);
     let mut trace = match &args.trace {
         Some(path) => Some(std::io::BufWriter::new(
             std::fs::File::create(path).with_context(|| format!("create {}", path.display()))?,
         )),
         None => None,
     };
+    // The robot first: the Open Interface has no watchdog, so after a crash or a hang of the
+    // driver before this one, the wheels run until a driver says zero. The connect sequence
+    // carries that zero; joining the shared-memory domain can wait.
+    let mut link = Link::new(&args.port, args.baud, true);
+    keep_connected(&mut link, &mut driver, &mut trace)?;
+    let ipc = Ipc::new("base").context("join the iceoryx2 domain")?;
+    let mut pulse = ms3l_runtime::heartbeat::Pulse::start(&ipc)?;
+    let state = ipc.publisher::<BaseState>()?;
+    let cmd = ipc.subscriber::<BaseCmd>(Delivery::LatestWins)?;
+    let teleop = ipc.subscriber::<TeleopCmd>(Delivery::Buffered(4))?;
+    let control = ipc.subscriber::<RunControl>(Delivery::Buffered(16))?;
     let mut traced_at = None;
     tracing::info!(port = %args.port, baud = args.baud, prefix = ipc.config().prefix(), "base driver up");
     let mut buf = [0u8; 1024];
@@ -76,19 +81,8 @@ fn main() -> Result<()> {
         Ok(())
     };
     while !shutdown::requested() {
-        if let Some(event) = link.ensure(Instant::now()) {
-            match event {
-                LinkEvent::Connected => {
-                    tracing::info!(port = link.path(), connects = link.connects, "robot connected");
-                    match link.write(&driver.connect_bytes()) {
-                        // The start sequence carries one Drive Direct (zero wheels).
-                        Ok(()) => trace_line(&mut trace, None, monotonic_ns())?,
-                        Err(e) => log_link(&e),
-                    }
-                }
-                other => log_link(&other),
-            }
-        }
+        pulse.beat()?;
+        keep_connected(&mut link, &mut driver, &mut trace)?;
         let now = monotonic_ns();
         let until = Duration::from_nanos(driver.next_deadline_ns(now).saturating_sub(now));
         let retry = link.retry_at().saturating_duration_since(Instant::now());
@@ -184,6 +178,28 @@ fn main() -> Result<()> {
     let stats = driver.stream_stats();
     tracing::info!(?stats, connects = link.connects, "base driver done");
     report("session", episode, &driver)
+}
+
+/// Opens the port when it is closed and it is time to retry, and starts the robot (Safe mode,
+/// wheels at zero, the sensor stream).
+fn keep_connected(
+    link: &mut Link,
+    driver: &mut BaseDriver,
+    trace: &mut Option<std::io::BufWriter<std::fs::File>>,
+) -> Result<()> {
+    match link.ensure(Instant::now()) {
+        Some(LinkEvent::Connected) => {
+            tracing::info!(port = link.path(), connects = link.connects, "robot connected");
+            match link.write(&driver.connect_bytes()) {
+                // The start sequence carries one Drive Direct (zero wheels).
+                Ok(()) => trace_line(trace, None, monotonic_ns())?,
+                Err(e) => log_link(&e),
+            }
+        }
+        Some(other) => log_link(&other),
+        None => {}
+    }
+    Ok(())
 }
 
 /// One line of the latency trace (written without allocating).

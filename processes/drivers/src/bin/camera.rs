@@ -288,6 +288,9 @@ fn main() -> Result<()> {
     }
     let (fx, baseline) = (rectifier.fx_px() * scale, rectifier.baseline_m());
     let ipc = Ipc::new("camera").context("join the iceoryx2 domain")?;
+    // Beats once a frame: a device that stops delivering stops the beat, and the launcher
+    // restarts the driver (which reopens the camera).
+    let mut pulse = ms3l_runtime::heartbeat::Pulse::start(&ipc)?;
     let limits = ImageLimits { width: out_w, height: out_h };
     let left_pub =
         ipc.image_publisher(topics::CAMERA_LEFT, limits.max_payload_bytes(&topics::CAMERA_LEFT))?;
@@ -318,6 +321,7 @@ fn main() -> Result<()> {
     let started = Instant::now();
     let mut next = Instant::now();
     loop {
+        pulse.beat()?;
         let t = Instant::now();
         split_side_by_side(&frame, format, &mut rgb, &mut grey_l, &mut grey_r)?;
         rectifier.rectify(&mut rgb, false)?;

@@ -13,6 +13,7 @@ use clap::Parser;
 use ms3l_drivers::serial::poll_readable;
 use ms3l_drivers::teleop::Keyboard;
 use ms3l_ipc::{Ipc, Publisher, shutdown};
+use ms3l_runtime::heartbeat::Pulse;
 use ms3l_schemas::TeleopCmd;
 
 #[derive(Parser)]
@@ -31,10 +32,15 @@ fn main() -> Result<()> {
     let args = Args::parse();
     shutdown::install();
     let ipc = Ipc::new("teleop").context("join the iceoryx2 domain")?;
+    let mut pulse = Pulse::start(&ipc)?;
     let publisher = ipc.publisher::<TeleopCmd>()?;
     let period = Duration::from_secs_f64(1.0 / args.rate_hz.clamp(1.0, 1000.0));
     tracing::info!(prefix = ipc.config().prefix(), keyboard = args.keyboard, "teleop up");
-    if args.keyboard { keyboard(&publisher, period) } else { gamepad(&publisher, period) }
+    if args.keyboard {
+        keyboard(&publisher, &mut pulse, period)
+    } else {
+        gamepad(&publisher, &mut pulse, period)
+    }
 }
 
 /// Raw terminal input while alive (keys without Enter, no echo); restored on drop.
@@ -71,7 +77,7 @@ impl Drop for RawTerminal {
     }
 }
 
-fn keyboard(publisher: &Publisher<TeleopCmd>, period: Duration) -> Result<()> {
+fn keyboard(publisher: &Publisher<TeleopCmd>, pulse: &mut Pulse, period: Duration) -> Result<()> {
     let _raw = RawTerminal::new();
     eprintln!(
         "keyboard tele-op: Enter dead-man on/off, w/s faster/slower, a/d left/right, space stop, \
@@ -83,7 +89,8 @@ fn keyboard(publisher: &Publisher<TeleopCmd>, period: Duration) -> Result<()> {
     let mut next = Instant::now();
     let mut shown = String::new();
     while !shutdown::requested() && !keys.quit {
-        let wait = next.saturating_duration_since(Instant::now());
+        pulse.beat()?;
+        let wait = next.saturating_duration_since(Instant::now()).min(Pulse::max_wait());
         let [ready] = poll_readable([stdin_open.then_some(stdin_fd)], wait)?;
         if ready {
             let mut buf = [0u8; 64];
@@ -109,7 +116,7 @@ fn keyboard(publisher: &Publisher<TeleopCmd>, period: Duration) -> Result<()> {
 }
 
 #[cfg(feature = "gamepad")]
-fn gamepad(publisher: &Publisher<TeleopCmd>, period: Duration) -> Result<()> {
+fn gamepad(publisher: &Publisher<TeleopCmd>, pulse: &mut Pulse, period: Duration) -> Result<()> {
     use gilrs::{Axis, Button, EventType, Gilrs};
     use ms3l_drivers::teleop::PadState;
 
@@ -123,6 +130,7 @@ fn gamepad(publisher: &Publisher<TeleopCmd>, period: Duration) -> Result<()> {
     }
     let mut next = Instant::now();
     while !shutdown::requested() {
+        pulse.beat()?;
         while let Some(event) = gilrs.next_event() {
             match event.event {
                 EventType::Connected => {
@@ -159,6 +167,6 @@ fn gamepad(publisher: &Publisher<TeleopCmd>, period: Duration) -> Result<()> {
 }
 
 #[cfg(not(feature = "gamepad"))]
-fn gamepad(_: &Publisher<TeleopCmd>, _: Duration) -> Result<()> {
+fn gamepad(_: &Publisher<TeleopCmd>, _: &mut Pulse, _: Duration) -> Result<()> {
     anyhow::bail!("built without the `gamepad` feature (gilrs, needs libudev-dev): use --keyboard")
 }

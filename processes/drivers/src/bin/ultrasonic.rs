@@ -75,6 +75,7 @@ fn main() -> Result<()> {
         (Protocol::Pair, None) => {}
     }
     let ipc = Ipc::new("ultrasonic").context("join the iceoryx2 domain")?;
+    let mut pulse = ms3l_runtime::heartbeat::Pulse::start(&ipc)?;
     let ranges = ipc.publisher::<UltrasonicRanges>()?;
     ms3l_runtime::priority::apply_requested_realtime(
         ms3l_runtime::priority::DRIVER_FIFO_PRIORITY,
@@ -88,6 +89,7 @@ fn main() -> Result<()> {
     let mut last_line_ns = monotonic_ns();
     let mut buf = [0u8; 512];
     while !shutdown::requested() {
+        pulse.beat()?;
         for s in sides.iter_mut() {
             match s.link.ensure(Instant::now()) {
                 Some(LinkEvent::Connected) => {
