@@ -184,9 +184,12 @@ pub(super) fn claims(r: &Results) -> Vec<Claim> {
             })
             .collect::<Vec<_>>()
             .join("; ");
+        // As every claim: judged by the interval. Means out of order with overlapping intervals
+        // are noise, not evidence against the paper; it reproduces only when the means fall in
+        // order and the interval of highest against lowest β lies on the paper's side.
         let verdict = match (monotone, v) {
             (true, "reproduces") => "reproduces",
-            (false, _) | (_, "does not reproduce") => "does not reproduce",
+            (_, "does not reproduce") => "does not reproduce",
             _ => "inconclusive",
         };
         c.push(claim(
@@ -281,4 +284,41 @@ pub(super) fn claims(r: &Results) -> Vec<Claim> {
         ));
     }
     c
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The committed three-seed `paper-cpu` results.
+    fn paper_cpu() -> Results {
+        serde_json::from_str(include_str!("../../../docs/experiment-paper-cpu/results.json"))
+            .unwrap()
+    }
+
+    fn beta_verdict(r: &Results) -> String {
+        let c = claims(r);
+        c.into_iter().find(|c| c.claim.starts_with("Distance falls as β")).unwrap().verdict
+    }
+
+    #[test]
+    fn the_beta_study_is_judged_by_its_interval_not_by_the_order_of_noisy_means() {
+        let mut r = paper_cpu();
+        // β 0.9 drove less far than β 0.5 (9.6 against 9.9 m), inside each other's intervals.
+        assert_eq!(beta_verdict(&r), "inconclusive");
+        // Far apart in the paper's order: reproduces; in the other order: does not.
+        let set = |r: &mut Results, beta: f32, m: f64| {
+            let row = r.beta_study.iter_mut().find(|b| (b.beta - beta).abs() < 1e-6).unwrap();
+            row.eval.seed_distances = vec![m, m + 0.5, m - 0.5];
+            row.eval.distance_m.mean = m;
+        };
+        for (beta, m) in [(0.99, 40.0), (0.9, 30.0), (0.5, 20.0), (0.1, 10.0)] {
+            set(&mut r, beta, m);
+        }
+        assert_eq!(beta_verdict(&r), "reproduces");
+        for (beta, m) in [(0.99, 10.0), (0.9, 20.0), (0.5, 30.0), (0.1, 40.0)] {
+            set(&mut r, beta, m);
+        }
+        assert_eq!(beta_verdict(&r), "does not reproduce");
+    }
 }
