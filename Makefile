@@ -20,7 +20,7 @@ export VIRTUAL_ENV := $(VENV)
 export PATH := $(VENV)/bin:$(HOME)/.cargo/bin:$(PATH)
 export LIBTORCH_USE_PYTORCH := 1
 
-.PHONY: demo test build bootstrap deb venv lint check-links bench bench-ipc doctor experiment clean
+.PHONY: demo test fuzz build bootstrap deb venv lint check-links bench bench-ipc doctor experiment clean
 
 demo: build
 	scripts/demo.sh
@@ -30,6 +30,12 @@ test: build
 	cargo clippy $(CARGO_FLAGS) --all-targets -- -D warnings
 	cargo test $(CARGO_FLAGS)
 	scripts/check-links.sh target/release
+
+# The property tests (bad bytes and files never panic; good data survives garbage) with far more
+# cases than `make test` runs (256 each): FUZZ_CASES=n to change.
+FUZZ_CASES ?= 20000
+fuzz: build
+	PROPTEST_CASES=$(FUZZ_CASES) cargo test $(CARGO_FLAGS) --lib -- properties
 
 # libtorch only in the binaries that run a net (readelf -d of each built binary).
 check-links: build

@@ -393,4 +393,66 @@ mod tests {
         assert_eq!(limit.allow(20), None);
         assert_eq!(limit.allow(1500), Some(2));
     }
+
+    mod properties {
+        use super::*;
+        use proptest::collection::vec;
+        use proptest::prelude::*;
+
+        fn echo() -> impl Strategy<Value = Echo> {
+            prop_oneof![
+                (0u16..u16::MAX).prop_map(Echo::Range),
+                Just(Echo::NoEcho),
+                Just(Echo::Fault)
+            ]
+        }
+
+        proptest! {
+            /// No line, however broken, panics a parser: it is a reading or an error.
+            #[test]
+            fn any_line_is_a_reading_or_an_error(line in ".{0,120}", max_mm in 1u16..10_000) {
+                let _ = parse_pair(&line);
+                let _ = parse_maxbotix(&line, max_mm);
+            }
+
+            /// Every line the firmware can send reads back as itself.
+            #[test]
+            fn every_pair_line_round_trips(seq in any::<u16>(), left in echo(), right in echo()) {
+                let line = PairLine { seq, left, right };
+                prop_assert_eq!(parse_pair(line.encode().trim_end()), Ok(line));
+            }
+
+            /// Good lines survive any garbage without a line start before them, in any reads,
+            /// and no line the splitter hands on is longer than its bound.
+            #[test]
+            fn good_lines_survive_garbage_and_reads(
+                lines in vec((any::<u16>(), echo(), echo()), 1..8),
+                garbage in vec(vec(any::<u8>().prop_filter("no line start", |b| *b != b'$'), 0..300), 8),
+                chunk in 1usize..64,
+            ) {
+                let mut bytes = vec![];
+                let mut want = vec![];
+                for (k, &(seq, left, right)) in lines.iter().enumerate() {
+                    bytes.extend_from_slice(&garbage[k]);
+                    let line = PairLine { seq, left, right };
+                    bytes.extend_from_slice(line.encode().as_bytes());
+                    want.push(line);
+                }
+                bytes.extend_from_slice(&garbage[lines.len()]);
+                let mut splitter = LineSplitter::starting_with(b'$');
+                let mut got = vec![];
+                for part in bytes.chunks(chunk) {
+                    splitter.push(part, |l| {
+                        if let Ok(text) = l {
+                            assert!(text.len() <= MAX_LINE);
+                            if let Ok(p) = parse_pair(text) {
+                                got.push(p);
+                            }
+                        }
+                    });
+                }
+                prop_assert_eq!(got, want);
+            }
+        }
+    }
 }

@@ -464,4 +464,38 @@ after = ["inference"]
         let own = SIM.replace("after = [\"sim\"]", "after = [\"inference\"]");
         assert!(error(&own).contains("inference → inference"));
     }
+
+    mod properties {
+        use super::*;
+        use proptest::prelude::*;
+
+        proptest! {
+            /// A launch file with any one byte changed, cut short, or grown by any text is read
+            /// or refused with an error naming the file and a line it has: never a panic.
+            #[test]
+            fn a_damaged_launch_file_is_read_or_refused_naming_its_line(
+                at in 0usize..1000,
+                byte in any::<u8>(),
+                cut in 0usize..1000,
+                tail in ".{0,40}",
+            ) {
+                let mut bytes = SIM.as_bytes().to_vec();
+                let at = at % bytes.len();
+                bytes[at] = byte;
+                bytes.truncate(bytes.len() - cut % bytes.len());
+                let mut text = String::from_utf8_lossy(&bytes).into_owned();
+                text.push_str(&tail);
+                let lines = text.lines().count().max(1);
+                if let Err(e) = LaunchFile::parse(&text, "bad.toml") {
+                    let e = e.to_string();
+                    let line: usize = e
+                        .strip_prefix("bad.toml: line ")
+                        .and_then(|r| r.split(':').next())
+                        .and_then(|n| n.parse().ok())
+                        .unwrap_or_else(|| panic!("no line in {e:?}"));
+                    prop_assert!(line <= lines + 1, "line {} of {}: {}", line, lines, e);
+                }
+            }
+        }
+    }
 }

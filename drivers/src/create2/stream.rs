@@ -270,4 +270,100 @@ mod tests {
         let f = frames(&mut p, &frame);
         assert_eq!((f[0].get(19), f[0].get(20)), (Some(-5), Some(3)));
     }
+
+    mod properties {
+        use super::*;
+        use crate::create2::driver::STREAM_IDS;
+        use proptest::collection::vec;
+        use proptest::prelude::*;
+
+        /// A frame of `ids` whose packet bytes come from `data` (cycled), and the values it holds.
+        fn encode(ids: &[u8], data: &[u8]) -> (Vec<u8>, Vec<(u8, i32)>) {
+            let mut bytes = data.iter().copied().cycle();
+            let (mut body, mut values) = (vec![], vec![]);
+            for &id in ids {
+                body.push(id);
+                for m in members(id).unwrap() {
+                    let (size, signed) = packet_size(m).unwrap();
+                    let raw: Vec<u8> = (0..size).map(|_| bytes.next().unwrap_or(0)).collect();
+                    body.extend_from_slice(&raw);
+                    values.push((
+                        m,
+                        match (size, signed) {
+                            (1, false) => i32::from(raw[0]),
+                            (1, true) => i32::from(raw[0] as i8),
+                            (_, false) => i32::from(u16::from_be_bytes([raw[0], raw[1]])),
+                            (_, true) => i32::from(i16::from_be_bytes([raw[0], raw[1]])),
+                        },
+                    ));
+                }
+            }
+            let mut frame = vec![HEADER, body.len() as u8];
+            frame.extend_from_slice(&body);
+            let sum = frame.iter().fold(0u8, |a, &b| a.wrapping_add(b));
+            frame.push(0u8.wrapping_sub(sum));
+            (frame, values)
+        }
+
+        fn push_in_chunks(p: &mut StreamParser, bytes: &[u8], chunk: usize) -> Vec<Vec<(u8, i32)>> {
+            let mut got = vec![];
+            for part in bytes.chunks(chunk.max(1)) {
+                p.push(part, |f| got.push(f.values.clone()));
+            }
+            got
+        }
+
+        proptest! {
+            /// Whatever the port delivers, in whatever reads: no panic, no frame out of thin air
+            /// (each decoded frame used a whole frame's bytes), and the buffer stays bounded.
+            #[test]
+            fn any_bytes_in_any_reads_never_panic(
+                bytes in vec(any::<u8>(), 0..4096),
+                chunk in 1usize..300,
+            ) {
+                let mut p = StreamParser::new(&STREAM_IDS).unwrap();
+                let frames = push_in_chunks(&mut p, &bytes, chunk).len();
+                prop_assert!(frames * p.frame_len() <= bytes.len());
+                prop_assert!(p.buf.len() < p.frame_len());
+            }
+
+            /// Frames between runs of garbage that hold no header byte, split at any read
+            /// boundary, all come back, in order, with their values.
+            #[test]
+            fn frames_between_garbage_all_come_back(
+                data in vec(vec(any::<u8>(), 80), 1..6),
+                garbage in vec(vec(any::<u8>().prop_filter("no header", |b| *b != HEADER), 0..50), 7),
+                chunk in 1usize..200,
+            ) {
+                let mut p = StreamParser::new(&STREAM_IDS).unwrap();
+                let (mut bytes, mut want) = (vec![], vec![]);
+                for (k, d) in data.iter().enumerate() {
+                    bytes.extend_from_slice(&garbage[k]);
+                    let (frame, values) = encode(&STREAM_IDS, d);
+                    bytes.extend_from_slice(&frame);
+                    want.push(values);
+                }
+                bytes.extend_from_slice(&garbage[data.len()]);
+                prop_assert_eq!(push_in_chunks(&mut p, &bytes, chunk), want);
+            }
+
+            /// A flipped byte costs at most its own frame: the three intact copies after it are
+            /// decoded, and the damaged one never is.
+            #[test]
+            fn a_flipped_byte_loses_at_most_its_frame(
+                data in vec(any::<u8>(), 80),
+                at in 0usize..400,
+                flip in 1u8..=255,
+            ) {
+                let (frame, values) = encode(&STREAM_IDS, &data);
+                let mut bytes: Vec<u8> = frame.iter().copied().cycle().take(4 * frame.len()).collect();
+                let at = at % frame.len();
+                bytes[at] ^= flip;
+                let mut p = StreamParser::new(&STREAM_IDS).unwrap();
+                let got = push_in_chunks(&mut p, &bytes, 64);
+                prop_assert!(got.len() >= 3, "{} of the 3 intact frames decoded", got.len());
+                prop_assert!(got.iter().all(|v| *v == values));
+            }
+        }
+    }
 }
