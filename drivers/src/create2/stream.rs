@@ -273,9 +273,11 @@ mod tests {
 
     mod properties {
         use super::*;
-        use crate::create2::driver::STREAM_IDS;
         use proptest::collection::vec;
         use proptest::prelude::*;
+
+        /// A request with one- and two-byte, signed and unsigned packets and a group.
+        const STREAM_IDS: [u8; 9] = [7, 2, 21, 22, 23, 35, 43, 44, 58];
 
         /// A frame of `ids` whose packet bytes come from `data` (cycled), and the values it holds.
         fn encode(ids: &[u8], data: &[u8]) -> (Vec<u8>, Vec<(u8, i32)>) {
