@@ -427,7 +427,7 @@ mod tests {
             #[test]
             fn good_lines_survive_garbage_and_reads(
                 lines in vec((any::<u16>(), echo(), echo()), 1..8),
-                garbage in vec(vec(any::<u8>().prop_filter("no line start", |b| *b != b'$'), 0..300), 8),
+                garbage in vec(vec(any::<u8>().prop_map(|b| if b == b'$' { b'#' } else { b }), 0..300), 8),
                 chunk in 1usize..64,
             ) {
                 let mut bytes = vec![];

@@ -398,4 +398,47 @@ mod tests {
         assert!((r.fx_px() - 350.0).abs() < 30.0, "{}", r.fx_px());
         assert!((r.baseline_m() - 0.12).abs() < 0.001, "{}", r.baseline_m());
     }
+
+    mod properties {
+        use super::*;
+        use proptest::prelude::*;
+
+        /// `text` with the byte at `at` replaced, `cut` bytes cut off its end and `tail` added.
+        fn damage(text: &str, at: usize, byte: u8, cut: usize, tail: &str) -> String {
+            let mut bytes = text.as_bytes().to_vec();
+            let at = at % bytes.len();
+            bytes[at] = byte;
+            bytes.truncate(bytes.len() - cut % bytes.len());
+            let mut text = String::from_utf8_lossy(&bytes).into_owned();
+            text.push_str(tail);
+            text
+        }
+
+        proptest! {
+            /// A calibration file with a byte changed, cut short or grown is read (then every
+            /// value is finite and the focal lengths and baseline positive) or refused naming
+            /// the file: never a panic.
+            #[test]
+            fn a_damaged_calibration_is_read_whole_or_refused_naming_the_file(
+                at in 0usize..2000,
+                byte in any::<u8>(),
+                cut in 0usize..2000,
+                tail in ".{0,40}",
+            ) {
+                let text = damage(FILE, at, byte, cut, &tail);
+                for mode in [Mode::Vga, Mode::Hd720] {
+                    match StereoCalibration::parse(&text, "bad.conf", mode) {
+                        Ok(c) => {
+                            for eye in [&c.left, &c.right] {
+                                prop_assert!(eye.fx > 0.0 && eye.fy > 0.0);
+                                prop_assert!([eye.cx, eye.cy].iter().chain(&eye.dist).all(|v| v.is_finite()));
+                            }
+                            prop_assert!(c.baseline_mm > 0.0 && c.baseline_mm.is_finite());
+                        }
+                        Err(e) => prop_assert_eq!(e.file.as_str(), "bad.conf"),
+                    }
+                }
+            }
+        }
+    }
 }

@@ -334,7 +334,7 @@ mod tests {
             #[test]
             fn frames_between_garbage_all_come_back(
                 data in vec(vec(any::<u8>(), 80), 1..6),
-                garbage in vec(vec(any::<u8>().prop_filter("no header", |b| *b != HEADER), 0..50), 7),
+                garbage in vec(vec(any::<u8>().prop_map(|b| if b == HEADER { 0 } else { b }), 0..50), 7),
                 chunk in 1usize..200,
             ) {
                 let mut p = StreamParser::new(&STREAM_IDS).unwrap();

@@ -110,13 +110,11 @@ impl SampleSet {
         let bytes = std::fs::read(&path).map_err(io(&path))?;
         let episode = self.episodes.len() as u32;
         self.episodes.push(format!("{}/{file}", dir.display()));
-        let stream = mcap::read::RawMessageStream::new(&bytes)
-            .map_err(|e| DatasetError::Mcap { path: path.clone(), why: e.to_string() })?;
+        let mut stream = Messages::new(&bytes);
         let per_image = 3 * self.side * self.side;
         let mut resizer: Option<Resizer> = None;
         let mut hwc = vec![0u8; per_image];
         let mut pending: Option<u32> = None;
-        let mut stream = stream;
         loop {
             let msg = match stream.next() {
                 None => break,
@@ -130,10 +128,9 @@ impl SampleSet {
                     break;
                 }
             };
-            let Some(channel) = stream.get_channel(msg.header.channel_id) else { continue };
-            let seq = msg.header.sequence;
+            let seq = msg.seq;
             let frame_err = |why: String| DatasetError::Frame { path: path.clone(), seq, why };
-            match channel.topic.as_str() {
+            match &*msg.topic {
                 IMAGE_TOPIC => {
                     let img = decode_raw_image(&msg.data).map_err(|e| frame_err(e.to_string()))?;
                     if img.encoding != "rgb8" {
@@ -199,5 +196,83 @@ impl SampleSet {
             self.lost_frames += 1;
         }
         Ok(())
+    }
+}
+
+/// The longest record (and decompressed chunk) an episode file may hold: far above a chunk of
+/// frames, far below what a damaged length would ask for.
+const RECORD_LIMIT: usize = 256 << 20;
+
+/// One message of an episode file.
+struct Message {
+    topic: std::sync::Arc<str>,
+    seq: u32,
+    data: Vec<u8>,
+}
+
+/// The messages of an episode file in file order, through mcap's sans-io reader so that every
+/// length is bounded and each chunk's CRC is checked before any record in it is parsed. (Its
+/// message stream trusts the lengths inside a chunk and allocates them up front: one flipped
+/// byte asked for 256 GB and aborted the process; and a flipped bit in a compressed chunk can
+/// decode to valid records with changed labels.)
+struct Messages<'a> {
+    bytes: &'a [u8],
+    at: usize,
+    reader: mcap::sans_io::LinearReader,
+    topics: std::collections::HashMap<u16, std::sync::Arc<str>>,
+}
+
+impl<'a> Messages<'a> {
+    fn new(bytes: &'a [u8]) -> Self {
+        let options = mcap::sans_io::LinearReaderOptions::default()
+            .with_validate_chunk_crcs(true)
+            .with_prevalidate_chunk_crcs(true)
+            .with_record_length_limit(RECORD_LIMIT);
+        Self {
+            bytes,
+            at: 0,
+            reader: mcap::sans_io::LinearReader::new_with_options(options),
+            topics: Default::default(),
+        }
+    }
+}
+
+impl Iterator for Messages<'_> {
+    type Item = Result<Message, mcap::McapError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        loop {
+            let record = match self.reader.next_event()? {
+                Err(e) => return Some(Err(e)),
+                Ok(mcap::sans_io::LinearReadEvent::ReadRequest(n)) => {
+                    let n = n.min(self.bytes.len() - self.at);
+                    self.reader.insert(n).copy_from_slice(&self.bytes[self.at..self.at + n]);
+                    self.reader.notify_read(n);
+                    self.at += n;
+                    continue;
+                }
+                Ok(mcap::sans_io::LinearReadEvent::Record { data, opcode }) => {
+                    mcap::parse_record(opcode, data)
+                }
+            };
+            match record {
+                Err(e) => return Some(Err(e)),
+                Ok(mcap::records::Record::Channel(c)) => {
+                    self.topics.insert(c.id, c.topic.into());
+                }
+                Ok(mcap::records::Record::Message { header, data }) => {
+                    // A message of a channel never declared is not ours to read.
+                    let Some(topic) = self.topics.get(&header.channel_id).cloned() else {
+                        continue;
+                    };
+                    return Some(Ok(Message {
+                        topic,
+                        seq: header.sequence,
+                        data: data.into_owned(),
+                    }));
+                }
+                Ok(_) => {}
+            }
+        }
     }
 }

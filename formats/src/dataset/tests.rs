@@ -222,3 +222,48 @@ fn a_refused_frame_writes_nothing() {
     assert_eq!((set.len(), set.lost_frames), (2, 0));
     std::fs::remove_dir_all(d).unwrap();
 }
+
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// An episode file with a byte flipped and its end cut off anywhere, with or without
+        /// its index entry, loads what is intact (never a frame that was not written, never
+        /// more than were) or is refused naming the file or its folder: never a panic.
+        #[test]
+        fn a_damaged_episode_loads_what_is_intact_or_is_refused_naming_the_file(
+            at in any::<usize>(),
+            flip in 1u8..=255,
+            keep in 0.0f64..=1.0,
+            indexed in any::<bool>(),
+        ) {
+            let d = dir(&format!("prop-{at}-{flip}"));
+            write_episode(&d, 12, LabelSource::Human, 16);
+            let path = d.join("episode-0000.mcap");
+            let mut bytes = std::fs::read(&path).unwrap();
+            let at = at % bytes.len();
+            bytes[at] ^= flip;
+            bytes.truncate((bytes.len() as f64 * keep) as usize);
+            std::fs::write(&path, &bytes).unwrap();
+            if !indexed {
+                std::fs::remove_file(d.join(INDEX_FILE)).unwrap();
+            }
+            let written: Vec<_> = (0..12).map(|i| record(i, LabelSource::Human).label.map(clip)).collect();
+            match SampleSet::load(std::slice::from_ref(&d), 16) {
+                Ok(set) => {
+                    prop_assert!(set.len() <= 12);
+                    for label in &set.labels {
+                        prop_assert!(written.contains(label), "{:?} was never written", label);
+                    }
+                }
+                Err(e) => {
+                    let e = e.to_string();
+                    // The file, its index, or the folder when nothing in it was readable.
+                    prop_assert!(e.contains(&d.display().to_string()), "{}", e);
+                }
+            }
+            std::fs::remove_dir_all(&d).unwrap();
+        }
+    }
+}

@@ -365,4 +365,37 @@ mod tests {
             !quick.control.crash_frames && !Profile::builtin("paper").unwrap().control.crash_frames
         );
     }
+
+    mod properties {
+        use super::*;
+        use proptest::prelude::*;
+
+        /// `text` with the byte at `at` replaced, `cut` bytes cut off its end and `tail` added.
+        fn damage(text: &str, at: usize, byte: u8, cut: usize, tail: &str) -> String {
+            let mut bytes = text.as_bytes().to_vec();
+            let at = at % bytes.len();
+            bytes[at] = byte;
+            bytes.truncate(bytes.len() - cut % bytes.len());
+            let mut text = String::from_utf8_lossy(&bytes).into_owned();
+            text.push_str(tail);
+            text
+        }
+
+        proptest! {
+            /// A shipped profile with a byte changed, cut short or grown is read or refused
+            /// naming the file: never a panic.
+            #[test]
+            fn a_damaged_profile_is_read_or_refused_naming_the_file(
+                at in 0usize..5000,
+                byte in any::<u8>(),
+                cut in 0usize..5000,
+                tail in ".{0,40}",
+            ) {
+                let text = damage(include_str!("../../../profiles/paper-cpu.toml"), at, byte, cut, &tail);
+                if let Err(e) = Profile::parse(&text, "bad.toml", "bad") {
+                    prop_assert!(e.to_string().starts_with("bad.toml"), "{}", e);
+                }
+            }
+        }
+    }
 }

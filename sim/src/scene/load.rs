@@ -141,4 +141,38 @@ mod tests {
         let e = err(&MINIMAL.replace("pose = [1, 1, 0]", "pose = [1, 1]"));
         assert_eq!(e.line, 10, "{e}");
     }
+
+    mod properties {
+        use super::*;
+        use proptest::prelude::*;
+
+        /// `text` with the byte at `at` replaced, `cut` bytes cut off its end and `tail` added.
+        fn damage(text: &str, at: usize, byte: u8, cut: usize, tail: &str) -> String {
+            let mut bytes = text.as_bytes().to_vec();
+            let at = at % bytes.len();
+            bytes[at] = byte;
+            bytes.truncate(bytes.len() - cut % bytes.len());
+            let mut text = String::from_utf8_lossy(&bytes).into_owned();
+            text.push_str(tail);
+            text
+        }
+
+        proptest! {
+            /// A shipped scene with a byte changed, cut short or grown compiles or is refused
+            /// naming the file and a line it has (0: the file as a whole): never a panic.
+            #[test]
+            fn a_damaged_scene_compiles_or_is_refused_naming_its_line(
+                at in 0usize..20_000,
+                byte in any::<u8>(),
+                cut in 0usize..20_000,
+                tail in ".{0,40}",
+            ) {
+                let text = damage(include_str!("../../../scenes/hallway.toml"), at, byte, cut, &tail);
+                if let Err(e) = from_str("bad.toml", &text) {
+                    prop_assert_eq!(e.file.as_path(), Path::new("bad.toml"));
+                    prop_assert!(e.line <= text.lines().count() + 1, "{}", e);
+                }
+            }
+        }
+    }
 }
