@@ -11,6 +11,7 @@
 //! Module graph (no cycles): `sample`, `image`, `protobuf` and `json` are leaves; `dataset` uses
 //! them; `full` uses `protobuf` and the dataset's counting file.
 
+mod bounded;
 pub mod dataset;
 pub mod full;
 pub mod image;

@@ -199,10 +199,6 @@ impl SampleSet {
     }
 }
 
-/// The longest record (and decompressed chunk) an episode file may hold: far above a chunk of
-/// frames, far below what a damaged length would ask for.
-const RECORD_LIMIT: usize = 256 << 20;
-
 /// One message of an episode file.
 struct Message {
     topic: std::sync::Arc<str>,
@@ -210,30 +206,16 @@ struct Message {
     data: Vec<u8>,
 }
 
-/// The messages of an episode file in file order, through mcap's sans-io reader so that every
-/// length is bounded and each chunk's CRC is checked before any record in it is parsed. (Its
-/// message stream trusts the lengths inside a chunk and allocates them up front: one flipped
-/// byte asked for 256 GB and aborted the process; and a flipped bit in a compressed chunk can
-/// decode to valid records with changed labels.)
+/// The messages of an episode file in file order, every length bounded and each chunk's CRC
+/// checked before its records are parsed (`crate::bounded`).
 struct Messages<'a> {
-    bytes: &'a [u8],
-    at: usize,
-    reader: mcap::sans_io::LinearReader,
+    records: crate::bounded::Records<'a>,
     topics: std::collections::HashMap<u16, std::sync::Arc<str>>,
 }
 
 impl<'a> Messages<'a> {
     fn new(bytes: &'a [u8]) -> Self {
-        let options = mcap::sans_io::LinearReaderOptions::default()
-            .with_validate_chunk_crcs(true)
-            .with_prevalidate_chunk_crcs(true)
-            .with_record_length_limit(RECORD_LIMIT);
-        Self {
-            bytes,
-            at: 0,
-            reader: mcap::sans_io::LinearReader::new_with_options(options),
-            topics: Default::default(),
-        }
+        Self { records: crate::bounded::Records::file(bytes), topics: Default::default() }
     }
 }
 
@@ -242,20 +224,7 @@ impl Iterator for Messages<'_> {
 
     fn next(&mut self) -> Option<Self::Item> {
         loop {
-            let record = match self.reader.next_event()? {
-                Err(e) => return Some(Err(e)),
-                Ok(mcap::sans_io::LinearReadEvent::ReadRequest(n)) => {
-                    let n = n.min(self.bytes.len() - self.at);
-                    self.reader.insert(n).copy_from_slice(&self.bytes[self.at..self.at + n]);
-                    self.reader.notify_read(n);
-                    self.at += n;
-                    continue;
-                }
-                Ok(mcap::sans_io::LinearReadEvent::Record { data, opcode }) => {
-                    mcap::parse_record(opcode, data)
-                }
-            };
-            match record {
+            match self.records.next_record()? {
                 Err(e) => return Some(Err(e)),
                 Ok(mcap::records::Record::Channel(c)) => {
                     self.topics.insert(c.id, c.topic.into());

@@ -302,16 +302,20 @@ impl FileStream {
             op::CHUNK => {
                 // Every record of the chunk is decoded (and its CRC checked) before any is used,
                 // so a damaged chunk contributes nothing rather than half a chunk.
-                let records: Result<Vec<Record<'static>>, mcap::McapError> =
-                    match mcap::parse_record(opcode, body) {
-                        // The chunk reader already hands out owned records: `into_owned` moves.
-                        Ok(Record::Chunk { header, data }) => {
-                            mcap::read::ChunkReader::new(header, &data)
-                                .and_then(|r| r.map(|r| r.map(Record::into_owned)).collect())
+                // Through the bounded reader: mcap's chunk reader trusts the lengths inside a
+                // chunk and allocates them up front (a flipped byte aborted the process).
+                let mut chunk = crate::bounded::Records::chunk(body);
+                let mut records: Result<Vec<Record<'static>>, mcap::McapError> = Ok(Vec::new());
+                while let Some(r) = chunk.next_record() {
+                    match (r, records.as_mut()) {
+                        (Ok(r), Ok(all)) => all.push(r),
+                        (Err(e), _) => {
+                            records = Err(e);
+                            break;
                         }
-                        Ok(_) => Ok(Vec::new()),
-                        Err(e) => Err(e),
-                    };
+                        _ => break,
+                    }
+                }
                 match records {
                     Ok(records) => {
                         for r in records {

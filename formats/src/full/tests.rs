@@ -331,3 +331,57 @@ fn a_frame_whose_header_does_not_fit_its_pixels_is_refused() {
     drop(w);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// A full log with a byte flipped anywhere and its end cut anywhere yields only samples
+        /// that were written (byte for byte) and says where it stopped, or is refused naming the
+        /// file: never a panic, never an abort.
+        #[test]
+        fn a_damaged_full_log_yields_only_what_was_written_or_is_refused(
+            at in any::<usize>(),
+            flip in 1u8..=255,
+            keep in 0.0f64..=1.0,
+        ) {
+            let dir = scratch(&format!("prop-{at}-{flip}"));
+            let options = FullLogOptions { chunk_bytes: 8 << 10, ..Default::default() };
+            let mut w = FullLogWriter::create(&dir, options).unwrap();
+            let expected = write_frames(&mut w, 6);
+            let path = w.finish().unwrap().files[0].clone();
+            let mut bytes = std::fs::read(&path).unwrap();
+            let at = at % bytes.len();
+            bytes[at] ^= flip;
+            bytes.truncate((bytes.len() as f64 * keep) as usize);
+            std::fs::write(&path, &bytes).unwrap();
+            match FullLogReader::open(&dir) {
+                Ok(reader) => {
+                    for sample in reader {
+                        match sample {
+                            Ok(s) => prop_assert!(
+                                expected.iter().any(|(t, time, b)| *t == s.topic
+                                    && *time == s.log_time_ns
+                                    && *b == s.bytes),
+                                "a {} sample at {} was never written",
+                                s.topic,
+                                s.log_time_ns
+                            ),
+                            Err(e) => {
+                                let e = e.to_string();
+                                prop_assert!(e.contains(&dir.display().to_string()), "{}", e);
+                                break;
+                            }
+                        }
+                    }
+                }
+                Err(e) => {
+                    let e = e.to_string();
+                    prop_assert!(e.contains(&dir.display().to_string()), "{}", e);
+                }
+            }
+            std::fs::remove_dir_all(&dir).unwrap();
+        }
+    }
+}

@@ -207,10 +207,19 @@ fn main() -> Result<()> {
                 );
                 break;
             }
-            // A failed iteration leaves the active model in place; the executor sees no
-            // announcement and reports it.
+            // A failed iteration leaves the active model in place; the executor sees the Failed
+            // phase instead of an announcement and reports it.
             Err(e) => {
-                tracing::error!(error = %ms3l_runtime::logging::error_chain(&e), "training failed")
+                tracing::error!(error = %ms3l_runtime::logging::error_chain(&e), "training failed");
+                // Without it the executor waited out its whole training limit (an hour).
+                let failed = TrainerStatus {
+                    iteration: c.iteration,
+                    phase: TrainerPhase::Failed.raw(),
+                    heldout_skill: scored.0,
+                    heldout_omega_skill: scored.1,
+                    ..Default::default()
+                };
+                status.publish_now(&failed)?;
             }
         }
     }
