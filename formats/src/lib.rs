@@ -6,13 +6,15 @@
 //! - [`protobuf`]: the Foxglove `RawImage` codec both use;
 //! - [`sample`]: the per-frame record stored on `/ms3l/sample`;
 //! - [`image`]: the resizer into the network's input (and the depth map's nearest-neighbour one);
-//! - [`json`]: reading back numbers that serde writes as `null`.
+//! - [`json`]: reading back numbers that serde writes as `null`;
+//! - [`digest`]: the SHA-256 digests kept in sidecars (episode files, model weights).
 //!
-//! Module graph (no cycles): `sample`, `image`, `protobuf` and `json` are leaves; `dataset` uses
+//! Module graph (no cycles): `sample`, `image`, `protobuf`, `json` and `digest` are leaves; `dataset` uses
 //! them; `full` uses `protobuf` and the dataset's counting file.
 
 mod bounded;
 pub mod dataset;
+pub mod digest;
 pub mod full;
 pub mod image;
 pub mod json;

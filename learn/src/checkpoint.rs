@@ -1,6 +1,8 @@
 //! Checkpoints: weights as safetensors plus a JSON sidecar (architecture, preset, input size,
-//! iteration, datasets, validation losses). Loading checks everything before touching the model,
-//! so a corrupt or mismatched file is an error and the caller keeps the model it has.
+//! iteration, datasets, validation losses, the weights' SHA-256). Loading checks everything before
+//! touching the model, so a corrupt or mismatched file is an error and the caller keeps the model
+//! it has. The digest catches what the other checks cannot: a flipped bit inside a weight parses
+//! as another valid number.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -9,8 +11,8 @@ use tch::nn::VarStore;
 
 use crate::nets::Arch;
 
-/// Sidecar format this build writes and the only one it reads.
-pub const FORMAT_VERSION: u32 = 1;
+/// Sidecar format this build writes and the only one it reads (2: with the weights' digest).
+pub const FORMAT_VERSION: u32 = 2;
 
 /// The JSON sidecar next to a weights file: what network it holds and where it came from.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -38,6 +40,15 @@ pub struct CheckpointMeta {
     /// 1 in f32 and its ties could never rank high). Empty: p_record is the head's probability.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub record_ranks: Vec<f32>,
+}
+
+/// The sidecar as stored: the metadata and the SHA-256 of the weights file beside it.
+#[derive(serde::Serialize, serde::Deserialize)]
+struct Sidecar {
+    #[serde(flatten)]
+    meta: CheckpointMeta,
+    /// Lowercase hex SHA-256 of the `.safetensors` file, taken after it was written.
+    sha256: String,
 }
 
 /// Quantiles kept of the recording head's logits for its rank table.
@@ -70,6 +81,18 @@ pub enum CheckpointError {
         /// libtorch's message.
         why: String,
     },
+    /// The weights are not the bytes the sidecar's digest was taken of.
+    #[error(
+        "{path}: weights changed since they were saved (SHA-256 {found}, the sidecar says {expected})"
+    )]
+    Digest {
+        /// The weights file.
+        path: PathBuf,
+        /// The digest in the sidecar.
+        expected: String,
+        /// The digest of the file as it is now.
+        found: String,
+    },
     /// The file is sound but holds another network, architecture, input size or tensor set.
     #[error("{path}: does not fit this model: {why}")]
     Mismatch {
@@ -97,7 +120,9 @@ pub fn save(vs: &VarStore, meta: &CheckpointMeta, weights: &Path) -> Result<(), 
         path: weights.to_path_buf(),
         why: e.to_string(),
     })?;
-    let json = serde_json::to_string_pretty(meta)
+    let sha256 = ms3l_formats::digest::sha256_file(weights)
+        .map_err(|source| CheckpointError::Io { path: weights.to_path_buf(), source })?;
+    let json = serde_json::to_string_pretty(&Sidecar { meta: meta.clone(), sha256 })
         .map_err(|e| CheckpointError::BadSidecar { path: sidecar(weights), why: e.to_string() })?;
     std::fs::write(sidecar(weights), json)
         .map_err(|source| CheckpointError::Io { path: sidecar(weights), source })
@@ -105,11 +130,36 @@ pub fn save(vs: &VarStore, meta: &CheckpointMeta, weights: &Path) -> Result<(), 
 
 /// Reads and checks the sidecar of `weights` without touching the weights themselves.
 pub fn read_meta(weights: &Path) -> Result<CheckpointMeta, CheckpointError> {
+    read_sidecar(weights).map(|s| s.meta)
+}
+
+fn read_sidecar(weights: &Path) -> Result<Sidecar, CheckpointError> {
     let path = sidecar(weights);
     let text = std::fs::read_to_string(&path)
         .map_err(|source| CheckpointError::Io { path: path.clone(), source })?;
-    let meta: CheckpointMeta = serde_json::from_str(&text)
+    // The format first, so an older sidecar is named as such rather than as a missing field.
+    let format = serde_json::from_str::<serde_json::Value>(&text)
+        .ok()
+        .and_then(|v| v.get("format").and_then(|f| f.as_u64()));
+    if let Some(format) = format.filter(|f| *f != u64::from(FORMAT_VERSION)) {
+        let why = if format < u64::from(FORMAT_VERSION) {
+            format!(
+                "format {format} (this build reads {FORMAT_VERSION}, which keeps the weights' digest; retrain to write it)"
+            )
+        } else {
+            format!("format {format} (this build reads {FORMAT_VERSION})")
+        };
+        return Err(CheckpointError::BadSidecar { path, why });
+    }
+    let stored: Sidecar = serde_json::from_str(&text)
         .map_err(|e| CheckpointError::BadSidecar { path: path.clone(), why: e.to_string() })?;
+    if !ms3l_formats::digest::is_sha256_hex(&stored.sha256) {
+        return Err(CheckpointError::BadSidecar {
+            path,
+            why: format!("sha256 {:?} is not 64 lowercase hex digits", stored.sha256),
+        });
+    }
+    let meta = &stored.meta;
     if meta.format != FORMAT_VERSION {
         return Err(CheckpointError::BadSidecar {
             path,
@@ -127,7 +177,7 @@ pub fn read_meta(weights: &Path) -> Result<CheckpointMeta, CheckpointError> {
             ),
         });
     }
-    Ok(meta)
+    Ok(stored)
 }
 
 /// The rank table of scores `p` (any order; non-finite ones left out): at most [`RANK_TABLE`]
@@ -173,7 +223,7 @@ pub fn load_into(
     input_size: i64,
     weights: &Path,
 ) -> Result<CheckpointMeta, CheckpointError> {
-    let meta = read_meta(weights)?;
+    let Sidecar { meta, sha256 } = read_sidecar(weights)?;
     let mismatch = |why: String| CheckpointError::Mismatch { path: weights.to_path_buf(), why };
     if meta.network != network || meta.architecture != architecture || meta.input_size != input_size
     {
@@ -182,6 +232,17 @@ pub fn load_into(
             meta.network, meta.architecture, meta.input_size, meta.input_size
         )));
     }
+    let found = ms3l_formats::digest::sha256_file(weights)
+        .map_err(|source| CheckpointError::Io { path: weights.to_path_buf(), source })?;
+    if found != sha256 {
+        return Err(CheckpointError::Digest {
+            path: weights.to_path_buf(),
+            expected: sha256,
+            found,
+        });
+    }
+    // Installed models are swapped in by rename, never rewritten, so the file read next is the
+    // one just hashed.
     let tensors = tch::Tensor::read_safetensors(weights).map_err(|e| CheckpointError::Corrupt {
         path: weights.to_path_buf(),
         why: e.to_string(),
@@ -279,6 +340,14 @@ mod tests {
         std::fs::remove_dir_all(d).unwrap();
     }
 
+    /// Rewrites the sidecar's digest to match the weights as they are now.
+    fn redigest(path: &Path) {
+        let text = std::fs::read_to_string(sidecar(path)).unwrap();
+        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        v["sha256"] = ms3l_formats::digest::sha256_file(path).unwrap().into();
+        std::fs::write(sidecar(path), v.to_string()).unwrap();
+    }
+
     #[test]
     fn corrupt_or_mismatched_files_leave_the_model_alone() {
         let d = dir("bad");
@@ -297,19 +366,42 @@ mod tests {
         // Another input size in the sidecar.
         let e = load_into(&mut target, "navigation", Arch::Code, 128, &path).unwrap_err();
         assert!(matches!(e, CheckpointError::Mismatch { .. }), "{e}");
-        // Truncated weights.
-        let bytes = std::fs::read(&path).unwrap();
-        std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+        // A flipped bit inside a weight (past the safetensors header): still a valid file, only
+        // the digest can tell.
+        let good = std::fs::read(&path).unwrap();
+        let mut flipped = good.clone();
+        let at = flipped.len() - 100;
+        flipped[at] ^= 0x04;
+        std::fs::write(&path, &flipped).unwrap();
+        assert!(tch::Tensor::read_safetensors(&path).is_ok(), "the flipped file still parses");
+        let e = load_into(&mut target, "navigation", Arch::Code, 64, &path).unwrap_err();
+        assert!(matches!(e, CheckpointError::Digest { .. }), "{e}");
+        assert!(unchanged(&net));
+        // Truncated weights: caught by the digest; and with a sidecar re-digested to match, by
+        // libtorch.
+        std::fs::write(&path, &good[..good.len() / 2]).unwrap();
+        let e = load_into(&mut target, "navigation", Arch::Code, 64, &path).unwrap_err();
+        assert!(matches!(e, CheckpointError::Digest { .. }), "{e}");
+        redigest(&path);
         let e = load_into(&mut target, "navigation", Arch::Code, 64, &path).unwrap_err();
         assert!(matches!(e, CheckpointError::Corrupt { .. }), "{e}");
         assert!(unchanged(&net));
-        // Weights of another architecture under a lying sidecar.
+        // Weights of another architecture under a lying (but re-digested) sidecar.
         let paper = VarStore::new(Device::Cpu);
         let _p = NavNet::new(&paper.root(), Arch::Paper, 64);
         paper.save(&path).unwrap();
+        redigest(&path);
         let e = load_into(&mut target, "navigation", Arch::Code, 64, &path).unwrap_err();
         assert!(e.to_string().contains("fc5.weight"), "{e}");
         assert!(unchanged(&net));
+        // A sidecar of the previous format (no digest) is named as such.
+        let mut v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(sidecar(&path)).unwrap()).unwrap();
+        v["format"] = 1.into();
+        v.as_object_mut().unwrap().remove("sha256");
+        std::fs::write(sidecar(&path), v.to_string()).unwrap();
+        let e = read_meta(&path).unwrap_err().to_string();
+        assert!(e.contains("format 1") && e.contains("digest"), "{e}");
         // A broken sidecar.
         std::fs::write(sidecar(&path), "{ not json").unwrap();
         assert!(matches!(read_meta(&path).unwrap_err(), CheckpointError::BadSidecar { .. }));

@@ -46,6 +46,10 @@ pub struct EpisodeEntry {
     /// Samples lost per live topic while recording (the recorder fell behind its publisher).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub dropped: BTreeMap<String, u64>,
+    /// SHA-256 of the closed file (lowercase hex), checked before the episode is read; absent in
+    /// indexes written before digests were kept.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sha256: Option<String>,
 }
 
 /// `index.json`: the episodes of one dataset folder, in the order they were finished.
@@ -94,8 +98,15 @@ impl DatasetIndex {
 /// The episode files of a dataset: those in its index, then any `*.mcap` the index does not name
 /// (an episode whose recorder died before it could update the index).
 pub fn episode_files(dir: &Path) -> Result<Vec<String>, DatasetError> {
-    let mut files: Vec<String> = if dir.join(INDEX_FILE).exists() {
-        DatasetIndex::read(dir)?.episodes.into_iter().map(|e| e.file).collect()
+    Ok(episode_files_with_digests(dir)?.into_iter().map(|(file, _)| file).collect())
+}
+
+/// [`episode_files`] with the SHA-256 the index keeps for each (none for a file it does not name).
+pub fn episode_files_with_digests(
+    dir: &Path,
+) -> Result<Vec<(String, Option<String>)>, DatasetError> {
+    let mut files: Vec<(String, Option<String>)> = if dir.join(INDEX_FILE).exists() {
+        DatasetIndex::read(dir)?.episodes.into_iter().map(|e| (e.file, e.sha256)).collect()
     } else {
         Vec::new()
     };
@@ -103,12 +114,12 @@ pub fn episode_files(dir: &Path) -> Result<Vec<String>, DatasetError> {
         .map_err(io(dir))?
         .filter_map(|e| e.ok())
         .filter_map(|e| e.file_name().into_string().ok())
-        .filter(|n| n.ends_with(".mcap") && !files.contains(n))
+        .filter(|n| n.ends_with(".mcap") && !files.iter().any(|(f, _)| f == n))
         .collect();
     found.sort();
     for f in &found {
         tracing::warn!("{}: {f} is not in the index; reading it anyway", dir.display());
     }
-    files.extend(found);
+    files.extend(found.into_iter().map(|f| (f, None)));
     Ok(files)
 }

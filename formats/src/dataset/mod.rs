@@ -19,7 +19,9 @@ mod writer;
 
 use std::path::{Path, PathBuf};
 
-pub use index::{DatasetIndex, EpisodeEntry, EpisodeMeta, episode_files};
+pub use index::{
+    DatasetIndex, EpisodeEntry, EpisodeMeta, episode_files, episode_files_with_digests,
+};
 pub use reader::SampleSet;
 pub use writer::{CountingFile, DatasetWriter, EpisodeWriter, Frame, depth_to_mm};
 
@@ -79,6 +81,19 @@ pub enum DatasetError {
     /// Another writer holds the dataset folder (its `.lock`).
     #[error("{0}: another writer (pid in its .lock) is writing this dataset")]
     Busy(PathBuf),
+    /// An episode file is not what its index entry says it was when it was closed.
+    #[error(
+        "{path}: changed since it was recorded (SHA-256 {found}, the index says {expected}); \
+         delete its \"sha256\" from index.json to read what is intact"
+    )]
+    Digest {
+        /// The episode file.
+        path: PathBuf,
+        /// The digest in the index.
+        expected: String,
+        /// The digest of the file as it is now.
+        found: String,
+    },
 }
 
 pub(crate) fn io(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {

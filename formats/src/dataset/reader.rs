@@ -54,8 +54,8 @@ impl SampleSet {
     pub fn load(dirs: &[PathBuf], side: usize) -> Result<Self, DatasetError> {
         let mut set = SampleSet { side, ..Default::default() };
         for dir in dirs {
-            for file in episode_files(dir)? {
-                set.read_episode(dir, &file)?;
+            for (file, sha256) in episode_files_with_digests(dir)? {
+                set.read_episode(dir, &file, sha256.as_deref())?;
             }
         }
         if set.is_empty() {
@@ -105,9 +105,20 @@ impl SampleSet {
         self.retain(|i| !idle[i])
     }
 
-    fn read_episode(&mut self, dir: &Path, file: &str) -> Result<(), DatasetError> {
+    fn read_episode(
+        &mut self,
+        dir: &Path,
+        file: &str,
+        sha256: Option<&str>,
+    ) -> Result<(), DatasetError> {
         let path = dir.join(file);
         let bytes = std::fs::read(&path).map_err(io(&path))?;
+        if let Some(expected) = sha256 {
+            let found = crate::digest::sha256_hex(&bytes);
+            if found != expected {
+                return Err(DatasetError::Digest { path, expected: expected.into(), found });
+            }
+        }
         let episode = self.episodes.len() as u32;
         self.episodes.push(format!("{}/{file}", dir.display()));
         let mut stream = Messages::new(&bytes);

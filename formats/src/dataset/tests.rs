@@ -267,3 +267,29 @@ mod properties {
         }
     }
 }
+
+#[test]
+fn an_episode_changed_after_it_was_closed_is_refused_by_its_digest_naming_the_file() {
+    let d = dir("digest");
+    let entry = write_episode(&d, 6, LabelSource::Human, 8);
+    let path = d.join(&entry.file);
+    let sha = entry.sha256.clone().expect("the index keeps a digest");
+    assert_eq!(sha, crate::digest::sha256_file(&path).unwrap());
+    assert_eq!(DatasetIndex::read(&d).unwrap().episodes[0].sha256, Some(sha.clone()));
+    // One byte of the summary at the end (past every chunk, so the chunk CRCs do not see it).
+    let mut bytes = std::fs::read(&path).unwrap();
+    let at = bytes.len() - 20;
+    bytes[at] ^= 0x01;
+    std::fs::write(&path, &bytes).unwrap();
+    let e = SampleSet::load(std::slice::from_ref(&d), 8).unwrap_err();
+    assert!(matches!(e, DatasetError::Digest { .. }), "{e}");
+    let msg = e.to_string();
+    assert!(msg.contains(&entry.file) && msg.contains(&sha), "{msg}");
+    // Without the digest (as the message says), what is intact loads.
+    let text = std::fs::read_to_string(d.join(INDEX_FILE)).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    v["episodes"][0].as_object_mut().unwrap().remove("sha256");
+    std::fs::write(d.join(INDEX_FILE), v.to_string()).unwrap();
+    assert_eq!(SampleSet::load(std::slice::from_ref(&d), 8).unwrap().len(), 6);
+    std::fs::remove_dir_all(d).unwrap();
+}

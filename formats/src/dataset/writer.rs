@@ -384,6 +384,8 @@ impl EpisodeWriter {
         let path = self.path.clone();
         self.mcap.finish().map_err(|e| DatasetError::Mcap { path, why: e.to_string() })?;
         self.sync.sync_all().map_err(io(&self.path))?;
+        // Read back from what reached the file, so the digest is of the bytes a reader will see.
+        let sha256 = crate::digest::sha256_file(&self.path).map_err(io(&self.path))?;
         let (w, h) = self.image_size.unwrap_or((0, 0));
         Ok(EpisodeEntry {
             file: self.file,
@@ -393,6 +395,7 @@ impl EpisodeWriter {
             labels: self.labels,
             meta: self.meta,
             dropped: self.dropped,
+            sha256: Some(sha256),
         })
     }
 }

@@ -1,0 +1,398 @@
+//! The fault suite: a running process set, one fault at a time. Each process kind is killed
+//! (SIGKILL) and hung (SIGSTOP) in turn while the set drives; the test watches the topics as any
+//! subscriber would and measures, for each fault, when the launcher had a new process running,
+//! when it beat, when everything the set publishes flowed again, and, where the control path
+//! broke, how long the base took to receive zero wheel speeds and that it stayed still until
+//! commands came back.
+//!
+//! The simulator set runs in `make test`; `make faults` runs it and the robot set on the device
+//! emulators with `MS3L_FAULTS_OUT` set, and each test writes its rows there for the reliability
+//! table (`scripts/faults-table.sh`).
+
+use std::collections::HashMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use ms3l_ipc::topics::{CAMERA_LEFT, Delivery};
+use ms3l_ipc::{ImageSubscriber, Ipc, Subscriber};
+use ms3l_schemas::*;
+use nix::sys::signal::{Signal, kill};
+use nix::unistd::Pid;
+
+use crate::common::Set;
+
+/// What a process of a set publishes, so the test can tell it is back at work.
+#[derive(Clone, Copy, PartialEq, Eq, Hash, Debug)]
+pub enum Product {
+    /// `camera/left`.
+    Frames,
+    /// `base/state`.
+    State,
+    /// `base/cmd`.
+    Command,
+    /// `policy/decision`.
+    Decision,
+    /// `recorder/status` (an event: once at start and per episode).
+    Recorder,
+    /// `trainer/status` (an event: at start and while training).
+    Trainer,
+}
+
+impl Product {
+    /// Published continuously (not only on events), so a healthy set shows it within a second.
+    fn continuous(self) -> bool {
+        !matches!(self, Product::Recorder | Product::Trainer)
+    }
+}
+
+/// Everything the test sees of the running set, drained every few milliseconds.
+pub struct Watch {
+    beats: Subscriber<Heartbeat>,
+    frames: ImageSubscriber,
+    state: Subscriber<BaseState>,
+    cmd: Subscriber<BaseCmd>,
+    decision: Subscriber<PolicyDecision>,
+    recorder: Subscriber<RecorderStatus>,
+    trainer: Subscriber<TrainerStatus>,
+    /// The last beat of each pid.
+    beat: HashMap<u32, Instant>,
+    /// The last arrival of each product.
+    seen: HashMap<Product, Instant>,
+    /// Every `base/state`'s requested wheel speeds (left, right; mm/s) with its arrival.
+    wheels: Vec<(Instant, (i16, i16))>,
+    /// The arrival of every `base/cmd`.
+    commands: Vec<Instant>,
+}
+
+impl Watch {
+    pub fn new(ipc: &Ipc) -> Self {
+        Self {
+            beats: ipc.subscriber(Delivery::Buffered(8)).unwrap(),
+            frames: ipc.image_subscriber(CAMERA_LEFT, Delivery::LatestWins).unwrap(),
+            state: ipc.subscriber(Delivery::Buffered(4)).unwrap(),
+            cmd: ipc.subscriber(Delivery::Buffered(4)).unwrap(),
+            decision: ipc.subscriber(Delivery::Buffered(16)).unwrap(),
+            recorder: ipc.subscriber(Delivery::Buffered(16)).unwrap(),
+            trainer: ipc.subscriber(Delivery::Buffered(4)).unwrap(),
+            beat: HashMap::new(),
+            seen: HashMap::new(),
+            wheels: Vec::new(),
+            commands: Vec::new(),
+        }
+    }
+
+    /// Takes in everything published since the last call.
+    fn drain(&mut self) {
+        let now = Instant::now();
+        while let Some((_, b)) = self.beats.receive().unwrap() {
+            self.beat.insert(b.pid, now);
+        }
+        while self.frames.receive().unwrap().is_some() {
+            self.seen.insert(Product::Frames, now);
+        }
+        while let Some((_, s)) = self.state.receive().unwrap() {
+            self.seen.insert(Product::State, now);
+            self.wheels.push((now, (s.requested_left_mmps, s.requested_right_mmps)));
+        }
+        while self.cmd.receive().unwrap().is_some() {
+            self.seen.insert(Product::Command, now);
+            self.commands.push(now);
+        }
+        while self.decision.receive().unwrap().is_some() {
+            self.seen.insert(Product::Decision, now);
+        }
+        while self.recorder.receive().unwrap().is_some() {
+            self.seen.insert(Product::Recorder, now);
+        }
+        while self.trainer.receive().unwrap().is_some() {
+            self.seen.insert(Product::Trainer, now);
+        }
+    }
+
+    /// Drains for `d`, every 2 ms.
+    fn follow(&mut self, d: Duration) {
+        let end = Instant::now() + d;
+        while Instant::now() < end {
+            self.drain();
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+
+    fn seen_since(&self, p: Product, t: Instant) -> bool {
+        self.seen.get(&p).is_some_and(|s| *s >= t)
+    }
+
+    fn beating_since(&self, pid: i32, t: Instant) -> bool {
+        self.beat.get(&(pid as u32)).is_some_and(|b| *b >= t)
+    }
+
+    /// Waits until every process of `names` beats from its newest pid and every continuous
+    /// product of `products` flows (both within the last second).
+    pub fn healthy(&mut self, set: &Set, names: &[&str], products: &[Product]) {
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            self.follow(Duration::from_millis(50));
+            let recent = Instant::now() - Duration::from_secs(1);
+            let silent: Vec<&str> = names
+                .iter()
+                .copied()
+                .filter(|n| set.pids(n).last().is_none_or(|p| !self.beating_since(*p, recent)))
+                .collect();
+            let idle: Vec<Product> = products
+                .iter()
+                .copied()
+                .filter(|p| p.continuous() && !self.seen_since(*p, recent))
+                .collect();
+            if silent.is_empty() && idle.is_empty() {
+                return;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "the set is not healthy: silent {silent:?}, not flowing {idle:?}:\n{}",
+                set.log()
+            );
+        }
+    }
+}
+
+/// One fault and what the set did about it (durations from the moment of the fault).
+#[derive(Debug)]
+pub struct Outcome {
+    pub process: String,
+    pub fault: &'static str,
+    /// A new process of the same name was started.
+    pub restarted: Duration,
+    /// The new process beat on `health/heartbeat`.
+    pub beating: Duration,
+    /// Every product of the set was published again after the restart.
+    pub flowing: Duration,
+    /// Where `base/cmd` stopped for more than 100 ms: from its last command to the first
+    /// `base/state` asking for zero wheel speeds.
+    pub stop: Option<Duration>,
+    /// Where the base stopped: no `base/state` asked for motion until commands came again.
+    pub stayed_still: Option<bool>,
+}
+
+impl Outcome {
+    /// The table row: process, fault, restarted, beating, flowing, wheels at zero.
+    pub fn row(&self) -> String {
+        let ms = |d: Duration| format!("{:.0} ms", d.as_secs_f64() * 1e3);
+        let stop = match (self.stop, self.stayed_still) {
+            (Some(d), Some(true)) => {
+                format!("{} after the last command; still until it resumed", ms(d))
+            }
+            (Some(d), _) => {
+                format!("{} after the last command; **moved before commands resumed**", ms(d))
+            }
+            (None, _) => "commands never stopped".into(),
+        };
+        format!(
+            "| `{}` | {} | {} | {} | {} | {} |",
+            self.process,
+            self.fault,
+            ms(self.restarted),
+            ms(self.beating),
+            ms(self.flowing),
+            stop
+        )
+    }
+}
+
+pub const TABLE_HEAD: &str = "| process | fault | new process started | beating | everything flowing | base/cmd gap → zero wheels |\n|---|---|---|---|---|---|";
+
+/// Stops or kills `process`'s current pid and follows the set until it has recovered:
+/// a new pid of that name beats and every product of `products` was published after it started.
+pub fn inject(
+    set: &Set,
+    watch: &mut Watch,
+    process: &str,
+    signal: Signal,
+    products: &[Product],
+) -> Outcome {
+    let before = set.pids(process);
+    let pid = *before.last().expect("the process runs");
+    let at = Instant::now();
+    kill(Pid::from_raw(pid), signal).unwrap();
+    let deadline = at + Duration::from_secs(60);
+    let (mut restarted, mut beating, mut flowing) = (None, None, None);
+    while flowing.is_none() {
+        assert!(
+            Instant::now() < deadline,
+            "{process} {signal:?}: not recovered in 60 s (restarted {restarted:?}, beating \
+             {beating:?}):\n{}",
+            set.log()
+        );
+        watch.follow(Duration::from_millis(5));
+        let now = Instant::now();
+        let pids = set.pids(process);
+        if restarted.is_none() && pids.len() > before.len() {
+            restarted = Some(now);
+        }
+        if let (Some(r), None) = (restarted, beating)
+            && watch.beating_since(*pids.last().unwrap(), r)
+        {
+            beating = Some(now);
+        }
+        if let Some(b) = beating
+            && products.iter().all(|p| watch.seen_since(*p, b))
+        {
+            flowing = Some(now);
+        }
+    }
+    assert!(!crate::common::alive(pid), "{process} {pid} is still there after {signal:?}");
+    let (restarted, beating, flowing) = (restarted.unwrap(), beating.unwrap(), flowing.unwrap());
+    // The control path: the first gap of more than 100 ms in base/cmd after the fault.
+    let cmds: Vec<Instant> =
+        watch.commands.iter().copied().filter(|t| *t >= at - Duration::from_millis(200)).collect();
+    let gap = cmds.windows(2).find(|w| w[1] - w[0] > Duration::from_millis(100) && w[1] > at);
+    let last_before_gap = gap.map(|w| w[0]).or_else(|| {
+        // Commands had not come back when the set was flowing again (a product list without them).
+        cmds.last().copied().filter(|t| Instant::now() - *t > Duration::from_millis(100))
+    });
+    let (stop, stayed_still) = match last_before_gap {
+        None => (None, None),
+        Some(last) => {
+            let resumed = cmds.iter().copied().find(|t| *t > last).unwrap_or(Instant::now());
+            let after: Vec<&(Instant, (i16, i16))> =
+                watch.wheels.iter().filter(|(t, _)| *t > last && *t < resumed).collect();
+            let zero = after.iter().position(|(_, w)| *w == (0, 0));
+            match zero {
+                None => (Some(resumed - last), Some(false)),
+                Some(i) => {
+                    (Some(after[i].0 - last), Some(after[i..].iter().all(|(_, w)| *w == (0, 0))))
+                }
+            }
+        }
+    };
+    watch.commands.retain(|t| *t > at);
+    watch.wheels.retain(|(t, _)| *t > at);
+    Outcome {
+        process: process.into(),
+        fault: if signal == Signal::SIGKILL { "killed (SIGKILL)" } else { "hung (SIGSTOP)" },
+        restarted: restarted - at,
+        beating: beating - at,
+        flowing: flowing - at,
+        stop,
+        stayed_still,
+    }
+}
+
+/// Writes the rows of one suite to `$MS3L_FAULTS_OUT/<name>.md` when `make faults` asks for it.
+pub fn report(name: &str, title: &str, outcomes: &[Outcome]) {
+    let mut text = format!("### {title}\n\n{TABLE_HEAD}\n");
+    for o in outcomes {
+        println!("{}", o.row());
+        let _ = writeln!(text, "{}", o.row());
+    }
+    if let Some(dir) = std::env::var_os("MS3L_FAULTS_OUT") {
+        let dir = PathBuf::from(dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join(format!("{name}.md")), text).unwrap();
+    }
+}
+
+/// The shipped launch file's processes (without its `[launch]` table), each restarted on failure
+/// after `backoff_ms` and then changed by `adapt` (given its name and table), plus `extra`
+/// process tables.
+pub fn shipped_set(
+    file: &str,
+    backoff_ms: i64,
+    adapt: impl Fn(&str, &mut toml::Table),
+    extra: &str,
+) -> String {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(file);
+    let text = std::fs::read_to_string(&path).unwrap();
+    let mut table: toml::Table = toml::from_str(&text).unwrap();
+    table.remove("launch");
+    for p in table["process"].as_array_mut().unwrap() {
+        let p = p.as_table_mut().unwrap();
+        p.insert("restart".into(), "on-failure".into());
+        p.insert("backoff_ms".into(), backoff_ms.into());
+        let name = p["name"].as_str().unwrap().to_string();
+        adapt(&name, p);
+    }
+    format!("{}\n{extra}", toml::to_string(&table).unwrap())
+}
+
+/// Appends `more` to the `args` array of a process table.
+pub fn add_args(p: &mut toml::Table, more: &[&str]) {
+    let args = p.entry("args").or_insert_with(|| toml::Value::Array(Vec::new()));
+    args.as_array_mut().unwrap().extend(more.iter().map(|a| toml::Value::from(*a)));
+}
+
+/// Every episode file in `dir` reads with the official MCAP reader (Python `mcap`), and
+/// ms3l's own reader loads the folder.
+pub fn episodes_read(dir: &Path) -> usize {
+    let files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .collect();
+    let python = Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python");
+    let script = "import sys\nfrom mcap.reader import make_reader\nfor f in sys.argv[1:]:\n    \
+                  n = sum(1 for _ in make_reader(open(f, 'rb')).iter_messages())\n    \
+                  print(f, n)\n";
+    let out =
+        std::process::Command::new(python).arg("-c").arg(script).args(&files).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let set = ms3l_formats::dataset::SampleSet::load(&[dir.to_path_buf()], 32).unwrap();
+    assert!(!set.is_empty());
+    files.len()
+}
+
+/// The simulator set of `launch/sim.toml` (restarted on failure, as the robot's) with an idle
+/// trainer, driving the hallway: each process killed, then hung, one at a time.
+#[test]
+fn every_process_of_the_simulator_set_killed_or_hung_is_replaced_and_the_set_goes_on() {
+    let trainer = "[[process]]\nname = \"trainer\"\ncommand = \"ms3l-trainer\"\n\
+                   args = [\"--preset\", \"quick\"]\npriority = \"background\"\n\
+                   after = [\"sim\"]\nready = { topic = \"trainer/status\" }\n\
+                   restart = \"on-failure\"\nbackoff_ms = 100\nheartbeat_ms = 2000\n";
+    // The visualizer on a port of its own, so parallel tests do not collide.
+    let adapt = |name: &str, p: &mut toml::Table| {
+        if name == "visualizer" {
+            add_args(p, &["--port", "0"]);
+        }
+    };
+    let processes = shipped_set("launch/sim.toml", 100, adapt, trainer);
+    let mut set = Set::launch("faults-sim", &processes);
+    let ipc = set.ipc("test-faults");
+    set.wait_for::<RecorderStatus>(&ipc);
+    let mut watch = Watch::new(&ipc);
+    let names = ["sim", "inference", "recorder", "visualizer", "trainer"];
+    let products = [Product::Frames, Product::State, Product::Command, Product::Decision];
+    let mut outcomes = Vec::new();
+    for name in names {
+        for signal in [Signal::SIGKILL, Signal::SIGSTOP] {
+            watch.healthy(&set, &names, &products);
+            // The process's own product must come back too (events at start for these two).
+            let mut wanted = products.to_vec();
+            match name {
+                "recorder" => wanted.push(Product::Recorder),
+                "trainer" => wanted.push(Product::Trainer),
+                _ => {}
+            }
+            let o = inject(&set, &mut watch, name, signal, &wanted);
+            println!("{o:?}");
+            if name == "inference" {
+                // The simulated base has the driver's 250 ms dead-man: zero within a frame of it.
+                let stop = o.stop.expect("base/cmd stopped while inference was gone");
+                assert!(stop < Duration::from_millis(400), "{o:?}");
+                assert_eq!(o.stayed_still, Some(true), "{o:?}\n{}", set.log());
+            }
+            outcomes.push(o);
+        }
+    }
+    let log = set.log();
+    assert!(log.contains("hung; SIGKILL"), "{log}");
+    assert!(set.stop().success(), "{}", set.log());
+    let episodes = episodes_read(&set.run_dir().join("datasets/teleop"));
+    // One episode per recorder process at least: the first and the two restarts.
+    assert!(episodes >= 3, "{episodes} episode files");
+    report(
+        "simulator",
+        "The simulator set (`launch/sim.toml`, restarted on failure, with an idle trainer)",
+        &outcomes,
+    );
+}
