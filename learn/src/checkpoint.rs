@@ -82,16 +82,12 @@ pub enum CheckpointError {
         why: String,
     },
     /// The weights are not the bytes the sidecar's digest was taken of.
-    #[error(
-        "{path}: weights changed since they were saved (SHA-256 {found}, the sidecar says {expected})"
-    )]
+    #[error("{path}: weights changed since they were saved ({why})")]
     Digest {
         /// The weights file.
         path: PathBuf,
-        /// The digest in the sidecar.
-        expected: String,
-        /// The digest of the file as it is now.
-        found: String,
+        /// Both digests.
+        why: String,
     },
     /// The file is sound but holds another network, architecture, input size or tensor set.
     #[error("{path}: does not fit this model: {why}")]
@@ -237,8 +233,7 @@ pub fn load_into(
     if found != sha256 {
         return Err(CheckpointError::Digest {
             path: weights.to_path_buf(),
-            expected: sha256,
-            found,
+            why: format!("SHA-256 {found}, the sidecar says {sha256}"),
         });
     }
     // Installed models are swapped in by rename, never rewritten, so the file read next is the

@@ -12,6 +12,7 @@
 use std::collections::HashMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
+use std::sync::mpsc::Receiver;
 use std::time::{Duration, Instant};
 
 use ms3l_ipc::topics::{CAMERA_LEFT, Delivery};
@@ -63,6 +64,20 @@ pub struct Watch {
     wheels: Vec<(Instant, (i16, i16))>,
     /// The arrival of every `base/cmd`.
     commands: Vec<Instant>,
+    /// The emulated Create 2's report of each command it executed: where there is one, the
+    /// wheels come from it instead of `base/state`.
+    robot: Option<Receiver<(Instant, String)>>,
+}
+
+/// What the faulted process is to the base.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub enum Role {
+    /// The simulator: the base itself, gone with it and back at rest.
+    Simulator,
+    /// `ms3l-base`: the wheels keep their last command until a new driver says zero.
+    Driver,
+    /// Anything else: the control path may break (no `base/cmd`), and the driver's watchdog stops.
+    Other,
 }
 
 impl Watch {
@@ -79,7 +94,14 @@ impl Watch {
             seen: HashMap::new(),
             wheels: Vec::new(),
             commands: Vec::new(),
+            robot: None,
         }
+    }
+
+    /// Takes the wheel speeds from the emulated Create 2's own report (its stdout lines).
+    pub fn with_robot(mut self, lines: Receiver<(Instant, String)>) -> Self {
+        self.robot = Some(lines);
+        self
     }
 
     /// Takes in everything published since the last call.
@@ -93,7 +115,16 @@ impl Watch {
         }
         while let Some((_, s)) = self.state.receive().unwrap() {
             self.seen.insert(Product::State, now);
-            self.wheels.push((now, (s.requested_left_mmps, s.requested_right_mmps)));
+            if self.robot.is_none() {
+                self.wheels.push((now, (s.requested_left_mmps, s.requested_right_mmps)));
+            }
+        }
+        if let Some(lines) = &self.robot {
+            while let Ok((at, line)) = lines.try_recv() {
+                if let Some((right, left)) = crate::robot::drive_direct(&line) {
+                    self.wheels.push((at, (left, right)));
+                }
+            }
         }
         while self.cmd.receive().unwrap().is_some() {
             self.seen.insert(Product::Command, now);
@@ -172,6 +203,8 @@ pub struct Outcome {
     pub stop: Option<Duration>,
     /// Where the base stopped: no `base/state` asked for motion until commands came again.
     pub stayed_still: Option<bool>,
+    /// What the process is to the base.
+    pub role: Role,
 }
 
 impl Outcome {
@@ -179,11 +212,15 @@ impl Outcome {
     pub fn row(&self) -> String {
         let ms = |d: Duration| format!("{:.0} ms", d.as_secs_f64() * 1e3);
         let stop = match (self.stop, self.stayed_still) {
-            (Some(d), Some(true)) => {
-                format!("{} after the last command; still until it resumed", ms(d))
+            (Some(d), Some(true)) if self.role == Role::Driver => {
+                format!("{} after the fault (the new driver's start sequence)", ms(d))
             }
-            (Some(d), _) => {
-                format!("{} after the last command; **moved before commands resumed**", ms(d))
+            (Some(d), Some(true)) => {
+                format!("{} after the last command; still until commands resumed", ms(d))
+            }
+            (Some(d), _) => format!("{}; **moved before the control path was back**", ms(d)),
+            (None, _) if self.role == Role::Simulator => {
+                "the simulated base restarts at rest".into()
             }
             (None, _) => "commands never stopped".into(),
         };
@@ -209,17 +246,19 @@ pub fn inject(
     process: &str,
     signal: Signal,
     products: &[Product],
+    role: Role,
 ) -> Outcome {
     let before = set.pids(process);
     let pid = *before.last().expect("the process runs");
     let at = Instant::now();
     kill(Pid::from_raw(pid), signal).unwrap();
-    let deadline = at + Duration::from_secs(60);
+    // The trainer's heartbeat on the robot is 120 s.
+    let deadline = at + Duration::from_secs(180);
     let (mut restarted, mut beating, mut flowing) = (None, None, None);
     while flowing.is_none() {
         assert!(
             Instant::now() < deadline,
-            "{process} {signal:?}: not recovered in 60 s (restarted {restarted:?}, beating \
+            "{process} {signal:?}: not recovered in 180 s (restarted {restarted:?}, beating \
              {beating:?}):\n{}",
             set.log()
         );
@@ -234,33 +273,48 @@ pub fn inject(
         {
             beating = Some(now);
         }
+        // Continuous products after the new process beat; events (published once at start,
+        // perhaps before the first beat) after the fault.
         if let Some(b) = beating
-            && products.iter().all(|p| watch.seen_since(*p, b))
+            && products.iter().all(|p| watch.seen_since(*p, if p.continuous() { b } else { at }))
         {
             flowing = Some(now);
         }
     }
     assert!(!crate::common::alive(pid), "{process} {pid} is still there after {signal:?}");
     let (restarted, beating, flowing) = (restarted.unwrap(), beating.unwrap(), flowing.unwrap());
-    // The control path: the first gap of more than 100 ms in base/cmd after the fault.
+    // When the control path broke: the fault itself for the driver (its commands stop reaching
+    // the robot), else the last command before the first gap of more than 100 ms in base/cmd.
     let cmds: Vec<Instant> =
         watch.commands.iter().copied().filter(|t| *t >= at - Duration::from_millis(200)).collect();
     let gap = cmds.windows(2).find(|w| w[1] - w[0] > Duration::from_millis(100) && w[1] > at);
-    let last_before_gap = gap.map(|w| w[0]).or_else(|| {
-        // Commands had not come back when the set was flowing again (a product list without them).
-        cmds.last().copied().filter(|t| Instant::now() - *t > Duration::from_millis(100))
-    });
-    let (stop, stayed_still) = match last_before_gap {
-        None => (None, None),
-        Some(last) => {
-            let resumed = cmds.iter().copied().find(|t| *t > last).unwrap_or(Instant::now());
+    let broke = match role {
+        Role::Simulator => None,
+        Role::Driver => Some(at),
+        Role::Other => gap.map(|w| w[0]).or_else(|| {
+            // Commands had not come back when everything else flowed again.
+            cmds.last().copied().filter(|t| Instant::now() - *t > Duration::from_millis(100))
+        }),
+    };
+    let (stop, stayed_still) = match (broke, role) {
+        (None, _) => (None, None),
+        // Only a driver talks to the robot: the first zero after the fault is the new driver's
+        // start sequence, and from then on the new driver is the control path.
+        (Some(broke), Role::Driver) => {
+            let zero = watch.wheels.iter().find(|(t, w)| *t > broke && *w == (0, 0));
+            (Some(zero.map_or(Instant::now(), |(t, _)| *t) - broke), Some(zero.is_some()))
+        }
+        (Some(broke), _) => {
+            // Still until the next command; the robot may execute it a few ms before this
+            // process has drained it from base/cmd: 20 ms of slack.
+            let back = cmds.iter().copied().find(|t| *t > broke).unwrap_or(Instant::now())
+                - Duration::from_millis(20);
             let after: Vec<&(Instant, (i16, i16))> =
-                watch.wheels.iter().filter(|(t, _)| *t > last && *t < resumed).collect();
-            let zero = after.iter().position(|(_, w)| *w == (0, 0));
-            match zero {
-                None => (Some(resumed - last), Some(false)),
+                watch.wheels.iter().filter(|(t, _)| *t > broke && *t < back).collect();
+            match after.iter().position(|(_, w)| *w == (0, 0)) {
+                None => (Some(back - broke), Some(false)),
                 Some(i) => {
-                    (Some(after[i].0 - last), Some(after[i..].iter().all(|(_, w)| *w == (0, 0))))
+                    (Some(after[i].0 - broke), Some(after[i..].iter().all(|(_, w)| *w == (0, 0))))
                 }
             }
         }
@@ -275,6 +329,7 @@ pub fn inject(
         flowing: flowing - at,
         stop,
         stayed_still,
+        role,
     }
 }
 
@@ -293,7 +348,7 @@ pub fn report(name: &str, title: &str, outcomes: &[Outcome]) {
 }
 
 /// The shipped launch file's processes (without its `[launch]` table), each restarted on failure
-/// after `backoff_ms` and then changed by `adapt` (given its name and table), plus `extra`
+/// (after `backoff_ms` where the file gives no backoff) and then changed by `adapt` (given its name and table), plus `extra`
 /// process tables.
 pub fn shipped_set(
     file: &str,
@@ -307,8 +362,8 @@ pub fn shipped_set(
     table.remove("launch");
     for p in table["process"].as_array_mut().unwrap() {
         let p = p.as_table_mut().unwrap();
-        p.insert("restart".into(), "on-failure".into());
-        p.insert("backoff_ms".into(), backoff_ms.into());
+        p.entry("restart").or_insert_with(|| "on-failure".into());
+        p.entry("backoff_ms").or_insert_with(|| backoff_ms.into());
         let name = p["name"].as_str().unwrap().to_string();
         adapt(&name, p);
     }
@@ -321,24 +376,64 @@ pub fn add_args(p: &mut toml::Table, more: &[&str]) {
     args.as_array_mut().unwrap().extend(more.iter().map(|a| toml::Value::from(*a)));
 }
 
-/// Every episode file in `dir` reads with the official MCAP reader (Python `mcap`), and
-/// ms3l's own reader loads the folder.
-pub fn episodes_read(dir: &Path) -> usize {
-    let files: Vec<PathBuf> = std::fs::read_dir(dir)
+/// Every episode file in `dir` reads with the official MCAP reader (Python `mcap`): the closed
+/// ones (in the index) to their end, the ones a killed recorder left up to their last complete
+/// chunk; ms3l's own reader loads exactly the samples Python found. Returns (closed, cut) files.
+pub fn episodes_read(dir: &Path) -> (usize, usize) {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
         .unwrap()
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
         .collect();
+    files.sort();
     let python = Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python");
-    let script = "import sys\nfrom mcap.reader import make_reader\nfor f in sys.argv[1:]:\n    \
-                  n = sum(1 for _ in make_reader(open(f, 'rb')).iter_messages())\n    \
-                  print(f, n)\n";
+    let script = r#"
+import sys
+from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Message
+for path in sys.argv[1:]:
+    topics, samples = {}, 0
+    try:
+        with open(path, "rb") as f:
+            for record in StreamReader(f).records:
+                if isinstance(record, Channel):
+                    topics[record.id] = record.topic
+                elif isinstance(record, Message) and topics[record.channel_id] == "/ms3l/sample":
+                    samples += 1
+        how = "complete"
+    except Exception as e:
+        how = type(e).__name__
+    print(path.rsplit("/", 1)[-1], samples, how)
+"#;
     let out =
         std::process::Command::new(python).arg("-c").arg(script).args(&files).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
+    let index = ms3l_formats::dataset::DatasetIndex::read(dir).unwrap();
+    let (mut closed, mut cut, mut samples) = (0, 0, 0usize);
+    for line in text.lines() {
+        let f: Vec<&str> = line.split(' ').collect();
+        samples += f[1].parse::<usize>().unwrap();
+        if let Some(e) = index.episodes.iter().find(|e| e.file == f[0]) {
+            assert_eq!(f[2], "complete", "a closed episode reads to its end: {text}");
+            assert_eq!(f[1], e.frames.to_string(), "{text}");
+            closed += 1;
+        } else {
+            cut += 1;
+        }
+    }
     let set = ms3l_formats::dataset::SampleSet::load(&[dir.to_path_buf()], 32).unwrap();
-    assert!(!set.is_empty());
-    files.len()
+    assert_eq!(set.len(), samples, "ms3l's reader and Python's agree: {text}");
+    (closed, cut)
+}
+
+/// The heartbeat timeouts of `launch/sim.toml` (and the test's trainer), in ms.
+fn heartbeat_ms(name: &str) -> u64 {
+    match name {
+        "sim" => 1000,
+        "inference" | "recorder" => 3000,
+        _ => 2000,
+    }
 }
 
 /// The simulator set of `launch/sim.toml` (restarted on failure, as the robot's) with an idle
@@ -373,8 +468,14 @@ fn every_process_of_the_simulator_set_killed_or_hung_is_replaced_and_the_set_goe
                 "trainer" => wanted.push(Product::Trainer),
                 _ => {}
             }
-            let o = inject(&set, &mut watch, name, signal, &wanted);
+            let role = if name == "sim" { Role::Simulator } else { Role::Other };
+            let o = inject(&set, &mut watch, name, signal, &wanted, role);
             println!("{o:?}");
+            // Found at once when it exits, after its heartbeat timeout when it hangs; restarted
+            // after its backoff (doubled for the second fault). The slack is for a loaded machine.
+            let found = if signal == Signal::SIGKILL { 0 } else { heartbeat_ms(name) };
+            let bound = Duration::from_millis(found + 200 + 1500);
+            assert!(o.restarted < bound, "{o:?}\n{}", set.log());
             if name == "inference" {
                 // The simulated base has the driver's 250 ms dead-man: zero within a frame of it.
                 let stop = o.stop.expect("base/cmd stopped while inference was gone");
@@ -386,13 +487,107 @@ fn every_process_of_the_simulator_set_killed_or_hung_is_replaced_and_the_set_goe
     }
     let log = set.log();
     assert!(log.contains("hung; SIGKILL"), "{log}");
+    // The launcher removes the prefix's files when it ends: leave before it does.
+    drop(watch);
+    drop(ipc);
     assert!(set.stop().success(), "{}", set.log());
-    let episodes = episodes_read(&set.run_dir().join("datasets/teleop"));
-    // One episode per recorder process at least: the first and the two restarts.
-    assert!(episodes >= 3, "{episodes} episode files");
+    let (closed, cut) = episodes_read(&set.run_dir().join("datasets/teleop"));
+    // One episode per recorder process: two cut short by the faults, the last closed at the end.
+    assert!(closed + cut >= 3 && closed >= 1, "{closed} closed, {cut} cut episode files");
     report(
         "simulator",
         "The simulator set (`launch/sim.toml`, restarted on failure, with an idle trainer)",
+        &outcomes,
+    );
+}
+
+/// The robot set of `launch/robot.toml` on the device emulators (the camera playing an image
+/// folder, the sonar pair and the Create 2 behind real pseudo-terminals, no gamepad), with π_s
+/// driving: each process killed, then hung, one at a time. The wheel speeds are the emulated
+/// Create 2's own report of each Drive Direct it executed.
+#[test]
+#[ignore = "part of `make faults` (about 4 min: the trainer's heartbeat is 120 s)"]
+fn every_process_of_the_robot_set_killed_or_hung_is_replaced_and_the_create2_stops() {
+    let dir = crate::common::scratch("faults", "robot");
+    let (frames, create2, sonar) = crate::robot::devices(&dir);
+    let mut robot = crate::robot::Emulator::start("ms3l-create2-emu", &create2, &[]);
+    let _sonar = crate::robot::Emulator::start("ms3l-ultrasonic-emu", &sonar, &[]);
+    let path = |p: &Path| p.display().to_string();
+    let (frames, create2, sonar) = (path(&frames), path(&create2), path(&sonar));
+    let adapt = |name: &str, p: &mut toml::Table| {
+        let args: Vec<&str> = match name {
+            "camera" => {
+                vec![
+                    "--source", &frames, "--loop", "--fps", "30", "--width", "336", "--height",
+                    "188",
+                ]
+            }
+            "ultrasonic" => vec!["--port", &sonar],
+            "base" => vec!["--port", &create2],
+            "inference" => vec!["--preset", "quick", "--mode", "sensor"],
+            _ => {
+                if name == "visualizer" {
+                    add_args(p, &["--port", "0"]);
+                }
+                return;
+            }
+        };
+        p.insert("args".into(), args.into());
+    };
+    let mut set = Set::launch("faults-robot", &shipped_set("launch/robot.toml", 100, adapt, ""));
+    let ipc = set.ipc("test-faults");
+    set.wait_for::<RecorderStatus>(&ipc);
+    let (_, unused) = std::sync::mpsc::channel();
+    let mut watch = Watch::new(&ipc).with_robot(std::mem::replace(&mut robot.lines, unused));
+    let names = [
+        "camera",
+        "ultrasonic",
+        "base",
+        "teleop",
+        "inference",
+        "recorder",
+        "trainer",
+        "visualizer",
+    ];
+    let products = [Product::Frames, Product::State, Product::Command, Product::Decision];
+    watch.healthy(&set, &names, &products);
+    watch.follow(Duration::from_secs(1));
+    let moving = watch.wheels.iter().filter(|(_, w)| *w != (0, 0)).count();
+    assert!(moving > 10, "π_s does not drive the emulated robot ({moving} moving commands)");
+    let mut outcomes = Vec::new();
+    for name in names {
+        for signal in [Signal::SIGKILL, Signal::SIGSTOP] {
+            watch.healthy(&set, &names, &products);
+            let mut wanted = products.to_vec();
+            match name {
+                "recorder" => wanted.push(Product::Recorder),
+                "trainer" => wanted.push(Product::Trainer),
+                _ => {}
+            }
+            let role = if name == "base" { Role::Driver } else { Role::Other };
+            let o = inject(&set, &mut watch, name, signal, &wanted, role);
+            println!("{}", o.row());
+            if let Some(stop) = o.stop {
+                // The driver's watchdog: 250 ms after the last command, plus one wake-up. A dead
+                // or hung driver: the launcher's detection, the 50 ms backoff, the new driver.
+                let bound = if name == "base" { 1000 } else { 300 };
+                assert!(stop <= Duration::from_millis(bound), "{o:?}\n{}", set.log());
+                assert_eq!(o.stayed_still, Some(true), "{o:?}\n{}", set.log());
+            }
+            if matches!(name, "camera" | "inference" | "base") {
+                assert!(o.stop.is_some(), "the control path did not break: {o:?}");
+            }
+            outcomes.push(o);
+        }
+    }
+    drop(watch);
+    drop(ipc);
+    assert!(set.stop().success(), "{}", set.log());
+    let (closed, cut) = episodes_read(&set.run_dir().join("datasets/teleop"));
+    assert!(closed + cut >= 3 && closed >= 1, "{closed} closed, {cut} cut episode files");
+    report(
+        "robot",
+        "The robot set (`launch/robot.toml` on the device emulators, π_s driving)",
         &outcomes,
     );
 }

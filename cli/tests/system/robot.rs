@@ -18,15 +18,15 @@ use nix::unistd::Pid;
 
 use crate::common::Set;
 
-struct Emulator {
+pub struct Emulator {
     child: Child,
     stdin: ChildStdin,
     /// Its stdout lines, each with when it arrived (the emulator flushes every millisecond).
-    lines: Receiver<(Instant, String)>,
+    pub lines: Receiver<(Instant, String)>,
 }
 
 impl Emulator {
-    fn start(program: &str, link: &Path, extra: &[&str]) -> Self {
+    pub fn start(program: &str, link: &Path, extra: &[&str]) -> Self {
         let bin = Path::new(env!("CARGO_BIN_EXE_ms3l")).parent().unwrap().join(program);
         let mut child = Command::new(bin)
             .arg("--link")
@@ -93,7 +93,7 @@ fn write_frame(path: &Path, seed: u32) {
 }
 
 /// The frame folder and the two emulators' links of a robot test in `dir`.
-fn devices(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
+pub fn devices(dir: &Path) -> (PathBuf, PathBuf, PathBuf) {
     let frames = dir.join("frames");
     std::fs::create_dir_all(&frames).unwrap();
     for i in 0..3 {
@@ -201,7 +201,7 @@ fn the_robot_set_drives_the_emulated_create2_from_the_gamepad() {
 
 /// A Drive Direct the emulated Create 2 executed, as its stdout reports it: when the line arrived
 /// and the wheel speeds after it (right, left; mm/s).
-fn drive_direct(line: &str) -> Option<(i16, i16)> {
+pub fn drive_direct(line: &str) -> Option<(i16, i16)> {
     let v: serde_json::Value = serde_json::from_str(line).ok()?;
     (v["event"] == "command" && v["bytes"][0] == 145).then(|| {
         let mmps = |k: &str| v[k].as_i64().unwrap_or(i64::MAX) as i16;
