@@ -20,7 +20,7 @@ export VIRTUAL_ENV := $(VENV)
 export PATH := $(VENV)/bin:$(HOME)/.cargo/bin:$(PATH)
 export LIBTORCH_USE_PYTORCH := 1
 
-.PHONY: demo test fuzz faults build bootstrap deb venv lint check-links bench bench-ipc doctor experiment clean
+.PHONY: demo test fuzz faults soak build bootstrap deb venv lint check-links bench bench-ipc doctor experiment clean
 
 demo: build
 	scripts/demo.sh
@@ -38,10 +38,16 @@ fuzz: build
 	PROPTEST_CASES=$(FUZZ_CASES) cargo test $(CARGO_FLAGS) --lib -- properties
 
 # The fault suites on the running sets (each process kind killed and hung, on the simulator set and
-# on the robot set over the device emulators) and the property tests with 2,000 cases each; writes
-# docs/faults.md with what was measured (within 45 min on a 2-core machine).
+# on the robot set over the device emulators; a trainer killed mid-training; a full disk), the
+# property tests with 2,000 cases each and a 10-minute soak; writes docs/faults.md with what was
+# measured (within 45 min on a 2-core machine).
 faults: build
 	scripts/faults.sh
+
+# The simulator set for 30 min (MS3L_SOAK_S to change): fails if a process restarts, stalls, or
+# grows its resident memory by 64 MiB or its descriptors by 16 after a 2-minute warm-up.
+soak: build
+	scripts/faults.sh soak
 
 # libtorch only in the binaries that run a net (readelf -d of each built binary).
 check-links: build

@@ -1,23 +1,32 @@
 #!/usr/bin/env bash
-# `make faults`: the fault suites on the running process sets (every process kind killed and hung,
-# on the simulator set and on the robot set over the device emulators) and the property tests with
-# more cases, then docs/faults.md from what the suites measured on this machine.
+# `make faults` (scripts/faults.sh): the fault suites on the running process sets (every process
+# kind killed and hung, on the simulator set and on the robot set over the device emulators; a
+# trainer killed mid-training; a disk that fills), the property tests with more cases and a
+# 10-minute soak, then docs/faults.md from what was measured on this machine.
+# `make soak` (scripts/faults.sh soak): the 30-minute soak alone, its table into docs/faults.md.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=target/faults
-rm -rf "$out"
 mkdir -p "$out"
 start=$(date +%s)
-# One suite at a time: each drives a whole process set and measures in milliseconds.
-MS3L_FAULTS_OUT="$PWD/$out" cargo test --release --locked -p ms3l --test system -- \
-  faults:: --include-ignored --test-threads 1
-PROPTEST_CASES="${FAULTS_CASES:-2000}" cargo test --release --locked --workspace --lib -- properties
+export MS3L_FAULTS_OUT="$PWD/$out"
+if [ "${1:-faults}" = soak ]; then
+  MS3L_SOAK_S="${MS3L_SOAK_S:-1800}" cargo test --release --locked -p ms3l --test system -- \
+    soak_ --include-ignored --nocapture
+else
+  find "$out" -name '*.md' ! -name soak.md -delete
+  # One suite at a time: each drives a whole process set and measures in milliseconds.
+  cargo test --release --locked -p ms3l --test system -- faults --include-ignored --test-threads 1
+  PROPTEST_CASES="${FAULTS_CASES:-2000}" cargo test --release --locked --workspace --lib -- properties
+  MS3L_SOAK_S="${MS3L_SOAK_S:-600}" cargo test --release --locked -p ms3l --test system -- \
+    soak_ --include-ignored --nocapture
+fi
 took=$(( $(date +%s) - start ))
 cpu=$(grep -m1 "model name" /proc/cpuinfo | cut -d: -f2 | sed 's/^ *//')
 {
   echo "# The fault suite, as measured"
   echo
-  echo "Written by \`make faults\` ($(date -u +%Y-%m-%d), $(nproc) cores, ${cpu:-unknown CPU}; the whole"
+  echo "Written by \`make ${1:-faults}\` ($(date -u +%Y-%m-%d), $(nproc) cores, ${cpu:-unknown CPU}; that"
   echo "run took $((took / 60)) min $((took % 60)) s). Each row is one fault on the running set,"
   echo "injected while it drives; the times count from the fault. *New process started*: the"
   echo "launcher had a replacement running (at once for an exit, after the heartbeat timeout for a"

@@ -1,10 +1,10 @@
 //! `ms3l doctor`: checks what the pipeline needs from the machine and prints a fix for each problem.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
-use ms3l_ipc::topics::{ImageLimits, shared_memory_plan};
+use ms3l_ipc::topics::ImageLimits;
 use ms3l_ipc::{Ipc, IpcConfig};
-use nix::sys::statvfs::statvfs;
+use ms3l_runtime::shm::{ShmRoom, Verdict};
 use nix::unistd::{AccessFlags, access};
 
 /// How a check came out, in increasing order of trouble.
@@ -43,53 +43,21 @@ impl Check {
     }
 }
 
-/// Sizes of a mounted file system, in bytes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct FsSpace {
-    /// The file system's size.
-    pub total: u64,
-    /// What an unprivileged writer may still use.
-    pub available: u64,
-}
-
-/// The size and free space of the file system that holds `path` (statvfs).
-pub fn fs_space(path: &Path) -> std::io::Result<FsSpace> {
-    let st = statvfs(path)?;
-    Ok(FsSpace {
-        total: st.blocks() as u64 * st.fragment_size() as u64,
-        available: st.blocks_available() as u64 * st.fragment_size() as u64,
-    })
-}
-
-/// Judges `/dev/shm` against what the topics need. Below the need is a failure (SIGBUS at run time);
-/// less than twice the need is a warning (a restart overlapping with cleanup needs a second set).
-pub fn judge_shm(space: FsSpace, need: u64) -> Check {
-    let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
-    let detail = format!(
-        "/dev/shm {:.0} MiB total, {:.0} MiB free; topics need {:.0} MiB",
-        mib(space.total),
-        mib(space.available),
-        mib(need)
-    );
-    let want_gib = (2 * need).div_ceil(1 << 30).max(1);
-    let fix = format!(
-        "sudo mount -o remount,size={want_gib}G /dev/shm (persist in /etc/fstab); \
-         in Docker: --shm-size={want_gib}g or --ipc=host"
-    );
-    if space.available < need {
-        Check::fail("shared memory", detail, fix)
-    } else if space.available < 2 * need {
-        Check::warn("shared memory", detail, fix)
-    } else {
-        Check::ok("shared memory", detail)
+/// Judges `/dev/shm` against what the topics need (`ms3l_runtime::shm`, which the launcher also
+/// checks before it starts a set). Below the need is a failure (SIGBUS at run time); less than
+/// twice the need is a warning (a restart overlapping with cleanup needs a second set).
+pub fn judge_shm(room: ShmRoom) -> Check {
+    match room.verdict() {
+        Verdict::TooLittle => Check::fail("shared memory", room.detail(), room.fix()),
+        Verdict::Tight => Check::warn("shared memory", room.detail(), room.fix()),
+        Verdict::Enough => Check::ok("shared memory", room.detail()),
     }
 }
 
 /// The size and free space of `/dev/shm` against what the topics need at these image limits.
 pub fn check_shm(limits: ImageLimits) -> Check {
-    let need: u64 = shared_memory_plan(limits).iter().map(|(_, b)| *b as u64).sum();
-    match fs_space(Path::new("/dev/shm")) {
-        Ok(space) => judge_shm(space, need),
+    match ms3l_runtime::shm::room(limits) {
+        Ok(room) => judge_shm(room),
         Err(e) => Check::fail(
             "shared memory",
             format!("/dev/shm: {e}"),
@@ -292,24 +260,13 @@ mod tests {
 
     #[test]
     fn shm_judgement() {
-        let need = 200 * MIB;
-        assert_eq!(
-            judge_shm(FsSpace { total: 1024 * MIB, available: 1000 * MIB }, need).level,
-            Level::Ok
-        );
-        let warn = judge_shm(FsSpace { total: 300 * MIB, available: 300 * MIB }, need);
-        assert_eq!(warn.level, Level::Warn);
-        let fail = judge_shm(FsSpace { total: 64 * MIB, available: 64 * MIB }, need);
+        let room = |available| ShmRoom { total: available, available, need: 200 * MIB };
+        assert_eq!(judge_shm(room(1000 * MIB)).level, Level::Ok);
+        assert_eq!(judge_shm(room(300 * MIB)).level, Level::Warn);
+        let fail = judge_shm(room(64 * MIB));
         assert_eq!(fail.level, Level::Fail);
         assert!(fail.fix.contains("size=1G"), "{}", fail.fix);
         assert!(fail.detail.contains("64 MiB total"), "{}", fail.detail);
-    }
-
-    #[test]
-    fn dev_shm_is_measured() {
-        let s = fs_space(Path::new("/dev/shm")).unwrap();
-        assert!(s.total > 0 && s.available <= s.total);
-        assert!(fs_space(Path::new("/does/not/exist")).is_err());
     }
 
     #[test]

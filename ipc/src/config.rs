@@ -126,6 +126,60 @@ impl Drop for ScopedDomain {
     }
 }
 
+impl IpcConfig {
+    /// Takes group and other access away from every file of this prefix in `/dev/shm` and under
+    /// iceoryx2's root path; returns how many it changed. iceoryx2 creates its segments and sockets
+    /// owner-only, except the node counter it shares across users (`…_node.<version>.global_mgmt`,
+    /// made world-writable on purpose): a set that is one user's alone closes that too, so nobody
+    /// else can disturb its node ids. Processes of the same user still open it.
+    pub fn restrict_to_owner(&self) -> std::io::Result<usize> {
+        let root = self
+            .iceoryx2()
+            .map(|c| String::from_utf8_lossy(c.global.root_path().as_bytes()).into_owned())
+            .unwrap_or_default();
+        let mut changed = 0;
+        for dir in ["/dev/shm".to_string(), root] {
+            if !dir.is_empty() {
+                changed += restrict_matching(std::path::Path::new(&dir), &self.prefix)?;
+            }
+        }
+        Ok(changed)
+    }
+}
+
+fn restrict_matching(dir: &std::path::Path, prefix: &str) -> std::io::Result<usize> {
+    use std::os::unix::fs::PermissionsExt;
+    let mut changed = 0;
+    let entries = match std::fs::read_dir(dir) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
+        Err(e) => return Err(e),
+    };
+    for entry in entries {
+        let entry = entry?;
+        let path = entry.path();
+        let kind = entry.file_type()?;
+        if kind.is_dir() {
+            changed += restrict_matching(&path, prefix)?;
+        } else if !kind.is_symlink() && entry.file_name().to_string_lossy().starts_with(prefix) {
+            let mode = match entry.metadata() {
+                Ok(m) => m.permissions().mode(),
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => continue,
+                Err(e) => return Err(e),
+            };
+            if mode & 0o077 != 0 {
+                let owner_only = std::fs::Permissions::from_mode(mode & 0o700);
+                match std::fs::set_permissions(&path, owner_only) {
+                    Ok(()) => changed += 1,
+                    Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                    Err(e) => return Err(e),
+                }
+            }
+        }
+    }
+    Ok(changed)
+}
+
 fn remove_matching(dir: &std::path::Path, prefix: &str) -> std::io::Result<usize> {
     let mut removed = 0;
     let entries = match std::fs::read_dir(dir) {
@@ -169,6 +223,51 @@ mod tests {
         assert!(fb.exists(), "another domain's file is kept");
         drop(b);
         assert!(!fb.exists());
+    }
+
+    #[test]
+    fn a_domain_restricted_to_its_owner_has_no_file_others_can_open_and_still_works() {
+        use std::os::unix::fs::PermissionsExt;
+        let domain = ScopedDomain::new("ms3l_owner").unwrap();
+        let config = domain.config().clone();
+        let files = |c: &IpcConfig| -> Vec<(std::path::PathBuf, u32)> {
+            let mut out = Vec::new();
+            for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+                let mut stack = vec![std::path::PathBuf::from(dir)];
+                while let Some(d) = stack.pop() {
+                    for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+                        let path = e.path();
+                        if path.is_dir() {
+                            stack.push(path);
+                        } else if e.file_name().to_string_lossy().starts_with(c.prefix()) {
+                            let mode = e.metadata().unwrap().permissions().mode() & 0o777;
+                            out.push((path, mode));
+                        }
+                    }
+                }
+            }
+            out
+        };
+        let first = crate::Ipc::with_config("first", config.clone()).unwrap();
+        let publisher = first.publisher::<ms3l_schemas::BaseCmd>().unwrap();
+        // iceoryx2's cross-user node counter is world-writable as created.
+        let open: Vec<_> = files(&config).into_iter().filter(|(_, m)| m & 0o077 != 0).collect();
+        assert!(
+            open.iter().any(|(p, _)| p.to_string_lossy().ends_with(".global_mgmt")),
+            "{open:?}"
+        );
+        assert!(config.restrict_to_owner().unwrap() >= 1);
+        let after = files(&config);
+        assert!(after.iter().all(|(_, m)| m & 0o077 == 0), "{after:?}");
+        // A later node of the same user opens everything and talks to the first.
+        let second = crate::Ipc::with_config("second", config.clone()).unwrap();
+        let subscriber =
+            second.subscriber::<ms3l_schemas::BaseCmd>(crate::Delivery::Buffered(2)).unwrap();
+        publisher
+            .publish_now(&ms3l_schemas::BaseCmd { linear_mps: 0.5, ..Default::default() })
+            .unwrap();
+        let (_, got) = subscriber.wait(std::time::Duration::from_secs(1)).unwrap().unwrap();
+        assert_eq!(got.linear_mps, 0.5);
     }
 
     #[test]

@@ -188,6 +188,35 @@ fn valid_name(name: &str) -> bool {
 }
 
 impl LaunchFile {
+    /// The largest images the set's image publishers (`ms3l-camera`, `ms3l-sim`) are told to
+    /// publish with `--width`/`--height`; HD720 for one that names no size (the largest camera
+    /// mode the shipped files use) and the smallest limits where no process publishes images.
+    pub fn image_limits(&self) -> ms3l_ipc::ImageLimits {
+        let mut limits: Option<ms3l_ipc::ImageLimits> = None;
+        for p in &self.processes {
+            let program = std::path::Path::new(&p.command).file_name().and_then(|n| n.to_str());
+            if !matches!(program, Some("ms3l-camera" | "ms3l-sim")) {
+                continue;
+            }
+            let value = |flag: &str| {
+                let at = p.args.iter().position(|a| a == flag)?;
+                p.args.get(at + 1)?.parse::<u32>().ok()
+            };
+            let own = match (value("--width"), value("--height")) {
+                (Some(width), Some(height)) => ms3l_ipc::ImageLimits { width, height },
+                _ => ms3l_ipc::ImageLimits::default(),
+            };
+            limits = Some(match limits {
+                Some(l) => ms3l_ipc::ImageLimits {
+                    width: l.width.max(own.width),
+                    height: l.height.max(own.height),
+                },
+                None => own,
+            });
+        }
+        limits.unwrap_or(ms3l_ipc::ImageLimits { width: 1, height: 1 })
+    }
+
     /// Reads and checks a launch file.
     pub fn load(path: &std::path::Path) -> Result<Self, LaunchFileError> {
         let origin = path.display().to_string();
@@ -390,6 +419,25 @@ after = ["inference"]
         let watched = SIM.replace("max_restarts = 10", "max_restarts = 10\nheartbeat_ms = 30000");
         let f = LaunchFile::parse(&watched, "sim.toml").unwrap();
         assert_eq!(f.processes[2].heartbeat_ms, Some(30_000));
+    }
+
+    #[test]
+    fn the_image_limits_are_the_largest_the_image_publishers_are_told() {
+        let text = "[launch]\nname = \"x\"\n\
+                    [[process]]\nname = \"a\"\ncommand = \"ms3l-sim\"\n\
+                    args = [\"--width\", \"336\", \"--height\", \"188\"]\n\
+                    [[process]]\nname = \"b\"\ncommand = \"/opt/bin/ms3l-camera\"\n\
+                    args = [\"--width\", \"640\", \"--height\", \"120\"]\n\
+                    [[process]]\nname = \"c\"\ncommand = \"ms3l-inference\"\n\
+                    args = [\"--width\", \"4000\", \"--height\", \"4000\"]\n";
+        let f = LaunchFile::parse(text, "x.toml").unwrap();
+        assert_eq!(f.image_limits(), ms3l_ipc::ImageLimits { width: 640, height: 188 });
+        let no_size = text.replace("args = [\"--width\", \"640\", \"--height\", \"120\"]", "");
+        let f = LaunchFile::parse(&no_size, "x.toml").unwrap();
+        assert_eq!(f.image_limits(), ms3l_ipc::ImageLimits::default());
+        let none = "[launch]\nname = \"x\"\n[[process]]\nname = \"a\"\ncommand = \"sh\"\n";
+        let f = LaunchFile::parse(none, "x.toml").unwrap();
+        assert_eq!(f.image_limits().width, 1);
     }
 
     #[test]

@@ -11,4 +11,5 @@ pub mod join;
 pub mod launchfile;
 pub mod logging;
 pub mod priority;
+pub mod shm;
 pub mod supervisor;

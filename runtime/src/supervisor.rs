@@ -395,6 +395,12 @@ impl<'a> Supervisor<'a> {
         let ipc = Ipc::with_config("ms3l-launch", self.options.ipc.clone()).map_err(|source| {
             SupervisorError::Probe { name: "launch".into(), topic: String::new(), source }
         })?;
+        // The launcher's node is the prefix's first: the files it made are closed to other users
+        // before any child runs (the rest iceoryx2 creates owner-only).
+        match self.options.ipc.restrict_to_owner() {
+            Ok(n) => tracing::debug!(files = n, "iceoryx2 files made owner-only"),
+            Err(e) => tracing::warn!(error = %e, "iceoryx2 files could not be made owner-only"),
+        }
         let beats = ipc.subscriber::<Heartbeat>(Delivery::Buffered(8)).map_err(|source| {
             SupervisorError::Probe {
                 name: "launch".into(),

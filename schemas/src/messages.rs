@@ -844,6 +844,9 @@ wire_enum! {
         Closed = 2,
         /// The last episode could not be written (see the recorder's log).
         Failed = 3,
+        /// The last episode stopped because its disk is full: what was synced stays readable,
+        /// the set goes on, and the next episode tries again.
+        DiskFull = 4,
     }
 }
 

@@ -7,6 +7,7 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use ms3l_ipc::IpcConfig;
 use ms3l_runtime::launchfile::LaunchFile;
+use ms3l_runtime::shm::Verdict;
 use ms3l_runtime::supervisor::{LaunchOptions, Supervisor};
 
 /// Starts, supervises and stops a set of processes described by a launch file.
@@ -42,6 +43,26 @@ pub fn run(args: Args) -> Result<ExitCode> {
             .map_or(0, |d| d.as_secs());
         PathBuf::from("runs").join(format!("{name}-{secs}"))
     });
+    // Too little /dev/shm does not fail when a segment is made, only at its first write (SIGBUS,
+    // minutes into the run): refuse before anything starts.
+    let room = ms3l_runtime::shm::room(file.image_limits())
+        .context("measuring /dev/shm (iceoryx2's shared memory)")?;
+    match room.verdict() {
+        Verdict::TooLittle => {
+            eprintln!(
+                "error: launch {name}: not enough shared memory: {}\n  fix: {}",
+                room.detail(),
+                room.fix()
+            );
+            return Ok(ExitCode::FAILURE);
+        }
+        Verdict::Tight => tracing::warn!(
+            detail = room.detail(),
+            fix = room.fix(),
+            "shared memory for one set only: a restart that overlaps its predecessor may not fit"
+        ),
+        Verdict::Enough => {}
+    }
     let bin_dir = std::env::current_exe().ok().and_then(|p| p.parent().map(PathBuf::from));
     ms3l_ipc::shutdown::install();
     println!("launch {name}: MS3L_IPC_PREFIX={prefix} run folder {}", run_dir.display());

@@ -487,6 +487,15 @@ fn every_process_of_the_simulator_set_killed_or_hung_is_replaced_and_the_set_goe
     }
     let log = set.log();
     assert!(log.contains("hung; SIGKILL"), "{log}");
+    // Every shared-memory segment, event socket and service file of the set (after ten restarts)
+    // is its owner's alone: nobody else on the machine can read frames or send commands.
+    let files = crate::common::ipc_files(&set.prefix);
+    assert!(files.len() > 20, "{files:?}");
+    for f in &files {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::symlink_metadata(f).unwrap().permissions().mode();
+        assert_eq!(mode & 0o077, 0, "{} is mode {:o}", f.display(), mode & 0o777);
+    }
     // The launcher removes the prefix's files when it ends: leave before it does.
     drop(watch);
     drop(ipc);
@@ -590,4 +599,255 @@ fn every_process_of_the_robot_set_killed_or_hung_is_replaced_and_the_create2_sto
         "The robot set (`launch/robot.toml` on the device emulators, π_s driving)",
         &outcomes,
     );
+}
+
+/// The recording disk fills mid-run: a 2 MiB tmpfs mounted on the dataset folder in a private
+/// mount namespace (no root needed; the set's shared memory is the test's), the simulator set
+/// recording 1 s episodes. The episode that meets the full disk stops where it is and
+/// `recorder/status` says `DiskFull`; the recorder keeps running (not restarted, still beating),
+/// the robot keeps being driven, and every file written before reads whole.
+#[test]
+fn faults_a_disk_that_fills_while_recording_stops_the_episode_and_the_set_goes_on() {
+    use std::io::{BufRead, BufReader};
+    use std::process::{Command, Stdio};
+    let unshare = ["--user", "--map-root-user", "--mount"];
+    let probe = Command::new("unshare").args(unshare).arg("true").status();
+    if !probe.as_ref().is_ok_and(|s| s.success()) {
+        eprintln!("skipped: unprivileged user namespaces are not available here ({probe:?})");
+        return;
+    }
+    let dir = crate::common::scratch("faults", "disk-full");
+    let (run, copy) = (dir.join("run"), dir.join("copy"));
+    let dataset = run.join("datasets/teleop");
+    std::fs::create_dir_all(&copy).unwrap();
+    let prefix = format!("ms3l_test_diskfull_{}_", std::process::id());
+    let file = dir.join("set.toml");
+    std::fs::write(
+        &file,
+        r#"[launch]
+name = "test-disk-full"
+
+[[process]]
+name = "sim"
+command = "ms3l-sim"
+args = ["--realtime", "--scene", "hallway", "--width", "96", "--height", "72", "--mode", "teleop"]
+ready = { topic = "camera/left" }
+heartbeat_ms = 1000
+
+[[process]]
+name = "inference"
+command = "ms3l-inference"
+args = ["--preset", "quick", "--mode", "teleop"]
+after = ["sim"]
+ready = { topic = "policy/decision" }
+heartbeat_ms = 3000
+
+[[process]]
+name = "recorder"
+command = "ms3l-recorder"
+args = ["--preset", "quick", "--scene", "hallway", "--dataset", "datasets/teleop", "--chunk-kib", "16", "--rotate-s", "1"]
+after = ["inference"]
+ready = { topic = "recorder/status" }
+heartbeat_ms = 3000
+restart = "on-failure"
+"#,
+    )
+    .unwrap();
+    // The launch inside the namespace; what the dataset folder holds is copied out at the end
+    // (the tmpfs goes with the namespace).
+    let script = r#"set -e
+mkdir -p "$3"
+mount -t tmpfs -o size=2m tmpfs "$3"
+"$0" launch "$1" --run-dir "$2" --prefix "$4" &
+echo "launcher pid=$!"
+rc=0
+wait $! || rc=$?
+cp -a "$3"/. "$5"/
+exit $rc"#;
+    let mut child = Command::new("unshare")
+        .args(unshare)
+        .args(["sh", "-c", script, env!("CARGO_BIN_EXE_ms3l")])
+        .args([&file, &run, &dataset])
+        .arg(&prefix)
+        .arg(&copy)
+        .env_clear()
+        .env("PATH", "/usr/bin:/bin")
+        .env("RUST_LOG", "info")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let log = std::sync::Arc::new(std::sync::Mutex::new(String::new()));
+    for stream in [
+        Box::new(child.stdout.take().unwrap()) as Box<dyn std::io::Read + Send>,
+        Box::new(child.stderr.take().unwrap()),
+    ] {
+        let log = log.clone();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stream).lines().map_while(Result::ok) {
+                let mut l = log.lock().unwrap();
+                l.push_str(&line);
+                l.push('\n');
+            }
+        });
+    }
+    let text = || log.lock().unwrap().clone();
+    let pid_of = |what: &str| -> Option<i32> {
+        let t = text();
+        let line = t.lines().find(|l| l.contains(what))?;
+        let at = line.find("pid=")?;
+        line[at + 4..].split_whitespace().next()?.parse().ok()
+    };
+    let ipc =
+        Ipc::with_config("test-disk", ms3l_ipc::IpcConfig::with_prefix(&prefix).unwrap()).unwrap();
+    let status = ipc.subscriber::<RecorderStatus>(Delivery::Buffered(16)).unwrap();
+    let beats = ipc.subscriber::<Heartbeat>(Delivery::Buffered(8)).unwrap();
+    let cmds = ipc.subscriber::<BaseCmd>(Delivery::Buffered(4)).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(90);
+    let (mut closed, mut full) = (0, false);
+    while !full {
+        assert!(Instant::now() < deadline, "the disk never filled:\n{}", text());
+        if let Some((_, s)) = status.wait(Duration::from_millis(100)).unwrap() {
+            match s.state().unwrap() {
+                RecorderState::Closed => closed += 1,
+                RecorderState::DiskFull => full = true,
+                RecorderState::Failed => panic!("a failure other than the disk:\n{}", text()),
+                _ => {}
+            }
+        }
+    }
+    // Two more seconds: the recorder beats on and is not restarted, commands keep flowing, and
+    // each new episode meets the full disk again.
+    let recorder = pid_of("started process=recorder").expect("the recorder's pid") as u32;
+    let (mut recorder_beats, mut commands) = (0, 0);
+    let until = Instant::now() + Duration::from_secs(2);
+    while Instant::now() < until {
+        while let Some((_, b)) = beats.receive().unwrap() {
+            recorder_beats += usize::from(b.pid == recorder);
+        }
+        while cmds.receive().unwrap().is_some() {
+            commands += 1;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(recorder_beats >= 10, "{recorder_beats} beats from the recorder after the disk filled");
+    assert!(commands >= 40, "{commands} commands in 2 s after the disk filled");
+    let log_now = text();
+    let starts = log_now.lines().filter(|l| l.contains("started process=recorder")).count();
+    assert_eq!(starts, 1, "the recorder was restarted:\n{log_now}");
+    assert!(log_now.contains("disk full: the episode stops here"), "{log_now}");
+    drop((status, beats, cmds));
+    drop(ipc);
+    let launcher = pid_of("launcher pid=").expect("the launcher's pid");
+    kill(Pid::from_raw(launcher), Signal::SIGTERM).unwrap();
+    let exit = child.wait().unwrap();
+    assert!(exit.success(), "{exit:?}\n{}", text());
+    let index = ms3l_formats::dataset::DatasetIndex::read(&copy).unwrap();
+    assert!(!index.episodes.is_empty() && closed >= 1, "{index:?}");
+    assert!(index.episodes.iter().all(|e| e.sha256.is_some()));
+    let (read_closed, cut) = episodes_read(&copy);
+    assert_eq!(read_closed, index.episodes.len());
+    println!(
+        "disk full after {closed} closed episodes; {cut} cut short; the set drove on ({commands} \
+         commands in the next 2 s)"
+    );
+    let _ = ms3l_ipc::IpcConfig::with_prefix(&prefix).map(|c| c.remove_leftover_files());
+}
+
+/// What `/proc` says of one process: resident memory (KiB) and open descriptors.
+fn usage(pid: i32) -> Option<(u64, usize)> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let rss = status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))?
+        .split_whitespace()
+        .next()?
+        .parse()
+        .ok()?;
+    let fds = std::fs::read_dir(format!("/proc/{pid}/fd")).ok()?.count();
+    Some((rss, fds))
+}
+
+/// `make soak`: the simulator set of `launch/sim.toml` (recording, a new file every 5 min) for
+/// `MS3L_SOAK_S` seconds (1800 unless set). After a 2-minute warm-up, no process may grow its
+/// resident memory by more than 64 MiB or its open descriptors by more than 16, none may be
+/// restarted, and the set must publish throughout. Prints one line of samples a minute.
+#[test]
+#[ignore = "`make soak` (30 min)"]
+fn soak_the_simulator_set_runs_for_half_an_hour_without_growing() {
+    let seconds: u64 =
+        std::env::var("MS3L_SOAK_S").ok().and_then(|s| s.parse().ok()).unwrap_or(1800);
+    let adapt = |name: &str, p: &mut toml::Table| {
+        if name == "visualizer" {
+            add_args(p, &["--port", "0"]);
+        }
+    };
+    let processes = shipped_set("launch/sim.toml", 500, adapt, "");
+    let mut set = Set::launch("soak", &processes);
+    let ipc = set.ipc("test-soak");
+    set.wait_for::<RecorderStatus>(&ipc);
+    let mut watch = Watch::new(&ipc);
+    let names = ["sim", "inference", "recorder", "visualizer"];
+    let products = [Product::Frames, Product::State, Product::Command, Product::Decision];
+    watch.healthy(&set, &names, &products);
+    let start = Instant::now();
+    let warm = Duration::from_secs(120.min(seconds / 4));
+    let mut baseline: HashMap<&str, (u64, usize)> = HashMap::new();
+    let mut worst: HashMap<&str, (u64, usize)> = HashMap::new();
+    let mut last_print = Instant::now();
+    while start.elapsed() < Duration::from_secs(seconds) {
+        // Everything flows: a second without a frame or a command is a stall.
+        watch.follow(Duration::from_secs(1));
+        let recent = Instant::now() - Duration::from_secs(1);
+        for p in products {
+            assert!(
+                watch.seen_since(p, recent),
+                "{p:?} stalled at {:?}:\n{}",
+                start.elapsed(),
+                set.log()
+            );
+        }
+        watch.wheels.clear();
+        watch.commands.clear();
+        let mut line = format!("{:>5.0} s", start.elapsed().as_secs_f64());
+        for name in names {
+            let pids = set.pids(name);
+            assert_eq!(pids.len(), 1, "{name} was restarted:\n{}", set.log());
+            let (rss, fds) = usage(pids[0]).unwrap_or_else(|| panic!("{name} is gone"));
+            if start.elapsed() >= warm {
+                let base = *baseline.entry(name).or_insert((rss, fds));
+                let w = worst.entry(name).or_insert((rss, fds));
+                *w = (w.0.max(rss), w.1.max(fds));
+                assert!(rss <= base.0 + 64 * 1024, "{name}: RSS {rss} KiB from {} KiB", base.0);
+                assert!(fds <= base.1 + 16, "{name}: {fds} descriptors from {}", base.1);
+            }
+            let _ = write!(line, "  {name} {:.0} MiB {fds} fd", rss as f64 / 1024.0);
+        }
+        if last_print.elapsed() >= Duration::from_secs(60) {
+            println!("{line}");
+            last_print = Instant::now();
+        }
+    }
+    let mut summary = String::from(
+        "| process | RSS after warm-up | highest RSS | descriptors after warm-up | most descriptors |\n|---|---|---|---|---|\n",
+    );
+    for name in names {
+        let (b, w) = (baseline[name], worst[name]);
+        let _ = writeln!(
+            summary,
+            "| `{name}` | {:.1} MiB | {:.1} MiB | {} | {} |",
+            b.0 as f64 / 1024.0,
+            w.0 as f64 / 1024.0,
+            b.1,
+            w.1
+        );
+    }
+    println!("{summary}");
+    drop(watch);
+    drop(ipc);
+    assert!(set.stop().success(), "{}", set.log());
+    if let Some(dir) = std::env::var_os("MS3L_FAULTS_OUT") {
+        let text = format!("### Soak: the simulator set for {} min\n\n{summary}", seconds / 60);
+        std::fs::write(PathBuf::from(dir).join("soak.md"), text).unwrap();
+    }
 }

@@ -227,3 +227,44 @@ fn bad_launch_files_and_missing_binaries_get_one_clear_error() {
     assert!(err.contains("process \"a\" exited before it was ready (exit 0)"), "{err}");
     let _ = std::fs::remove_dir_all(dir);
 }
+
+/// `/dev/shm` smaller than the set's topics need (a private 4 MiB tmpfs in a user and mount
+/// namespace, as a container's small default would be): the launch is refused before any process
+/// starts, with the numbers and the fix, instead of a publisher dying of SIGBUS later.
+#[test]
+fn a_launch_with_too_little_dev_shm_is_refused_before_anything_starts() {
+    let unshare = ["--user", "--map-root-user", "--mount"];
+    let probe = Command::new("unshare").args(unshare).arg("true").status();
+    if !probe.as_ref().is_ok_and(|s| s.success()) {
+        // Namespaces are a property of the machine, not of ms3l; the judgement itself is unit
+        // tested (`ms3l_runtime::shm`).
+        eprintln!("skipped: unprivileged user namespaces are not available here ({probe:?})");
+        return;
+    }
+    let dir = scratch("small-shm");
+    let file = dir.join("sim.toml");
+    std::fs::write(
+        &file,
+        "[launch]\nname = \"test-small-shm\"\n\n[[process]]\nname = \"sim\"\n\
+         command = \"ms3l-sim\"\nargs = [\"--realtime\", \"--width\", \"336\", \"--height\", \"188\"]\n\
+         ready = { topic = \"camera/left\" }\n",
+    )
+    .unwrap();
+    let script =
+        "mount -t tmpfs -o size=4m tmpfs /dev/shm && exec \"$0\" launch \"$1\" --run-dir \"$2\"";
+    let out = Command::new("unshare")
+        .args(unshare)
+        .args(["sh", "-c", script, env!("CARGO_BIN_EXE_ms3l")])
+        .arg(&file)
+        .arg(dir.join("run"))
+        .env("PATH", "/usr/bin:/bin")
+        .output()
+        .unwrap();
+    let (stdout, stderr) =
+        (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert_eq!(out.status.code(), Some(1), "{stdout}{stderr}");
+    assert!(stderr.contains("not enough shared memory"), "{stderr}");
+    assert!(stderr.contains("/dev/shm 4 MiB total"), "{stderr}");
+    assert!(stderr.contains("--shm-size=1g"), "{stderr}");
+    assert!(!stdout.contains("started") && !stderr.contains("started"), "{stdout}{stderr}");
+}

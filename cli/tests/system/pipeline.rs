@@ -526,6 +526,203 @@ fn sigterm_stops_the_trainer_between_two_batches_and_announces_nothing() {
     assert_eq!(layout.latest_model(), None, "a model folder was left");
 }
 
+/// Copies model folder `from` to `dir/name`, then lets `damage` change it.
+fn damaged_copy(from: &Path, dir: &Path, name: &str, damage: impl Fn(&Path)) -> PathBuf {
+    let out = dir.join(name);
+    std::fs::create_dir_all(&out).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), out.join(e.file_name())).unwrap();
+    }
+    damage(&out);
+    out
+}
+
+/// Inference on the running set is announced a model with a flipped byte inside a weight, one
+/// cut short, one whose tensors are not the shapes its sidecar names and one whose sidecar is
+/// missing: it refuses each, keeps
+/// deciding with the model it has on every frame, then takes a sound one.
+#[test]
+fn inference_refuses_corrupt_cut_or_misshapen_models_and_keeps_driving_with_its_own() {
+    let dir = scratch("refuse-models");
+    let first = random_model(&dir, 1);
+    let good = random_model(&dir, 2);
+    let flipped = damaged_copy(&good, &dir, "flipped", |d| {
+        let f = d.join("nav.safetensors");
+        let mut b = std::fs::read(&f).unwrap();
+        let at = b.len() - 100;
+        b[at] ^= 0x10;
+        std::fs::write(&f, b).unwrap();
+    });
+    let cut = damaged_copy(&good, &dir, "cut", |d| {
+        let f = d.join("record.safetensors");
+        let b = std::fs::read(&f).unwrap();
+        std::fs::write(&f, &b[..b.len() / 3]).unwrap();
+    });
+    let no_sidecar = damaged_copy(&good, &dir, "no-sidecar", |d| {
+        std::fs::remove_file(d.join("nav.json")).unwrap();
+    });
+    // The paper's architecture under sidecars that say it is the code's (digests intact): a
+    // consistent file that lies about its shapes.
+    tch::manual_seed(3);
+    let paper = Policy::new(Arch::Paper, SIDE as i64, tch::Device::Cpu);
+    let meta = ms3l_learn::checkpoint::read_meta(&good.join("nav.safetensors")).unwrap();
+    let misshapen = dir.join("misshapen");
+    paper.save(&misshapen, &CheckpointMeta { architecture: Arch::Paper, ..meta }).unwrap();
+    let code = serde_json::to_value(Arch::Code).unwrap();
+    for f in ["nav.json", "record.json"] {
+        let path = misshapen.join(f);
+        let mut v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        v["architecture"] = code.clone();
+        std::fs::write(&path, v.to_string()).unwrap();
+    }
+    let processes = format!(
+        "{}\n{}",
+        sim(r#""--realtime", "--mode", "autonomous""#),
+        inference(&format!(r#""--mode", "autonomous", "--model", "{}""#, first.display()))
+    );
+    let set = Set::launch("refuse", &processes);
+    let ipc = set.ipc("test-trainer");
+    set.wait_for::<PolicyDecision>(&ipc);
+    let decisions = Decisions::collect(&set.prefix);
+    let model = ipc.publisher::<ModelAnnounce>().unwrap();
+    let announce = |version: u64, dir: &Path| {
+        let path = |f: &str| FixedPath::new(&dir.join(f).display().to_string()).unwrap();
+        model
+            .publish_now(&ModelAnnounce {
+                version,
+                iteration: 1,
+                _pad: 0,
+                nav_path: path("nav.safetensors"),
+                record_path: path("record.safetensors"),
+            })
+            .unwrap();
+    };
+    let wait_for = |n: usize| {
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while decisions.len() < n {
+            assert!(Instant::now() < deadline, "decisions stopped:\n{}", set.log());
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    };
+    wait_for(30);
+    for (version, bad) in [(2, &flipped), (3, &cut), (4, &misshapen), (5, &no_sidecar)] {
+        announce(version, bad);
+        let n = decisions.len();
+        wait_for(n + 30);
+    }
+    announce(6, &good);
+    let refused_until = decisions.len();
+    wait_for(refused_until + 60);
+    let all = decisions.finish();
+    for pair in all.windows(2) {
+        assert_eq!(pair[1].0.frame_seq, pair[0].0.frame_seq + 1, "a frame went undecided");
+    }
+    let versions: Vec<u32> = all.iter().map(|(_, d)| d.model_version).collect();
+    assert!(versions[..refused_until].iter().all(|v| *v == 0), "a bad model ran: {versions:?}");
+    assert_eq!(*versions.last().unwrap(), 6, "the sound model never ran: {versions:?}");
+    let log = set.log();
+    let refusals = log.lines().filter(|l| l.contains("announced model not loaded")).count();
+    assert_eq!(refusals, 4, "{log}");
+    // The flipped byte and the cut file by their digests, the wrong shapes by the tensors, the
+    // missing sidecar by name.
+    let said = |why: &str| log.lines().filter(|l| l.contains(why)).count();
+    assert_eq!(said("weights changed since they were saved"), 2, "{log}");
+    assert_eq!(said("does not fit this model"), 1, "{log}");
+    assert_eq!(said("nav.json"), 1, "{log}");
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+/// The trainer killed (SIGKILL) in the middle of a training under the launcher, while the
+/// protocol executor waits for the model: inference keeps deciding with the model it has, the
+/// restarted trainer is handed the request again (the executor's last `run/control` command) and
+/// trains it to the end, only then does inference switch, and nothing half-written is left.
+#[test]
+#[ignore = "part of `make faults` (a whole training on 2 cores)"]
+fn faults_a_trainer_killed_mid_training_leaves_the_model_running_and_the_restart_trains_again() {
+    let dir = scratch("trainer-kill-models");
+    let first = random_model(&dir, 1);
+    let trainer = r#"[[process]]
+name = "trainer"
+command = "ms3l-trainer"
+args = ["--preset", "quick", "--device", "cpu", "--threads", "1"]
+priority = "background"
+after = ["sim"]
+ready = { topic = "trainer/status" }
+restart = "on-failure"
+backoff_ms = 100
+"#;
+    // In real time, so inference decides on every frame while the trainer works.
+    let processes = format!(
+        "{}\n{}\n{RECORDER}\n{trainer}",
+        sim(r#""--realtime", "--mode", "teleop""#),
+        inference(&format!(r#""--mode", "teleop", "--model", "{}""#, first.display()))
+    );
+    let set = Set::launch("trainer-kill", &processes);
+    let ipc = set.ipc("test-executor");
+    set.wait_for::<RecorderStatus>(&ipc);
+    let layout = ms3l_policy::protocol::RunLayout::new(set.run_dir());
+    let mut executor = Executor::new(&ipc, Limits::default()).unwrap();
+    // 30 s of driving: the first seconds alone are straight, and a net trained on a constant
+    // label is refused as having learned nothing.
+    executor.episode(&spec(ControlMode::Teleop, 900, Some(layout.nav_dataset(0)))).unwrap();
+    let decisions = Decisions::collect(&set.prefix);
+    // The executor's training request from a node of its own (as `ms3l protocol` would wait),
+    // while this one kills the trainer once it is 5 % into the navigation net, then drives an
+    // autonomous episode (the simulator moves only in episodes) while the restart trains.
+    let (prefix, root) = (set.prefix.clone(), set.run_dir());
+    let training = std::thread::spawn(move || {
+        let ipc = Ipc::with_config("test-trainer-wait", IpcConfig::with_prefix(&prefix).unwrap())
+            .unwrap();
+        let mut waiting = Executor::new(&ipc, Limits::default()).unwrap();
+        let layout = ms3l_policy::protocol::RunLayout::new(root);
+        waiting.train(&layout, 0, &mut |_| {}).unwrap()
+    });
+    let status = ipc.subscriber::<TrainerStatus>(Delivery::Buffered(4)).unwrap();
+    let deadline = Instant::now() + Duration::from_secs(300);
+    loop {
+        assert!(Instant::now() < deadline, "the trainer never trained:\n{}", set.log());
+        if let Some((_, s)) = status.wait(Duration::from_millis(200)).unwrap()
+            && s.phase().unwrap() == TrainerPhase::TrainingNav
+            && s.progress > 0.05
+        {
+            break;
+        }
+    }
+    let killed = set.pid("trainer");
+    kill(Pid::from_raw(killed), Signal::SIGKILL).unwrap();
+    executor.episode(&spec(ControlMode::Autonomous, 90, None)).unwrap();
+    let outcome = training.join().unwrap();
+    executor.episode(&spec(ControlMode::Autonomous, 60, None)).unwrap();
+    let all = decisions.finish();
+    assert!(!outcome.failed && outcome.version == 1, "{outcome:?}\n{}", set.log());
+    let restarted = set.pids("trainer");
+    assert_eq!(restarted.len(), 2, "one restart: {restarted:?}\n{}", set.log());
+    assert!(!alive(killed));
+    let versions: Vec<u32> = all.iter().map(|(_, d)| d.model_version).collect();
+    let switch = versions.iter().position(|v| *v == 1).expect("the new model never ran");
+    assert!(versions[..switch].iter().all(|v| *v == 0), "{versions:?}");
+    assert!(versions[switch..].iter().all(|v| *v == 1), "{versions:?}");
+    // The whole episode during the outage was decided on the old model.
+    assert!(switch >= 90, "{switch} decisions on the old model");
+    // Every folder in models/ is a complete model: the killed training left no partial one.
+    let models_dir = layout.model(1).parent().unwrap().to_path_buf();
+    let names: Vec<String> = std::fs::read_dir(&models_dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().to_string())
+        .collect();
+    assert_eq!(names.len(), 1, "{names:?}");
+    Policy::load(&layout.model(1), tch::Device::Cpu).unwrap();
+    println!(
+        "trainer killed mid-training: the model came {:.1} s after the request (the killed \
+         training and the whole retraining); {switch} decisions on the old model meanwhile, then \
+         version 1",
+        outcome.seconds
+    );
+    let _ = std::fs::remove_dir_all(dir);
+}
+
 #[test]
 fn the_live_loop_scores_every_new_model_on_its_held_out_set_and_warm_starts_retraining() {
     let trainer = r#"[[process]]

@@ -96,6 +96,30 @@ pub enum DatasetError {
     },
 }
 
+impl DatasetError {
+    /// Whether the error is the disk (or the user's quota) being full: the file keeps what was
+    /// synced, and writing may work again once there is room.
+    pub fn is_no_space(&self) -> bool {
+        match self {
+            DatasetError::Io { source, .. } => {
+                matches!(
+                    source.kind(),
+                    std::io::ErrorKind::StorageFull | std::io::ErrorKind::QuotaExceeded
+                )
+            }
+            _ => false,
+        }
+    }
+
+    /// An MCAP writer's error: its I/O errors stay I/O errors (so a full disk is seen as one).
+    pub(crate) fn from_mcap(path: &Path, e: mcap::McapError) -> Self {
+        match e {
+            mcap::McapError::Io(source) => DatasetError::Io { path: path.to_path_buf(), source },
+            other => DatasetError::Mcap { path: path.to_path_buf(), why: other.to_string() },
+        }
+    }
+}
+
 pub(crate) fn io(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
     move |source| DatasetError::Io { path: path.to_path_buf(), source }
 }

@@ -198,8 +198,7 @@ impl EpisodeWriter {
     ) -> Result<Self, DatasetError> {
         use foxglove::Encode;
         let path = dir.join(&file);
-        let mcap_err =
-            |e: mcap::McapError| DatasetError::Mcap { path: path.clone(), why: e.to_string() };
+        let mcap_err = |e: mcap::McapError| DatasetError::from_mcap(&path, e);
         let out = File::create_new(&path).map_err(io(&path))?;
         let sync = out.try_clone().map_err(io(&path))?;
         let (out, written) = CountingFile::new(out);
@@ -331,8 +330,7 @@ impl EpisodeWriter {
         };
         encode_raw_image(&mut self.buf, &image);
         let path = self.path.clone();
-        let mcap_err =
-            |e: mcap::McapError| DatasetError::Mcap { path: path.clone(), why: e.to_string() };
+        let mcap_err = |e: mcap::McapError| DatasetError::from_mcap(&path, e);
         self.mcap
             .write_to_known_channel(&header(self.image_channel), &self.buf)
             .map_err(mcap_err)?;
@@ -382,7 +380,7 @@ impl EpisodeWriter {
 
     fn close(mut self) -> Result<EpisodeEntry, DatasetError> {
         let path = self.path.clone();
-        self.mcap.finish().map_err(|e| DatasetError::Mcap { path, why: e.to_string() })?;
+        self.mcap.finish().map_err(|e| DatasetError::from_mcap(&path, e))?;
         self.sync.sync_all().map_err(io(&self.path))?;
         // Read back from what reached the file, so the digest is of the bytes a reader will see.
         let sha256 = crate::digest::sha256_file(&self.path).map_err(io(&self.path))?;

@@ -361,6 +361,9 @@ fn wait_closed(topics: &Topics, episode: u32, limit: Duration) -> Result<u64> {
             Ok(RecorderState::Failed) if s.episode == episode => {
                 bail!("the recorder failed on episode {episode} (see its log)")
             }
+            Ok(RecorderState::DiskFull) if s.episode == episode => {
+                bail!("the recorder's disk is full: episode {episode} stopped where it was")
+            }
             _ => {}
         }
     }
@@ -383,6 +386,10 @@ fn wait_model(
         if shutdown::requested() {
             bail!("stopped on request");
         }
+        // A trainer restarted mid-training (killed, or hung and killed by the launcher) subscribes
+        // anew: this hands it the request (the topic's history of one) so it trains it again.
+        // iceoryx2 delivers history only when the publisher updates its connections.
+        topics.control.update_connections()?;
         if let Some((_, s)) = topics.trainer.receive()? {
             status = s;
             if s.phase() == Ok(TrainerPhase::Failed) && s.iteration == iteration {

@@ -200,7 +200,12 @@ pub enum Report {
         entry: Box<EpisodeEntry>,
     },
     /// Writing failed; the episode is abandoned (what was synced stays readable).
-    Failed(String),
+    Failed {
+        /// The error chain.
+        why: String,
+        /// The disk (or quota) is full: the next episode may work once there is room.
+        no_space: bool,
+    },
 }
 
 /// The thread that owns the dataset writers: compression and disk writes happen here, never on
@@ -278,7 +283,8 @@ fn write_loop(
     let report = |r: Report| {
         let _ = out.send(r);
     };
-    let error = |e: DatasetError| error_chain(&e);
+    let failed =
+        |e: DatasetError| Report::Failed { no_space: e.is_no_space(), why: error_chain(&e) };
     while let Ok(job) = inbox.recv() {
         match job {
             Job::Begin { dir, meta, chunk_bytes } => {
@@ -289,7 +295,7 @@ fn write_loop(
                             path: PathBuf::from(&entry.file),
                             entry: Box::new(entry),
                         }),
-                        Err(e) => report(Report::Failed(error(e))),
+                        Err(e) => report(failed(e)),
                     }
                 }
                 if dataset.as_ref().is_none_or(|(d, _)| *d != dir) {
@@ -297,7 +303,7 @@ fn write_loop(
                     match DatasetWriter::open(&dir) {
                         Ok(ds) => dataset = Some((dir.clone(), ds)),
                         Err(e) => {
-                            report(Report::Failed(error(e)));
+                            report(failed(e));
                             continue;
                         }
                     }
@@ -309,7 +315,7 @@ fn write_loop(
                             report(Report::Opened(ep.path().to_path_buf()));
                             episode = Some(ep);
                         }
-                        Err(e) => report(Report::Failed(error(e))),
+                        Err(e) => report(failed(e)),
                     }
                 }
             }
@@ -325,7 +331,7 @@ fn write_loop(
                     });
                     if let Err(e) = written {
                         // The file keeps what was synced; the episode is abandoned, not the process.
-                        report(Report::Failed(error(e)));
+                        report(failed(e));
                         episode = None;
                     }
                 }
@@ -340,7 +346,7 @@ fn write_loop(
                 let path = ep.path().to_path_buf();
                 match ds.finish(ep) {
                     Ok(entry) => report(Report::Closed { path, entry: Box::new(entry) }),
-                    Err(e) => report(Report::Failed(error(e))),
+                    Err(e) => report(failed(e)),
                 }
             }
         }
@@ -349,7 +355,7 @@ fn write_loop(
         let path = ep.path().to_path_buf();
         match ds.finish(ep) {
             Ok(entry) => report(Report::Closed { path, entry: Box::new(entry) }),
-            Err(e) => report(Report::Failed(error(e))),
+            Err(e) => report(failed(e)),
         }
     }
 }

@@ -258,7 +258,12 @@ fn log_report(r: &Report) {
             dropped = ?entry.dropped,
             "episode closed"
         ),
-        Report::Failed(why) => tracing::error!(%why, "episode writing failed"),
+        Report::Failed { why, no_space: true } => tracing::error!(
+            %why,
+            "disk full: the episode stops here (what was synced stays readable); the set goes on \
+             and the next episode tries again"
+        ),
+        Report::Failed { why, .. } => tracing::error!(%why, "episode writing failed"),
     }
 }
 
@@ -454,9 +459,11 @@ impl Recorder {
                     let number = self.closing_numbers.pop_front().unwrap_or_default();
                     self.publish_closed(topics, number, RecorderState::Closed, entry.frames)?;
                 }
-                Report::Failed(_) => {
+                Report::Failed { no_space, .. } => {
                     let number = self.closing_numbers.front().copied().unwrap_or_default();
-                    self.publish_closed(topics, number, RecorderState::Failed, 0)?;
+                    let state =
+                        if *no_space { RecorderState::DiskFull } else { RecorderState::Failed };
+                    self.publish_closed(topics, number, state, 0)?;
                 }
             }
         }
