@@ -16,7 +16,9 @@ if [ "${1:-faults}" = soak ]; then
 else
   find "$out" -name '*.md' ! -name soak.md -delete
   # One suite at a time: each drives a whole process set and measures in milliseconds.
-  cargo test --release --locked -p ms3l --test system -- faults --include-ignored --test-threads 1
+  cargo test --release --locked -p ms3l --test system -- faults inference_refuses \
+    a_recorder_killed a_hung_or_killed a_launch_with_too_little --skip soak_ --include-ignored \
+    --test-threads 1
   PROPTEST_CASES="${FAULTS_CASES:-2000}" cargo test --release --locked --workspace --lib -- properties
   MS3L_SOAK_S="${MS3L_SOAK_S:-600}" cargo test --release --locked -p ms3l --test system -- \
     soak_ --include-ignored --nocapture

@@ -6,6 +6,7 @@ pub mod create2;
 pub mod pty;
 pub mod serial;
 pub mod sonar_emulator;
+pub mod source_faults;
 pub mod stereo;
 pub mod teleop;
 pub mod ultrasonic;

@@ -20,7 +20,7 @@ use crate::common::Set;
 
 pub struct Emulator {
     child: Child,
-    stdin: ChildStdin,
+    pub stdin: ChildStdin,
     /// Its stdout lines, each with when it arrived (the emulator flushes every millisecond).
     pub lines: Receiver<(Instant, String)>,
 }

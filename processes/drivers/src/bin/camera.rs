@@ -13,6 +13,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
+use ms3l_drivers::source_faults::{self, SourceFault};
 use ms3l_drivers::stereo::{SgbmParams, StereoMatcher};
 use ms3l_drivers::zed::{
     FrameFormat, Rectifier, StereoCalibration, mode_for_eye, split_side_by_side,
@@ -68,6 +69,11 @@ struct Args {
     /// With --source: start again at the end.
     #[arg(long = "loop")]
     repeat: bool,
+    /// With --source: act out a camera fault (repeatable): `stall:N:S` delivers nothing for S
+    /// seconds after frame N (the capture blocks, as when a USB stream stops), `rate:N:F` plays
+    /// at F times --fps from frame N on (`rate:300:0.5`: half rate).
+    #[arg(long = "fault", requires = "source", value_name = "FAULT")]
+    faults: Vec<SourceFault>,
 }
 
 /// Where frames come from.
@@ -388,9 +394,19 @@ fn main() -> Result<()> {
             break;
         }
         if !matches!(input, Input::Camera(_)) {
-            // Files play at --fps; the camera paces itself.
-            next += period;
+            // Files play at --fps (or as a --fault paces them); the camera paces itself.
+            let pace = source_faults::pace(&args.faults, frames, period);
+            next += pace.period;
             std::thread::sleep(next.saturating_duration_since(Instant::now()));
+            if !pace.stall.is_zero() {
+                tracing::warn!(
+                    frames,
+                    seconds = pace.stall.as_secs_f64(),
+                    "--fault: the source stalls"
+                );
+                std::thread::sleep(pace.stall);
+                next = Instant::now();
+            }
         }
         match input.next(&mut frame, args.repeat)? {
             Some(s) => stamp = s,
