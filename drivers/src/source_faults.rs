@@ -3,6 +3,8 @@
 //! - `stall:N:S`: after frame N, nothing for S seconds, as a camera whose USB stream stopped (the
 //!   capture call blocks, so the driver's loop stops too, its heartbeat included);
 //! - `rate:N:F`: from frame N on, F times the playback rate (`rate:150:0.5` is half rate).
+//!
+//! S is at most an hour and F between 0.01 and 100.
 
 use std::str::FromStr;
 use std::time::Duration;
@@ -21,7 +23,7 @@ pub enum SourceFault {
     Rate {
         /// Frames delivered at the normal rate.
         after: u64,
-        /// The rate's factor (0 < factor ≤ 100).
+        /// The rate's factor (0.01 ≤ factor ≤ 100).
         factor: f64,
     },
 }
@@ -35,11 +37,12 @@ impl FromStr for SourceFault {
         let [kind, after, value] = parts[..] else { return Err(usage()) };
         let after: u64 = after.parse().map_err(|_| usage())?;
         let value: f64 = value.parse().map_err(|_| usage())?;
+        // Bounded, so the durations made from them cannot overflow.
         match kind {
-            "stall" if value.is_finite() && value >= 0.0 => {
+            "stall" if (0.0..=3600.0).contains(&value) => {
                 Ok(SourceFault::Stall { after, seconds: value })
             }
-            "rate" if value.is_finite() && value > 0.0 && value <= 100.0 => {
+            "rate" if (0.01..=100.0).contains(&value) => {
                 Ok(SourceFault::Rate { after, factor: value })
             }
             "stall" | "rate" => Err(format!("{s:?}: the value is out of range")),
@@ -83,7 +86,17 @@ mod tests {
         let stall: SourceFault = "stall:150:5".parse().unwrap();
         let half: SourceFault = "rate:300:0.5".parse().unwrap();
         assert_eq!(stall, SourceFault::Stall { after: 150, seconds: 5.0 });
-        for bad in ["stall:1", "rate:x:1", "rate:1:0", "rate:1:-2", "jam:1:1", "stall:1:nan"] {
+        for bad in [
+            "stall:1",
+            "rate:x:1",
+            "rate:1:0",
+            "rate:1:-2",
+            "jam:1:1",
+            "stall:1:nan",
+            "stall:1:1e30",
+            "rate:1:1e-300",
+            "rate:1:inf",
+        ] {
             assert!(bad.parse::<SourceFault>().is_err(), "{bad}");
         }
         let p = Duration::from_millis(33);

@@ -152,7 +152,15 @@ fn restrict_matching(dir: &std::path::Path, prefix: &str) -> std::io::Result<usi
     let mut changed = 0;
     let entries = match std::fs::read_dir(dir) {
         Ok(e) => e,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
+        // Gone, or another user's folder (nothing of ours is in it): nothing to change there.
+        Err(e)
+            if matches!(
+                e.kind(),
+                std::io::ErrorKind::NotFound | std::io::ErrorKind::PermissionDenied
+            ) =>
+        {
+            return Ok(0);
+        }
         Err(e) => return Err(e),
     };
     for entry in entries {

@@ -188,33 +188,64 @@ fn valid_name(name: &str) -> bool {
 }
 
 impl LaunchFile {
-    /// The largest images the set's image publishers (`ms3l-camera`, `ms3l-sim`) are told to
-    /// publish with `--width`/`--height`; HD720 for one that names no size (the largest camera
-    /// mode the shipped files use) and the smallest limits where no process publishes images.
+    /// The largest images the set's image publishers publish: `ms3l-camera` its `--width`/
+    /// `--height` (the height following the eye's aspect when only the width is given), else its
+    /// `--mode`'s eye (VGA by default; the largest mode for one it does not know); `ms3l-sim` its
+    /// `--width`/`--height` (672×376 by default). A publisher started through a wrapper
+    /// (`nice ms3l-sim …`) counts too. Where no process publishes images: the smallest limits.
     pub fn image_limits(&self) -> ms3l_ipc::ImageLimits {
-        let mut limits: Option<ms3l_ipc::ImageLimits> = None;
+        use ms3l_schemas::limits::zed::Mode;
+        let mut limits = ms3l_ipc::ImageLimits { width: 1, height: 1 };
         for p in &self.processes {
-            let program = std::path::Path::new(&p.command).file_name().and_then(|n| n.to_str());
-            if !matches!(program, Some("ms3l-camera" | "ms3l-sim")) {
+            let words: Vec<&str> = std::iter::once(p.command.as_str())
+                .chain(p.args.iter().map(String::as_str))
+                .collect();
+            let name = |w: &str| {
+                std::path::Path::new(w).file_name().and_then(|n| n.to_str()).map(String::from)
+            };
+            let Some(at) = words
+                .iter()
+                .position(|w| matches!(name(w).as_deref(), Some("ms3l-camera" | "ms3l-sim")))
+            else {
                 continue;
-            }
-            let value = |flag: &str| {
-                let at = p.args.iter().position(|a| a == flag)?;
-                p.args.get(at + 1)?.parse::<u32>().ok()
             };
-            let own = match (value("--width"), value("--height")) {
-                (Some(width), Some(height)) => ms3l_ipc::ImageLimits { width, height },
-                _ => ms3l_ipc::ImageLimits::default(),
+            let camera = name(words[at]).as_deref() == Some("ms3l-camera");
+            let args = &words[at + 1..];
+            // `--flag value` or `--flag=value`.
+            let value = |flag: &str| -> Option<&str> {
+                args.iter().enumerate().find_map(|(i, a)| {
+                    if *a == flag {
+                        args.get(i + 1).copied()
+                    } else {
+                        a.strip_prefix(flag).and_then(|rest| rest.strip_prefix('='))
+                    }
+                })
             };
-            limits = Some(match limits {
-                Some(l) => ms3l_ipc::ImageLimits {
-                    width: l.width.max(own.width),
-                    height: l.height.max(own.height),
-                },
-                None => own,
-            });
+            let number = |flag: &str| value(flag).and_then(|v| v.parse::<u32>().ok());
+            let eye = if camera {
+                match value("--mode") {
+                    None => Mode::Vga.size(),
+                    Some(m) => m.parse::<Mode>().map_or(Mode::Hd2k.size(), |m| m.size()),
+                }
+            } else {
+                (672, 376)
+            };
+            let (width, height) = match (number("--width"), number("--height")) {
+                (Some(w), Some(h)) => (w, h),
+                (Some(w), None) => {
+                    (w, (u64::from(w) * u64::from(eye.1) / u64::from(eye.0).max(1)) as u32)
+                }
+                (None, Some(h)) => {
+                    ((u64::from(h) * u64::from(eye.0) / u64::from(eye.1).max(1)) as u32, h)
+                }
+                (None, None) => eye,
+            };
+            limits = ms3l_ipc::ImageLimits {
+                width: limits.width.max(width),
+                height: limits.height.max(height),
+            };
         }
-        limits.unwrap_or(ms3l_ipc::ImageLimits { width: 1, height: 1 })
+        limits
     }
 
     /// Reads and checks a launch file.
@@ -423,21 +454,31 @@ after = ["inference"]
 
     #[test]
     fn the_image_limits_are_the_largest_the_image_publishers_are_told() {
-        let text = "[launch]\nname = \"x\"\n\
-                    [[process]]\nname = \"a\"\ncommand = \"ms3l-sim\"\n\
-                    args = [\"--width\", \"336\", \"--height\", \"188\"]\n\
-                    [[process]]\nname = \"b\"\ncommand = \"/opt/bin/ms3l-camera\"\n\
-                    args = [\"--width\", \"640\", \"--height\", \"120\"]\n\
-                    [[process]]\nname = \"c\"\ncommand = \"ms3l-inference\"\n\
-                    args = [\"--width\", \"4000\", \"--height\", \"4000\"]\n";
-        let f = LaunchFile::parse(text, "x.toml").unwrap();
-        assert_eq!(f.image_limits(), ms3l_ipc::ImageLimits { width: 640, height: 188 });
-        let no_size = text.replace("args = [\"--width\", \"640\", \"--height\", \"120\"]", "");
-        let f = LaunchFile::parse(&no_size, "x.toml").unwrap();
-        assert_eq!(f.image_limits(), ms3l_ipc::ImageLimits::default());
-        let none = "[launch]\nname = \"x\"\n[[process]]\nname = \"a\"\ncommand = \"sh\"\n";
-        let f = LaunchFile::parse(none, "x.toml").unwrap();
-        assert_eq!(f.image_limits().width, 1);
+        let file = |processes: &str| {
+            LaunchFile::parse(&format!("[launch]\nname = \"x\"\n{processes}"), "x.toml").unwrap()
+        };
+        let process = |name: &str, command: &str, args: &str| {
+            format!("[[process]]\nname = \"{name}\"\ncommand = \"{command}\"\nargs = [{args}]\n")
+        };
+        let limits = |w, h| ms3l_ipc::ImageLimits { width: w, height: h };
+        let sized = process("a", "ms3l-sim", r#""--width", "336", "--height", "188""#)
+            + &process("b", "/opt/bin/ms3l-camera", r#""--width=640", "--height", "120""#)
+            + &process("c", "ms3l-inference", r#""--width", "4000", "--height", "4000""#);
+        assert_eq!(file(&sized).image_limits(), limits(640, 188));
+        // Defaults: the camera's VGA eye, the simulator's 672×376; a mode; a width alone.
+        assert_eq!(file(&process("a", "ms3l-camera", "")).image_limits(), limits(672, 376));
+        assert_eq!(file(&process("a", "ms3l-sim", "")).image_limits(), limits(672, 376));
+        let hd = process("a", "ms3l-camera", r#""--mode", "hd1080""#);
+        assert_eq!(file(&hd).image_limits(), limits(1920, 1080));
+        let wide = process("a", "ms3l-camera", r#""--mode", "hd720", "--width", "640""#);
+        assert_eq!(file(&wide).image_limits(), limits(640, 360));
+        let unknown = process("a", "ms3l-camera", r#""--mode", "huge""#);
+        assert_eq!(file(&unknown).image_limits(), limits(2208, 1242));
+        // Through a wrapper.
+        let nice =
+            process("a", "nice", r#""-n", "5", "ms3l-sim", "--width", "96", "--height", "72""#);
+        assert_eq!(file(&nice).image_limits(), limits(96, 72));
+        assert_eq!(file(&process("a", "sh", "")).image_limits(), limits(1, 1));
     }
 
     #[test]

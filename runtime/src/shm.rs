@@ -64,7 +64,7 @@ impl ShmRoom {
         }
     }
 
-    /// `/dev/shm 64 MiB total, 64 MiB free; topics need 213 MiB`.
+    /// `/dev/shm 64 MiB total, 64 MiB free; topics need 203 MiB`.
     pub fn detail(&self) -> String {
         let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
         format!(

@@ -24,6 +24,10 @@ pub struct Args {
     /// Seconds a process may take to become ready.
     #[arg(long, default_value_t = 30.0)]
     pub ready_timeout: f64,
+    /// Start even when /dev/shm looks too small for the set's topics (the need is estimated from
+    /// the image publishers' arguments; a publisher may then die of SIGBUS under load).
+    #[arg(long)]
+    pub skip_shm_check: bool,
 }
 
 /// Runs `ms3l launch`: exit 0 after a requested stop, 1 when a process failed.
@@ -48,9 +52,14 @@ pub fn run(args: Args) -> Result<ExitCode> {
     let room = ms3l_runtime::shm::room(file.image_limits())
         .context("measuring /dev/shm (iceoryx2's shared memory)")?;
     match room.verdict() {
+        Verdict::TooLittle if args.skip_shm_check => tracing::warn!(
+            detail = room.detail(),
+            "not enough shared memory, starting anyway (--skip-shm-check)"
+        ),
         Verdict::TooLittle => {
             eprintln!(
-                "error: launch {name}: not enough shared memory: {}\n  fix: {}",
+                "error: launch {name}: not enough shared memory: {}\n  fix: {} \
+                 (or --skip-shm-check to start anyway)",
                 room.detail(),
                 room.fix()
             );

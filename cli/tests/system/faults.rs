@@ -7,7 +7,7 @@
 //!
 //! The simulator set runs in `make test`; `make faults` runs it and the robot set on the device
 //! emulators with `MS3L_FAULTS_OUT` set, and each test writes its rows there for the reliability
-//! table (`scripts/faults-table.sh`).
+//! table (`scripts/faults.sh` writes docs/faults.md).
 
 use std::collections::HashMap;
 use std::fmt::Write as _;
@@ -205,6 +205,8 @@ pub struct Outcome {
     pub stayed_still: Option<bool>,
     /// What the process is to the base.
     pub role: Role,
+    /// The control path broke while the base stood still (nothing to stop).
+    pub at_rest: bool,
 }
 
 impl Outcome {
@@ -219,6 +221,7 @@ impl Outcome {
                 format!("{} after the last command; still until commands resumed", ms(d))
             }
             (Some(d), _) => format!("{}; **moved before the control path was back**", ms(d)),
+            (None, _) if self.at_rest => "commands stopped while the base stood still".into(),
             (None, _) if self.role == Role::Simulator => {
                 "the simulated base restarts at rest".into()
             }
@@ -315,8 +318,13 @@ pub fn recover(
             cmds.last().copied().filter(|t| Instant::now() - *t > Duration::from_millis(100))
         }),
     };
+    // Only a base that was moving can show a stop.
+    let moving = broke.is_some_and(|b| {
+        watch.wheels.iter().rfind(|(t, _)| *t <= b).is_some_and(|(_, w)| *w != (0, 0))
+    });
     let (stop, stayed_still) = match (broke, role) {
         (None, _) => (None, None),
+        (Some(_), Role::Other) if !moving => (None, None),
         // Only a driver talks to the robot: the first zero after the fault is the new driver's
         // start sequence, and from then on the new driver is the control path.
         (Some(broke), Role::Driver) => {
@@ -349,6 +357,7 @@ pub fn recover(
         stop,
         stayed_still,
         role,
+        at_rest: broke.is_some() && !moving && role == Role::Other,
     }
 }
 
@@ -481,6 +490,7 @@ fn every_process_of_the_simulator_set_killed_or_hung_is_replaced_and_the_set_goe
     let names = ["sim", "inference", "recorder", "visualizer", "trainer"];
     let products = [Product::Frames, Product::State, Product::Command, Product::Decision];
     let mut outcomes = Vec::new();
+    let mut dead_man_seen = false;
     for name in names {
         for signal in [Signal::SIGKILL, Signal::SIGSTOP] {
             watch.healthy(&set, &names, &products);
@@ -499,15 +509,18 @@ fn every_process_of_the_simulator_set_killed_or_hung_is_replaced_and_the_set_goe
             let found = if signal == Signal::SIGKILL { 0 } else { heartbeat_ms(name) };
             let bound = Duration::from_millis(found + 200 + 1500);
             assert!(o.restarted < bound, "{o:?}\n{}", set.log());
-            if name == "inference" {
-                // The simulated base has the driver's 250 ms dead-man: zero within a frame of it.
+            if name == "inference" && !o.at_rest {
+                // The simulated base has the driver's 250 ms dead-man, checked once a frame.
                 let stop = o.stop.expect("base/cmd stopped while inference was gone");
-                assert!(stop < Duration::from_millis(400), "{o:?}");
+                let (lo, hi) = (Duration::from_millis(240), Duration::from_millis(400));
+                assert!(stop >= lo && stop < hi, "{o:?}");
                 assert_eq!(o.stayed_still, Some(true), "{o:?}\n{}", set.log());
+                dead_man_seen = true;
             }
             outcomes.push(o);
         }
     }
+    assert!(dead_man_seen, "inference never left while the simulated base moved");
     let log = set.log();
     assert!(log.contains("hung; SIGKILL"), "{log}");
     // Every shared-memory segment, event socket and service file of the set (after ten restarts)
@@ -602,8 +615,9 @@ fn every_process_of_the_robot_set_killed_or_hung_is_replaced_and_the_create2_sto
             if let Some(stop) = o.stop {
                 // The driver's watchdog: 250 ms after the last command, plus one wake-up. A dead
                 // or hung driver: the launcher's detection, the 50 ms backoff, the new driver.
-                let bound = if name == "base" { 1000 } else { 300 };
-                assert!(stop <= Duration::from_millis(bound), "{o:?}\n{}", set.log());
+                let (lo, hi) = if name == "base" { (0, 1000) } else { (240, 300) };
+                let ok = stop >= Duration::from_millis(lo) && stop <= Duration::from_millis(hi);
+                assert!(ok, "{o:?}\n{}", set.log());
                 assert_eq!(o.stayed_still, Some(true), "{o:?}\n{}", set.log());
             }
             if matches!(name, "camera" | "inference" | "base") {
@@ -966,14 +980,15 @@ fn faults_a_camera_that_stalls_is_restarted_and_the_create2_stops_meanwhile() {
     report("camera-stall", "A camera that stalls (robot set, device emulators)", &[o]);
 }
 
-/// A camera that drops to half its rate 10 s in (`--fault rate:300:0.5`): the loop decides at the
+/// A camera that drops to half its rate 20 s in (`--fault rate:600:0.5`): the loop decides at the
 /// rate frames come (15 Hz), commands stay well inside the driver's 250 ms watchdog, the Create 2
 /// drives on without a stop, and nothing is restarted.
 #[test]
 #[ignore = "part of `make faults`"]
 fn faults_a_camera_at_half_rate_slows_the_loop_and_the_create2_drives_on() {
+    let launched = Instant::now();
     let (mut set, mut robot, _sonar, ipc) =
-        robot_set_on_emulators("camera-half", &["--fault", "rate:300:0.5"]);
+        robot_set_on_emulators("camera-half", &["--fault", "rate:600:0.5"]);
     let (_, unused) = std::sync::mpsc::channel();
     let mut watch = Watch::new(&ipc).with_robot(std::mem::replace(&mut robot.lines, unused));
     let products = [Product::Frames, Product::State, Product::Command, Product::Decision];
@@ -993,9 +1008,8 @@ fn faults_a_camera_at_half_rate_slows_the_loop_and_the_create2_drives_on() {
         (n, watch.commands.len() - c0, zeros)
     };
     let (full_frames, full_cmds, _) = count(&mut watch, Duration::from_secs(3));
-    // Frame 300 is 10 s after the camera's start; measure well past it.
-    let started = Instant::now();
-    while started.elapsed() < Duration::from_secs(10) {
+    // Frame 600 is 20 s after the camera's start (which came after `launched`); measure past it.
+    while launched.elapsed() < Duration::from_secs(23) {
         watch.follow(Duration::from_millis(50));
         watch.commands.clear();
         watch.wheels.clear();
@@ -1024,7 +1038,7 @@ fn faults_a_camera_at_half_rate_slows_the_loop_and_the_create2_drives_on() {
     if let Some(dir) = std::env::var_os("MS3L_FAULTS_OUT") {
         let text = format!(
             "### A camera at half rate (robot set, device emulators)\n\n\
-             `--fault rate:300:0.5`: frames {:.1} → {:.1} Hz, `base/cmd` {:.1} → {:.1} Hz, \
+             `--fault rate:600:0.5`: frames {:.1} → {:.1} Hz, `base/cmd` {:.1} → {:.1} Hz, \
              {zeros} zero Drive Directs while at half rate, nothing restarted.\n",
             hz(full_frames),
             hz(half_frames),
