@@ -38,6 +38,22 @@ pub fn ipc_files(prefix: &str) -> Vec<PathBuf> {
     out
 }
 
+/// `unshare` flags for a private user and mount namespace: a test mounts a small tmpfs there
+/// (a small `/dev/shm`, a full disk) without root.
+pub const UNSHARE: [&str; 3] = ["--user", "--map-root-user", "--mount"];
+
+/// Whether this machine lets an unprivileged user make such a namespace; says why not. The
+/// namespace is a property of the machine, not of ms3l: what the tests try in one is also
+/// judged by unit tests.
+pub fn user_namespaces() -> bool {
+    let probe = Command::new("unshare").args(UNSHARE).arg("true").status();
+    let ok = probe.as_ref().is_ok_and(|s| s.success());
+    if !ok {
+        eprintln!("skipped: unprivileged user namespaces are not available here ({probe:?})");
+    }
+    ok
+}
+
 /// Whether process `pid` exists.
 pub fn alive(pid: i32) -> bool {
     kill(Pid::from_raw(pid), None).is_ok()

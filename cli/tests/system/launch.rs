@@ -233,12 +233,8 @@ fn bad_launch_files_and_missing_binaries_get_one_clear_error() {
 /// starts, with the numbers and the fix, instead of a publisher dying of SIGBUS later.
 #[test]
 fn a_launch_with_too_little_dev_shm_is_refused_before_anything_starts() {
-    let unshare = ["--user", "--map-root-user", "--mount"];
-    let probe = Command::new("unshare").args(unshare).arg("true").status();
-    if !probe.as_ref().is_ok_and(|s| s.success()) {
-        // Namespaces are a property of the machine, not of ms3l; the judgement itself is unit
-        // tested (`ms3l_runtime::shm`).
-        eprintln!("skipped: unprivileged user namespaces are not available here ({probe:?})");
+    // The judgement itself is unit tested (`ms3l_runtime::shm`).
+    if !crate::common::user_namespaces() {
         return;
     }
     let dir = scratch("small-shm");
@@ -253,7 +249,7 @@ fn a_launch_with_too_little_dev_shm_is_refused_before_anything_starts() {
     let script =
         "mount -t tmpfs -o size=4m tmpfs /dev/shm && exec \"$0\" launch \"$1\" --run-dir \"$2\"";
     let out = Command::new("unshare")
-        .args(unshare)
+        .args(crate::common::UNSHARE)
         .args(["sh", "-c", script, env!("CARGO_BIN_EXE_ms3l")])
         .arg(&file)
         .arg(dir.join("run"))

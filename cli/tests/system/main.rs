@@ -9,6 +9,7 @@ mod bench_ipc;
 mod bench_latency;
 mod cli;
 mod common;
+mod devices;
 mod faults;
 mod launch;
 mod pipeline;
