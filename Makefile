@@ -20,12 +20,12 @@ export VIRTUAL_ENV := $(VENV)
 export PATH := $(VENV)/bin:$(HOME)/.cargo/bin:$(PATH)
 export LIBTORCH_USE_PYTORCH := 1
 
-.PHONY: demo test fuzz faults soak build bootstrap deb venv lint check-links bench bench-ipc doctor experiment clean
+.PHONY: demo test fuzz faults soak build bootstrap deb venv ros2-venv lint check-links bench bench-ipc doctor experiment clean
 
 demo: build
 	scripts/demo.sh
 
-test: build
+test: build ros2-venv
 	cargo fmt --all -- --check
 	cargo clippy $(CARGO_FLAGS) --all-targets -- -D warnings
 	cargo test $(CARGO_FLAGS)
@@ -79,6 +79,21 @@ venv: $(VENV_STAMP)
 $(VENV_STAMP):
 	python3 -m venv $(VENV)
 	$(VENV)/bin/pip install --quiet --disable-pip-version-check torch==$(TORCH_VERSION) numpy safetensors mcap
+	touch $@
+
+# Real ROS 2 for the bridge's tests, pinned, in a venv of its own (no ROS install): rclpy on Fast DDS
+# (the Kilted wheels), Eclipse Cyclone DDS as a second DDS, and rosbags to read exported bags.
+ROS2_VENV     := $(CURDIR)/.venv-ros2
+ROS2_PACKAGES := ros-rclpy==9.1.2 ros-rmw-fastrtps-cpp==9.3.3 ros-std-msgs==5.5.1 ros-sensor-msgs==5.5.1 \
+                 ros-nav-msgs==5.5.1 ros-geometry-msgs==5.5.1 ros-diagnostic-msgs==5.5.1 \
+                 ros-rosgraph-msgs==2.3.0 cyclonedds==11.0.1 rosbags==0.11.9
+ROS2_STAMP    := $(ROS2_VENV)/.kilted-9.1.2-cyclone-11.0.1-rosbags-0.11.9
+
+ros2-venv: $(ROS2_STAMP)
+
+$(ROS2_STAMP):
+	python3 -m venv $(ROS2_VENV)
+	$(ROS2_VENV)/bin/pip install --quiet --disable-pip-version-check $(ROS2_PACKAGES)
 	touch $@
 
 lint:

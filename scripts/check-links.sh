@@ -1,11 +1,11 @@
 #!/usr/bin/env bash
 # Which built binaries link libtorch, read from their ELF dynamic sections (readelf -d): only the
-# ones that run a net may. The recorder, replay, the simulator, the visualizer and every driver
+# ones that run a net may. The recorder, replay, the simulator, the visualizer, the ROS 2 bridge and every driver
 # must not (they start fast, stay small on the robot, and never load CUDA); inference, the trainer
 # and the CLI must (a positive control, so a broken check cannot pass by reading nothing).
 set -euo pipefail
 bin=${1:-target/release}
-without=(ms3l-recorder ms3l-replay ms3l-sim ms3l-visualizer ms3l-protocol
+without=(ms3l-recorder ms3l-replay ms3l-sim ms3l-visualizer ms3l-protocol ms3l-ros2
          ms3l-base ms3l-camera ms3l-ultrasonic ms3l-teleop ms3l-create2-emu ms3l-ultrasonic-emu)
 with=(ms3l-inference ms3l-trainer ms3l)
 links_torch() {

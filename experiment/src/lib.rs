@@ -54,11 +54,7 @@ pub const HELDOUT_PARTS: [&str; 3] = ["seen", "reversed", "unseen"];
 /// The score over every part of the held-out set together, beside the parts' own.
 pub const HELDOUT_ALL: &str = ms3l_learn::heldout::ALL_PARTS;
 
-/// Trainings of one step before the last one is kept whatever it learned.
-pub const TRAIN_ATTEMPTS: u32 = 3;
-/// A net whose validation MSE is this many times that of always answering the mean label has
-/// collapsed (saturated output) and is retrained.
-pub const COLLAPSE_FACTOR: f64 = 2.0;
+pub use ms3l_learn::retrain::{COLLAPSE_FACTOR, TRAIN_ATTEMPTS};
 
 /// What to run.
 #[derive(Debug, Clone)]
@@ -223,7 +219,7 @@ pub struct TrainOutput {
     pub nav_samples: usize,
     /// Recording samples (D_r ∪ D_n).
     pub record_samples: usize,
-    /// Trainings run (a collapsed net is retrained with the next seed, up to
+    /// Trainings run (a collapsed net is retrained from another draw, up to
     /// [`TRAIN_ATTEMPTS`]).
     pub attempts: u32,
     /// π_θn's kept validation MSE is below `baseline_mse`.

@@ -8,9 +8,9 @@ use ms3l_sim::{Direction, Scene};
 
 use super::store::Store;
 use super::{
-    COLLAPSE_FACTOR, EpisodesOutput, Event, ExperimentConfig, ExperimentError, ExperimentOptions,
-    HELDOUT_PARTS, HELDOUT_SCENE, HeldoutResult, Line, Part, SceneEpisode, StepOutput, StepRecord,
-    TRAIN_ATTEMPTS, TrainOutput, drivers, schedule, study_betas,
+    EpisodesOutput, Event, ExperimentConfig, ExperimentError, ExperimentOptions, HELDOUT_PARTS,
+    HELDOUT_SCENE, HeldoutResult, Line, Part, SceneEpisode, StepOutput, StepRecord, TrainOutput,
+    drivers, schedule, study_betas,
 };
 use crate::episode::{EpisodeOptions, EpisodeStats};
 use crate::eval::{Driver, EvalOptions, Task};
@@ -206,7 +206,7 @@ impl Runner<'_> {
             }
             _ => None,
         };
-        let mut job = TrainJob {
+        let job = TrainJob {
             data: data.into_iter().filter(|d| has_episodes(d)).collect(),
             record_data: record_data.into_iter().filter(|d| has_episodes(d)).collect(),
             config,
@@ -216,44 +216,24 @@ impl Runner<'_> {
             iteration,
             require_learning: false,
         };
-        // A net whose tanh output saturates in its first epoch never recovers (seen with the
-        // `quick` numbers on one seed in three: validation MSE 14× that of always answering the
-        // mean label, the training loss flat); a practitioner retrains with another seed. A net
-        // merely no better than the mean label on the held-out blocks is kept: that is a
-        // generalisation result the report shows, not a failed optimisation.
+        // A collapsed net (saturated output) is retrained inside the job, from another draw on
+        // the same validation split (`ms3l_learn::retrain::TRAIN_ATTEMPTS`); the report counts
+        // the tries. A net merely no better than the mean label on the held-out blocks is kept:
+        // that is a generalisation result the report shows, not a failed optimisation.
         // The training data's baseline and mean label, as the training job read it.
         let (mut baseline, mut train_mean) = (None, None);
-        let base_seed = job.config.seed;
-        let mut attempts = 0;
         let mut counts = (0, 0);
-        let report = loop {
-            attempts += 1;
-            job.config.seed = base_seed + u64::from(attempts - 1);
-            let mut status = |s: &TrainerStatus| {
-                let done = (s.progress.clamp(0.0, 1.0) * 1000.0) as u64;
-                (self.on_event)(Event::Progress { done, total: 1000, unit: "‰ trained" });
-            };
-            let mut hooks = Hooks { iteration, status: Some(&mut status), stop: None };
-            let report = ms3l_learn::retrain::run(&job, &mut hooks, |d| {
-                counts = (d.nav, d.record);
-                (baseline, train_mean) = (d.baseline_mse, Some(d.mean_label));
-            })
-            .map_err(|source| ExperimentError::Train { step: step.into(), source })?;
-            let collapsed = match (report.nav_kept(), baseline) {
-                (Some(kept), Some(b)) => kept.val_loss >= COLLAPSE_FACTOR * b,
-                _ => false,
-            };
-            if !collapsed || attempts == TRAIN_ATTEMPTS {
-                break report;
-            }
-            tracing::warn!(
-                step,
-                attempt = attempts,
-                val_mse = report.nav_kept().map_or(f64::NAN, |e| e.val_loss),
-                baseline = baseline.unwrap_or(f64::NAN),
-                "the navigation net collapsed; retraining with the next seed"
-            );
+        let mut status = |s: &TrainerStatus| {
+            let done = (s.progress.clamp(0.0, 1.0) * 1000.0) as u64;
+            (self.on_event)(Event::Progress { done, total: 1000, unit: "‰ trained" });
         };
+        let mut hooks = Hooks { iteration, status: Some(&mut status), stop: None };
+        let report = ms3l_learn::retrain::run(&job, &mut hooks, |d| {
+            counts = (d.nav, d.record);
+            (baseline, train_mean) = (d.baseline_mse, Some(d.mean_label));
+        })
+        .map_err(|source| ExperimentError::Train { step: step.into(), source })?;
+        let attempts = report.attempts;
         let learned = match (report.nav_kept(), baseline) {
             (Some(kept), Some(b)) => kept.val_loss < b,
             _ => true,

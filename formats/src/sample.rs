@@ -45,6 +45,10 @@ pub struct SampleRecord {
     pub label_source: LabelSource,
     /// π_h's action, when the human (or simulated expert) gave one this frame.
     pub human: Option<Action>,
+    /// Where `human` came from when not the gamepad (or the simulated expert): `ros2` for the
+    /// bridge's `/cmd_vel`. Absent in older datasets.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub human_from: Option<String>,
     /// π_s's action.
     pub sensor: Action,
     /// π_s's FSM state (`SensorState` variant name, e.g. `DepthForward`).

@@ -95,6 +95,10 @@ pub const BASE_STATE: TopicSpec = TopicSpec::new("base/state");
 pub const BASE_CMD: TopicSpec = TopicSpec::new("base/cmd");
 /// The gamepad driver and the simulated expert may both be up.
 pub const TELEOP_CMD: TopicSpec = TopicSpec { max_publishers: 2, ..TopicSpec::new("teleop/cmd") };
+/// `teleop/external`: tele-op commands from outside ms3l (the ROS 2 bridge's `/cmd_vel`), the
+/// gamepad's message on a topic of its own, so the two never interleave. Inference drives by it
+/// only while the gamepad's dead-man is not held.
+pub const TELEOP_EXTERNAL: TopicSpec = TopicSpec::new("teleop/external");
 /// Per-frame decisions; the recorder keeps every one.
 pub const POLICY_DECISION: TopicSpec =
     TopicSpec { max_buffer: 16, ..TopicSpec::new("policy/decision") };

@@ -11,6 +11,18 @@ use crate::policy::Policy;
 use crate::train::{self, EpochStats, Hooks, TrainConfig, TrainError, TrainReport};
 use ms3l_formats::dataset::{DatasetError, SampleSet};
 
+/// Trainings of one job (`TrainConfig::attempt` 0, 1, …) before the last is kept, or refused,
+/// whatever it learned.
+pub const TRAIN_ATTEMPTS: u32 = 3;
+/// A navigation net whose validation MSE is this many times that of always answering the mean
+/// label has collapsed (saturated output) and is retrained from another draw.
+pub const COLLAPSE_FACTOR: f64 = 2.0;
+
+/// π_θn's kept validation MSE `val` is [`COLLAPSE_FACTOR`] times the constant predictor's or worse.
+fn collapsed(val: f64, baseline: Option<f64>) -> bool {
+    baseline.is_some_and(|b| val >= COLLAPSE_FACTOR * b)
+}
+
 /// What to train on and where to write.
 #[derive(Debug, Clone)]
 pub struct TrainJob {
@@ -163,16 +175,40 @@ pub fn run(
         mean_label: crate::heldout::mean_label(&nav_set),
         baseline_mse: baseline,
     });
-    tch::manual_seed(cfg.seed as i64);
-    let mut policy = Policy::new(cfg.arch, cfg.input, device);
-    if let Some(init) = &job.init {
-        let meta = policy
-            .load_weights(init)
-            .map_err(|source| RetrainError::Init { path: init.clone(), source })?;
-        tracing::info!(from = %init.display(), iteration = meta.iteration, "warm start");
-    }
-    let mut report =
-        train::train(&mut policy, &nav_set, record_set.as_ref().unwrap_or(&nav_set), cfg, hooks)?;
+    // A net whose tanh output saturates early never recovers: the loss goes flat at many times
+    // that of the mean label. Which draws do that depends on the data, so such a net is retrained
+    // from other initial weights and shuffles (the same validation split), as a practitioner would; a net merely no better than the mean label is
+    // a result, not a failed optimisation, and is not retried.
+    let mut attempts = 0;
+    let (policy, mut report) = loop {
+        attempts += 1;
+        let cfg = TrainConfig { attempt: attempts - 1, ..cfg.clone() };
+        tch::manual_seed(cfg.draw_seed() as i64);
+        let mut policy = Policy::new(cfg.arch, cfg.input, device);
+        if let Some(init) = &job.init {
+            let meta = policy
+                .load_weights(init)
+                .map_err(|source| RetrainError::Init { path: init.clone(), source })?;
+            tracing::info!(from = %init.display(), iteration = meta.iteration, "warm start");
+        }
+        let report = train::train(
+            &mut policy,
+            &nav_set,
+            record_set.as_ref().unwrap_or(&nav_set),
+            &cfg,
+            hooks,
+        )?;
+        let val = report.nav_kept().map_or(f64::NAN, |e| e.val_loss);
+        if !collapsed(val, baseline) || attempts == TRAIN_ATTEMPTS {
+            break (policy, TrainReport { attempts, ..report });
+        }
+        tracing::warn!(
+            attempt = attempts,
+            val_mse = val,
+            baseline = baseline.unwrap_or(f64::NAN),
+            "the navigation net collapsed; retraining from another draw"
+        );
+    };
     report.nav_idle_dropped = nav_idle;
     check_finite("navigation", report.nav_kept(), report.nav_val_samples > 0)?;
     check_finite("recording", report.record_kept(), report.record_val_samples > 0)?;

@@ -74,8 +74,16 @@ pub struct TrainReport {
     pub record: Vec<EpochStats>,
     /// Accuracy of always answering the majority class on the validation set.
     pub record_chance_accuracy: Option<f64>,
-    /// Wall-clock time of both trainings (s).
+    /// Wall-clock time of both trainings (s), of the kept attempt.
     pub seconds: f64,
+    /// Trainings run for this job: more than 1 when π_θn collapsed and was retrained with the
+    /// next seed (see `retrain::COLLAPSE_FACTOR`).
+    #[serde(default = "one")]
+    pub attempts: u32,
+}
+
+fn one() -> u32 {
+    1
 }
 
 impl TrainReport {
@@ -433,7 +441,7 @@ pub fn train_nav(
     let dev = policy.device();
     let data = Batches::new(set, dev)?;
     let (mut train, val) = split(set, cfg.val_fraction, cfg.seed);
-    let mut rng = Rng(cfg.seed);
+    let mut rng = Rng(cfg.draw_seed());
     let mut opt = Adam::new(&policy.nav_vs, cfg.nav_lr, cfg.weight_decay)?;
     let steps = train.len().div_ceil(cfg.batch as usize) as u64;
     let mut stats = Vec::new();
@@ -566,7 +574,7 @@ pub fn train_record(
         let p = f64::try_from(eps.f_index_select(0, &val_t)?.f_mean(Kind::Float)?)?;
         Some(p.max(1.0 - p))
     };
-    let mut rng = Rng(cfg.seed.wrapping_add(2));
+    let mut rng = Rng(cfg.draw_seed().wrapping_add(2));
     let mut opt = Adam::new(&policy.record_vs, cfg.record_lr, cfg.weight_decay)?;
     let steps = train.len().div_ceil(cfg.batch as usize) as u64;
     let mut stats = Vec::new();
@@ -658,7 +666,7 @@ pub fn train(
     hooks: &mut Hooks<'_>,
 ) -> Result<TrainReport, TrainError> {
     let start = Instant::now();
-    tch::manual_seed(cfg.seed as i64);
+    tch::manual_seed(cfg.draw_seed() as i64);
     let nav = train_nav(policy, nav_set, cfg, hooks)?;
     let record = train_record(policy, record_set, cfg, hooks)?;
     Ok(TrainReport {
@@ -674,6 +682,7 @@ pub fn train(
         record: record.network.stats,
         record_chance_accuracy: record.chance_accuracy,
         seconds: start.elapsed().as_secs_f64(),
+        attempts: 1,
     })
 }
 

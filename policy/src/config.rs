@@ -119,9 +119,19 @@ pub struct TrainConfig {
     pub record_rank: bool,
     /// Seed of shuffles, splits and initial weights.
     pub seed: u64,
+    /// Which try of one training job this is (0 the first). A retry draws other initial
+    /// weights, shuffles and augmentation but keeps the validation split, so every try is
+    /// measured on the same held-out frames. Set by the job, never by a profile.
+    #[serde(skip)]
+    pub attempt: u32,
 }
 
 impl TrainConfig {
+    /// The seed of everything random in a training but the validation split.
+    pub fn draw_seed(&self) -> u64 {
+        self.seed.wrapping_add(1_000_003u64.wrapping_mul(u64::from(self.attempt)))
+    }
+
     /// γ and τ as the deviation label takes them.
     pub fn deviation(&self) -> DeviationParams {
         DeviationParams { gamma: self.gamma, tau: self.tau }

@@ -152,6 +152,7 @@ impl StepOutput {
             label,
             label_source,
             human: has(PolicyDecision::HAS_HUMAN).then_some([d.human_v, d.human_omega]),
+            human_from: None,
             sensor: [d.sensor_v, d.sensor_omega],
             sensor_state: format!("{:?}", self.sensor.state),
             sensor_reason: format!("{:?}", self.sensor.reason),

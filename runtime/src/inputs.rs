@@ -41,11 +41,15 @@ fn clock(h: &Header, simulated: bool) -> u64 {
 pub struct FrameInputs {
     /// Left and right sonar (m); `None` = no echo, fault, or no fresh reading.
     pub sonar: (Option<f32>, Option<f32>),
-    /// The human's normalised (v, ω) while the dead-man is held and the command is fresh.
+    /// The human's normalised (v, ω) while the dead-man is held and the command is fresh: the
+    /// gamepad's, else the external source's (`teleop/external`).
     pub human: Option<[f32; 2]>,
+    /// `human` came from the external source (ROS 2's `/cmd_vel`), not the gamepad.
+    pub human_external: bool,
     /// The take-over button is held (on a fresh command).
     pub takeover: bool,
-    /// The e-stop button is held (on a fresh command): the base must stop.
+    /// The e-stop button is held (on a fresh command, of the gamepad or the external source):
+    /// the base must stop.
     pub estop: bool,
     /// The newest fresh base state; zeroed (no bump) when stale.
     pub base: BaseState,
@@ -75,9 +79,11 @@ pub struct Presses {
 #[derive(Debug, Clone)]
 pub struct Inputs {
     teleop: Latest<TeleopCmd>,
+    external: Latest<TeleopCmd>,
     sonar: Latest<UltrasonicRanges>,
     base: Latest<BaseState>,
     simulated: (bool, bool, bool),
+    external_simulated: bool,
     buttons: u32,
     presses: Presses,
 }
@@ -87,9 +93,11 @@ impl Inputs {
     pub fn new(ages: MaxAges) -> Self {
         Self {
             teleop: Latest::new(ages.teleop_ns),
+            external: Latest::new(ages.teleop_ns),
             sonar: Latest::new(ages.sonar_ns),
             base: Latest::new(ages.base_ns),
             simulated: (false, false, false),
+            external_simulated: false,
             buttons: 0,
             presses: Presses::default(),
         }
@@ -107,6 +115,13 @@ impl Inputs {
         self.buttons = cmd.buttons;
         self.simulated.0 = h.sim_time_ns().is_some();
         self.teleop.update(cmd, clock(h, self.simulated.0));
+    }
+
+    /// A `teleop/external` sample arrived: sticks and e-stop only (its other buttons are not the
+    /// gamepad's and do nothing).
+    pub fn external(&mut self, h: &Header, cmd: TeleopCmd) {
+        self.external_simulated = h.sim_time_ns().is_some();
+        self.external.update(cmd, clock(h, self.external_simulated));
     }
 
     /// An `ultrasonic/ranges` sample arrived.
@@ -152,11 +167,22 @@ impl Inputs {
             }
         };
         let held = |bit| teleop.is_some_and(|t| t.buttons & bit != 0);
+        let external = self.external.get(now(self.external_simulated)).copied();
+        let sticks =
+            |t: Option<TeleopCmd>| t.filter(TeleopCmd::deadman_held).map(|t| [t.linear, t.angular]);
+        // The gamepad in hand wins; the external source drives only while it is let go.
+        let (human, human_external) = match (sticks(teleop), sticks(external)) {
+            (Some(h), _) => (Some(h), false),
+            (None, Some(e)) => (Some(e), true),
+            (None, None) => (None, false),
+        };
+        let external_estop = external.is_some_and(|t| t.buttons & TeleopCmd::BUTTON_ESTOP != 0);
         FrameInputs {
             sonar,
-            human: teleop.filter(TeleopCmd::deadman_held).map(|t| [t.linear, t.angular]),
+            human,
+            human_external,
             takeover: held(TeleopCmd::BUTTON_TAKEOVER),
-            estop: held(TeleopCmd::BUTTON_ESTOP),
+            estop: held(TeleopCmd::BUTTON_ESTOP) || external_estop,
             base,
             stale,
         }
@@ -206,6 +232,28 @@ mod tests {
         assert_eq!((later.human, later.stale & FrameInputs::STALE_TELEOP != 0), (None, true));
         assert_eq!(later.sonar, (Some(1.0), None));
         assert_eq!(inputs.for_frame(&at(1501 * MS)).sonar, (None, None));
+    }
+
+    #[test]
+    fn the_external_source_drives_only_while_the_gamepad_is_let_go_and_its_e_stop_counts() {
+        let mut inputs = Inputs::new(MaxAges::default());
+        inputs.external(&at(0), stick(0.4, 0.1, true, 0));
+        let f = inputs.for_frame(&at(MS));
+        assert_eq!((f.human, f.human_external), (Some([0.4, 0.1]), true));
+        inputs.teleop(&at(2 * MS), stick(-0.2, 0.0, true, 0));
+        let f = inputs.for_frame(&at(3 * MS));
+        assert_eq!((f.human, f.human_external), (Some([-0.2, 0.0]), false), "the gamepad wins");
+        inputs.teleop(&at(4 * MS), stick(0.0, 0.0, false, 0));
+        assert!(inputs.for_frame(&at(5 * MS)).human_external, "gamepad let go");
+        // Stale after 250 ms, as the gamepad; its mode button is not the gamepad's.
+        assert_eq!(inputs.for_frame(&at(251 * MS)).human, None);
+        inputs.external(
+            &at(300 * MS),
+            stick(0.0, 0.0, false, TeleopCmd::BUTTON_ESTOP | TeleopCmd::BUTTON_MODE_NEXT),
+        );
+        let f = inputs.for_frame(&at(301 * MS));
+        assert!(f.estop && f.human.is_none());
+        assert_eq!(inputs.take_presses(), Presses::default());
     }
 
     #[test]

@@ -99,6 +99,10 @@ pub struct ProcessSpec {
     /// exits with this process's status (an executor that runs a protocol to its end).
     #[serde(default)]
     pub ends_launch: bool,
+    /// Left out unless `ms3l launch --with NAME` asks for it (the ROS 2 bridge, say). No process
+    /// that always runs may start `after` one.
+    #[serde(default)]
+    pub optional: bool,
 }
 
 fn default_backoff_ms() -> u64 {
@@ -344,6 +348,19 @@ impl LaunchFile {
                 }
             }
         }
+        for (i, p) in file.process.iter().enumerate() {
+            if let Some(dep) = p.after.iter().find(|d| {
+                !p.optional && index.get(d.as_str()).is_some_and(|&j| file.process[j].optional)
+            }) {
+                return Err(invalid(
+                    process_line(text, i),
+                    format!(
+                        "process {:?} starts after {dep:?}, which is optional (it may not run)",
+                        p.name
+                    ),
+                ));
+            }
+        }
         let start_order = start_order(&file.process, &index).map_err(|cycle| {
             let first = index.get(cycle[0].as_str()).copied().unwrap_or(0);
             invalid(
@@ -352,6 +369,37 @@ impl LaunchFile {
             )
         })?;
         Ok(LaunchFile { launch: file.launch, processes: file.process, start_order })
+    }
+}
+
+impl LaunchFile {
+    /// The optional processes, by name.
+    pub fn optional(&self) -> Vec<&str> {
+        self.processes.iter().filter(|p| p.optional).map(|p| p.name.as_str()).collect()
+    }
+
+    /// The set that runs: every process that is not optional, and the optional ones named in
+    /// `with`. A name that is no optional process of the file is an error that lists them.
+    pub fn with_optional(mut self, with: &[String]) -> Result<Self, LaunchFileError> {
+        let optional = self.optional().join(", ");
+        for name in with {
+            if !self.processes.iter().any(|p| p.optional && &p.name == name) {
+                return Err(LaunchFileError::Invalid {
+                    path: self.launch.name.clone(),
+                    line: 0,
+                    why: format!(
+                        "--with {name}: not an optional process of this launch file (optional: {})",
+                        if optional.is_empty() { "none" } else { &optional }
+                    ),
+                });
+            }
+        }
+        self.processes.retain(|p| !p.optional || with.contains(&p.name));
+        let index: BTreeMap<&str, usize> =
+            self.processes.iter().enumerate().map(|(i, p)| (p.name.as_str(), i)).collect();
+        // The file's order was acyclic and dropping processes cannot make a cycle.
+        self.start_order = start_order(&self.processes, &index).unwrap_or_default();
+        Ok(self)
     }
 }
 
@@ -397,6 +445,35 @@ fn start_order(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn optional_processes_run_only_when_asked_for() {
+        let text = r#"
+[launch]
+name = "opt"
+[[process]]
+name = "sim"
+command = "ms3l-sim"
+[[process]]
+name = "ros2"
+command = "ms3l-ros2"
+after = ["sim"]
+optional = true
+"#;
+        let file = LaunchFile::parse(text, "opt.toml").unwrap();
+        assert_eq!(file.optional(), ["ros2"]);
+        let plain = file.clone().with_optional(&[]).unwrap();
+        assert_eq!(plain.processes.len(), 1);
+        assert_eq!(plain.start_order, [0]);
+        let with = file.clone().with_optional(&["ros2".into()]).unwrap();
+        assert_eq!(with.start_order, [0, 1]);
+        let err = file.with_optional(&["sim".into()]).unwrap_err().to_string();
+        assert!(err.contains("not an optional process") && err.contains("optional: ros2"), "{err}");
+        let bad = text.replace("after = [\"sim\"]\noptional = true", "optional = true")
+            + "[[process]]\nname = \"v\"\ncommand = \"x\"\nafter = [\"ros2\"]\n";
+        let err = LaunchFile::parse(&bad, "bad.toml").unwrap_err().to_string();
+        assert!(err.contains("which is optional"), "{err}");
+    }
 
     const SIM: &str = r#"
 [launch]

@@ -550,7 +550,7 @@ pub struct PolicyDecision {
     pub mode: u8,
     /// `CommandSource` raw value of the executed command.
     pub executed_source: u8,
-    /// `PolicyDecision::HAS_NAV | HAS_HUMAN | RECORDED | EPSILON`.
+    /// `PolicyDecision::HAS_NAV | HAS_HUMAN | RECORDED | EPSILON | HUMAN_EXTERNAL`.
     pub flags: u8,
     /// `LabelOrigin` raw value: where the label comes from (`None` unless `RECORDED`).
     pub label_source: u8,
@@ -567,6 +567,9 @@ impl PolicyDecision {
     pub const RECORDED: u8 = 1 << 2;
     /// The deviation label ε = [e > τ] is 1.
     pub const EPSILON: u8 = 1 << 3;
+    /// `human_v`/`human_omega` came from the external tele-op source (ROS 2's `/cmd_vel`), not
+    /// the gamepad.
+    pub const HUMAN_EXTERNAL: u8 = 1 << 4;
 
     /// The control mode, checked.
     pub fn mode(&self) -> Result<ControlMode, SchemaError> {

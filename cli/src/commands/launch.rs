@@ -28,13 +28,17 @@ pub struct Args {
     /// the image publishers' arguments; a publisher may then die of SIGBUS under load).
     #[arg(long)]
     pub skip_shm_check: bool,
+    /// Also start these optional processes of the file (`optional = true`), e.g. `--with ros2`.
+    #[arg(long, value_delimiter = ',')]
+    pub with: Vec<String>,
 }
 
 /// Runs `ms3l launch`: exit 0 after a requested stop, 1 when a process failed.
 pub fn run(args: Args) -> Result<ExitCode> {
     let text = std::fs::read_to_string(&args.file)
         .with_context(|| format!("reading {}", args.file.display()))?;
-    let file = LaunchFile::parse(&text, &args.file.display().to_string())?;
+    let file =
+        LaunchFile::parse(&text, &args.file.display().to_string())?.with_optional(&args.with)?;
     let name = &file.launch.name;
     let prefix = match args.prefix.clone().or_else(|| file.launch.prefix.clone()) {
         Some(p) => p,

@@ -4,6 +4,7 @@ pub mod bench;
 pub mod doctor;
 pub mod eval;
 pub mod experiment;
+pub mod export;
 pub mod ipc;
 pub mod launch;
 pub mod sim;
@@ -63,6 +64,11 @@ enum Command {
     Protocol(protocol::Args),
     /// Republishes a full log (`ms3l-recorder --full`) on the live topics.
     Replay(replay::Args),
+    /// Recordings in other tools' formats (rosbag2).
+    Export {
+        #[command(subcommand)]
+        what: export::Command,
+    },
 }
 
 /// Runs the parsed command line.
@@ -78,6 +84,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Launch(args) => launch::run(args),
         Command::Protocol(args) => protocol::run(args),
         Command::Replay(args) => replay::run(args),
+        Command::Export { what } => export::run(what),
     }
 }
 

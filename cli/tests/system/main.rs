@@ -15,3 +15,4 @@ mod launch;
 mod pipeline;
 mod replay;
 mod robot;
+mod ros2;

@@ -149,7 +149,7 @@ pub(super) fn markdown(outcome: &Outcome, r: &Results, figures: &[PathBuf]) -> S
     let _ = writeln!(
         s,
         "π_θn's validation MSE beside that of always answering the mean label (a net at {}× that \
-         or worse has collapsed and is retrained with the next seed, up to {} trainings; \
+         or worse has collapsed and is retrained from another draw on the same validation split, up to {} trainings; \
          `attempts` counts them).\n",
         crate::COLLAPSE_FACTOR,
         crate::TRAIN_ATTEMPTS

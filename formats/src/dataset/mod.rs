@@ -22,7 +22,7 @@ use std::path::{Path, PathBuf};
 pub use index::{
     DatasetIndex, EpisodeEntry, EpisodeMeta, episode_files, episode_files_with_digests,
 };
-pub use reader::SampleSet;
+pub use reader::{EpisodeMessage, EpisodeMessages, SampleSet};
 pub use writer::{CountingFile, DatasetWriter, EpisodeWriter, Frame, depth_to_mm};
 
 /// MCAP topic of the network-input RGB image (`foxglove.RawImage`, `rgb8`).

@@ -121,7 +121,7 @@ impl SampleSet {
         }
         let episode = self.episodes.len() as u32;
         self.episodes.push(format!("{}/{file}", dir.display()));
-        let mut stream = Messages::new(&bytes);
+        let mut stream = EpisodeMessages::new(&bytes);
         let per_image = 3 * self.side * self.side;
         let mut resizer: Option<Resizer> = None;
         let mut hwc = vec![0u8; per_image];
@@ -211,27 +211,34 @@ impl SampleSet {
 }
 
 /// One message of an episode file.
-struct Message {
-    topic: std::sync::Arc<str>,
-    seq: u32,
-    data: Vec<u8>,
+#[derive(Debug, Clone)]
+pub struct EpisodeMessage {
+    /// Its channel's topic ([`super::IMAGE_TOPIC`], …).
+    pub topic: std::sync::Arc<str>,
+    /// The frame's index in the episode (the MCAP `sequence`).
+    pub seq: u32,
+    /// The MCAP log time (ns; the frame's stamp).
+    pub log_time_ns: u64,
+    /// The encoded message.
+    pub data: Vec<u8>,
 }
 
 /// The messages of an episode file in file order, every length bounded and each chunk's CRC
-/// checked before its records are parsed (`crate::bounded`).
-struct Messages<'a> {
+/// checked before its records are parsed. A cut file ends with the error that stopped it.
+pub struct EpisodeMessages<'a> {
     records: crate::bounded::Records<'a>,
     topics: std::collections::HashMap<u16, std::sync::Arc<str>>,
 }
 
-impl<'a> Messages<'a> {
-    fn new(bytes: &'a [u8]) -> Self {
+impl<'a> EpisodeMessages<'a> {
+    /// The messages of the episode file `bytes`.
+    pub fn new(bytes: &'a [u8]) -> Self {
         Self { records: crate::bounded::Records::file(bytes), topics: Default::default() }
     }
 }
 
-impl Iterator for Messages<'_> {
-    type Item = Result<Message, mcap::McapError>;
+impl Iterator for EpisodeMessages<'_> {
+    type Item = Result<EpisodeMessage, mcap::McapError>;
 
     fn next(&mut self) -> Option<Self::Item> {
         loop {
@@ -245,9 +252,10 @@ impl Iterator for Messages<'_> {
                     let Some(topic) = self.topics.get(&header.channel_id).cloned() else {
                         continue;
                     };
-                    return Some(Ok(Message {
+                    return Some(Ok(EpisodeMessage {
                         topic,
                         seq: header.sequence,
+                        log_time_ns: header.log_time,
                         data: data.into_owned(),
                     }));
                 }

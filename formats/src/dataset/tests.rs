@@ -11,6 +11,7 @@ pub(crate) fn record(i: u64, source: LabelSource) -> SampleRecord {
         label: [v, -v * 1.5],
         label_source: source,
         human: (source == LabelSource::Human).then_some([v, -v]),
+        human_from: None,
         sensor: [1.0, 0.0],
         sensor_state: "DepthForward".into(),
         sensor_reason: "Clear".into(),

@@ -183,7 +183,7 @@ impl std::fmt::Debug for EpisodeWriter {
 const SAMPLE_SCHEMA: &str = r#"{"title":"ms3l.Sample","type":"object","properties":{
 "frame_seq":{"type":"integer"},"stamp_ns":{"type":"integer"},"mode":{"type":"string"},
 "label":{"type":"array","items":{"type":"number"}},"label_source":{"type":"string","enum":["human","sensor"]},
-"human":{"type":["array","null"],"items":{"type":"number"}},"sensor":{"type":"array","items":{"type":"number"}},
+"human":{"type":["array","null"],"items":{"type":"number"}},"human_from":{"type":"string"},"sensor":{"type":"array","items":{"type":"number"}},
 "sensor_state":{"type":"string"},"sensor_reason":{"type":"string"},
 "nav":{"type":["array","null"],"items":{"type":"number"}},"executed":{"type":"array","items":{"type":"number"}},
 "executed_source":{"type":"string"},"p_record":{"type":["number","null"]},"deviation":{"type":["number","null"]},

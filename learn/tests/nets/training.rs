@@ -317,6 +317,7 @@ fn write_part(dir: &std::path::Path, frames: usize, seed: u64) {
             label,
             label_source: source,
             human: Some(label),
+            human_from: None,
             sensor: [1.0, 0.0],
             sensor_state: "DepthForward".into(),
             sensor_reason: "Clear".into(),

@@ -34,6 +34,7 @@ pub struct LoopSettings {
 /// The topics besides the camera's.
 struct Topics {
     teleop: ms3l_ipc::Subscriber<TeleopCmd>,
+    external: ms3l_ipc::Subscriber<TeleopCmd>,
     sonar: ms3l_ipc::Subscriber<UltrasonicRanges>,
     base: ms3l_ipc::Subscriber<BaseState>,
     control: ms3l_ipc::Subscriber<RunControl>,
@@ -47,6 +48,7 @@ impl Topics {
         Ok(Self {
             // Every tele-op sample, so no button press between two frames is missed.
             teleop: ipc.subscriber(Delivery::Buffered(4))?,
+            external: ipc.subscriber_on(ms3l_ipc::topics::TELEOP_EXTERNAL, Delivery::LatestWins)?,
             sonar: ipc.subscriber(Delivery::LatestWins)?,
             base: ipc.subscriber(Delivery::LatestWins)?,
             control: ipc.subscriber(Delivery::Buffered(16))?,
@@ -214,6 +216,9 @@ fn drain_side_topics(topics: &Topics, state: &mut Loop) -> Result<()> {
     while let Some((h, t)) = topics.teleop.receive()? {
         state.inputs.teleop(&h, t);
     }
+    if let Some((h, t)) = topics.external.receive()? {
+        state.inputs.external(&h, t);
+    }
     if let Some((h, s)) = topics.sonar.receive()? {
         state.inputs.sonar(&h, s);
     }
@@ -331,6 +336,9 @@ fn step(
     let (mut cmd, mut decision) = (out.command, out.decision);
     let overrides = Overrides { estop: inputs.estop, recording_off: state.recording_off };
     apply_overrides(&mut cmd, &mut decision, overrides);
+    if inputs.human_external && decision.flags & PolicyDecision::HAS_HUMAN != 0 {
+        decision.flags |= PolicyDecision::HUMAN_EXTERNAL;
+    }
     decision.model_version = state.model_version as u32;
     decision.wake_us = times.taken_ns.saturating_sub(image.header.stamp_ns) as f32 / 1e3;
     decision.join_us = times.join_ns as f32 / 1e3;

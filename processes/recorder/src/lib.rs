@@ -154,6 +154,8 @@ pub fn sample_record(header: &Header, d: &PolicyDecision) -> Option<SampleRecord
         label,
         label_source,
         human: has(PolicyDecision::HAS_HUMAN).then_some([d.human_v, d.human_omega]),
+        human_from: (has(PolicyDecision::HAS_HUMAN) && has(PolicyDecision::HUMAN_EXTERNAL))
+            .then(|| "ros2".to_string()),
         sensor: [d.sensor_v, d.sensor_omega],
         sensor_state: name(d.sensor_state().ok().map(|s| s.name().to_string())),
         sensor_reason: name(d.sensor_reason().ok().map(|r| r.name().to_string())),
