@@ -16,6 +16,7 @@ import time
 
 import rclpy
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy, DurabilityPolicy
 from sensor_msgs.msg import Image, CameraInfo, Range
 from nav_msgs.msg import Odometry
@@ -81,7 +82,8 @@ def main():
     ap.add_argument("--estop-at", type=float, default=None, help="e-stop after S s")
     a = ap.parse_args()
     ns = "" if a.namespace == "/" else a.namespace
-    rclpy.init()
+    # SIGINT is Python's KeyboardInterrupt (the report is printed), not rclpy's shutdown.
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = Node("ms3l_check")
     seen = {}
 
@@ -112,7 +114,15 @@ def main():
     cmd = node.create_publisher(Twist, ns + "/cmd_vel", 10)
     estop = node.create_publisher(Bool, ns + "/ms3l/estop", 10)
     start = time.monotonic()
-    sent = 0
+    node.sent = 0
+    try:
+        drive(a, node, cmd, estop, start)
+    except KeyboardInterrupt:  # stopped by the caller: report what came so far
+        pass
+    report(node, seen)
+
+
+def drive(a, node, cmd, estop, start):
     estopped = False
     while time.monotonic() - start < a.seconds:
         rclpy.spin_once(node, timeout_sec=0.05)
@@ -121,10 +131,13 @@ def main():
             tw = Twist()
             tw.linear.x, tw.angular.z = a.cmd_vel
             cmd.publish(tw)
-            sent += 1
+            node.sent += 1
         if a.estop_at is not None and t >= a.estop_at and not estopped:
             estop.publish(Bool(data=True))
             estopped = True
+
+
+def report(node, seen):
     graph = {
         "nodes": [f"{n_ns.rstrip('/')}/{n}" for n, n_ns in node.get_node_names_and_namespaces()],
         "topics": {name: types for name, types in node.get_topic_names_and_types()},
@@ -133,9 +146,9 @@ def main():
         span = e["last_s"] - e["first_s"]
         e["hz"] = (e["count"] - 1) / span if span > 0 else 0.0
         del e["first_s"], e["last_s"]
-    print(json.dumps({"topics": seen, "graph": graph, "cmd_vel_sent": sent}))
+    print(json.dumps({"topics": seen, "graph": graph, "cmd_vel_sent": node.sent}), flush=True)
     node.destroy_node()
-    rclpy.shutdown()
+    rclpy.try_shutdown()
 
 
 if __name__ == "__main__":

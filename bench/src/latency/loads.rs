@@ -1,5 +1,6 @@
-//! The load beside the measured chain in the `trainer` and `visualizer` variants: a driver that
-//! keeps the trainer training, and a Foxglove client that reads everything the visualizer sends.
+//! The load beside the measured chain in the `trainer`, `visualizer` and `ros2` variants: a
+//! driver that keeps the trainer training, a Foxglove client that reads everything the visualizer
+//! sends, and a real rclpy node subscribed to every topic the ROS 2 bridge publishes.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -112,4 +113,101 @@ pub(super) fn watch_visualizer(port: u16, stop: Arc<AtomicBool>) -> Result<(u64,
     let _ = ws.close(None);
     let _ = ws.flush();
     Ok((messages, bytes))
+}
+
+/// The DDS domain of the `ros2` variant: one of this run's own, so a ROS 2 system on the machine
+/// neither sees nor disturbs it.
+pub(super) fn ros2_domain() -> u16 {
+    200 + (std::process::id() % 30) as u16
+}
+
+/// The rclpy node of the `ros2` variant (`tests/ros2/listen.py` in `.venv-ros2`, from
+/// `make ros2-venv`), subscribed to every bridged topic until stopped.
+pub(super) struct Ros2Client {
+    child: std::process::Child,
+    started: Instant,
+}
+
+impl Ros2Client {
+    /// Starts it; `ms3l` is the `ms3l` executable in `target/release` of the checkout.
+    pub(super) fn start(ms3l: &std::path::Path) -> Result<Self> {
+        let root = ms3l
+            .parent()
+            .and_then(|p| p.parent())
+            .and_then(|p| p.parent())
+            .map(PathBuf::from)
+            .unwrap_or_default();
+        let python = root.join(".venv-ros2/bin/python");
+        let script = root.join("tests/ros2/listen.py");
+        anyhow::ensure!(
+            python.is_file() && script.is_file(),
+            "the ros2 variant needs {} and {} (`make ros2-venv` in the checkout)",
+            python.display(),
+            script.display()
+        );
+        let child = std::process::Command::new(python)
+            .arg(script)
+            .args(["--seconds", "3600"])
+            .env("ROS_DOMAIN_ID", ros2_domain().to_string())
+            .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .context("start the rclpy node")?;
+        Ok(Self { child, started: Instant::now() })
+    }
+
+    /// Stops the node (SIGINT: it prints what it received) and measures the bridge's CPU from
+    /// `/proc` (its pid from the launch log): one line for the report.
+    pub(super) fn finish(self, launch_log: &std::path::Path) -> Result<String> {
+        let cpu = bridge_cpu(launch_log);
+        let _ = nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(self.child.id() as i32),
+            nix::sys::signal::Signal::SIGINT,
+        );
+        let out = self.child.wait_with_output().context("wait for the rclpy node")?;
+        let text = String::from_utf8_lossy(&out.stdout);
+        let seen: serde_json::Value = serde_json::from_str(text.lines().last().unwrap_or(""))
+            .with_context(|| format!("the rclpy node printed no report: {text}"))?;
+        let rate = |t: &str| seen["topics"][t]["hz"].as_f64().unwrap_or(0.0);
+        let count = |t: &str| seen["topics"][t]["count"].as_u64().unwrap_or(0);
+        anyhow::ensure!(count("/odom") > 0, "the rclpy node received no odometry: {seen}");
+        Ok(format!(
+            "the bridge used {} over its {:.0} s; the rclpy node received images at {:.1} Hz \
+             ({} in all), depth at {:.1} Hz, odometry at {:.1} Hz, sonar at {:.1} Hz, diagnostics \
+             at {:.1} Hz",
+            cpu.map_or("an unknown share of a core".into(), |c| format!(
+                "{:.1} % of one core",
+                c * 100.0
+            )),
+            self.started.elapsed().as_secs_f64(),
+            rate("/camera/image_raw"),
+            count("/camera/image_raw"),
+            rate("/camera/depth/image_raw"),
+            rate("/odom"),
+            rate("/sonar/left"),
+            rate("/diagnostics"),
+        ))
+    }
+}
+
+/// The bridge's CPU time over its lifetime, as a share of one core (`/proc/PID/stat`).
+fn bridge_cpu(launch_log: &std::path::Path) -> Option<f64> {
+    let log = std::fs::read_to_string(launch_log).ok()?;
+    let pid: u32 = log
+        .lines()
+        .filter(|l| l.contains("started") && l.contains("process=ros2"))
+        .filter_map(|l| l.split(" pid=").nth(1)?.split_whitespace().next()?.parse().ok())
+        .next_back()?;
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // Fields after the command's closing parenthesis: utime 14, stime 15, starttime 22 (1-based).
+    let rest: Vec<&str> = stat.rsplit_once(')')?.1.split_whitespace().collect();
+    let ticks = |i: usize| rest.get(i - 3)?.parse::<f64>().ok();
+    let (utime, stime, start) = (ticks(14)?, ticks(15)?, ticks(22)?);
+    // Linux reports these in USER_HZ, 100 a second on every architecture.
+    let hz = 100.0;
+    let uptime: f64 =
+        std::fs::read_to_string("/proc/uptime").ok()?.split_whitespace().next()?.parse().ok()?;
+    let alive = uptime - start / hz;
+    (alive > 0.0).then(|| (utime + stime) / hz / alive)
 }

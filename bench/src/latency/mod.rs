@@ -53,13 +53,25 @@ pub enum Variant {
     /// `ms3l-visualizer` with a Foxglove WebSocket client connected and subscribed to every
     /// channel it advertises (images, depth, sonar, decisions, …), reading all of it.
     Visualizer,
+    /// `ms3l-ros2` with a real rclpy node (Fast DDS) subscribed to every bridged topic.
+    Ros2,
+    /// The idle set again, last: the A/A repeat that shows how far two runs of the same set
+    /// differ on this machine, so a variant's difference can be read against it.
+    IdleAgain,
 }
 
 impl Variant {
     /// Every variant, in the order `bench latency` runs them (the trainer needs the recorder's
     /// dataset, so it comes after it).
-    pub const ALL: [Variant; 5] =
-        [Variant::Idle, Variant::Copying, Variant::Recorder, Variant::Trainer, Variant::Visualizer];
+    pub const ALL: [Variant; 7] = [
+        Variant::Idle,
+        Variant::Copying,
+        Variant::Recorder,
+        Variant::Trainer,
+        Variant::Visualizer,
+        Variant::Ros2,
+        Variant::IdleAgain,
+    ];
 
     /// The variant's name in tables and JSON.
     pub fn name(self) -> &'static str {
@@ -69,6 +81,8 @@ impl Variant {
             Variant::Recorder => "recorder",
             Variant::Trainer => "trainer",
             Variant::Visualizer => "visualizer",
+            Variant::Ros2 => "ros2",
+            Variant::IdleAgain => "idle-again",
         }
     }
 }
@@ -212,6 +226,9 @@ pub struct VariantResult {
     /// The per-frame stages (for the histogram and the self-check).
     #[serde(skip)]
     pub stages: Vec<Stages>,
+    /// What the load beside the chain did (the ROS 2 bridge's CPU and what its client received).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub load: Option<String>,
 }
 
 impl VariantResult {
@@ -236,6 +253,7 @@ impl VariantResult {
             overhead: d(|s| s.e2e_us - s.inference_us),
             render: Dist::of(frames.iter().map(|f| f.render_us)),
             stages,
+            load: None,
         }
     }
 }
@@ -455,7 +473,17 @@ ready = {{ topic = "policy/decision" }}
         spin = config.spin_us,
     );
     match variant {
-        Variant::Idle | Variant::Copying => {}
+        Variant::Idle | Variant::Copying | Variant::IdleAgain => {}
+        Variant::Ros2 => text.push_str(&format!(
+            r#"
+[[process]]
+name = "ros2"
+command = "ms3l-ros2"
+args = ["--domain", "{domain}", "--localhost-only", "--image-hz", "10"]
+after = ["inference"]
+"#,
+            domain = loads::ros2_domain()
+        )),
         // Into D_n⁰'s place, so the trainer variant trains on it.
         Variant::Recorder => text.push_str(
             r#"
@@ -563,6 +591,10 @@ pub fn run_variant(variant: Variant, config: &LatencyConfig) -> Result<VariantRe
         let s = client_stop.clone();
         std::thread::spawn(move || watch_visualizer(port, s))
     });
+    let ros2 = match variant {
+        Variant::Ros2 => Some(loads::Ros2Client::start(&config.ms3l)?),
+        _ => None,
+    };
     let want = config.warmup + config.frames;
     // 30 fps plus start-up (libtorch, the first frames) with room for a slow machine.
     let deadline =
@@ -598,6 +630,10 @@ pub fn run_variant(variant: Variant, config: &LatencyConfig) -> Result<VariantRe
         tracing::info!(messages, mib = bytes as f64 / 1048576.0, "the Foxglove client received");
         ensure!(messages > 0, "the Foxglove client received nothing from the visualizer");
     }
+    let load = match ros2 {
+        Some(client) => Some(client.finish(&dir.join("launch.log"))?),
+        None => None,
+    };
     stop_launch(&mut child)?;
     let base = read_base_trace(&dir.join("base.csv"))?;
     let reads = read_emulator_trace(&dir.join("emulator.csv"))?;
@@ -610,7 +646,10 @@ pub fn run_variant(variant: Variant, config: &LatencyConfig) -> Result<VariantRe
         _ => bail!("no decisions"),
     };
     let (frames, unmatched) = join(&window, &render, &base, &reads);
-    Ok(VariantResult::from_frames(variant.name(), &frames, last - first + 1, unmatched))
+    let mut result =
+        VariantResult::from_frames(variant.name(), &frames, last - first + 1, unmatched);
+    result.load = load;
+    Ok(result)
 }
 
 /// The wake-up floor of this machine now: 64 B over a Unix socket, event wake-up, as

@@ -77,6 +77,11 @@ pub fn table(report: &LatencyReport) -> String {
             ms(v.overhead.p99),
         ));
     }
+    for v in &report.variants {
+        if let Some(load) = &v.load {
+            s.push_str(&format!("\n{}: {load}\n", v.name));
+        }
+    }
     if let Some(r) = copying_over_idle(report) {
         s.push_str(&format!(
             "\nShared memory against the copying baseline (frames through Unix sockets, same set, \
