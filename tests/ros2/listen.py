@@ -23,7 +23,7 @@ from nav_msgs.msg import Odometry
 from geometry_msgs.msg import Twist
 from diagnostic_msgs.msg import DiagnosticArray
 from rosgraph_msgs.msg import Clock
-from std_msgs.msg import Bool
+from std_msgs.msg import Bool, String
 
 
 def stamp_ns(header):
@@ -80,6 +80,8 @@ def main():
     ap.add_argument("--cmd-vel", type=float, nargs=2, default=None)
     ap.add_argument("--cmd-vel-s", type=float, default=None, help="stop publishing after S s")
     ap.add_argument("--estop-at", type=float, default=None, help="e-stop after S s")
+    ap.add_argument("--mode", default=None, help="control mode to switch to (ms3l/mode)")
+    ap.add_argument("--mode-at", type=float, default=0.0, help="... after S s")
     a = ap.parse_args()
     ns = "" if a.namespace == "/" else a.namespace
     # SIGINT is Python's KeyboardInterrupt (the report is printed), not rclpy's shutdown.
@@ -113,6 +115,7 @@ def main():
     sub("/clock", Clock, clock_summary, QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
     cmd = node.create_publisher(Twist, ns + "/cmd_vel", 10)
     estop = node.create_publisher(Bool, ns + "/ms3l/estop", 10)
+    node.mode_pub = node.create_publisher(String, ns + "/ms3l/mode", 10)
     start = time.monotonic()
     node.sent = 0
     try:
@@ -124,6 +127,7 @@ def main():
 
 def drive(a, node, cmd, estop, start):
     estopped = False
+    moded = False
     while time.monotonic() - start < a.seconds:
         rclpy.spin_once(node, timeout_sec=0.05)
         t = time.monotonic() - start
@@ -135,6 +139,9 @@ def drive(a, node, cmd, estop, start):
         if a.estop_at is not None and t >= a.estop_at and not estopped:
             estop.publish(Bool(data=True))
             estopped = True
+        if a.mode is not None and t >= a.mode_at and not moded:
+            node.mode_pub.publish(String(data=a.mode))
+            moded = True
 
 
 def report(node, seen):

@@ -341,19 +341,28 @@ fn ros2_cmd_vel_drives_the_emulated_create2_and_stops_when_it_goes_stale_or_the_
          {external} decisions marked external"
     );
 
-    // The e-stop from ROS 2 wins over commands that keep coming.
+    // The e-stop from ROS 2 wins over commands that keep coming; the mode switch from ROS 2
+    // reaches inference (and the e-stop, held, keeps the robot still in the new mode too).
     let started = Instant::now();
+    let args = ["--seconds", "6", "--cmd-vel", "0.2", "0.5", "--estop-at", "3"];
     let node =
-        client("listen.py", d, &["--seconds", "6", "--cmd-vel", "0.2", "0.5", "--estop-at", "3"]);
+        client("listen.py", d, &[&args[..], &["--mode", "sensor", "--mode-at", "4"]].concat());
     let mut driven = Vec::new();
+    let mut modes = Vec::new();
     while started.elapsed() < Duration::from_secs(6) {
         while let Ok((at, line)) = robot.lines.try_recv() {
             if let Some(w) = crate::robot::drive_direct(&line) {
                 driven.push((at.duration_since(started), w));
             }
         }
+        while let Some((_, dcs)) = decisions.receive().unwrap() {
+            if modes.last() != Some(&dcs.mode) {
+                modes.push(dcs.mode);
+            }
+        }
         std::thread::sleep(Duration::from_millis(5));
     }
+    assert_eq!(modes.last(), Some(&ControlMode::Sensor.raw()), "modes seen: {modes:?}");
     finish(node, "rclpy node (e-stop)");
     let last_moving = driven.iter().rev().find(|(_, w)| *w != (0, 0)).map(|(t, _)| *t);
     let last_moving = last_moving.expect("driven before the e-stop");
