@@ -20,12 +20,12 @@ export VIRTUAL_ENV := $(VENV)
 export PATH := $(VENV)/bin:$(HOME)/.cargo/bin:$(PATH)
 export LIBTORCH_USE_PYTORCH := 1
 
-.PHONY: demo test fuzz faults soak build bootstrap deb venv ros2-venv lint check-links bench bench-ipc doctor experiment clean
+.PHONY: demo test fuzz faults soak build bootstrap deb venv ros2-venv fleet-venv lint check-links bench bench-ipc doctor experiment clean
 
 demo: build
 	scripts/demo.sh
 
-test: build ros2-venv
+test: build ros2-venv fleet-venv
 	cargo fmt --all -- --check
 	cargo clippy $(CARGO_FLAGS) --all-targets -- -D warnings
 	cargo test $(CARGO_FLAGS)
@@ -94,6 +94,18 @@ ros2-venv: $(ROS2_STAMP)
 $(ROS2_STAMP):
 	python3 -m venv $(ROS2_VENV)
 	$(ROS2_VENV)/bin/pip install --quiet --disable-pip-version-check $(ROS2_PACKAGES)
+	touch $@
+
+# An S3 server with IAM policy enforcement for the off-board tests (moto in server mode), pinned.
+FLEET_VENV     := $(CURDIR)/.venv-fleet
+FLEET_PACKAGES := moto[server]==5.2.5
+FLEET_STAMP    := $(FLEET_VENV)/.moto-5.2.5
+
+fleet-venv: $(FLEET_STAMP)
+
+$(FLEET_STAMP):
+	python3 -m venv $(FLEET_VENV)
+	$(FLEET_VENV)/bin/pip install --quiet --disable-pip-version-check "$(FLEET_PACKAGES)"
 	touch $@
 
 lint:

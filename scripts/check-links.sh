@@ -5,7 +5,7 @@
 # and the CLI must (a positive control, so a broken check cannot pass by reading nothing).
 set -euo pipefail
 bin=${1:-target/release}
-without=(ms3l-recorder ms3l-replay ms3l-sim ms3l-visualizer ms3l-protocol ms3l-ros2
+without=(ms3l-recorder ms3l-replay ms3l-sim ms3l-visualizer ms3l-protocol ms3l-ros2 ms3l-uplink
          ms3l-base ms3l-camera ms3l-ultrasonic ms3l-teleop ms3l-create2-emu ms3l-ultrasonic-emu)
 with=(ms3l-inference ms3l-trainer ms3l)
 links_torch() {

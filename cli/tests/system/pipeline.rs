@@ -616,9 +616,21 @@ fn inference_refuses_corrupt_cut_or_misshapen_models_and_keeps_driving_with_its_
     let refused_until = decisions.len();
     wait_for(refused_until + 60);
     let all = decisions.finish();
-    for pair in all.windows(2) {
-        assert_eq!(pair[1].0.frame_seq, pair[0].0.frame_seq + 1, "a frame went undecided");
-    }
+    // Refusing a model never stalls the loop: at most two frames in a row go undecided (a
+    // realtime simulator on a loaded 2-core machine may outrun a latest-wins loop by a frame;
+    // a loop that waited on a load would miss many).
+    let gaps: Vec<u64> = all
+        .windows(2)
+        .map(|p| p[1].0.frame_seq - p[0].0.frame_seq - 1)
+        .filter(|g| *g > 0)
+        .collect();
+    assert!(gaps.iter().all(|g| *g <= 2), "frames undecided in a row: {gaps:?}");
+    assert!(
+        gaps.len() * 50 <= all.len(),
+        "{} gaps in {} decisions: {gaps:?}",
+        gaps.len(),
+        all.len()
+    );
     let versions: Vec<u32> = all.iter().map(|(_, d)| d.model_version).collect();
     assert!(versions[..refused_until].iter().all(|v| *v == 0), "a bad model ran: {versions:?}");
     assert_eq!(*versions.last().unwrap(), 6, "the sound model never ran: {versions:?}");

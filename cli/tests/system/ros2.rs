@@ -460,3 +460,74 @@ fn an_exported_rosbag2_reads_with_rosbags_with_images_and_labels_intact() {
     assert_eq!(r["first"]["/ms3l/sample"]["data"]["label_source"], "human");
     let _ = std::fs::remove_dir_all(dir);
 }
+
+/// A full log (`ms3l-recorder --full`) of the simulator set, exported with `ms3l export rosbag2
+/// --sim-time`, read back by rosbags: the bridge's topics with their types, the images at the
+/// simulator's size, odometry paired with `/tf`, `/clock` from the frames' simulated time.
+#[test]
+fn an_exported_full_log_reads_with_rosbags_as_the_bridges_topics() {
+    let processes = r#"[[process]]
+name = "sim"
+command = "ms3l-sim"
+args = ["--realtime", "--scene", "hallway", "--width", "160", "--height", "90", "--mode", "teleop"]
+ready = { topic = "camera/left" }
+
+[[process]]
+name = "inference"
+command = "ms3l-inference"
+args = ["--preset", "quick", "--mode", "teleop"]
+after = ["sim"]
+ready = { topic = "policy/decision" }
+
+[[process]]
+name = "recorder"
+command = "ms3l-recorder"
+args = ["--preset", "quick", "--full", "full"]
+after = ["inference"]
+ready = { topic = "recorder/status" }
+"#;
+    let mut set = Set::launch("ros2-full", processes);
+    let ipc = set.ipc("test-ros2");
+    set.wait_for::<RecorderStatus>(&ipc);
+    std::thread::sleep(Duration::from_secs(3));
+    drop(ipc);
+    assert!(set.stop().success(), "{}", set.log());
+    let bag = set.dir.join("bag");
+    let out = Command::new(env!("CARGO_BIN_EXE_ms3l"))
+        .args(["export", "rosbag2"])
+        .arg(set.run_dir().join("full"))
+        .arg(&bag)
+        .args(["--sim-time", "--json"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let summary: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let read = Command::new(python()).arg(script("read_bag.py")).arg(&bag).output().unwrap();
+    assert!(read.status.success(), "{}", String::from_utf8_lossy(&read.stderr));
+    let r: Value = serde_json::from_slice(&read.stdout).unwrap();
+    for (topic, ty) in [
+        ("/camera/image_raw", "sensor_msgs/msg/Image"),
+        ("/camera/camera_info", "sensor_msgs/msg/CameraInfo"),
+        ("/camera/depth/image_raw", "sensor_msgs/msg/Image"),
+        ("/sonar/left", "sensor_msgs/msg/Range"),
+        ("/odom", "nav_msgs/msg/Odometry"),
+        ("/tf", "tf2_msgs/msg/TFMessage"),
+        ("/tf_static", "tf2_msgs/msg/TFMessage"),
+        ("/cmd_vel_executed", "geometry_msgs/msg/Twist"),
+        ("/clock", "rosgraph_msgs/msg/Clock"),
+    ] {
+        assert_eq!(r["topics"][topic]["type"], ty, "{topic}: {r:#}");
+        assert_eq!(r["topics"][topic]["count"], summary["topics"][topic], "{topic}: {r:#}");
+    }
+    let images = summary["topics"]["/camera/image_raw"].as_u64().unwrap();
+    assert!(images > 60, "{images} images in 3 s and more at 30 fps: {summary:#}");
+    assert_eq!(summary["topics"]["/odom"], summary["topics"]["/tf"]);
+    assert_eq!(summary["topics"]["/clock"], images, "a /clock per simulated frame");
+    let img = &r["first"]["/camera/image_raw"];
+    assert_eq!((img["width"].as_u64(), img["height"].as_u64()), (Some(160), Some(90)));
+    // Stamps in simulated time: the log time is the message's own stamp.
+    assert_eq!(img["stamp_ns"], img["log_time_ns"], "{img:#}");
+    assert_eq!(r["first"]["/camera/depth/image_raw"]["encoding"], "32FC1");
+    let children = &r["first"]["/tf_static"]["children"];
+    assert_eq!(children.as_array().map(Vec::len), Some(4), "{r:#}");
+}

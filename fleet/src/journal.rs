@@ -1,0 +1,332 @@
+//! The uplink's record of what is up, and the upload of what is not.
+//!
+//! Every closed episode of a run folder's datasets (an entry with a SHA-256 in `index.json`) goes
+//! to `robots/<robot>/datasets/<folder>/<file>`, with its index entry beside it as
+//! `<file>.entry.json`. An upload counts once the store has both and a `HEAD` shows the episode's
+//! digest and size; only then is a line appended (and synced) to the journal, `uplink.jsonl`.
+//! After an outage or a restart the journal says what is done; an upload that went up but was not
+//! yet journaled is found by its `HEAD` and journaled without a second `PUT`. So nothing is lost
+//! and nothing goes up twice.
+
+use std::collections::HashMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use ms3l_formats::dataset::{DatasetError, DatasetIndex, EpisodeEntry, INDEX_FILE};
+
+use crate::store::{Store, StoreError};
+
+/// The journal's file name in the uplink's folder.
+pub const JOURNAL_FILE: &str = "uplink.jsonl";
+
+/// An upload that cannot go on.
+#[derive(Debug, thiserror::Error)]
+pub enum UplinkError {
+    /// The journal or an episode file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        /// Which.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// A journal line (other than a torn last one) does not parse.
+    #[error("{path}: line {line}: {why}")]
+    Journal {
+        /// The journal.
+        path: PathBuf,
+        /// 1-based.
+        line: usize,
+        /// Why.
+        why: String,
+    },
+    /// A dataset index could not be read.
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    /// The store refused or could not be reached.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// An episode file is not the one its index entry describes (changed after closing).
+    #[error("{path}: SHA-256 {found}, its index entry says {expected}: not uploaded")]
+    Changed {
+        /// The file.
+        path: PathBuf,
+        /// The index's.
+        expected: String,
+        /// The file's.
+        found: String,
+    },
+    /// The robot id cannot be part of an object key.
+    #[error("robot id {0:?} is not [a-z0-9_-]+")]
+    RobotId(String),
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct Line {
+    key: String,
+    sha256: String,
+    bytes: u64,
+}
+
+/// What is up, read from the journal and appended to as uploads finish.
+pub struct Journal {
+    path: PathBuf,
+    done: HashMap<String, String>,
+}
+
+fn io(path: &Path) -> impl Fn(std::io::Error) -> UplinkError + '_ {
+    move |source| UplinkError::Io { path: path.to_path_buf(), source }
+}
+
+impl Journal {
+    /// Opens (or starts) the journal in `dir`. A torn last line, the mark of a crash while it was
+    /// being written, is cut off (that upload is found again by its `HEAD`).
+    pub fn open(dir: &Path) -> Result<Self, UplinkError> {
+        std::fs::create_dir_all(dir).map_err(io(dir))?;
+        let path = dir.join(JOURNAL_FILE);
+        let mut done = HashMap::new();
+        if path.exists() {
+            let text = std::fs::read_to_string(&path).map_err(io(&path))?;
+            let lines: Vec<&str> = text.lines().collect();
+            for (i, l) in lines.iter().enumerate() {
+                match serde_json::from_str::<Line>(l) {
+                    Ok(line) => {
+                        done.insert(line.key, line.sha256);
+                    }
+                    Err(_) if i + 1 == lines.len() && !text.ends_with('\n') => {
+                        tracing::warn!(path = %path.display(), line = i + 1, "torn last journal line cut off");
+                        let keep = text.rfind('\n').map_or(0, |n| n + 1) as u64;
+                        let f = std::fs::OpenOptions::new()
+                            .write(true)
+                            .open(&path)
+                            .map_err(io(&path))?;
+                        f.set_len(keep).map_err(io(&path))?;
+                        f.sync_all().map_err(io(&path))?;
+                    }
+                    Err(e) => {
+                        return Err(UplinkError::Journal { path, line: i + 1, why: e.to_string() });
+                    }
+                }
+            }
+        }
+        Ok(Self { path, done })
+    }
+
+    /// `key` is up with digest `sha256`.
+    pub fn is_done(&self, key: &str, sha256: &str) -> bool {
+        self.done.get(key).is_some_and(|s| s == sha256)
+    }
+
+    /// Uploads journaled.
+    pub fn len(&self) -> usize {
+        self.done.len()
+    }
+
+    /// Nothing journaled yet.
+    pub fn is_empty(&self) -> bool {
+        self.done.is_empty()
+    }
+
+    fn record(&mut self, key: &str, sha256: &str, bytes: u64) -> Result<(), UplinkError> {
+        let line = serde_json::to_string(&Line { key: key.into(), sha256: sha256.into(), bytes })
+            .map_err(|e| UplinkError::Io { path: self.path.clone(), source: e.into() })?;
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&self.path)
+            .map_err(io(&self.path))?;
+        f.write_all(format!("{line}\n").as_bytes()).map_err(io(&self.path))?;
+        f.sync_all().map_err(io(&self.path))?;
+        self.done.insert(key.into(), sha256.into());
+        Ok(())
+    }
+}
+
+/// One closed episode to put up.
+#[derive(Debug, Clone)]
+pub struct Upload {
+    /// Its object key.
+    pub key: String,
+    /// The episode file.
+    pub path: PathBuf,
+    /// Its index entry (with its SHA-256).
+    pub entry: EpisodeEntry,
+}
+
+impl Upload {
+    /// The episode's SHA-256, from its index entry.
+    pub fn sha256(&self) -> &str {
+        self.entry.sha256.as_deref().unwrap_or("")
+    }
+}
+
+/// Checks that `robot` can be a key component.
+pub fn check_robot_id(robot: &str) -> Result<(), UplinkError> {
+    let ok = !robot.is_empty()
+        && robot
+            .bytes()
+            .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'-' || b == b'_');
+    if ok { Ok(()) } else { Err(UplinkError::RobotId(robot.into())) }
+}
+
+/// The closed episodes under `datasets` (`<datasets>/<folder>/index.json`) not yet in `journal`,
+/// in folder and index order.
+pub fn pending(
+    datasets: &Path,
+    robot: &str,
+    journal: &Journal,
+) -> Result<Vec<Upload>, UplinkError> {
+    check_robot_id(robot)?;
+    let mut folders: Vec<PathBuf> = match std::fs::read_dir(datasets) {
+        Ok(entries) => entries
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.join(INDEX_FILE).is_file())
+            .collect(),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(vec![]),
+        Err(e) => return Err(UplinkError::Io { path: datasets.into(), source: e }),
+    };
+    folders.sort();
+    let mut out = Vec::new();
+    for dir in folders {
+        let folder = dir.file_name().map_or(String::new(), |n| n.to_string_lossy().to_string());
+        for entry in DatasetIndex::read(&dir)?.episodes {
+            let Some(sha) = entry.sha256.clone() else { continue };
+            let key = format!("robots/{robot}/datasets/{folder}/{}", entry.file);
+            if !journal.is_done(&key, &sha) {
+                out.push(Upload { key, path: dir.join(&entry.file), entry });
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// What one upload did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Uploaded {
+    /// Both objects were put.
+    Sent {
+        /// Bytes of the episode file.
+        bytes: u64,
+    },
+    /// The store already had it (an upload cut between the `PUT` and the journal): journaled
+    /// without a second `PUT`.
+    AlreadyThere,
+}
+
+/// Puts `up` into `store` and journals it (see the module).
+pub fn upload(store: &Store, journal: &mut Journal, up: &Upload) -> Result<Uploaded, UplinkError> {
+    let sha = up.sha256().to_string();
+    let size_ok = |size: u64, bytes: u64| size == bytes;
+    if let Some(info) = store.head(&up.key)?
+        && info.sha256.as_deref() == Some(sha.as_str())
+        && store.head(&entry_key(&up.key))?.is_some()
+    {
+        journal.record(&up.key, &sha, info.size)?;
+        return Ok(Uploaded::AlreadyThere);
+    }
+    let bytes = std::fs::read(&up.path).map_err(io(&up.path))?;
+    let found = ms3l_formats::digest::sha256_hex(&bytes);
+    if found != sha {
+        return Err(UplinkError::Changed { path: up.path.clone(), expected: sha, found });
+    }
+    let entry = serde_json::to_vec_pretty(&up.entry)
+        .map_err(|e| UplinkError::Io { path: up.path.clone(), source: e.into() })?;
+    // The entry first: an episode object without its entry is never taken as complete.
+    store.put(&entry_key(&up.key), &entry, &ms3l_formats::digest::sha256_hex(&entry))?;
+    store.put(&up.key, &bytes, &sha)?;
+    let info = store.head(&up.key)?;
+    let verified = info.as_ref().is_some_and(|i| {
+        i.sha256.as_deref() == Some(sha.as_str()) && size_ok(i.size, bytes.len() as u64)
+    });
+    if !verified {
+        return Err(UplinkError::Store(StoreError::Digest {
+            key: up.key.clone(),
+            expected: sha,
+            found: format!("{info:?}"),
+        }));
+    }
+    journal.record(&up.key, &sha, bytes.len() as u64)?;
+    Ok(Uploaded::Sent { bytes: bytes.len() as u64 })
+}
+
+/// The key of an episode's index entry.
+pub fn entry_key(key: &str) -> String {
+    format!("{key}.entry.json")
+}
+
+/// What one pass over the datasets did.
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+pub struct SyncReport {
+    /// Episodes put.
+    pub sent: u64,
+    /// Episodes found already up and journaled.
+    pub already_there: u64,
+    /// Bytes of episode files put.
+    pub bytes: u64,
+    /// Episodes left for the next pass (the store went away).
+    pub left: u64,
+}
+
+/// Uploads everything pending under `datasets`; stops at the first transient error (the store
+/// unreachable or failing) and leaves the rest for the next pass; a refusal is an error.
+pub fn sync(
+    store: &Store,
+    journal: &mut Journal,
+    datasets: &Path,
+    robot: &str,
+) -> Result<SyncReport, UplinkError> {
+    let todo = pending(datasets, robot, journal)?;
+    let mut report = SyncReport::default();
+    for (i, up) in todo.iter().enumerate() {
+        match upload(store, journal, up) {
+            Ok(Uploaded::Sent { bytes }) => {
+                report.sent += 1;
+                report.bytes += bytes;
+            }
+            Ok(Uploaded::AlreadyThere) => report.already_there += 1,
+            Err(UplinkError::Store(e)) if e.is_transient() => {
+                tracing::warn!(key = up.key, "store unreachable, retrying later: {e}");
+                report.left = (todo.len() - i) as u64;
+                break;
+            }
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_torn_last_line_is_cut_off_and_a_bad_line_elsewhere_named() {
+        let dir = std::env::temp_dir().join(format!("ms3l-journal-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let mut j = Journal::open(&dir).unwrap();
+        j.record("robots/a/x", "aa", 3).unwrap();
+        // A crash mid-write leaves half a line.
+        let path = dir.join(JOURNAL_FILE);
+        let mut f = std::fs::OpenOptions::new().append(true).open(&path).unwrap();
+        f.write_all(b"{\"key\":\"robots/a/y\",\"sha").unwrap();
+        drop(f);
+        let mut j = Journal::open(&dir).unwrap();
+        assert!(j.is_done("robots/a/x", "aa") && !j.is_done("robots/a/x", "bb"));
+        assert_eq!(j.len(), 1);
+        j.record("robots/a/y", "cc", 4).unwrap();
+        let j = Journal::open(&dir).unwrap();
+        assert!(j.is_done("robots/a/y", "cc"), "a record after a torn line reads");
+        std::fs::write(&path, "garbage\n{\"key\":\"k\",\"sha256\":\"s\",\"bytes\":1}\n").unwrap();
+        let err = Journal::open(&dir).err().unwrap().to_string();
+        assert!(err.contains("line 1"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn robot_ids_are_key_safe() {
+        assert!(check_robot_id("lab-robot_2").is_ok());
+        for bad in ["", "A", "a/b", "../x", "a b"] {
+            assert!(check_robot_id(bad).is_err(), "{bad}");
+        }
+    }
+}
