@@ -89,11 +89,14 @@ impl Journal {
             let text = std::fs::read_to_string(&path).map_err(io(&path))?;
             let lines: Vec<&str> = text.lines().collect();
             for (i, l) in lines.iter().enumerate() {
+                let torn = i + 1 == lines.len() && !text.ends_with('\n');
                 match serde_json::from_str::<Line>(l) {
-                    Ok(line) => {
+                    Ok(line) if !torn => {
                         done.insert(line.key, line.sha256);
                     }
-                    Err(_) if i + 1 == lines.len() && !text.ends_with('\n') => {
+                    // Without its newline a line is torn, even if it parses: cut it off, so the
+                    // next record starts a line of its own.
+                    _ if torn => {
                         tracing::warn!(path = %path.display(), line = i + 1, "torn last journal line cut off");
                         let keep = text.rfind('\n').map_or(0, |n| n + 1) as u64;
                         let f = std::fs::OpenOptions::new()
@@ -106,6 +109,7 @@ impl Journal {
                     Err(e) => {
                         return Err(UplinkError::Journal { path, line: i + 1, why: e.to_string() });
                     }
+                    Ok(_) => {}
                 }
             }
         }
@@ -265,10 +269,13 @@ pub struct SyncReport {
     pub bytes: u64,
     /// Episodes left for the next pass (the store went away).
     pub left: u64,
+    /// Episodes the store refused or whose file changed: skipped (logged), tried again next pass.
+    pub failed: u64,
 }
 
 /// Uploads everything pending under `datasets`; stops at the first transient error (the store
-/// unreachable or failing) and leaves the rest for the next pass; a refusal is an error.
+/// unreachable or failing) and leaves the rest for the next pass. An episode the store refuses
+/// (or whose file changed) is logged, counted and skipped, so one bad file cannot stop the others.
 pub fn sync(
     store: &Store,
     journal: &mut Journal,
@@ -288,6 +295,12 @@ pub fn sync(
                 tracing::warn!(key = up.key, "store unreachable, retrying later: {e}");
                 report.left = (todo.len() - i) as u64;
                 break;
+            }
+            Err(
+                e @ (UplinkError::Store(_) | UplinkError::Changed { .. } | UplinkError::Io { .. }),
+            ) => {
+                tracing::warn!(key = up.key, "not uploaded: {e}");
+                report.failed += 1;
             }
             Err(e) => return Err(e),
         }
@@ -316,6 +329,13 @@ mod tests {
         j.record("robots/a/y", "cc", 4).unwrap();
         let j = Journal::open(&dir).unwrap();
         assert!(j.is_done("robots/a/y", "cc"), "a record after a torn line reads");
+        // A whole line without its newline is torn too: cut, so the next record is a line of
+        // its own.
+        std::fs::write(&path, "{\"key\":\"k\",\"sha256\":\"s\",\"bytes\":1}").unwrap();
+        let mut j = Journal::open(&dir).unwrap();
+        assert!(j.is_empty());
+        j.record("k2", "s2", 1).unwrap();
+        assert!(Journal::open(&dir).unwrap().is_done("k2", "s2"));
         std::fs::write(&path, "garbage\n{\"key\":\"k\",\"sha256\":\"s\",\"bytes\":1}\n").unwrap();
         let err = Journal::open(&dir).err().unwrap().to_string();
         assert!(err.contains("line 1"), "{err}");

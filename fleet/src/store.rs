@@ -59,10 +59,21 @@ pub enum StoreError {
 }
 
 impl StoreError {
-    /// The store could not be reached: worth retrying later, unlike a refusal.
+    /// Worth retrying later, unlike a refusal: the store unreachable, failing (5xx), throttling
+    /// (429), or refusing a request for its time (a robot clock not yet set by NTP, a request
+    /// that took too long).
     pub fn is_transient(&self) -> bool {
-        matches!(self, StoreError::Unreachable { .. })
-            || matches!(self, StoreError::Status { status, .. } if *status >= 500)
+        match self {
+            StoreError::Unreachable { .. } => true,
+            StoreError::Status { status, body, .. } => {
+                *status >= 500
+                    || *status == 429
+                    || body.contains("RequestTimeTooSkewed")
+                    || body.contains("RequestTimeout")
+            }
+            StoreError::Denied { code, .. } => code == "RequestTimeTooSkewed",
+            _ => false,
+        }
     }
 }
 
@@ -125,7 +136,11 @@ impl Store {
         }
         let agent: ureq::Agent = ureq::Agent::config_builder()
             .http_status_as_error(false)
-            .timeout_global(Some(Duration::from_secs(120)))
+            // No bound on a whole transfer (a big episode on a slow link may take minutes); a
+            // connection that does not open or a store that stops answering is an error.
+            .timeout_connect(Some(Duration::from_secs(10)))
+            .timeout_per_read(Some(Duration::from_secs(60)))
+            .timeout_per_write(Some(Duration::from_secs(60)))
             .build()
             .into();
         Ok(Self {

@@ -94,9 +94,10 @@ struct Topic {
     qos: &'static str,
 }
 
-/// QoS rosbag2 records for a topic, as `ros2 bag play` offers it again.
-const QOS_SENSOR: &str = "- history: 3\n  depth: 0\n  reliability: 2\n  durability: 2\n  deadline:\n    sec: 9223372036\n    nsec: 854775807\n  lifespan:\n    sec: 9223372036\n    nsec: 854775807\n  liveliness: 1\n  liveliness_lease_duration:\n    sec: 9223372036\n    nsec: 854775807\n  avoid_ros_namespace_conventions: false\n";
-const QOS_LATCHED: &str = "- history: 3\n  depth: 0\n  reliability: 1\n  durability: 1\n  deadline:\n    sec: 9223372036\n    nsec: 854775807\n  lifespan:\n    sec: 9223372036\n    nsec: 854775807\n  liveliness: 1\n  liveliness_lease_duration:\n    sec: 9223372036\n    nsec: 854775807\n  avoid_ros_namespace_conventions: false\n";
+/// QoS rosbag2 records for a topic, as `ros2 bag play` offers it again (metadata version 9
+/// names the policies).
+const QOS_SENSOR: &str = "- history: keep_last\n  depth: 5\n  reliability: best_effort\n  durability: volatile\n  deadline:\n    sec: 9223372036\n    nsec: 854775807\n  lifespan:\n    sec: 9223372036\n    nsec: 854775807\n  liveliness: automatic\n  liveliness_lease_duration:\n    sec: 9223372036\n    nsec: 854775807\n  avoid_ros_namespace_conventions: false\n";
+const QOS_LATCHED: &str = "- history: keep_last\n  depth: 1\n  reliability: reliable\n  durability: transient_local\n  deadline:\n    sec: 9223372036\n    nsec: 854775807\n  lifespan:\n    sec: 9223372036\n    nsec: 854775807\n  liveliness: automatic\n  liveliness_lease_duration:\n    sec: 9223372036\n    nsec: 854775807\n  avoid_ros_namespace_conventions: false\n";
 
 /// A rosbag2 being written.
 pub struct BagWriter {
@@ -266,6 +267,7 @@ fn stamped(stamp: Time, frame: &str, v: f64, w: f64) -> TwistStamped {
 pub fn export_dataset(dirs: &[PathBuf], out: &Path) -> Result<BagSummary, BagError> {
     let mut bag = BagWriter::create(out)?;
     let (mut files, mut cut) = (0, 0);
+    let mut first: Option<Time> = None;
     for dir in dirs {
         for file in episode_files(dir)? {
             let path = dir.join(&file);
@@ -283,6 +285,7 @@ pub fn export_dataset(dirs: &[PathBuf], out: &Path) -> Result<BagSummary, BagErr
                 let frame_err =
                     |why: String| BagError::Frame { path: path.clone(), seq: msg.seq, why };
                 let stamp = Time::from_ns(msg.log_time_ns as i128);
+                first.get_or_insert(stamp);
                 match &*msg.topic {
                     IMAGE_TOPIC | DEPTH_TOPIC => {
                         let raw = decode_raw_image(&msg.data).map_err(|e| frame_err(e.0))?;
@@ -344,8 +347,9 @@ pub fn export_dataset(dirs: &[PathBuf], out: &Path) -> Result<BagSummary, BagErr
             }
         }
     }
-    let statics = frames::Mounts::default().statics(Time::default());
-    bag.write_latched("/tf_static", Time::default(), &statics, true)?;
+    // At the recording's first stamp, so the bag starts where its data does.
+    let at = first.unwrap_or_default();
+    bag.write_latched("/tf_static", at, &frames::Mounts::default().statics(at), true)?;
     Ok(BagSummary { files, cut, ..bag.finish()? })
 }
 

@@ -54,6 +54,11 @@ impl CmdVelGate {
         }
     }
 
+    /// When the command in hand arrived (CLOCK_MONOTONIC ns), if there is one.
+    pub fn last_at(&self) -> Option<u64> {
+        self.last.map(|(_, at)| at)
+    }
+
     /// Messages refused as not finite.
     pub fn refused(&self) -> u64 {
         self.refused

@@ -84,6 +84,7 @@ pub struct Inputs {
     base: Latest<BaseState>,
     simulated: (bool, bool, bool),
     external_simulated: bool,
+    external_estop: bool,
     buttons: u32,
     presses: Presses,
 }
@@ -98,6 +99,7 @@ impl Inputs {
             base: Latest::new(ages.base_ns),
             simulated: (false, false, false),
             external_simulated: false,
+            external_estop: false,
             buttons: 0,
             presses: Presses::default(),
         }
@@ -118,8 +120,10 @@ impl Inputs {
     }
 
     /// A `teleop/external` sample arrived: sticks and e-stop only (its other buttons are not the
-    /// gamepad's and do nothing).
+    /// gamepad's and do nothing). Its e-stop latches: it holds until a sample releases it, so a
+    /// source that dies while it is set leaves the robot stopped.
     pub fn external(&mut self, h: &Header, cmd: TeleopCmd) {
+        self.external_estop = cmd.buttons & TeleopCmd::BUTTON_ESTOP != 0;
         self.external_simulated = h.sim_time_ns().is_some();
         self.external.update(cmd, clock(h, self.external_simulated));
     }
@@ -176,13 +180,13 @@ impl Inputs {
             (None, Some(e)) => (Some(e), true),
             (None, None) => (None, false),
         };
-        let external_estop = external.is_some_and(|t| t.buttons & TeleopCmd::BUTTON_ESTOP != 0);
         FrameInputs {
             sonar,
             human,
             human_external,
-            takeover: held(TeleopCmd::BUTTON_TAKEOVER),
-            estop: held(TeleopCmd::BUTTON_ESTOP) || external_estop,
+            // Take-over hands the robot to the gamepad's sticks, never to the external source.
+            takeover: held(TeleopCmd::BUTTON_TAKEOVER) && !human_external,
+            estop: held(TeleopCmd::BUTTON_ESTOP) || self.external_estop,
             base,
             stale,
         }

@@ -118,6 +118,8 @@ def main():
     node.mode_pub = node.create_publisher(String, ns + "/ms3l/mode", 10)
     start = time.monotonic()
     node.sent = 0
+    node.last_cmd_ns = None  # CLOCK_MONOTONIC, as ms3l stamps
+    node.estop_ns = None
     try:
         drive(a, node, cmd, estop, start)
     except KeyboardInterrupt:  # stopped by the caller: report what came so far
@@ -136,9 +138,11 @@ def drive(a, node, cmd, estop, start):
             tw.linear.x, tw.angular.z = a.cmd_vel
             cmd.publish(tw)
             node.sent += 1
+            node.last_cmd_ns = time.monotonic_ns()
         if a.estop_at is not None and t >= a.estop_at and not estopped:
             estop.publish(Bool(data=True))
             estopped = True
+            node.estop_ns = time.monotonic_ns()
         if a.mode is not None and t >= a.mode_at and not moded:
             node.mode_pub.publish(String(data=a.mode))
             moded = True
@@ -153,7 +157,8 @@ def report(node, seen):
         span = e["last_s"] - e["first_s"]
         e["hz"] = (e["count"] - 1) / span if span > 0 else 0.0
         del e["first_s"], e["last_s"]
-    print(json.dumps({"topics": seen, "graph": graph, "cmd_vel_sent": node.sent}), flush=True)
+    print(json.dumps({"topics": seen, "graph": graph, "cmd_vel_sent": node.sent,
+                      "last_cmd_ns": node.last_cmd_ns, "estop_ns": node.estop_ns}), flush=True)
     node.destroy_node()
     rclpy.try_shutdown()
 

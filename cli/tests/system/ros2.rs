@@ -303,7 +303,10 @@ fn ros2_cmd_vel_drives_the_emulated_create2_and_stops_when_it_goes_stale_or_the_
     set.wait_for::<RecorderStatus>(&ipc);
     let decisions = ipc.subscriber::<PolicyDecision>(Delivery::Buffered(16)).unwrap();
     // 0.2 m/s and 0.5 rad/s for 5 s (discovery takes about a second), then nothing for 2 s.
+    // Times are CLOCK_MONOTONIC, the clock the node reports its own sends on.
     let started = Instant::now();
+    let base_ns = ms3l_ipc::monotonic_ns();
+    let ns = |at: Instant| base_ns + at.duration_since(started).as_nanos() as u64;
     let node =
         client("listen.py", d, &["--seconds", "7", "--cmd-vel", "0.2", "0.5", "--cmd-vel-s", "5"]);
     let mut driven = Vec::new();
@@ -311,7 +314,7 @@ fn ros2_cmd_vel_drives_the_emulated_create2_and_stops_when_it_goes_stale_or_the_
     while started.elapsed() < Duration::from_secs(8) {
         while let Ok((at, line)) = robot.lines.try_recv() {
             if let Some(w) = crate::robot::drive_direct(&line) {
-                driven.push((at.duration_since(started), w));
+                driven.push((ns(at), w));
             }
         }
         while let Some((_, dcs)) = decisions.receive().unwrap() {
@@ -325,20 +328,24 @@ fn ros2_cmd_vel_drives_the_emulated_create2_and_stops_when_it_goes_stale_or_the_
     // v = 0.2 m/s, ω = 0.5 rad/s on a 0.235 m axle: right 259 mm/s, left 141 mm/s.
     let moving: Vec<_> = driven.iter().filter(|(_, w)| *w == (259, 141)).collect();
     assert!(!moving.is_empty(), "never driven at (259, 141): {driven:?}\n{}", set.log());
-    let first = moving[0].0;
-    let last = moving.last().unwrap().0;
-    assert!(last - first > Duration::from_secs(2), "{first:?}..{last:?}");
-    // After the last command (5 s in) the wheels went to zero and stayed there.
-    let after: Vec<_> = driven.iter().filter(|(t, _)| *t > last).collect();
-    assert!(after.first().is_some_and(|(_, w)| *w == (0, 0)), "{after:?}");
-    assert!(after.iter().all(|(_, w)| *w == (0, 0)), "{after:?}");
-    let stop = after[0].0 - last;
-    assert!(stop < Duration::from_millis(700), "zero {stop:?} after the last drive");
+    let (first, last) = (moving[0].0, moving.last().unwrap().0);
+    assert!(last - first > 2_000_000_000, "driven {first}..{last} ns only");
+    // After the node's last command the wheels went to zero within the 250 ms staleness (plus a
+    // frame and the driver's wake-up) and stayed there.
+    let last_cmd = seen["last_cmd_ns"].as_u64().expect("the node sent commands");
+    let after: Vec<_> = driven.iter().filter(|(t, _)| *t > last_cmd + 400_000_000).collect();
+    assert!(!after.is_empty() && after.iter().all(|(_, w)| *w == (0, 0)), "{after:?}");
+    let stop =
+        driven.iter().find(|(t, w)| *t > last_cmd && *w == (0, 0)).map(|(t, _)| t - last_cmd);
+    let stop = stop.expect("a zero after the last command");
+    assert!(stop < 400_000_000, "zero {stop} ns after the last command");
     assert!(external > 30, "{external} decisions on the external command");
     assert!(seen["cmd_vel_sent"].as_u64().unwrap() > 50, "{seen:#}");
     println!(
-        "ros2 /cmd_vel: Create 2 at (259, 141) mm/s from {first:?} to {last:?}, zero {stop:?} after; \
-         {external} decisions marked external"
+        "ros2 /cmd_vel: Create 2 at (259, 141) mm/s for {:.2} s, zero {:.0} ms after the node's last \
+         command; {external} decisions marked external",
+        (last - first) as f64 / 1e9,
+        stop as f64 / 1e6
     );
 
     // The e-stop from ROS 2 wins over commands that keep coming; the mode switch from ROS 2
@@ -352,7 +359,7 @@ fn ros2_cmd_vel_drives_the_emulated_create2_and_stops_when_it_goes_stale_or_the_
     while started.elapsed() < Duration::from_secs(6) {
         while let Ok((at, line)) = robot.lines.try_recv() {
             if let Some(w) = crate::robot::drive_direct(&line) {
-                driven.push((at.duration_since(started), w));
+                driven.push((ns(at), w));
             }
         }
         while let Some((_, dcs)) = decisions.receive().unwrap() {
@@ -363,12 +370,16 @@ fn ros2_cmd_vel_drives_the_emulated_create2_and_stops_when_it_goes_stale_or_the_
         std::thread::sleep(Duration::from_millis(5));
     }
     assert_eq!(modes.last(), Some(&ControlMode::Sensor.raw()), "modes seen: {modes:?}");
-    finish(node, "rclpy node (e-stop)");
+    let seen = finish(node, "rclpy node (e-stop)");
+    let estop = seen["estop_ns"].as_u64().expect("the node sent the e-stop");
     let last_moving = driven.iter().rev().find(|(_, w)| *w != (0, 0)).map(|(t, _)| *t);
     let last_moving = last_moving.expect("driven before the e-stop");
+    // Commands kept coming until the end; the robot stopped within the e-stop's way through DDS,
+    // the bridge and inference (a frame or two).
     assert!(
-        last_moving < Duration::from_millis(3_600),
-        "still driven at {last_moving:?}: {driven:?}"
+        last_moving < estop + 300_000_000,
+        "driven {} ms after the e-stop",
+        (last_moving - estop) / 1_000_000
     );
     assert!(driven.last().is_some_and(|(_, w)| *w == (0, 0)), "{driven:?}");
     drop(decisions);

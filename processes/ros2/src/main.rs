@@ -153,9 +153,10 @@ fn subscription<M: RosMessage + DeserializeOwned + 'static>(
     node: &mut Node,
     ns: &str,
     topic: &str,
+    qos: QosProfile,
 ) -> Result<Subscription<M>> {
     let t = node
-        .create_topic(&name(ns, topic)?, MessageTypeName::new(M::PACKAGE, M::NAME), &INPUT)
+        .create_topic(&name(ns, topic)?, MessageTypeName::new(M::PACKAGE, M::NAME), &qos)
         .map_err(|e| anyhow!("topic {topic}: {e:?}"))?;
     node.create_subscription::<M>(&t, None).map_err(|e| anyhow!("subscription {topic}: {e:?}"))
 }
@@ -198,7 +199,11 @@ struct RateLimit {
 
 impl RateLimit {
     fn new(hz: f64) -> Self {
-        let period = if hz > 0.0 { Duration::from_secs_f64(1.0 / hz) } else { Duration::ZERO };
+        let period = if hz > 0.0 {
+            Duration::try_from_secs_f64(1.0 / hz).unwrap_or(Duration::MAX)
+        } else {
+            Duration::ZERO
+        };
         Self { period, last: None }
     }
 
@@ -263,9 +268,10 @@ fn bridge(args: &Args) -> Result<()> {
         mode: None,
     };
     if args.cmd_vel {
-        out.cmd_vel = Some(subscription(&mut node, ns, "cmd_vel")?);
-        out.estop = Some(subscription(&mut node, ns, "ms3l/estop")?);
-        out.mode = Some(subscription(&mut node, ns, "ms3l/mode")?);
+        out.cmd_vel = Some(subscription(&mut node, ns, "cmd_vel", INPUT)?);
+        // Reliable: a lost `true` must not be the e-stop that never came.
+        out.estop = Some(subscription(&mut node, ns, "ms3l/estop", RELIABLE)?);
+        out.mode = Some(subscription(&mut node, ns, "ms3l/mode", RELIABLE)?);
     }
     // No ros2-client `Spinner`: the node is in the graph without one (its discovery info is
     // published as entities are made), and the spinner would add a `/clock` reader of the wrong
@@ -416,7 +422,12 @@ fn run(args: &Args, rule: &TimeRule, ipc: &Ipc, ms: &Ms3l, out: &mut Ros) -> Res
         if let Some(p) = &ms.external
             && last_external.elapsed() >= Duration::from_millis(20)
         {
-            p.publish_now(&gate.command(ms3l_ipc::monotonic_ns()))?;
+            // Stamped when the ROS 2 command arrived, so inference ages the command itself, not
+            // its last republication (a stalled bridge cannot stretch the 250 ms).
+            let now = ms3l_ipc::monotonic_ns();
+            let cmd = gate.command(now);
+            let stamp = if cmd.deadman != 0 { gate.last_at().unwrap_or(now) } else { now };
+            p.publish(Header { stamp_ns: stamp, ..Default::default() }, &cmd)?;
             last_external = Instant::now();
         }
         if last_diag.elapsed() >= Duration::from_secs(1) {
