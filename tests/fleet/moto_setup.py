@@ -27,9 +27,9 @@ for robot in robots:
              "Resource": f"arn:aws:s3:::{bucket}/robots/{robot}/*"},
             {"Effect": "Allow", "Action": ["s3:GetObject"],
              "Resource": f"arn:aws:s3:::{bucket}/models/*"},
-            # Without it AWS answers a HEAD of a missing object 403, not 404.
-            {"Effect": "Allow", "Action": ["s3:ListBucket"], "Resource": f"arn:aws:s3:::{bucket}",
-             "Condition": {"StringLike": {"s3:prefix": [f"robots/{robot}/*"]}}},
+            # Without it AWS answers a HEAD of a missing object 403, not 404 (a HEAD carries no
+            # prefix, so the grant cannot be narrowed to one; it shows key names, not objects).
+            {"Effect": "Allow", "Action": ["s3:ListBucket"], "Resource": f"arn:aws:s3:::{bucket}"},
         ],
     }
     iam.put_user_policy(UserName=robot, PolicyName="own-prefix", PolicyDocument=json.dumps(policy))
