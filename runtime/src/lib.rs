@@ -11,5 +11,6 @@ pub mod join;
 pub mod launchfile;
 pub mod logging;
 pub mod priority;
+pub mod rate;
 pub mod shm;
 pub mod supervisor;

@@ -61,6 +61,21 @@ fn finish(child: std::process::Child, what: &str) -> Value {
     })
 }
 
+/// The simulator in real time at 160×90 with the operator driving through inference.
+const SIM_SET: &str = r#"[[process]]
+name = "sim"
+command = "ms3l-sim"
+args = ["--realtime", "--scene", "hallway", "--width", "160", "--height", "90", "--mode", "teleop"]
+ready = { topic = "camera/left" }
+
+[[process]]
+name = "inference"
+command = "ms3l-inference"
+args = ["--preset", "quick", "--mode", "teleop"]
+after = ["sim"]
+ready = { topic = "policy/decision" }
+"#;
+
 fn bridge(domain: u16, extra: &str) -> String {
     format!(
         r#"[[process]]
@@ -134,23 +149,8 @@ fn topic<'a>(seen: &'a Value, name: &str) -> &'a Value {
 #[test]
 fn a_real_ros2_node_and_cyclone_dds_see_the_simulator_sets_topics_with_ms3ls_values() {
     let d = domain(0);
-    let processes = format!(
-        r#"[[process]]
-name = "sim"
-command = "ms3l-sim"
-args = ["--realtime", "--scene", "hallway", "--width", "160", "--height", "90", "--mode", "teleop"]
-ready = {{ topic = "camera/left" }}
-
-[[process]]
-name = "inference"
-command = "ms3l-inference"
-args = ["--preset", "quick", "--mode", "teleop"]
-after = ["sim"]
-ready = {{ topic = "policy/decision" }}
-
-{}"#,
-        bridge(d, r#", "--use-sim-time", "--image-hz", "10""#)
-    );
+    let processes =
+        format!("{SIM_SET}\n{}", bridge(d, r#", "--use-sim-time", "--image-hz", "10""#));
     let mut set = Set::launch("ros2-sim", &processes);
     let ipc = set.ipc("test-ros2");
     set.wait_for::<PolicyDecision>(&ipc);
@@ -477,27 +477,17 @@ fn an_exported_rosbag2_reads_with_rosbags_with_images_and_labels_intact() {
 /// simulator's size, odometry paired with `/tf`, `/clock` from the frames' simulated time.
 #[test]
 fn an_exported_full_log_reads_with_rosbags_as_the_bridges_topics() {
-    let processes = r#"[[process]]
-name = "sim"
-command = "ms3l-sim"
-args = ["--realtime", "--scene", "hallway", "--width", "160", "--height", "90", "--mode", "teleop"]
-ready = { topic = "camera/left" }
-
-[[process]]
-name = "inference"
-command = "ms3l-inference"
-args = ["--preset", "quick", "--mode", "teleop"]
-after = ["sim"]
-ready = { topic = "policy/decision" }
-
+    let processes = format!(
+        r#"{SIM_SET}
 [[process]]
 name = "recorder"
 command = "ms3l-recorder"
 args = ["--preset", "quick", "--full", "full"]
 after = ["inference"]
-ready = { topic = "recorder/status" }
-"#;
-    let mut set = Set::launch("ros2-full", processes);
+ready = {{ topic = "recorder/status" }}
+"#
+    );
+    let mut set = Set::launch("ros2-full", &processes);
     let ipc = set.ipc("test-ros2");
     set.wait_for::<RecorderStatus>(&ipc);
     std::thread::sleep(Duration::from_secs(3));

@@ -31,6 +31,7 @@ use ms3l_ros::gate::CmdVelGate;
 use ms3l_ros::msg::{self as ros, RosMessage};
 use ms3l_ros::time::TimeRule;
 use ms3l_ros::{convert, frames};
+use ms3l_runtime::rate::RateLimiter;
 use ms3l_schemas::*;
 use ros2_client::dds::rustdds::DomainParticipantBuilder;
 use ros2_client::dds::{Context, Node, Publisher, Subscription};
@@ -191,33 +192,6 @@ struct Ms3l {
     control: Option<IpcPublisher<RunControl>>,
 }
 
-/// Spaces out the images of one topic to at most `hz` a second.
-struct RateLimit {
-    period: Duration,
-    last: Option<Instant>,
-}
-
-impl RateLimit {
-    fn new(hz: f64) -> Self {
-        let period = if hz > 0.0 {
-            Duration::try_from_secs_f64(1.0 / hz).unwrap_or(Duration::MAX)
-        } else {
-            Duration::ZERO
-        };
-        Self { period, last: None }
-    }
-
-    /// Whether an image may go now (and if so, counts it as gone).
-    fn take(&mut self, now: Instant) -> bool {
-        // 2 ms of slack, so a 30 Hz camera gives exactly 10 Hz at --image-hz 10.
-        let due = self.last.is_none_or(|l| now + Duration::from_millis(2) >= l + self.period);
-        if due {
-            self.last = Some(now);
-        }
-        due
-    }
-}
-
 fn bridge(args: &Args) -> Result<()> {
     let domain = match args.domain {
         Some(d) => d,
@@ -335,8 +309,8 @@ fn run(args: &Args, rule: &TimeRule, ipc: &Ipc, ms: &Ms3l, out: &mut Ros) -> Res
     let state_l = waitset.attach_notification(ms.state.listener()).map_err(attach)?;
     let cmd_l = waitset.attach_notification(ms.cmd.listener()).map_err(attach)?;
     let mut pulse = ms3l_runtime::heartbeat::Pulse::start(ipc)?;
-    let mut image_rate = RateLimit::new(args.image_hz);
-    let mut depth_rate = RateLimit::new(args.image_hz);
+    let mut image_rate = RateLimiter::new(args.image_hz);
+    let mut depth_rate = RateLimiter::new(args.image_hz);
     let mut gate = CmdVelGate::default();
     let mut seen = Seen::default();
     let mut last_diag = Instant::now();
@@ -360,7 +334,7 @@ fn run(args: &Args, rule: &TimeRule, ipc: &Ipc, ms: &Ms3l, out: &mut Ros) -> Res
                             {
                                 out.clock.publish(convert::clock(sim));
                             }
-                            if image_rate.take(now) {
+                            if image_rate.admit(now) {
                                 // The sample goes back to the publisher when `frame` drops, after the copy.
                                 let image = convert::image(rule, h, frame.pixels(), scale);
                                 drop(frame);
@@ -375,7 +349,7 @@ fn run(args: &Args, rule: &TimeRule, ipc: &Ipc, ms: &Ms3l, out: &mut Ros) -> Res
                     if id.has_event_from(&depth_l) {
                         let _ = ms.depth.drain_events();
                         if let Ok(Some(frame)) = ms.depth.receive()
-                            && depth_rate.take(now)
+                            && depth_rate.admit(now)
                         {
                             let image = convert::image(rule, frame.header(), frame.pixels(), scale);
                             drop(frame);

@@ -27,12 +27,11 @@ pub mod image;
 pub mod json;
 pub mod map;
 pub mod outputs;
-pub mod rate;
 
 pub use clock::WallClock;
 pub use depth::DepthColourMap;
+pub use ms3l_runtime::rate::RateLimiter;
 pub use outputs::{LatchedScene, Options, Outputs};
-pub use rate::RateLimiter;
 
 /// Something the visualizer cannot forward. None of these stops the process: the sample is
 /// skipped and the caller logs why.

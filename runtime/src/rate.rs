@@ -1,4 +1,5 @@
-//! Limits how often a stream is forwarded, for the camera images (bandwidth to the viewer).
+//! Limits how often a stream is forwarded: the camera images the visualizer and the ROS 2 bridge
+//! send on (bandwidth to the viewer, CPU of the conversion).
 
 use std::time::{Duration, Instant};
 
@@ -20,7 +21,11 @@ pub struct RateLimiter {
 impl RateLimiter {
     /// At most `hz` per second; `hz` ≤ 0 or not finite means no limit.
     pub fn new(hz: f64) -> Self {
-        let period = (hz.is_finite() && hz > 0.0).then(|| Duration::from_secs_f64(1.0 / hz));
+        // A rate too small for a `Duration` admits one sample, then none for 136 years (a period
+        // an `Instant` can still be added to).
+        let longest = Duration::from_secs(1 << 32);
+        let period = (hz.is_finite() && hz > 0.0)
+            .then(|| Duration::try_from_secs_f64(1.0 / hz).map_or(longest, |p| p.min(longest)));
         Self { period, next: None }
     }
 
