@@ -500,10 +500,14 @@ fn every_process_of_the_simulator_set_killed_or_hung_is_replaced_and_the_set_goe
                    args = [\"--preset\", \"quick\"]\npriority = \"background\"\n\
                    after = [\"sim\"]\nready = { topic = \"trainer/status\" }\n\
                    restart = \"on-failure\"\nbackoff_ms = 100\nheartbeat_ms = 2000\n";
-    // The visualizer on a port of its own, so parallel tests do not collide.
+    // The visualizer on a port of its own, so parallel tests do not collide; inference may be
+    // killed up to six times (below), more restarts in a row than the shipped three.
     let adapt = |name: &str, p: &mut toml::Table| {
         if name == "visualizer" {
             add_args(p, &["--port", "0"]);
+        }
+        if name == "inference" {
+            p.insert("max_restarts".into(), 8.into());
         }
     };
     let processes = shipped_set("launch/sim.toml", 100, adapt, trainer);
@@ -537,6 +541,22 @@ fn every_process_of_the_simulator_set_killed_or_hung_is_replaced_and_the_set_goe
                 && let Some(stop) = o.stop
             {
                 // The simulated base has the driver's 250 ms dead-man, checked once a frame.
+                let (lo, hi) = (Duration::from_millis(240), Duration::from_millis(400));
+                assert!(stop >= lo && stop < hi, "{o:?}");
+                assert_eq!(o.stayed_still, Some(true), "{o:?}\n{}", set.log());
+                dead_man_seen = true;
+            }
+            outcomes.push(o);
+        }
+        // The operator may have stood still at both inference faults (an episode's end, a turn
+        // on the spot): kill it again until once the base was moving, so the dead-man is measured.
+        let mut tries = 0;
+        while name == "inference" && !dead_man_seen && tries < 4 {
+            tries += 1;
+            watch.healthy(&set, &names, &products);
+            let o = inject(&set, &mut watch, name, Signal::SIGKILL, &products, Role::Other);
+            println!("{o:?} (again, for a moving base)");
+            if let Some(stop) = o.stop {
                 let (lo, hi) = (Duration::from_millis(240), Duration::from_millis(400));
                 assert!(stop >= lo && stop < hi, "{o:?}");
                 assert_eq!(o.stayed_still, Some(true), "{o:?}\n{}", set.log());
