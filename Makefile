@@ -10,7 +10,7 @@ SHELL := /bin/bash
 .DEFAULT_GOAL := demo
 
 TORCH_VERSION := 2.13.0
-DEB_PACKAGES  := libopencv-dev clang libclang-dev pkg-config python3-venv libudev-dev
+DEB_PACKAGES  := libopencv-dev clang libclang-dev pkg-config python3-venv libudev-dev openssl
 VENV          := $(CURDIR)/.venv
 SUDO          := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 CARGO_FLAGS   := --release --locked --workspace

@@ -8,7 +8,7 @@
 //! yet journaled is found by its `HEAD` and journaled without a second `PUT`. So nothing is lost
 //! and nothing goes up twice.
 
-use std::collections::HashMap;
+use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -71,7 +71,7 @@ struct Line {
 /// What is up, read from the journal and appended to as uploads finish.
 pub struct Journal {
     path: PathBuf,
-    done: HashMap<String, String>,
+    done: BTreeMap<String, (String, u64)>,
 }
 
 fn io(path: &Path) -> impl Fn(std::io::Error) -> UplinkError + '_ {
@@ -84,7 +84,7 @@ impl Journal {
     pub fn open(dir: &Path) -> Result<Self, UplinkError> {
         std::fs::create_dir_all(dir).map_err(io(dir))?;
         let path = dir.join(JOURNAL_FILE);
-        let mut done = HashMap::new();
+        let mut done = BTreeMap::new();
         if path.exists() {
             let text = std::fs::read_to_string(&path).map_err(io(&path))?;
             let lines: Vec<&str> = text.lines().collect();
@@ -92,7 +92,7 @@ impl Journal {
                 let torn = i + 1 == lines.len() && !text.ends_with('\n');
                 match serde_json::from_str::<Line>(l) {
                     Ok(line) if !torn => {
-                        done.insert(line.key, line.sha256);
+                        done.insert(line.key, (line.sha256, line.bytes));
                     }
                     // Without its newline a line is torn, even if it parses: cut it off, so the
                     // next record starts a line of its own.
@@ -118,7 +118,12 @@ impl Journal {
 
     /// `key` is up with digest `sha256`.
     pub fn is_done(&self, key: &str, sha256: &str) -> bool {
-        self.done.get(key).is_some_and(|s| s == sha256)
+        self.done.get(key).is_some_and(|(s, _)| s == sha256)
+    }
+
+    /// Every journaled upload (key, SHA-256, bytes), by key.
+    pub fn uploads(&self) -> impl Iterator<Item = (&str, &str, u64)> {
+        self.done.iter().map(|(k, (s, b))| (k.as_str(), s.as_str(), *b))
     }
 
     /// Uploads journaled.
@@ -141,7 +146,7 @@ impl Journal {
             .map_err(io(&self.path))?;
         f.write_all(format!("{line}\n").as_bytes()).map_err(io(&self.path))?;
         f.sync_all().map_err(io(&self.path))?;
-        self.done.insert(key.into(), sha256.into());
+        self.done.insert(key.into(), (sha256.into(), bytes));
         Ok(())
     }
 }

@@ -4,7 +4,10 @@
 //! [`journal`] is the uplink's persistent record of what is up, so an outage or a restart neither
 //! loses nor duplicates an upload.
 
+pub mod bus;
 pub mod config;
 pub mod journal;
+pub mod mirror;
+pub mod models;
 pub mod sigv4;
 pub mod store;

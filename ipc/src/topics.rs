@@ -102,8 +102,11 @@ pub const TELEOP_EXTERNAL: TopicSpec = TopicSpec::new("teleop/external");
 /// Per-frame decisions; the recorder keeps every one.
 pub const POLICY_DECISION: TopicSpec =
     TopicSpec { max_buffer: 16, ..TopicSpec::new("policy/decision") };
-/// `policy/model`: a new checkpoint of the networks is ready (version, paths).
-pub const POLICY_MODEL: TopicSpec = TopicSpec::new("policy/model");
+/// `policy/model`: a new checkpoint of the networks is ready (version, paths). Its publisher is
+/// the trainer (or, training off board, the uplink), and one operator tool may join it
+/// (`ms3l-uplink --rollback`).
+pub const POLICY_MODEL: TopicSpec =
+    TopicSpec { max_publishers: 2, ..TopicSpec::new("policy/model") };
 /// `trainer/status`: progress of the background trainer (iteration, epoch, phase).
 pub const TRAINER_STATUS: TopicSpec = TopicSpec::new("trainer/status");
 /// `sim/truth`: the simulator's ground truth, for metrics; every sample is kept.

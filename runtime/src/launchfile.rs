@@ -103,6 +103,12 @@ pub struct ProcessSpec {
     /// that always runs may start `after` one.
     #[serde(default)]
     pub optional: bool,
+    /// An optional process that stands in for these when asked for: `--with fleet` with
+    /// `replaces = ["trainer"]` runs the uplink that installs off-board models instead of the
+    /// on-board trainer. Only an optional process may replace, and nothing may start after a
+    /// process it replaces.
+    #[serde(default)]
+    pub replaces: Vec<String>,
 }
 
 fn default_backoff_ms() -> u64 {
@@ -349,6 +355,29 @@ impl LaunchFile {
             }
         }
         for (i, p) in file.process.iter().enumerate() {
+            if !p.replaces.is_empty() && !p.optional {
+                return Err(invalid(
+                    process_line(text, i),
+                    format!("process {:?} replaces others but is not optional", p.name),
+                ));
+            }
+            for r in &p.replaces {
+                if !index.contains_key(r.as_str()) {
+                    return Err(invalid(
+                        process_line(text, i),
+                        format!("process {:?} replaces {r:?}, which is not in the file", p.name),
+                    ));
+                }
+                if let Some(q) = file.process.iter().find(|q| q.after.contains(r)) {
+                    return Err(invalid(
+                        process_line(text, i),
+                        format!(
+                            "process {:?} replaces {r:?}, but {:?} starts after it",
+                            p.name, q.name
+                        ),
+                    ));
+                }
+            }
             if let Some(dep) = p.after.iter().find(|d| {
                 !p.optional && index.get(d.as_str()).is_some_and(|&j| file.process[j].optional)
             }) {
@@ -395,6 +424,9 @@ impl LaunchFile {
             }
         }
         self.processes.retain(|p| !p.optional || with.contains(&p.name));
+        let replaced: Vec<String> =
+            self.processes.iter().flat_map(|p| p.replaces.iter().cloned()).collect();
+        self.processes.retain(|p| !replaced.contains(&p.name));
         let index: BTreeMap<&str, usize> =
             self.processes.iter().enumerate().map(|(i, p)| (p.name.as_str(), i)).collect();
         // The file's order was acyclic and dropping processes cannot make a cycle.
@@ -473,6 +505,24 @@ optional = true
             + "[[process]]\nname = \"v\"\ncommand = \"x\"\nafter = [\"ros2\"]\n";
         let err = LaunchFile::parse(&bad, "bad.toml").unwrap_err().to_string();
         assert!(err.contains("which is optional"), "{err}");
+        // An optional process that stands in for another: asked for, the other does not run.
+        let fleet = "[launch]\nname = \"f\"\n\n[[process]]\nname = \"sim\"\ncommand = \"s\"\n\n[[process]]\nname = \"trainer\"\ncommand = \"t\"\nafter = [\"sim\"]\n\n[[process]]\nname = \"uplink\"\ncommand = \"u\"\nafter = [\"sim\"]\noptional = true\nreplaces = [\"trainer\"]\n";
+        let file = LaunchFile::parse(fleet, "fleet.toml").unwrap();
+        let names = |f: &LaunchFile| f.processes.iter().map(|p| p.name.clone()).collect::<Vec<_>>();
+        assert_eq!(names(&file.clone().with_optional(&[]).unwrap()), ["sim", "trainer"]);
+        let with = file.with_optional(&["uplink".into()]).unwrap();
+        assert_eq!(
+            (names(&with), with.start_order.clone()),
+            (vec!["sim".into(), "uplink".into()], vec![0, 1])
+        );
+        let err = LaunchFile::parse(&fleet.replace("[\"trainer\"]", "[\"x\"]"), "f.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("not in the file"), "{err}");
+        let err = LaunchFile::parse(&fleet.replace("[\"trainer\"]", "[\"sim\"]"), "f.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("starts after it"), "{err}");
     }
 
     const SIM: &str = r#"

@@ -1,5 +1,6 @@
 """Sets up a moto S3 + IAM server for the fleet tests: a bucket and one IAM user per robot whose
-policy allows reading and writing only `robots/<robot>/*` (and reading `models/*`). Run against a
+policy allows reading and writing only `robots/<robot>/*` (and reading `models/*`), and a
+`trainer` user that reads every robot's data and writes `models/*`. Run against a
 server started with INITIAL_NO_AUTH_ACTION_COUNT equal to the calls made here (printed), so every
 later request is checked against these policies. Prints the credentials as JSON.
 
@@ -35,4 +36,17 @@ for robot in robots:
     iam.put_user_policy(UserName=robot, PolicyName="own-prefix", PolicyDocument=json.dumps(policy))
     k = iam.create_access_key(UserName=robot)["AccessKey"]
     keys[robot] = {"access_key": k["AccessKeyId"], "secret_key": k["SecretAccessKey"]}
+iam.create_user(UserName="trainer")
+policy = {
+    "Version": "2012-10-17",
+    "Statement": [
+        {"Effect": "Allow", "Action": ["s3:GetObject"], "Resource": f"arn:aws:s3:::{bucket}/robots/*"},
+        {"Effect": "Allow", "Action": ["s3:PutObject", "s3:GetObject"],
+         "Resource": f"arn:aws:s3:::{bucket}/models/*"},
+        {"Effect": "Allow", "Action": ["s3:ListBucket"], "Resource": f"arn:aws:s3:::{bucket}"},
+    ],
+}
+iam.put_user_policy(UserName="trainer", PolicyName="trainer", PolicyDocument=json.dumps(policy))
+k = iam.create_access_key(UserName="trainer")["AccessKey"]
+keys["trainer"] = {"access_key": k["AccessKeyId"], "secret_key": k["SecretAccessKey"]}
 print(json.dumps(keys))

@@ -8,6 +8,7 @@ use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 use std::sync::mpsc;
 use std::time::Duration;
 
+pub mod fleet;
 pub mod layout;
 
 use anyhow::{Context, Result, anyhow, bail};

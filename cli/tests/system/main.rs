@@ -11,6 +11,7 @@ mod cli;
 mod common;
 mod devices;
 mod faults;
+mod fleet;
 mod launch;
 mod pipeline;
 mod replay;

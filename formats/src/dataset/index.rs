@@ -80,7 +80,7 @@ impl DatasetIndex {
     }
 
     /// Written to a temporary file and renamed, so a crash never leaves a half index.
-    pub(crate) fn write(&self, dir: &Path) -> Result<(), DatasetError> {
+    pub fn write(&self, dir: &Path) -> Result<(), DatasetError> {
         let path = dir.join(INDEX_FILE);
         let tmp = dir.join(format!(".{INDEX_FILE}.tmp"));
         let text = serde_json::to_string_pretty(self)

@@ -1,6 +1,8 @@
 //! The logic of `ms3l-trainer` that is not wiring: which data an iteration trains on, where the
 //! new model goes and how it is announced.
 
+pub mod remote;
+
 use std::path::Path;
 
 use ms3l_learn::device::DeviceChoice;

@@ -37,6 +37,97 @@ struct Args {
     /// cpu or auto (CUDA when present).
     #[arg(long, default_value = "auto")]
     device: DeviceChoice,
+    /// Train off board: follow robots through S3-compatible storage and Zenoh (see `--robots`),
+    /// not this machine's `run/control`.
+    #[arg(long)]
+    remote: bool,
+    /// With --remote: the robots to follow, e.g. `a,b` (default: every robot present on Zenoh).
+    #[arg(long, value_delimiter = ',')]
+    robots: Vec<String>,
+    /// With --remote: the working folder (mirrored data, checkpoints); default `fleet-work`.
+    #[arg(long, default_value = "fleet-work")]
+    work: PathBuf,
+    /// With --remote: store endpoint (else MS3L_S3_ENDPOINT or the file).
+    #[arg(long)]
+    s3_endpoint: Option<String>,
+    /// With --remote: bucket (else MS3L_S3_BUCKET or the file).
+    #[arg(long)]
+    s3_bucket: Option<String>,
+    /// With --remote: region (else MS3L_S3_REGION, the file, or us-east-1).
+    #[arg(long)]
+    s3_region: Option<String>,
+    /// With --remote: a TOML file with a `[store]` table.
+    #[arg(long)]
+    store_config: Option<PathBuf>,
+    /// With --remote: a Zenoh configuration file (JSON5: TLS, a router).
+    #[arg(long)]
+    zenoh_config: Option<PathBuf>,
+    /// With --remote: Zenoh mode (peer, client, router).
+    #[arg(long)]
+    zenoh_mode: Option<String>,
+    /// With --remote: a Zenoh endpoint to connect to (repeatable).
+    #[arg(long)]
+    zenoh_connect: Vec<String>,
+    /// With --remote: a Zenoh endpoint to listen on (repeatable), e.g. `tcp/0.0.0.0:7447`.
+    #[arg(long)]
+    zenoh_listen: Vec<String>,
+    /// With --remote: no Zenoh (needs --robots; the store is polled).
+    #[arg(long)]
+    no_zenoh: bool,
+    /// With --remote: seconds between two looks at the store without an announcement.
+    #[arg(long, default_value_t = 5.0)]
+    every_s: f64,
+    /// With --remote: exit after this many trainings (their outcomes as JSON lines on stdout).
+    #[arg(long)]
+    max_trainings: Option<u32>,
+}
+
+/// `--remote`: the trainer on a workstation (`ms3l_trainer::remote`).
+fn remote(args: &Args, profile: Profile) -> Result<()> {
+    use ms3l_fleet::bus::{Bus, BusFlags};
+    use ms3l_fleet::config::{StoreConfig, StoreFlags};
+    let flags = StoreFlags {
+        endpoint: args.s3_endpoint.clone(),
+        bucket: args.s3_bucket.clone(),
+        region: args.s3_region.clone(),
+        file: args.store_config.clone(),
+    };
+    let config = StoreConfig::resolve(&flags, |k| std::env::var(k).ok())?;
+    let store = ms3l_fleet::store::Store::new(&config)?;
+    let bus = if args.no_zenoh {
+        anyhow::ensure!(!args.robots.is_empty(), "--no-zenoh needs --robots: presence is on Zenoh");
+        None
+    } else {
+        Some(
+            Bus::open(&BusFlags {
+                config: args.zenoh_config.clone(),
+                mode: args.zenoh_mode.clone(),
+                connect: args.zenoh_connect.clone(),
+                listen: args.zenoh_listen.clone(),
+            })
+            .context("joining Zenoh")?,
+        )
+    };
+    let opts = ms3l_trainer::remote::RemoteOptions {
+        robots: (!args.robots.is_empty()).then(|| args.robots.clone()),
+        work: args.work.clone(),
+        profile,
+        device: args.device,
+        every: Duration::from_secs_f64(args.every_s.max(0.1)),
+        max_trainings: args.max_trainings,
+    };
+    tracing::info!(
+        endpoint = config.endpoint,
+        bucket = config.bucket,
+        robots = ?opts.robots,
+        work = %opts.work.display(),
+        "remote trainer up"
+    );
+    let done = ms3l_trainer::remote::run(&opts, &store, bus.as_ref(), shutdown::flag())?;
+    for t in done {
+        println!("{}", serde_json::to_string(&t)?);
+    }
+    Ok(())
 }
 
 fn main() -> Result<()> {
@@ -53,6 +144,9 @@ fn main() -> Result<()> {
     tch::set_num_threads(threads.max(1));
     ms3l_learn::device::tune_allocator();
     let profile = Profile::load(&args.preset).context("loading the profile")?;
+    if args.remote {
+        return remote(&args, profile);
+    }
     let root = match args
         .run_dir
         .clone()

@@ -1,0 +1,78 @@
+//! On the trainer: a local copy of each robot's data, downloaded from the store as the robot's
+//! closed iterations name it, every episode checked against its digest, laid out as the robot's
+//! own run folder (`<cache>/<robot>/datasets/<folder>/`, with an `index.json` per folder) so the
+//! training job reads it exactly as the on-board trainer reads the robot's.
+
+use std::path::{Path, PathBuf};
+
+use ms3l_formats::dataset::{DatasetIndex, EpisodeEntry, INDEX_FILE, INDEX_FORMAT};
+
+use crate::models::{ClosedIteration, ModelError, get_json, write_atomic};
+use crate::store::Store;
+
+/// What one mirror pass did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct MirrorReport {
+    /// Episodes downloaded.
+    pub fetched: u64,
+    /// Their bytes.
+    pub bytes: u64,
+    /// Episodes already here.
+    pub present: u64,
+}
+
+fn index_of(dir: &Path) -> DatasetIndex {
+    DatasetIndex::read(dir).unwrap_or(DatasetIndex { format: INDEX_FORMAT, episodes: vec![] })
+}
+
+/// Brings `root` (one robot's local run folder) up to `closed`: every episode it names and the
+/// local copy lacks is fetched, checked against the closed manifest's digest and its entry's, written,
+/// then added to its folder's index (file first, index second: a crash leaves at worst an
+/// unindexed file, fetched again next pass).
+pub fn mirror(
+    store: &Store,
+    closed: &ClosedIteration,
+    root: &Path,
+) -> Result<MirrorReport, ModelError> {
+    let mut report = MirrorReport::default();
+    for ep in &closed.episodes {
+        let Some((folder, file)) = ep.name.split_once('/') else {
+            return Err(ModelError::Json {
+                key: crate::models::closed_key(&closed.robot, closed.iteration),
+                why: format!("episode name {:?} is not <folder>/<file>", ep.name),
+            });
+        };
+        let dir: PathBuf = root.join("datasets").join(folder);
+        let mut index = index_of(&dir);
+        if index.episodes.iter().any(|e| e.file == file && e.sha256.as_deref() == Some(&ep.sha256))
+            && dir.join(file).is_file()
+        {
+            report.present += 1;
+            continue;
+        }
+        let entry_key = crate::journal::entry_key(&ep.key);
+        let entry: EpisodeEntry =
+            get_json(store, &entry_key)?.ok_or_else(|| ModelError::Missing(entry_key.clone()))?;
+        let bytes = store.get(&ep.key)?.ok_or_else(|| ModelError::Missing(ep.key.clone()))?;
+        let found = crate::sigv4::sha256_hex(&bytes);
+        if found != ep.sha256 || entry.sha256.as_deref() != Some(ep.sha256.as_str()) {
+            return Err(ModelError::Json {
+                key: ep.key.clone(),
+                why: format!(
+                    "SHA-256 {found}, the closed manifest says {}, its entry {:?}: not used",
+                    ep.sha256, entry.sha256
+                ),
+            });
+        }
+        write_atomic(&dir.join(file), &bytes)?;
+        index.episodes.retain(|e| e.file != file);
+        index.episodes.push(entry);
+        index.write(&dir).map_err(|e| ModelError::Io {
+            path: dir.join(INDEX_FILE),
+            source: std::io::Error::other(e.to_string()),
+        })?;
+        report.fetched += 1;
+        report.bytes += bytes.len() as u64;
+    }
+    Ok(report)
+}
