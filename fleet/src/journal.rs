@@ -287,9 +287,25 @@ pub fn sync(
     datasets: &Path,
     robot: &str,
 ) -> Result<SyncReport, UplinkError> {
+    sync_until(store, journal, datasets, robot, || false)
+}
+
+/// [`sync`], asking `stop` between two episodes (a shutdown while a backlog goes up; the caller
+/// may beat its heartbeat there); what is left is counted in `left`.
+pub fn sync_until(
+    store: &Store,
+    journal: &mut Journal,
+    datasets: &Path,
+    robot: &str,
+    mut stop: impl FnMut() -> bool,
+) -> Result<SyncReport, UplinkError> {
     let todo = pending(datasets, robot, journal)?;
     let mut report = SyncReport::default();
     for (i, up) in todo.iter().enumerate() {
+        if stop() {
+            report.left = (todo.len() - i) as u64;
+            break;
+        }
         match upload(store, journal, up) {
             Ok(Uploaded::Sent { bytes }) => {
                 report.sent += 1;

@@ -160,7 +160,7 @@ impl Ros2Client {
     /// Stops the node (SIGINT: it prints what it received) and measures the bridge's CPU from
     /// `/proc` (its pid from the launch log): one line for the report.
     pub(super) fn finish(self, launch_log: &std::path::Path) -> Result<String> {
-        let cpu = bridge_cpu(launch_log);
+        let cpu = process_cpu(launch_log, "ros2");
         let _ = nix::sys::signal::kill(
             nix::unistd::Pid::from_raw(self.child.id() as i32),
             nix::sys::signal::Signal::SIGINT,
@@ -191,12 +191,14 @@ impl Ros2Client {
     }
 }
 
-/// The bridge's CPU time over its lifetime, as a share of one core (`/proc/PID/stat`).
-fn bridge_cpu(launch_log: &std::path::Path) -> Option<f64> {
+/// A process of the set's CPU time over its lifetime, as a share of one core (`/proc/PID/stat`;
+/// its pid from the launch log).
+fn process_cpu(launch_log: &std::path::Path, name: &str) -> Option<f64> {
     let log = std::fs::read_to_string(launch_log).ok()?;
+    let started = format!("process={name} ");
     let pid: u32 = log
         .lines()
-        .filter(|l| l.contains("started") && l.contains("process=ros2"))
+        .filter(|l| l.contains("started") && l.contains(&started))
         .filter_map(|l| l.split(" pid=").nth(1)?.split_whitespace().next()?.parse().ok())
         .next_back()?;
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
@@ -210,4 +212,100 @@ fn bridge_cpu(launch_log: &std::path::Path) -> Option<f64> {
         std::fs::read_to_string("/proc/uptime").ok()?.split_whitespace().next()?.parse().ok()?;
     let alive = uptime - start / hz;
     (alive > 0.0).then(|| (utime + stime) / hz / alive)
+}
+
+/// The S3 server of the `uplink` variant: `moto` in server mode from `.venv-fleet` (`make
+/// fleet-venv`), set up by `tests/fleet/moto_setup.py` with a robot `bench` whose credentials go
+/// into `<dir>/store.toml`. It runs on the same machine, so its CPU is part of the load (on a robot
+/// the store is elsewhere: this is the harsher case).
+pub(super) struct S3Server {
+    child: std::process::Child,
+    started: Instant,
+}
+
+impl S3Server {
+    /// Starts it and writes `<dir>/store.toml`.
+    pub(super) fn start(ms3l: &std::path::Path, dir: &std::path::Path) -> Result<Self> {
+        let root = ms3l
+            .parent()
+            .and_then(|p| p.parent())
+            .and_then(|p| p.parent())
+            .map(PathBuf::from)
+            .unwrap_or_default();
+        let python = root.join(".venv-fleet/bin/python");
+        let setup = root.join("tests/fleet/moto_setup.py");
+        anyhow::ensure!(
+            python.is_file() && setup.is_file(),
+            "the uplink variant needs {} and {} (`make fleet-venv` in the checkout)",
+            python.display(),
+            setup.display()
+        );
+        let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+        // The set-up's calls (bucket; user, policy, key for the robot and for the trainer) go
+        // unauthenticated, every later one is checked.
+        let child = std::process::Command::new(&python)
+            .args(["-m", "moto.server", "-H", "127.0.0.1", "-p", &port.to_string()])
+            .env("INITIAL_NO_AUTH_ACTION_COUNT", "7")
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .context("start moto")?;
+        let server = Self { child, started: Instant::now() };
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+            anyhow::ensure!(Instant::now() < deadline, "moto did not listen on {port}");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        let endpoint = format!("http://127.0.0.1:{port}");
+        let out = std::process::Command::new(&python)
+            .arg(&setup)
+            .args([endpoint.as_str(), "fleet", "bench"])
+            .output()
+            .context("set moto up")?;
+        anyhow::ensure!(
+            out.status.success(),
+            "moto_setup.py: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let keys: serde_json::Value = serde_json::from_slice(&out.stdout)?;
+        let key = |f: &str| keys["bench"][f].as_str().unwrap_or_default().to_string();
+        std::fs::write(
+            dir.join("store.toml"),
+            format!(
+                "[store]\nendpoint = \"{endpoint}\"\nbucket = \"fleet\"\naccess_key = \"{}\"\nsecret_key = \"{}\"\n",
+                key("access_key"),
+                key("secret_key")
+            ),
+        )?;
+        Ok(server)
+    }
+
+    /// Stops the server; one line for the report: the uplink's CPU and what it put up.
+    pub(super) fn finish(
+        mut self,
+        launch_log: &std::path::Path,
+        run_dir: &std::path::Path,
+    ) -> Result<String> {
+        let cpu = process_cpu(launch_log, "uplink");
+        let journal =
+            std::fs::read_to_string(run_dir.join("uplink/uplink.jsonl")).unwrap_or_default();
+        let bytes: u64 = journal
+            .lines()
+            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()?["bytes"].as_u64())
+            .sum();
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        let seconds = self.started.elapsed().as_secs_f64();
+        anyhow::ensure!(bytes > 0, "the uplink put nothing up; see {}", launch_log.display());
+        Ok(format!(
+            "the uplink used {} and put {} episodes, {:.1} MB, up over {seconds:.0} s ({:.1} MB/s; the S3 server on this machine)",
+            cpu.map_or("an unknown share of a core".into(), |c| format!(
+                "{:.1} % of one core",
+                c * 100.0
+            )),
+            journal.lines().count(),
+            bytes as f64 / 1e6,
+            bytes as f64 / 1e6 / seconds,
+        ))
+    }
 }

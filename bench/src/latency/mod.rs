@@ -55,6 +55,9 @@ pub enum Variant {
     Visualizer,
     /// `ms3l-ros2` with a real rclpy node (Fast DDS) subscribed to every bridged topic.
     Ros2,
+    /// The recorder writing every frame (closing an episode every 5 s) and `ms3l-uplink` putting
+    /// a backlog of the recorder variant's episodes and the new ones into an S3 server.
+    Uplink,
     /// The idle set again, last: the A/A repeat that shows how far two runs of the same set
     /// differ on this machine, so a variant's difference can be read against it.
     IdleAgain,
@@ -63,13 +66,14 @@ pub enum Variant {
 impl Variant {
     /// Every variant, in the order `bench latency` runs them (the trainer needs the recorder's
     /// dataset, so it comes after it).
-    pub const ALL: [Variant; 7] = [
+    pub const ALL: [Variant; 8] = [
         Variant::Idle,
         Variant::Copying,
         Variant::Recorder,
         Variant::Trainer,
         Variant::Visualizer,
         Variant::Ros2,
+        Variant::Uplink,
         Variant::IdleAgain,
     ];
 
@@ -82,6 +86,7 @@ impl Variant {
             Variant::Trainer => "trainer",
             Variant::Visualizer => "visualizer",
             Variant::Ros2 => "ros2",
+            Variant::Uplink => "uplink",
             Variant::IdleAgain => "idle-again",
         }
     }
@@ -313,11 +318,18 @@ pub fn join(
     reads: &[u64],
 ) -> (Vec<FrameTimes>, usize) {
     let mut by_frame: BTreeMap<u64, (u64, u64, u64, u64)> = BTreeMap::new();
-    for (&(seq, stamp, recv, written), &read) in base.iter().zip(reads) {
-        if seq >= 0 {
-            // A frame's command written twice (never, but a resend would be) counts once.
-            by_frame.entry(seq as u64).or_insert((stamp, recv, written, read));
-        }
+    // The k-th command written is the k-th the emulator read, give or take a few at the ends: the
+    // driver's first commands can go out before the emulator reads its pty (lost, as a UART drops
+    // bytes nobody reads), and its last zero at shutdown is read but not traced by the driver. So
+    // the pairing is shifted by the offset under which no frame's command is read before it was
+    // written and the median write → read time is shortest (one frame off is 33 ms more).
+    let offset = pairing_offset(base, reads);
+    let frame_lines = (0..base.len()).filter(|&k| base[k].0 >= 0);
+    for (k, j) in frame_lines.map(|k| (k, k as i64 + offset)) {
+        let (seq, stamp, recv, written) = base[k];
+        let Some(&read) = usize::try_from(j).ok().and_then(|j| reads.get(j)) else { continue };
+        // A frame's command written twice (never, but a resend would be) counts once.
+        by_frame.entry(seq as u64).or_insert((stamp, recv, written, read));
     }
     let mut frames = vec![];
     let mut unmatched = 0;
@@ -340,6 +352,54 @@ pub fn join(
         }
     }
     (frames, unmatched)
+}
+
+#[cfg(test)]
+mod join_tests {
+    /// Two commands lost before the emulator listened and one extra zero read at shutdown: the
+    /// pairing finds the shift (a plain zip would put every frame 66 ms late).
+    #[test]
+    fn the_pairing_survives_commands_lost_at_start_up() {
+        let ms = 1_000_000u64;
+        // Pre-frame zeros every 100 ms, then frames every 33 ms, each read 0.3 ms after it went out.
+        let mut base: Vec<(i64, u64, u64, u64)> =
+            (0..4).map(|k| (-1, 0, 0, k * 100 * ms)).collect();
+        base.extend((0..50).map(|f| (f as i64, 0, 0, 400 * ms + f as u64 * 33 * ms)));
+        let mut reads: Vec<u64> = base.iter().skip(2).map(|b| b.3 + 300_000).collect();
+        reads.push(reads[reads.len() - 1] + 10 * ms);
+        let frame_lines: Vec<usize> = (0..base.len()).filter(|&k| base[k].0 >= 0).collect();
+        assert_eq!(frame_lines.len(), 50);
+        // What join pairs, without decisions: the offset it picks gives 0.3 ms everywhere.
+        let lag = |d: i64| -> Option<u64> {
+            let mut worst = 0;
+            for &k in &frame_lines {
+                let read = *reads.get(usize::try_from(k as i64 + d).ok()?)?;
+                worst = worst.max(read.checked_sub(base[k].3)?);
+            }
+            Some(worst)
+        };
+        assert_eq!(lag(-2), Some(300_000));
+        assert!(lag(-1).is_some_and(|l| l > 30 * ms), "one off is a frame late");
+        assert_eq!(lag(-3), None, "a read before its write rules an offset out");
+        assert_eq!(super::pairing_offset(&base, &reads), -2);
+    }
+}
+
+/// The shift of the emulator's reads against the driver's writes (see [`join`]).
+fn pairing_offset(base: &[(i64, u64, u64, u64)], reads: &[u64]) -> i64 {
+    let frame_lines: Vec<usize> = (0..base.len()).filter(|&k| base[k].0 >= 0).collect();
+    (-8i64..=8)
+        .filter_map(|d| {
+            let mut lags = Vec::with_capacity(frame_lines.len());
+            for &k in &frame_lines {
+                let read = *reads.get(usize::try_from(k as i64 + d).ok()?)?;
+                lags.push(read.checked_sub(base[k].3)?);
+            }
+            lags.sort_unstable();
+            Some((lags.get(lags.len() / 2).copied().unwrap_or(0), d))
+        })
+        .min()
+        .map_or(0, |(_, d)| d)
 }
 
 /// Decisions as received, with their headers.
@@ -484,6 +544,24 @@ after = ["inference"]
 "#,
             domain = loads::ros2_domain()
         )),
+        Variant::Uplink => text.push_str(&format!(
+            r#"
+[[process]]
+name = "recorder"
+command = "ms3l-recorder"
+args = ["--preset", "quick", "--scene", "hallway", "--dataset", "datasets/live", "--rotate-s", "5"]
+after = ["inference"]
+ready = {{ topic = "recorder/status" }}
+
+[[process]]
+name = "uplink"
+command = "ms3l-uplink"
+args = ["--robot", "bench", "--store-config", "{store}", "--zenoh-listen", "tcp/127.0.0.1:{zenoh}", "--every-s", "1"]
+after = ["recorder"]
+"#,
+            store = q(&dir.join("store.toml")),
+            zenoh = free_port().unwrap_or(7447),
+        )),
         // Into D_n⁰'s place, so the trainer variant trains on it.
         Variant::Recorder => text.push_str(
             r#"
@@ -550,6 +628,27 @@ pub fn run_variant(variant: Variant, config: &LatencyConfig) -> Result<VariantRe
     std::fs::create_dir_all(&dir).with_context(|| format!("create {}", dir.display()))?;
     let file = dir.join("set.toml");
     let port = free_port()?;
+    // The uplink's store, and its backlog: the recorder variant's episodes, four times over.
+    let s3 = match variant {
+        Variant::Uplink => {
+            let server = loads::S3Server::start(&config.ms3l, &dir)?;
+            let from = trainer_run_dir(config).join("datasets/dn-0000");
+            ensure!(
+                from.is_dir(),
+                "the uplink variant uploads the recorder variant's dataset: run `recorder` before it"
+            );
+            for k in 1..=4 {
+                let to = dir.join("run/datasets").join(format!("backlog-{k}"));
+                std::fs::create_dir_all(&to)?;
+                for entry in std::fs::read_dir(&from)? {
+                    let entry = entry?;
+                    std::fs::copy(entry.path(), to.join(entry.file_name()))?;
+                }
+            }
+            Some(server)
+        }
+        _ => None,
+    };
     std::fs::write(&file, launch_file(variant, config, &dir, port))?;
     let prefix = format!("ms3l_lat_{}_{}_", variant.name(), std::process::id());
     if variant == Variant::Trainer {
@@ -630,9 +729,10 @@ pub fn run_variant(variant: Variant, config: &LatencyConfig) -> Result<VariantRe
         tracing::info!(messages, mib = bytes as f64 / 1048576.0, "the Foxglove client received");
         ensure!(messages > 0, "the Foxglove client received nothing from the visualizer");
     }
-    let load = match ros2 {
-        Some(client) => Some(client.finish(&dir.join("launch.log"))?),
-        None => None,
+    let load = match (ros2, s3) {
+        (Some(client), _) => Some(client.finish(&dir.join("launch.log"))?),
+        (None, Some(server)) => Some(server.finish(&dir.join("launch.log"), &dir.join("run"))?),
+        (None, None) => None,
     };
     stop_launch(&mut child)?;
     let base = read_base_trace(&dir.join("base.csv"))?;

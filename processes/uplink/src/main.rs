@@ -196,7 +196,10 @@ fn uplink(args: &Args) -> Result<()> {
             continue;
         }
         next = Instant::now() + every;
-        let report = match journal::sync(&store, &mut journal, &datasets, &args.robot) {
+        let report = match journal::sync_until(&store, &mut journal, &datasets, &args.robot, || {
+            let _ = pulse.beat();
+            shutdown::requested()
+        }) {
             Ok(r) => r,
             Err(e) => {
                 tracing::warn!("uplink pass failed: {e}");
