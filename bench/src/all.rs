@@ -120,6 +120,19 @@ fn f(v: &Value) -> f64 {
     v.as_f64().unwrap_or(f64::NAN)
 }
 
+/// The line in `BENCHMARKS.md` after which sections measured outside `make bench` (the fleet's,
+/// from its system test) are kept when the file is written again.
+pub const KEPT_MARKER: &str =
+    "<!-- Kept when `make bench` rewrites this file: measured outside it, by the named test. -->";
+
+/// `new` (a fresh [`markdown`]) with whatever followed [`KEPT_MARKER`] in `old`.
+pub fn with_kept_sections(new: &str, old: &str) -> String {
+    match old.find(KEPT_MARKER) {
+        Some(at) => format!("{}\n{}", new.trim_end(), &old[at..]),
+        None => new.to_string(),
+    }
+}
+
 /// `BENCHMARKS.md`.
 pub fn markdown(all: &AllResults, date: &str) -> String {
     let mut s = format!(
@@ -227,4 +240,18 @@ pub fn markdown(all: &AllResults, date: &str) -> String {
     }
     s.push_str("\nHistograms and every frame's stages: the run's `latency/` folder (`latency-<variant>.png`, `frames-<variant>.csv`).\n");
     s
+}
+
+#[cfg(test)]
+mod kept_tests {
+    use super::*;
+
+    #[test]
+    fn sections_after_the_marker_survive_a_rewrite() {
+        let old = format!("# Benchmarks\nold numbers\n\n{KEPT_MARKER}\n\n## Off the robot\n46 s\n");
+        let new = with_kept_sections("# Benchmarks\nnew numbers\n", &old);
+        assert!(new.contains("new numbers") && !new.contains("old numbers"), "{new}");
+        assert!(new.ends_with(&format!("{KEPT_MARKER}\n\n## Off the robot\n46 s\n")), "{new}");
+        assert_eq!(with_kept_sections("x\n", "no marker"), "x\n");
+    }
 }

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use ms3l_formats::dataset::{DatasetIndex, EpisodeEntry, INDEX_FILE, INDEX_FORMAT};
 
-use crate::models::{ClosedIteration, ModelError, get_json, write_atomic};
+use crate::models::{ClosedIteration, ModelError, check_component, get_json, write_atomic};
 use crate::store::Store;
 
 /// What one mirror pass did.
@@ -25,23 +25,35 @@ fn index_of(dir: &Path) -> DatasetIndex {
     DatasetIndex::read(dir).unwrap_or(DatasetIndex { format: INDEX_FORMAT, episodes: vec![] })
 }
 
-/// Brings `root` (one robot's local run folder) up to `closed`: every episode it names and the
+/// Brings `root` (robot `robot`'s local run folder) up to `closed`: every episode it names and the
 /// local copy lacks is fetched, checked against the closed manifest's digest and its entry's, written,
 /// then added to its folder's index (file first, index second: a crash leaves at worst an
 /// unindexed file, fetched again next pass).
+/// The manifest is the robot's word: its robot name must be `robot` (the one whose key was read),
+/// every episode's folder and file plain names, its key under that robot's prefix, and each
+/// entry's file the episode's; anything else refuses the manifest, so no robot can write outside
+/// its own copy or pass another's data off as its own.
 pub fn mirror(
     store: &Store,
+    robot: &str,
     closed: &ClosedIteration,
     root: &Path,
 ) -> Result<MirrorReport, ModelError> {
+    let manifest_key = crate::models::closed_key(robot, closed.iteration);
+    let refuse = |why: String| ModelError::Json { key: manifest_key.clone(), why };
+    if closed.robot != robot {
+        return Err(refuse(format!("names robot {:?}", closed.robot)));
+    }
     let mut report = MirrorReport::default();
     for ep in &closed.episodes {
         let Some((folder, file)) = ep.name.split_once('/') else {
-            return Err(ModelError::Json {
-                key: crate::models::closed_key(&closed.robot, closed.iteration),
-                why: format!("episode name {:?} is not <folder>/<file>", ep.name),
-            });
+            return Err(refuse(format!("episode name {:?} is not <folder>/<file>", ep.name)));
         };
+        check_component(folder)?;
+        check_component(file)?;
+        if ep.key != format!("robots/{robot}/datasets/{folder}/{file}") {
+            return Err(refuse(format!("episode {} has key {:?}", ep.name, ep.key)));
+        }
         let dir: PathBuf = root.join("datasets").join(folder);
         let mut index = index_of(&dir);
         if index.episodes.iter().any(|e| e.file == file && e.sha256.as_deref() == Some(&ep.sha256))
@@ -53,6 +65,9 @@ pub fn mirror(
         let entry_key = crate::journal::entry_key(&ep.key);
         let entry: EpisodeEntry =
             get_json(store, &entry_key)?.ok_or_else(|| ModelError::Missing(entry_key.clone()))?;
+        if entry.file != file {
+            return Err(refuse(format!("episode {}'s entry names file {:?}", ep.name, entry.file)));
+        }
         let bytes = store.get(&ep.key)?.ok_or_else(|| ModelError::Missing(ep.key.clone()))?;
         let found = crate::sigv4::sha256_hex(&bytes);
         if found != ep.sha256 || entry.sha256.as_deref() != Some(ep.sha256.as_str()) {

@@ -91,9 +91,9 @@ pub struct RobotModelMsg {
 }
 
 /// The rollout rule: a model goes out when its held-out skill ratio is no worse than the running
-/// one's on the same episodes. With no running model it goes out; with no held-out episodes, or
-/// a running model that could not be scored, there is nothing to judge by and it goes out too
-/// (said in the reason).
+/// one's on the same episodes. With no running model it goes out; a new model that could not be
+/// scored while the running one could does not; with no held-out episodes, or a running model that
+/// could not be scored, there is nothing to judge by and it goes out (said in the reason).
 pub fn rollout(
     candidate: Option<f64>,
     running: Option<f64>,
@@ -107,6 +107,12 @@ pub fn rollout(
         (_, Some(c), Some(r)) => (
             false,
             format!("held-out skill {c:.4} worse than the running model's {r:.4}: not rolled out"),
+        ),
+        (_, None, Some(r)) => (
+            false,
+            format!(
+                "the new model could not be scored (the running model's skill is {r:.4}): not rolled out"
+            ),
         ),
         _ => (true, "no held-out episodes to judge by".into()),
     }
@@ -177,6 +183,18 @@ pub enum ModelError {
     /// An object the manifest names is missing.
     #[error("{0}: missing from the store")]
     Missing(String),
+}
+
+/// `name` is one plain path component (a file or folder name written by another machine, used
+/// under a local folder): not empty, `.` or `..`, without `/` or NUL.
+pub fn check_component(name: &str) -> Result<(), ModelError> {
+    if name.is_empty() || name == "." || name == ".." || name.contains(['/', '\\', '\0']) {
+        return Err(ModelError::Json {
+            key: name.into(),
+            why: "not a plain file or folder name: refused".into(),
+        });
+    }
+    Ok(())
 }
 
 fn io(path: &Path) -> impl Fn(std::io::Error) -> ModelError + '_ {
@@ -293,6 +311,7 @@ pub fn fetch_into(store: &Store, manifest: &ModelManifest, dir: &Path) -> Result
     std::fs::create_dir_all(dir).map_err(io(dir))?;
     let fetched = (|| {
         for f in &manifest.files {
+            check_component(&f.name)?;
             let bytes = store.get(&f.key)?.ok_or_else(|| ModelError::Missing(f.key.clone()))?;
             let found = crate::sigv4::sha256_hex(&bytes);
             if found != f.sha256 {
@@ -362,6 +381,9 @@ pub fn roll_back(run_dir: &Path) -> Result<Option<(Installed, ModelManifest)>, M
     let local = next_local(run_dir);
     let target = models.join(format!("model-{local:04}"));
     std::fs::rename(&incoming, &target).map_err(io(&target))?;
+    if let Ok(d) = std::fs::File::open(&models) {
+        let _ = d.sync_all();
+    }
     Ok(Some((Installed { local, dir: target }, manifest.clone())))
 }
 
@@ -426,10 +448,12 @@ impl ModelFollower {
         &mut self,
         store: &Store,
     ) -> Result<Option<(Installed, ModelManifest)>, ModelError> {
-        // Read again each time: `ms3l-uplink --rollback` runs as a process of its own.
-        self.hold = read_hold(&self.hold_path);
         let Some(current) = get_json::<ModelManifest>(store, CURRENT_KEY)? else { return Ok(None) };
         let running = self.running().map(|(_, m)| m.version);
+        // Read again each time, and after the running model: `ms3l-uplink --rollback` (a process
+        // of its own) writes the hold before it renames the older model into place, so a rollback
+        // seen in `running` is always seen here too.
+        self.hold = read_hold(&self.hold_path);
         if running == Some(current.version)
             || current.version <= self.hold.skip_through
             || self.refused == Some(current.version)
@@ -449,15 +473,23 @@ impl ModelFollower {
     /// Rolls back (see [`roll_back`]) and holds: the version rolled back from is not installed
     /// again.
     pub fn roll_back(&mut self) -> Result<Option<(Installed, ModelManifest)>, ModelError> {
-        let from = self.running().map(|(_, m)| m.version);
-        let back = roll_back(&self.run_dir)?;
-        if let (Some(from), Some(_)) = (from, &back) {
-            self.hold.skip_through = self.hold.skip_through.max(from);
-            let bytes = serde_json::to_vec(&self.hold)
-                .map_err(|e| ModelError::Json { key: HOLD_FILE.into(), why: e.to_string() })?;
-            write_atomic(&self.hold_path, &bytes)?;
+        let Some(from) = self.running().map(|(_, m)| m.version) else { return Ok(None) };
+        let before = self.hold;
+        // The hold first: a follower that sees the older model running must see the hold too.
+        self.hold.skip_through = self.hold.skip_through.max(from);
+        self.write_hold()?;
+        let back = roll_back(&self.run_dir);
+        if !matches!(back, Ok(Some(_))) {
+            self.hold = before;
+            self.write_hold()?;
         }
-        Ok(back)
+        back
+    }
+
+    fn write_hold(&self) -> Result<(), ModelError> {
+        let bytes = serde_json::to_vec(&self.hold)
+            .map_err(|e| ModelError::Json { key: HOLD_FILE.into(), why: e.to_string() })?;
+        write_atomic(&self.hold_path, &bytes)
     }
 }
 
@@ -472,5 +504,14 @@ mod tests {
         let (out, why) = rollout(Some(0.81), Some(0.8), 3);
         assert!(!out && why.contains("worse"), "{why}");
         assert!(rollout(None, None, 3).0);
+        assert!(!rollout(None, Some(0.8), 3).0, "an unscored model does not replace a scored one");
+    }
+
+    #[test]
+    fn names_from_other_machines_are_single_components() {
+        assert!(check_component("episode-0001.mcap").is_ok());
+        for bad in ["", ".", "..", "../x", "a/b", "/etc"] {
+            assert!(check_component(bad).is_err(), "{bad}");
+        }
     }
 }

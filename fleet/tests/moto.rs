@@ -112,3 +112,45 @@ fn uploads_survive_a_cut_link_and_a_restart_and_nothing_goes_up_twice() {
     assert_eq!((r.sent, r.already_there, r.left), (0, 0, 0), "{r:?}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn the_trainer_mirrors_a_robots_data_only_under_its_own_name_and_folder() {
+    use ms3l_fleet::models::{ClosedIteration, ObjectRef};
+    let moto = Moto::start(&["a"]);
+    let dir = std::env::temp_dir().join(format!("ms3l-mirror-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let robot = dir.join("robot");
+    let data = datasets(&robot);
+    let a = Store::new(&config(&moto, "a", moto.port)).unwrap();
+    let trainer = Store::new(&config(&moto, "trainer", moto.port)).unwrap();
+    let mut journal = Journal::open(&robot.join("uplink")).unwrap();
+    journal::sync(&a, &mut journal, &data, "a").unwrap();
+    let closed = ms3l_fleet::models::closed_from_journal(&journal, "a", 0);
+    assert_eq!(closed.episodes.len(), 3);
+    let root = dir.join("trainer/robots/a");
+    let refused = |c: &ClosedIteration| {
+        let e = ms3l_fleet::mirror::mirror(&trainer, "a", c, &root).unwrap_err().to_string();
+        assert!(!dir.join("trainer/models").exists() && !dir.join("escaped.mcap").exists());
+        e
+    };
+    // A name that climbs out of the copy, a manifest naming another robot, a key under another
+    // prefix: each refused, nothing written outside.
+    let mut climbing = closed.clone();
+    climbing.episodes[0].name = "dn-0000/../../../../escaped.mcap".into();
+    assert!(refused(&climbing).contains("not a plain"), "{}", refused(&climbing));
+    let mut other = closed.clone();
+    other.robot = "b".into();
+    assert!(refused(&other).contains("names robot"));
+    let mut moved = closed.clone();
+    moved.episodes[0] = ObjectRef { name: "dn-0000/x.mcap".into(), ..closed.episodes[0].clone() };
+    assert!(refused(&moved).contains("has key"));
+    // The robot's own manifest: every episode lands in its folder with its index entry.
+    let r = ms3l_fleet::mirror::mirror(&trainer, "a", &closed, &root).unwrap();
+    assert_eq!((r.fetched, r.present), (3, 0));
+    let index = ms3l_formats::dataset::DatasetIndex::read(&root.join("datasets/dn-0000")).unwrap();
+    let mine = ms3l_formats::dataset::DatasetIndex::read(&data.join("dn-0000")).unwrap();
+    assert_eq!(index, mine);
+    let again = ms3l_fleet::mirror::mirror(&trainer, "a", &closed, &root).unwrap();
+    assert_eq!((again.fetched, again.present), (0, 3));
+    std::fs::remove_dir_all(&dir).unwrap();
+}

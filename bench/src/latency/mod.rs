@@ -388,18 +388,43 @@ mod join_tests {
 /// The shift of the emulator's reads against the driver's writes (see [`join`]).
 fn pairing_offset(base: &[(i64, u64, u64, u64)], reads: &[u64]) -> i64 {
     let frame_lines: Vec<usize> = (0..base.len()).filter(|&k| base[k].0 >= 0).collect();
-    (-8i64..=8)
+    let best = (-8i64..=8)
         .filter_map(|d| {
             let mut lags = Vec::with_capacity(frame_lines.len());
             for &k in &frame_lines {
-                let read = *reads.get(usize::try_from(k as i64 + d).ok()?)?;
+                // A frame whose read is not in the trace (the run's last) is skipped, as `join`
+                // skips it; one read before its write rules the shift out.
+                let Some(&read) = usize::try_from(k as i64 + d).ok().and_then(|j| reads.get(j))
+                else {
+                    continue;
+                };
                 lags.push(read.checked_sub(base[k].3)?);
             }
+            // Most frames must pair, or the shift only fits a remnant.
+            if lags.is_empty() || lags.len() * 2 < frame_lines.len() {
+                return None;
+            }
             lags.sort_unstable();
-            Some((lags.get(lags.len() / 2).copied().unwrap_or(0), d))
+            Some((lags[lags.len() / 2], d))
         })
-        .min()
-        .map_or(0, |(_, d)| d)
+        .min();
+    match best {
+        Some((_, d)) => {
+            if d.abs() == 8 {
+                tracing::warn!(
+                    shift = d,
+                    "driver and emulator traces paired at the edge of the search"
+                );
+            }
+            d
+        }
+        None => {
+            tracing::warn!(
+                "no shift pairs the driver's and the emulator's traces; paired as written"
+            );
+            0
+        }
+    }
 }
 
 /// Decisions as received, with their headers.

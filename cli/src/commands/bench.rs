@@ -183,7 +183,9 @@ pub fn run(what: Command) -> Result<ExitCode> {
                 .ok()
                 .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
                 .unwrap_or_default();
-            let md = ms3l_bench::all::markdown(&all, &date);
+            let old = std::fs::read_to_string(&report).unwrap_or_default();
+            let md =
+                ms3l_bench::all::with_kept_sections(&ms3l_bench::all::markdown(&all, &date), &old);
             std::fs::write(&report, &md).with_context(|| format!("write {}", report.display()))?;
             print!("{md}");
             Ok(ExitCode::SUCCESS)

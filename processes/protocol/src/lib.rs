@@ -197,8 +197,9 @@ impl Executor {
             dataset: fixed(&layout.root)?,
             ..Default::default()
         };
-        // A status from before this request must not be read as its outcome.
+        // A status or a model announced before this request must not be read as its outcome.
         while self.topics.trainer.receive()?.is_some() {}
+        while self.topics.model.receive()?.is_some() {}
         self.topics.control.publish_now(&closed)?;
         let (announce, status) =
             wait_model(&self.topics, self.model_version, iteration, self.limits.train, progress)?;

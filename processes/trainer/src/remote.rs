@@ -75,6 +75,12 @@ pub fn resume(store: &Store) -> Result<(u32, u64, Option<ModelManifest>)> {
     let current = get_json::<ModelManifest>(store, CURRENT_KEY)?;
     if let Some(c) = &current {
         version = version.max(c.version);
+        // A crash between rolling a model out and storing its iteration's decision: the rolled-out
+        // model is that decision (training the iteration again would answer it twice).
+        if c.iteration >= iteration {
+            put_json(store, &iteration_decision_key(c.iteration), c)?;
+            iteration = c.iteration + 1;
+        }
     }
     Ok((iteration, version + 1, current))
 }
@@ -84,14 +90,14 @@ fn ready(
     store: &Store,
     robots: &BTreeSet<String>,
     iteration: u32,
-) -> Result<Option<Vec<ClosedIteration>>> {
+) -> Result<Option<Vec<(String, ClosedIteration)>>, models::ModelError> {
     if robots.is_empty() {
         return Ok(None);
     }
     let mut out = Vec::new();
     for r in robots {
         match get_json::<ClosedIteration>(store, &models::closed_key(r, iteration))? {
-            Some(c) => out.push(c),
+            Some(c) => out.push((r.clone(), c)),
             None => return Ok(None),
         }
     }
@@ -115,6 +121,7 @@ pub fn run(
     let closed = bus.map(|b| b.subscribe("ms3l/*/closed")).transpose()?;
     let mut done = Vec::new();
     let mut next = Instant::now();
+    let mut seen: BTreeSet<String> = BTreeSet::new();
     while !stop.load(std::sync::atomic::Ordering::Relaxed) {
         if opts.max_trainings.is_some_and(|m| done.len() as u32 >= m) {
             break;
@@ -130,15 +137,46 @@ pub fn run(
             continue;
         }
         next = Instant::now() + opts.every;
-        let robots: BTreeSet<String> = match (&opts.robots, bus) {
-            (Some(list), _) => list.iter().cloned().collect(),
-            (None, Some(b)) => b.present_robots(Duration::from_millis(500))?,
-            (None, None) => BTreeSet::new(),
+        // Without --robots: every robot once present, kept (a robot whose link blinks is still
+        // waited for, so no iteration trains without it and hands it a model mid-recording).
+        if let (None, Some(b)) = (&opts.robots, bus) {
+            match b.present_robots(Duration::from_millis(500)) {
+                Ok(now) => {
+                    for r in now {
+                        if ms3l_fleet::journal::check_robot_id(&r).is_ok() && seen.insert(r.clone())
+                        {
+                            tracing::info!(robot = r, "robot present: followed from now on");
+                        }
+                    }
+                }
+                Err(e) => tracing::warn!("presence not read: {e}"),
+            }
+        }
+        let robots: BTreeSet<String> = match &opts.robots {
+            Some(list) => list.iter().cloned().collect(),
+            None => seen.clone(),
         };
-        let Some(data) = ready(store, &robots, iteration)? else { continue };
+        let data = match ready(store, &robots, iteration) {
+            Ok(Some(data)) => data,
+            Ok(None) => continue,
+            Err(e) => {
+                tracing::warn!(iteration, "closed iterations not read, retrying: {e}");
+                continue;
+            }
+        };
         let started = Instant::now();
-        let trained = train_iteration(opts, store, &data, iteration, version, current.as_ref())?;
-        put_json(store, &iteration_decision_key(iteration), &trained.manifest)?;
+        let trained =
+            match train_iteration(opts, store, &data, iteration, version, current.as_ref()) {
+                Ok(t) => t,
+                Err(e) => {
+                    tracing::warn!(iteration, "iteration not finished, retrying: {e:#}");
+                    continue;
+                }
+            };
+        if let Err(e) = put_json(store, &iteration_decision_key(iteration), &trained.manifest) {
+            tracing::warn!(iteration, "decision not stored, retrying the iteration: {e}");
+            continue;
+        }
         if let Some(b) = bus
             && let Err(e) = b.announce(bus::FLEET_MODEL, &trained.manifest)
         {
@@ -165,32 +203,60 @@ pub fn run(
 }
 
 /// Mirrors every robot's data of `iteration`, trains, scores, stores the model and decides its
-/// rollout. A training that fails is a decision too (version 0, not rolled out, the error as the
-/// reason), so the robots waiting for it go on with the running model.
+/// rollout. A training that fails, or data a robot put up that cannot be used (a digest that does
+/// not match, a manifest that names what it may not), is a decision too (version 0, not rolled out,
+/// the error as the reason), so the robots waiting for it go on with the running model. An error
+/// that may pass (the store unreachable) is returned, for the iteration to be tried again.
 fn train_iteration(
     opts: &RemoteOptions,
     store: &Store,
-    data: &[ClosedIteration],
+    data: &[(String, ClosedIteration)],
     iteration: u32,
     version: u64,
     current: Option<&ModelManifest>,
 ) -> Result<Trained> {
-    let robots: Vec<String> = data.iter().map(|c| c.robot.clone()).collect();
+    let robots: Vec<String> = data.iter().map(|(r, _)| r.clone()).collect();
+    let failed = |reason: String| ModelManifest {
+        version: 0,
+        iteration,
+        robots: robots.clone(),
+        samples: 0,
+        val_loss: None,
+        files: vec![],
+        heldout_skill: None,
+        heldout_omega_skill: None,
+        running_skill: None,
+        running_version: current.map_or(0, |c| c.version),
+        rolled_out: false,
+        reason,
+    };
     let (mut fetched, mut bytes) = (0, 0);
-    for c in data {
-        let root = opts.work.join("robots").join(&c.robot);
-        let r = ms3l_fleet::mirror::mirror(store, c, &root)
-            .with_context(|| format!("mirroring robot {}'s data", c.robot))?;
-        fetched += r.fetched;
-        bytes += r.bytes;
-        tracing::info!(
-            robot = c.robot,
-            iteration,
-            fetched = r.fetched,
-            bytes = r.bytes,
-            present = r.present,
-            "data mirrored"
-        );
+    for (robot, c) in data {
+        let root = opts.work.join("robots").join(robot);
+        match ms3l_fleet::mirror::mirror(store, robot, c, &root) {
+            Ok(r) => {
+                fetched += r.fetched;
+                bytes += r.bytes;
+                tracing::info!(
+                    robot,
+                    iteration,
+                    fetched = r.fetched,
+                    bytes = r.bytes,
+                    present = r.present,
+                    "data mirrored"
+                );
+            }
+            Err(ms3l_fleet::models::ModelError::Store(e)) if e.is_transient() => {
+                return Err(
+                    anyhow::Error::new(e).context(format!("mirroring robot {robot}'s data"))
+                );
+            }
+            Err(e) => {
+                tracing::error!(robot, iteration, "robot's data refused: {e}");
+                let why = format!("robot {robot}'s data refused: {e}");
+                return Ok(Trained { manifest: failed(why), fetched, bytes, seconds: 0.0 });
+            }
+        }
     }
     let layouts: Vec<RunLayout> =
         robots.iter().map(|r| RunLayout::new(opts.work.join("robots").join(r))).collect();
@@ -239,20 +305,6 @@ fn train_iteration(
         device: opts.device,
         iteration,
         require_learning: true,
-    };
-    let failed = |reason: String| ModelManifest {
-        version: 0,
-        iteration,
-        robots: robots.clone(),
-        samples: 0,
-        val_loss: None,
-        files: vec![],
-        heldout_skill: None,
-        heldout_omega_skill: None,
-        running_skill: None,
-        running_version: current.map_or(0, |c| c.version),
-        rolled_out: false,
-        reason,
     };
     let mut mean_label = None;
     let mut last_log = Instant::now();

@@ -196,21 +196,22 @@ fn uplink(args: &Args) -> Result<()> {
             continue;
         }
         next = Instant::now() + every;
-        let report = match journal::sync_until(&store, &mut journal, &datasets, &args.robot, || {
+        // One failed pass (a bad index, the journal's disk) must not stop the models below.
+        let report = journal::sync_until(&store, &mut journal, &datasets, &args.robot, || {
             let _ = pulse.beat();
             shutdown::requested()
-        }) {
-            Ok(r) => r,
-            Err(e) => {
-                tracing::warn!("uplink pass failed: {e}");
-                continue;
-            }
-        };
-        if report.sent > 0 {
+        })
+        .inspect_err(|e| tracing::warn!("uplink pass failed: {e}"))
+        .ok();
+        if let Some(report) = &report
+            && report.sent > 0
+        {
             tracing::info!(?report, "uplink pass");
-            announce(&bus, &bus::uploaded_key(&args.robot), &report);
+            announce(&bus, &bus::uploaded_key(&args.robot), report);
         }
-        if report.left == 0 {
+        // Closed only once every episode is up: one left behind (refused, unreadable) would be
+        // missing from the iteration's data.
+        if report.as_ref().is_some_and(|r| r.left == 0 && r.failed == 0) {
             while let Some(&i) = to_close.first() {
                 let closed = models::closed_from_journal(&journal, &args.robot, i);
                 let put = models::put_json(&store, &models::closed_key(&args.robot, i), &closed)
@@ -229,13 +230,21 @@ fn uplink(args: &Args) -> Result<()> {
                 announce(&bus, &bus::closed_key(&args.robot), &closed);
                 to_close.remove(&i);
             }
+        } else if !to_close.is_empty()
+            && let Some(r) = &report
+        {
+            tracing::warn!(
+                left = r.left,
+                failed = r.failed,
+                "iteration not closed: episodes not up yet"
+            );
         }
         let (Some(status), Some(model)) = (&status, &model) else { continue };
-        match follower.check(&store) {
-            Ok(Some((installed, m))) => {
-                tracing::info!(version = m.version, local = installed.local, dir = %installed.dir.display(), "fleet model installed");
-                // The status first, so whoever waits for the model finds it current.
-                status.publish_now(&TrainerStatus {
+        // The executor's subscribers are told of a model (installed now, or installed before it
+        // asked: a robot that joined late or restarted) and of a training that gave it none.
+        let tell_installed = |installed: &Installed, m: &ModelManifest| {
+            let told = status
+                .publish_now(&TrainerStatus {
                     iteration: m.iteration,
                     phase: TrainerPhase::Idle.raw(),
                     progress: 1.0,
@@ -244,8 +253,27 @@ fn uplink(args: &Args) -> Result<()> {
                     heldout_skill: m.heldout_skill.map_or(f32::NAN, |v| v as f32),
                     heldout_omega_skill: m.heldout_omega_skill.map_or(f32::NAN, |v| v as f32),
                     ..Default::default()
-                })?;
-                model.publish_now(&announcement(&installed, m.iteration)?)?;
+                })
+                .map_err(anyhow::Error::from)
+                .and_then(|_| Ok(model.publish_now(&announcement(installed, m.iteration)?)?));
+            if let Err(e) = told {
+                tracing::error!("model {} installed but not announced: {e:#}", m.version);
+            }
+        };
+        let tell_failed = |i: u32| {
+            let failed = TrainerStatus {
+                iteration: i,
+                phase: TrainerPhase::Failed.raw(),
+                ..Default::default()
+            };
+            if let Err(e) = status.publish_now(&failed) {
+                tracing::error!("training outcome not announced: {e}");
+            }
+        };
+        match follower.check(&store) {
+            Ok(Some((installed, m))) => {
+                tracing::info!(version = m.version, local = installed.local, dir = %installed.dir.display(), "fleet model installed");
+                tell_installed(&installed, &m);
                 if awaiting.is_some_and(|i| m.iteration >= i) {
                     awaiting = None;
                 }
@@ -268,6 +296,10 @@ fn uplink(args: &Args) -> Result<()> {
                     ModelError::Digest { version, .. } => *version,
                     _ => 0,
                 };
+                // The executor gets no model for what it waits for: it goes on with the running one.
+                if let Some(i) = awaiting.take() {
+                    tell_failed(i);
+                }
                 announce(
                     &bus,
                     &bus::robot_model_key(&args.robot),
@@ -282,9 +314,9 @@ fn uplink(args: &Args) -> Result<()> {
             }
             Err(e) => tracing::warn!("models not checked: {e}"),
         }
-        // A training that rolled nothing out: the executor goes on with the running model.
         if let Some(i) = awaiting {
             match models::get_json::<ModelManifest>(&store, &models::iteration_decision_key(i)) {
+                // A training that rolled nothing out: the executor goes on with the running model.
                 Ok(Some(d)) if !d.rolled_out => {
                     tracing::warn!(
                         iteration = i,
@@ -292,14 +324,20 @@ fn uplink(args: &Args) -> Result<()> {
                         reason = d.reason,
                         "no new model after this iteration"
                     );
-                    status.publish_now(&TrainerStatus {
-                        iteration: i,
-                        phase: TrainerPhase::Failed.raw(),
-                        ..Default::default()
-                    })?;
+                    tell_failed(i);
                     awaiting = None;
                 }
-                Ok(_) => {}
+                // Rolled out, and this robot already runs it or a later one (installed before the
+                // executor asked): announced again, so the executor does not wait for nothing.
+                Ok(Some(d)) => {
+                    if let Some((installed, m)) = follower.running()
+                        && m.version >= d.version
+                    {
+                        tell_installed(&installed, &m);
+                        awaiting = None;
+                    }
+                }
+                Ok(None) => {}
                 Err(e) => tracing::warn!("training outcome not read: {e}"),
             }
         }
