@@ -66,12 +66,15 @@ struct Line {
     key: String,
     sha256: String,
     bytes: u64,
+    /// An episode file a crash cut short (no index entry), put up as it was left.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    cut: bool,
 }
 
 /// What is up, read from the journal and appended to as uploads finish.
 pub struct Journal {
     path: PathBuf,
-    done: BTreeMap<String, (String, u64)>,
+    done: BTreeMap<String, (String, u64, bool)>,
 }
 
 fn io(path: &Path) -> impl Fn(std::io::Error) -> UplinkError + '_ {
@@ -92,7 +95,7 @@ impl Journal {
                 let torn = i + 1 == lines.len() && !text.ends_with('\n');
                 match serde_json::from_str::<Line>(l) {
                     Ok(line) if !torn => {
-                        done.insert(line.key, (line.sha256, line.bytes));
+                        done.insert(line.key, (line.sha256, line.bytes, line.cut));
                     }
                     // Without its newline a line is torn, even if it parses: cut it off, so the
                     // next record starts a line of its own.
@@ -118,12 +121,12 @@ impl Journal {
 
     /// `key` is up with digest `sha256`.
     pub fn is_done(&self, key: &str, sha256: &str) -> bool {
-        self.done.get(key).is_some_and(|(s, _)| s == sha256)
+        self.done.get(key).is_some_and(|(s, _, _)| s == sha256)
     }
 
-    /// Every journaled upload (key, SHA-256, bytes), by key.
-    pub fn uploads(&self) -> impl Iterator<Item = (&str, &str, u64)> {
-        self.done.iter().map(|(k, (s, b))| (k.as_str(), s.as_str(), *b))
+    /// Every journaled upload (key, SHA-256, bytes, whether a cut file), by key.
+    pub fn uploads(&self) -> impl Iterator<Item = (&str, &str, u64, bool)> {
+        self.done.iter().map(|(k, (s, b, c))| (k.as_str(), s.as_str(), *b, *c))
     }
 
     /// Uploads journaled.
@@ -136,9 +139,16 @@ impl Journal {
         self.done.is_empty()
     }
 
-    fn record(&mut self, key: &str, sha256: &str, bytes: u64) -> Result<(), UplinkError> {
-        let line = serde_json::to_string(&Line { key: key.into(), sha256: sha256.into(), bytes })
-            .map_err(|e| UplinkError::Io { path: self.path.clone(), source: e.into() })?;
+    fn record(
+        &mut self,
+        key: &str,
+        sha256: &str,
+        bytes: u64,
+        cut: bool,
+    ) -> Result<(), UplinkError> {
+        let line =
+            serde_json::to_string(&Line { key: key.into(), sha256: sha256.into(), bytes, cut })
+                .map_err(|e| UplinkError::Io { path: self.path.clone(), source: e.into() })?;
         let mut f = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
@@ -146,7 +156,7 @@ impl Journal {
             .map_err(io(&self.path))?;
         f.write_all(format!("{line}\n").as_bytes()).map_err(io(&self.path))?;
         f.sync_all().map_err(io(&self.path))?;
-        self.done.insert(key.into(), (sha256.into(), bytes));
+        self.done.insert(key.into(), (sha256.into(), bytes, cut));
         Ok(())
     }
 }
@@ -230,7 +240,7 @@ pub fn upload(store: &Store, journal: &mut Journal, up: &Upload) -> Result<Uploa
         && info.sha256.as_deref() == Some(sha.as_str())
         && store.head(&entry_key(&up.key))?.is_some()
     {
-        journal.record(&up.key, &sha, info.size)?;
+        journal.record(&up.key, &sha, info.size, false)?;
         return Ok(Uploaded::AlreadyThere);
     }
     let bytes = std::fs::read(&up.path).map_err(io(&up.path))?;
@@ -254,7 +264,7 @@ pub fn upload(store: &Store, journal: &mut Journal, up: &Upload) -> Result<Uploa
             found: format!("{info:?}"),
         }));
     }
-    journal.record(&up.key, &sha, bytes.len() as u64)?;
+    journal.record(&up.key, &sha, bytes.len() as u64, false)?;
     Ok(Uploaded::Sent { bytes: bytes.len() as u64 })
 }
 
@@ -329,6 +339,151 @@ pub fn sync_until(
     Ok(report)
 }
 
+/// The marker object beside a cut episode file: what was put up, and how much of it reads.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct CutMarker {
+    /// The file's name in its dataset folder.
+    pub file: String,
+    /// Its size as put up.
+    pub bytes: u64,
+    /// Its SHA-256.
+    pub sha256: String,
+    /// Frames the dataset reader reads before the cut (whole: image, depth and sample record).
+    pub frames: u64,
+    /// Why it has no index entry.
+    pub why: String,
+}
+
+/// The key of a cut file's marker.
+pub fn cut_key(key: &str) -> String {
+    format!("{key}.cut.json")
+}
+
+/// Episode files a crash cut short under `datasets`, not yet journaled: files no index names,
+/// in a folder where a later episode file exists (the recorder moved on) or, with `closing`, any
+/// (the executor closed the iteration, so nothing is being written). Returns (key, path).
+pub fn cut_files(
+    datasets: &Path,
+    robot: &str,
+    journal: &Journal,
+    closing: bool,
+) -> Result<Vec<(String, PathBuf)>, UplinkError> {
+    check_robot_id(robot)?;
+    let mut folders: Vec<PathBuf> = match std::fs::read_dir(datasets) {
+        Ok(entries) => {
+            entries.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_dir()).collect()
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(vec![]),
+        Err(e) => return Err(UplinkError::Io { path: datasets.into(), source: e }),
+    };
+    folders.sort();
+    let mut out = Vec::new();
+    for dir in folders {
+        let folder = dir.file_name().map_or(String::new(), |n| n.to_string_lossy().to_string());
+        let files = ms3l_formats::dataset::episode_files_with_digests(&dir)?;
+        let newest = files.iter().map(|(f, _)| f.as_str()).max().unwrap_or("").to_string();
+        for (file, digest) in &files {
+            if digest.is_some() || !(closing || file.as_str() < newest.as_str()) {
+                continue;
+            }
+            let key = format!("robots/{robot}/datasets/{folder}/{file}");
+            if !journal.done.contains_key(&key) {
+                out.push((key, dir.join(file)));
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Puts a cut episode file up as it was left (the dataset reader and MCAP's stream reader read
+/// the frames before the cut), its [`CutMarker`] first, and journals it marked `cut`.
+pub fn upload_cut(
+    store: &Store,
+    journal: &mut Journal,
+    key: &str,
+    path: &Path,
+) -> Result<Uploaded, UplinkError> {
+    let bytes = std::fs::read(path).map_err(io(path))?;
+    let sha = ms3l_formats::digest::sha256_hex(&bytes);
+    if let Some(info) = store.head(key)?
+        && info.sha256.as_deref() == Some(sha.as_str())
+        && store.head(&cut_key(key))?.is_some()
+    {
+        journal.record(key, &sha, info.size, true)?;
+        return Ok(Uploaded::AlreadyThere);
+    }
+    let frames = ms3l_formats::dataset::EpisodeMessages::new(&bytes)
+        .map_while(Result::ok)
+        // A frame is whole once its sample record (written last, after image and depth) is in.
+        .filter(|m| &*m.topic == ms3l_formats::dataset::SAMPLE_TOPIC)
+        .count() as u64;
+    let file = path.file_name().map_or(String::new(), |n| n.to_string_lossy().to_string());
+    let marker = CutMarker {
+        file,
+        bytes: bytes.len() as u64,
+        sha256: sha.clone(),
+        frames,
+        why: "no index entry: the recorder stopped before it closed the file".into(),
+    };
+    let text = serde_json::to_vec_pretty(&marker)
+        .map_err(|e| UplinkError::Io { path: path.into(), source: e.into() })?;
+    store.put(&cut_key(key), &text, &ms3l_formats::digest::sha256_hex(&text))?;
+    store.put(key, &bytes, &sha)?;
+    let up = store.head(key)?;
+    if !up
+        .as_ref()
+        .is_some_and(|i| i.sha256.as_deref() == Some(sha.as_str()) && i.size == bytes.len() as u64)
+    {
+        return Err(UplinkError::Store(StoreError::Digest {
+            key: key.into(),
+            expected: sha,
+            found: format!("{up:?}"),
+        }));
+    }
+    tracing::warn!(key, frames, "cut episode file put up as it was left");
+    journal.record(key, &sha, bytes.len() as u64, true)?;
+    Ok(Uploaded::Sent { bytes: bytes.len() as u64 })
+}
+
+/// Puts every cut file [`cut_files`] finds, counted into `report` as [`sync`] counts.
+pub fn sync_cut(
+    store: &Store,
+    journal: &mut Journal,
+    datasets: &Path,
+    robot: &str,
+    closing: bool,
+    report: &mut SyncReport,
+) -> Result<(), UplinkError> {
+    let todo = cut_files(datasets, robot, journal, closing)?;
+    for (i, (key, path)) in todo.iter().enumerate() {
+        match upload_cut(store, journal, key, path) {
+            Ok(Uploaded::Sent { bytes }) => {
+                report.sent += 1;
+                report.bytes += bytes;
+            }
+            Ok(Uploaded::AlreadyThere) => report.already_there += 1,
+            Err(UplinkError::Store(e)) if e.is_transient() => {
+                tracing::warn!(key, "store unreachable, retrying later: {e}");
+                report.left += (todo.len() - i) as u64;
+                break;
+            }
+            Err(e @ (UplinkError::Store(_) | UplinkError::Io { .. })) => {
+                tracing::warn!(key, "cut file not uploaded: {e}");
+                report.failed += 1;
+            }
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+impl Journal {
+    fn record_for_test(&mut self, key: &str, sha256: &str, bytes: u64) -> Result<(), UplinkError> {
+        self.record(key, sha256, bytes, false)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -338,7 +493,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("ms3l-journal-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         let mut j = Journal::open(&dir).unwrap();
-        j.record("robots/a/x", "aa", 3).unwrap();
+        j.record_for_test("robots/a/x", "aa", 3).unwrap();
         // A crash mid-write leaves half a line.
         let path = dir.join(JOURNAL_FILE);
         let mut f = std::fs::OpenOptions::new().append(true).open(&path).unwrap();
@@ -347,7 +502,7 @@ mod tests {
         let mut j = Journal::open(&dir).unwrap();
         assert!(j.is_done("robots/a/x", "aa") && !j.is_done("robots/a/x", "bb"));
         assert_eq!(j.len(), 1);
-        j.record("robots/a/y", "cc", 4).unwrap();
+        j.record_for_test("robots/a/y", "cc", 4).unwrap();
         let j = Journal::open(&dir).unwrap();
         assert!(j.is_done("robots/a/y", "cc"), "a record after a torn line reads");
         // A whole line without its newline is torn too: cut, so the next record is a line of
@@ -355,7 +510,7 @@ mod tests {
         std::fs::write(&path, "{\"key\":\"k\",\"sha256\":\"s\",\"bytes\":1}").unwrap();
         let mut j = Journal::open(&dir).unwrap();
         assert!(j.is_empty());
-        j.record("k2", "s2", 1).unwrap();
+        j.record_for_test("k2", "s2", 1).unwrap();
         assert!(Journal::open(&dir).unwrap().is_done("k2", "s2"));
         std::fs::write(&path, "garbage\n{\"key\":\"k\",\"sha256\":\"s\",\"bytes\":1}\n").unwrap();
         let err = Journal::open(&dir).err().unwrap().to_string();

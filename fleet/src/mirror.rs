@@ -55,6 +55,26 @@ pub fn mirror(
             return Err(refuse(format!("episode {} has key {:?}", ep.name, ep.key)));
         }
         let dir: PathBuf = root.join("datasets").join(folder);
+        if ep.cut {
+            // No index entry: the file goes in as it was left, and the reader recovers its frames.
+            let local = dir.join(file);
+            if std::fs::read(&local).is_ok_and(|b| crate::sigv4::sha256_hex(&b) == ep.sha256) {
+                report.present += 1;
+                continue;
+            }
+            let bytes = store.get(&ep.key)?.ok_or_else(|| ModelError::Missing(ep.key.clone()))?;
+            let found = crate::sigv4::sha256_hex(&bytes);
+            if found != ep.sha256 {
+                return Err(refuse(format!(
+                    "cut file {} has SHA-256 {found}, listed {}",
+                    ep.name, ep.sha256
+                )));
+            }
+            write_atomic(&local, &bytes)?;
+            report.fetched += 1;
+            report.bytes += bytes.len() as u64;
+            continue;
+        }
         let mut index = index_of(&dir);
         if index.episodes.iter().any(|e| e.file == file && e.sha256.as_deref() == Some(&ep.sha256))
             && dir.join(file).is_file()

@@ -30,6 +30,10 @@ pub struct ObjectRef {
     pub sha256: String,
     /// Size in bytes.
     pub bytes: u64,
+    /// An episode file a crash cut short: no index entry, a marker beside it instead
+    /// (`ms3l_fleet::journal::CutMarker`); the dataset reader reads the frames before the cut.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub cut: bool,
 }
 
 /// A robot's data after one of its iterations closed: every episode it has put up so far.
@@ -255,7 +259,7 @@ pub fn upload_model(store: &Store, version: u64, dir: &Path) -> Result<Vec<Objec
         let sha256 = crate::sigv4::sha256_hex(&bytes);
         let key = model_file_key(version, &name);
         store.put(&key, &bytes, &sha256)?;
-        out.push(ObjectRef { name, key, sha256, bytes: bytes.len() as u64 });
+        out.push(ObjectRef { name, key, sha256, bytes: bytes.len() as u64, cut: false });
     }
     Ok(out)
 }
@@ -396,9 +400,15 @@ pub fn closed_from_journal(
     let prefix = format!("robots/{robot}/datasets/");
     let episodes = journal
         .uploads()
-        .filter_map(|(key, sha256, bytes)| {
+        .filter_map(|(key, sha256, bytes, cut)| {
             let name = key.strip_prefix(&prefix)?;
-            Some(ObjectRef { name: name.into(), key: key.into(), sha256: sha256.into(), bytes })
+            Some(ObjectRef {
+                name: name.into(),
+                key: key.into(),
+                sha256: sha256.into(),
+                bytes,
+                cut,
+            })
         })
         .collect();
     ClosedIteration { robot: robot.into(), iteration, episodes }

@@ -154,3 +154,99 @@ fn the_trainer_mirrors_a_robots_data_only_under_its_own_name_and_folder() {
     assert_eq!((again.fetched, again.present), (0, 3));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// One 32×32 frame's record (label varying with `i`).
+fn record(i: u64) -> ms3l_formats::sample::SampleRecord {
+    use ms3l_formats::sample::{LabelSource, SampleRecord};
+    let v = (i as f32 * 0.1).sin();
+    SampleRecord {
+        frame_seq: i,
+        stamp_ns: 1_000_000_000 + i * 33_333_333,
+        mode: "teleop".into(),
+        label: [v, -v],
+        label_source: LabelSource::Human,
+        human: Some([v, -v]),
+        human_from: None,
+        sensor: [1.0, 0.0],
+        sensor_state: "DepthForward".into(),
+        sensor_reason: "Clear".into(),
+        nav: None,
+        executed: [v, -v],
+        executed_source: "human".into(),
+        p_record: None,
+        deviation: None,
+        sonar_m: [Some(1.5), None],
+    }
+}
+
+#[test]
+fn a_file_a_crash_cut_short_goes_up_marked_and_the_trainer_reads_its_frames() {
+    use ms3l_formats::dataset::{Frame, SampleSet};
+    let moto = Moto::start(&["a"]);
+    let dir = std::env::temp_dir().join(format!("ms3l-cut-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let folder = dir.join("robot/datasets/dn-0000");
+    let write = |frames: u64, finish: bool| {
+        let mut w = DatasetWriter::open(&folder).unwrap();
+        w.set_chunk_bytes(16 << 10);
+        let mut ep = w.begin(EpisodeMeta { mode: "teleop".into(), ..Default::default() }).unwrap();
+        let depth = vec![2.5f32; 16];
+        for i in 0..frames {
+            let img: Vec<u8> =
+                (0..32 * 32 * 3).map(|k| ((k as u64 * 7 + i * 13) % 251) as u8).collect();
+            let r = record(i);
+            let f = Frame {
+                image: &img,
+                image_size: (32, 32),
+                depth: Some((&depth, (4, 4))),
+                record: &r,
+            };
+            ep.write(&f).unwrap();
+        }
+        if finish {
+            w.finish(ep).unwrap();
+        } else {
+            // The recorder died: no index entry, and the file ends mid-chunk.
+            let path = ep.path().to_path_buf();
+            drop(ep);
+            let bytes = std::fs::read(&path).unwrap();
+            std::fs::write(&path, &bytes[..bytes.len() * 3 / 4]).unwrap();
+        }
+    };
+    write(60, false);
+    write(10, true);
+    let data = dir.join("robot/datasets");
+    let a = Store::new(&config(&moto, "a", moto.port)).unwrap();
+    let trainer = Store::new(&config(&moto, "trainer", moto.port)).unwrap();
+    let mut journal = Journal::open(&dir.join("robot/uplink")).unwrap();
+    let mut report = journal::sync(&a, &mut journal, &data, "a").unwrap();
+    assert_eq!(report.sent, 1, "the closed episode");
+    journal::sync_cut(&a, &mut journal, &data, "a", false, &mut report).unwrap();
+    assert_eq!((report.sent, report.failed), (2, 0), "the cut one too: the recorder moved on");
+    let key = "robots/a/datasets/dn-0000/episode-0000.mcap";
+    let marker: journal::CutMarker =
+        serde_json::from_slice(&trainer.get(&journal::cut_key(key)).unwrap().unwrap()).unwrap();
+    let on_robot = SampleSet::load(std::slice::from_ref(&folder), 32).unwrap();
+    assert!(marker.frames > 0 && marker.frames < 60, "{marker:?}");
+    assert_eq!(
+        on_robot.len() as u64,
+        marker.frames + 10,
+        "the marker counts what the reader reads"
+    );
+    // Journaled once, marked: a further pass, even closing, sends nothing.
+    let mut again = journal::SyncReport::default();
+    journal::sync_cut(&a, &mut journal, &data, "a", true, &mut again).unwrap();
+    assert_eq!(again.sent + again.already_there, 0);
+    let closed = ms3l_fleet::models::closed_from_journal(&journal, "a", 0);
+    assert_eq!(closed.episodes.iter().filter(|e| e.cut).count(), 1);
+    // The trainer's copy reads the same frames.
+    let root = dir.join("trainer/robots/a");
+    let r = ms3l_fleet::mirror::mirror(&trainer, "a", &closed, &root).unwrap();
+    assert_eq!(r.fetched, 2);
+    let mirrored = SampleSet::load(&[root.join("datasets/dn-0000")], 32).unwrap();
+    assert_eq!(
+        (mirrored.len(), mirrored.labels.clone()),
+        (on_robot.len(), on_robot.labels.clone())
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

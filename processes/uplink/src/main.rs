@@ -201,6 +201,13 @@ fn uplink(args: &Args) -> Result<()> {
             let _ = pulse.beat();
             shutdown::requested()
         })
+        .and_then(|mut r| {
+            // Files a crash cut short: those the recorder moved on from, and at an iteration's
+            // close every unindexed one.
+            let closing = !to_close.is_empty();
+            journal::sync_cut(&store, &mut journal, &datasets, &args.robot, closing, &mut r)?;
+            Ok(r)
+        })
         .inspect_err(|e| tracing::warn!("uplink pass failed: {e}"))
         .ok();
         if let Some(report) = &report
