@@ -19,16 +19,22 @@ use std::time::Duration;
 use zenoh::Wait;
 
 /// Where this process joins Zenoh: a native Zenoh configuration file (JSON5, for TLS, a router,
-/// credentials), then these flags on top of it.
-#[derive(Debug, Clone, Default)]
+/// credentials), then these flags on top of it; the flags of every process on Zenoh
+/// (`#[command(flatten)]`).
+#[derive(Debug, Clone, Default, clap::Args)]
 pub struct BusFlags {
-    /// A Zenoh configuration file (`--zenoh-config`).
+    /// A Zenoh configuration file (JSON5: TLS, a router, credentials).
+    #[arg(long = "zenoh-config")]
     pub config: Option<PathBuf>,
-    /// `peer` (default), `client` or `router` (`--zenoh-mode`).
+    /// Zenoh mode: peer (default), client or router.
+    #[arg(long = "zenoh-mode")]
     pub mode: Option<String>,
-    /// Endpoints to connect to, e.g. `tcp/10.0.0.5:7447`, `tls/trainer.lab:7447`.
+    /// A Zenoh endpoint to connect to (repeatable), e.g. `tcp/10.0.0.5:7447`; turns multicast
+    /// scouting off.
+    #[arg(long = "zenoh-connect")]
     pub connect: Vec<String>,
-    /// Endpoints to listen on.
+    /// A Zenoh endpoint to listen on (repeatable), e.g. `tcp/0.0.0.0:7447`.
+    #[arg(long = "zenoh-listen")]
     pub listen: Vec<String>,
 }
 

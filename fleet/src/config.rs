@@ -75,16 +75,21 @@ pub enum ConfigError {
     },
 }
 
-/// What the command line gave (each `None` when not given).
-#[derive(Debug, Clone, Default)]
+/// What the command line gave (each `None` when not given); the flags of every process that
+/// reaches the store (`#[command(flatten)]`).
+#[derive(Debug, Clone, Default, clap::Args)]
 pub struct StoreFlags {
-    /// `--s3-endpoint`.
+    /// Store endpoint, e.g. `http://minio.lab:9000` (else MS3L_S3_ENDPOINT or the file).
+    #[arg(long = "s3-endpoint")]
     pub endpoint: Option<String>,
-    /// `--s3-bucket`.
+    /// Bucket (else MS3L_S3_BUCKET or the file).
+    #[arg(long = "s3-bucket")]
     pub bucket: Option<String>,
-    /// `--s3-region`.
+    /// Region the signature names (else MS3L_S3_REGION, the file, or us-east-1).
+    #[arg(long = "s3-region")]
     pub region: Option<String>,
-    /// `--store-config FILE`.
+    /// A TOML file with a `[store]` table (endpoint, bucket, region, access_key, secret_key).
+    #[arg(long = "store-config")]
     pub file: Option<PathBuf>,
 }
 

@@ -188,6 +188,19 @@ pub fn check_robot_id(robot: &str) -> Result<(), UplinkError> {
     if ok { Ok(()) } else { Err(UplinkError::RobotId(robot.into())) }
 }
 
+/// The folders under `datasets`, sorted (none when it does not exist yet).
+fn dataset_folders(datasets: &Path) -> Result<Vec<PathBuf>, UplinkError> {
+    let mut folders: Vec<PathBuf> = match std::fs::read_dir(datasets) {
+        Ok(entries) => {
+            entries.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_dir()).collect()
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(vec![]),
+        Err(e) => return Err(UplinkError::Io { path: datasets.into(), source: e }),
+    };
+    folders.sort();
+    Ok(folders)
+}
+
 /// The closed episodes under `datasets` (`<datasets>/<folder>/index.json`) not yet in `journal`,
 /// in folder and index order.
 pub fn pending(
@@ -196,15 +209,8 @@ pub fn pending(
     journal: &Journal,
 ) -> Result<Vec<Upload>, UplinkError> {
     check_robot_id(robot)?;
-    let mut folders: Vec<PathBuf> = match std::fs::read_dir(datasets) {
-        Ok(entries) => entries
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.join(INDEX_FILE).is_file())
-            .collect(),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(vec![]),
-        Err(e) => return Err(UplinkError::Io { path: datasets.into(), source: e }),
-    };
-    folders.sort();
+    let folders: Vec<PathBuf> =
+        dataset_folders(datasets)?.into_iter().filter(|p| p.join(INDEX_FILE).is_file()).collect();
     let mut out = Vec::new();
     for dir in folders {
         let folder = dir.file_name().map_or(String::new(), |n| n.to_string_lossy().to_string());
@@ -369,14 +375,7 @@ pub fn cut_files(
     closing: bool,
 ) -> Result<Vec<(String, PathBuf)>, UplinkError> {
     check_robot_id(robot)?;
-    let mut folders: Vec<PathBuf> = match std::fs::read_dir(datasets) {
-        Ok(entries) => {
-            entries.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_dir()).collect()
-        }
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(vec![]),
-        Err(e) => return Err(UplinkError::Io { path: datasets.into(), source: e }),
-    };
-    folders.sort();
+    let folders = dataset_folders(datasets)?;
     let mut out = Vec::new();
     for dir in folders {
         let folder = dir.file_name().map_or(String::new(), |n| n.to_string_lossy().to_string());

@@ -131,12 +131,7 @@ pub(super) struct Ros2Client {
 impl Ros2Client {
     /// Starts it; `ms3l` is the `ms3l` executable in `target/release` of the checkout.
     pub(super) fn start(ms3l: &std::path::Path) -> Result<Self> {
-        let root = ms3l
-            .parent()
-            .and_then(|p| p.parent())
-            .and_then(|p| p.parent())
-            .map(PathBuf::from)
-            .unwrap_or_default();
+        let root = checkout(ms3l);
         let python = root.join(".venv-ros2/bin/python");
         let script = root.join("tests/ros2/listen.py");
         anyhow::ensure!(
@@ -214,6 +209,12 @@ fn process_cpu(launch_log: &std::path::Path, name: &str) -> Option<f64> {
     (alive > 0.0).then(|| (utime + stime) / hz / alive)
 }
 
+/// The checkout `ms3l` (its `target/release/ms3l`) was built in: where the tests' venvs and
+/// scripts are.
+fn checkout(ms3l: &std::path::Path) -> PathBuf {
+    ms3l.ancestors().nth(3).map(PathBuf::from).unwrap_or_default()
+}
+
 /// The S3 server of the `uplink` variant: `moto` in server mode from `.venv-fleet` (`make
 /// fleet-venv`), set up by `tests/fleet/moto_setup.py` with a robot `bench` whose credentials go
 /// into `<dir>/store.toml`. It runs on the same machine, so its CPU is part of the load (on a robot
@@ -226,12 +227,7 @@ pub(super) struct S3Server {
 impl S3Server {
     /// Starts it and writes `<dir>/store.toml`.
     pub(super) fn start(ms3l: &std::path::Path, dir: &std::path::Path) -> Result<Self> {
-        let root = ms3l
-            .parent()
-            .and_then(|p| p.parent())
-            .and_then(|p| p.parent())
-            .map(PathBuf::from)
-            .unwrap_or_default();
+        let root = checkout(ms3l);
         let python = root.join(".venv-fleet/bin/python");
         let setup = root.join("tests/fleet/moto_setup.py");
         anyhow::ensure!(

@@ -47,30 +47,12 @@ struct Args {
     /// With --remote: the working folder (mirrored data, checkpoints); default `fleet-work`.
     #[arg(long, default_value = "fleet-work")]
     work: PathBuf,
-    /// With --remote: store endpoint (else MS3L_S3_ENDPOINT or the file).
-    #[arg(long)]
-    s3_endpoint: Option<String>,
-    /// With --remote: bucket (else MS3L_S3_BUCKET or the file).
-    #[arg(long)]
-    s3_bucket: Option<String>,
-    /// With --remote: region (else MS3L_S3_REGION, the file, or us-east-1).
-    #[arg(long)]
-    s3_region: Option<String>,
-    /// With --remote: a TOML file with a `[store]` table.
-    #[arg(long)]
-    store_config: Option<PathBuf>,
-    /// With --remote: a Zenoh configuration file (JSON5: TLS, a router).
-    #[arg(long)]
-    zenoh_config: Option<PathBuf>,
-    /// With --remote: Zenoh mode (peer, client, router).
-    #[arg(long)]
-    zenoh_mode: Option<String>,
-    /// With --remote: a Zenoh endpoint to connect to (repeatable).
-    #[arg(long)]
-    zenoh_connect: Vec<String>,
-    /// With --remote: a Zenoh endpoint to listen on (repeatable), e.g. `tcp/0.0.0.0:7447`.
-    #[arg(long)]
-    zenoh_listen: Vec<String>,
+    // With --remote: where the store is (its credentials from the environment or the file).
+    #[command(flatten)]
+    store: ms3l_fleet::config::StoreFlags,
+    // With --remote: where Zenoh is.
+    #[command(flatten)]
+    bus: ms3l_fleet::bus::BusFlags,
     /// With --remote: no Zenoh (needs --robots; the store is polled).
     #[arg(long)]
     no_zenoh: bool,
@@ -84,29 +66,15 @@ struct Args {
 
 /// `--remote`: the trainer on a workstation (`ms3l_trainer::remote`).
 fn remote(args: &Args, profile: Profile) -> Result<()> {
-    use ms3l_fleet::bus::{Bus, BusFlags};
-    use ms3l_fleet::config::{StoreConfig, StoreFlags};
-    let flags = StoreFlags {
-        endpoint: args.s3_endpoint.clone(),
-        bucket: args.s3_bucket.clone(),
-        region: args.s3_region.clone(),
-        file: args.store_config.clone(),
-    };
-    let config = StoreConfig::resolve(&flags, |k| std::env::var(k).ok())?;
+    use ms3l_fleet::bus::Bus;
+    use ms3l_fleet::config::StoreConfig;
+    let config = StoreConfig::resolve(&args.store, |k| std::env::var(k).ok())?;
     let store = ms3l_fleet::store::Store::new(&config)?;
     let bus = if args.no_zenoh {
         anyhow::ensure!(!args.robots.is_empty(), "--no-zenoh needs --robots: presence is on Zenoh");
         None
     } else {
-        Some(
-            Bus::open(&BusFlags {
-                config: args.zenoh_config.clone(),
-                mode: args.zenoh_mode.clone(),
-                connect: args.zenoh_connect.clone(),
-                listen: args.zenoh_listen.clone(),
-            })
-            .context("joining Zenoh")?,
-        )
+        Some(Bus::open(&args.bus).context("joining Zenoh")?)
     };
     let opts = ms3l_trainer::remote::RemoteOptions {
         robots: (!args.robots.is_empty()).then(|| args.robots.clone()),

@@ -41,31 +41,10 @@ struct Args {
     /// journal goes in `uplink/`); default `$MS3L_RUN_DIR`.
     #[arg(long)]
     run_dir: Option<PathBuf>,
-    /// Store endpoint, e.g. `http://minio.lab:9000` (else MS3L_S3_ENDPOINT or the file).
-    #[arg(long)]
-    s3_endpoint: Option<String>,
-    /// Bucket (else MS3L_S3_BUCKET or the file).
-    #[arg(long)]
-    s3_bucket: Option<String>,
-    /// Region the signature names (else MS3L_S3_REGION, the file, or us-east-1).
-    #[arg(long)]
-    s3_region: Option<String>,
-    /// A TOML file with a `[store]` table (endpoint, bucket, region, access_key, secret_key).
-    #[arg(long)]
-    store_config: Option<PathBuf>,
-    /// A Zenoh configuration file (JSON5: TLS, a router, credentials).
-    #[arg(long)]
-    zenoh_config: Option<PathBuf>,
-    /// Zenoh mode: peer, client or router.
-    #[arg(long)]
-    zenoh_mode: Option<String>,
-    /// A Zenoh endpoint to connect to (repeatable), e.g. `tcp/10.0.0.5:7447`; turns multicast
-    /// scouting off.
-    #[arg(long)]
-    zenoh_connect: Vec<String>,
-    /// A Zenoh endpoint to listen on (repeatable).
-    #[arg(long)]
-    zenoh_listen: Vec<String>,
+    #[command(flatten)]
+    store: StoreFlags,
+    #[command(flatten)]
+    bus: BusFlags,
     /// No Zenoh at all: no presence, no announcements (the trainer finds the data by looking at
     /// the store).
     #[arg(long)]
@@ -110,15 +89,6 @@ fn announcement(i: &Installed, iteration: u32) -> Result<ModelAnnounce> {
     })
 }
 
-fn bus_flags(args: &Args) -> BusFlags {
-    BusFlags {
-        config: args.zenoh_config.clone(),
-        mode: args.zenoh_mode.clone(),
-        connect: args.zenoh_connect.clone(),
-        listen: args.zenoh_listen.clone(),
-    }
-}
-
 fn uplink(args: &Args) -> Result<()> {
     journal::check_robot_id(&args.robot)?;
     let run_dir = match &args.run_dir {
@@ -132,13 +102,7 @@ fn uplink(args: &Args) -> Result<()> {
     if args.rollback {
         return roll_back(args, &mut follower);
     }
-    let flags = StoreFlags {
-        endpoint: args.s3_endpoint.clone(),
-        bucket: args.s3_bucket.clone(),
-        region: args.s3_region.clone(),
-        file: args.store_config.clone(),
-    };
-    let config = StoreConfig::resolve(&flags, |k| std::env::var(k).ok())?;
+    let config = StoreConfig::resolve(&args.store, |k| std::env::var(k).ok())?;
     let store = Store::new(&config)?;
     let datasets = run_dir.join("datasets");
     let mut journal = Journal::open(&state_dir)?;
@@ -164,11 +128,8 @@ fn uplink(args: &Args) -> Result<()> {
     } else {
         (None, None)
     };
-    let bus = if args.no_zenoh {
-        None
-    } else {
-        Some(Bus::open(&bus_flags(args)).context("joining Zenoh")?)
-    };
+    let bus =
+        if args.no_zenoh { None } else { Some(Bus::open(&args.bus).context("joining Zenoh")?) };
     let _presence = bus.as_ref().map(|b| b.declare_present(&args.robot)).transpose()?;
     let fleet_models = bus.as_ref().map(|b| b.subscribe(bus::FLEET_MODEL)).transpose()?;
     let every = Duration::from_secs_f64(args.every_s.max(0.1));
@@ -361,7 +322,7 @@ fn roll_back(args: &Args, follower: &mut ModelFollower) -> Result<()> {
     let model = ipc.publisher::<ModelAnnounce>()?;
     model.publish_now(&announcement(&installed, m.iteration)?)?;
     if !args.no_zenoh
-        && let Ok(b) = Bus::open(&bus_flags(args))
+        && let Ok(b) = Bus::open(&args.bus)
     {
         let msg = RobotModelMsg {
             robot: args.robot.clone(),
