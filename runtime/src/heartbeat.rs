@@ -18,17 +18,18 @@ pub struct Pulse {
 }
 
 impl Pulse {
-    /// Joins `health/heartbeat` and beats once (the process is alive from here on).
+    /// Joins `health/heartbeat`, without beating: the first beat comes from the first turn of
+    /// the main loop, so the launcher counts the heartbeat timeout from the moment the process
+    /// works, and what it does before (opening its topics and devices) falls under its start-up
+    /// limit instead.
     pub fn start(ipc: &Ipc) -> Result<Self, IpcError> {
-        let mut pulse = Self {
+        Ok(Self {
             publisher: ipc.publisher::<Heartbeat>()?,
             beat: Heartbeat { pid: std::process::id(), beat: 0 },
             last: None,
             // Twice per period, so a loop that wakes late once still beats in time.
             every: Duration::from_millis(Heartbeat::PERIOD_MS / 2),
-        };
-        pulse.beat()?;
-        Ok(pulse)
+        })
     }
 
     /// Publishes a beat unless one went out less than half a period ago. Cheap enough for every

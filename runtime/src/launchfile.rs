@@ -18,7 +18,9 @@
 //! max_restarts = 3             # restarts in a row; one that then runs `stable_s` starts over
 //! stable_s = 60
 //! ready = { topic = "camera/left" }   # its first sample; absent: ready once started
-//! heartbeat_ms = 500           # no beat on health/heartbeat this long: killed, restarted per policy
+//! heartbeat_ms = 500           # silent this long after its first beat: hung, killed, restarted
+//!                              # (default: its kind's, see `default_heartbeat_ms`; 0: not watched)
+//! startup_ms = 20000           # longest from a (re)start to its first beat (default: the ready timeout)
 //!
 //! [[process]]
 //! name = "inference"
@@ -84,11 +86,18 @@ pub struct ProcessSpec {
     /// for faults hours apart.
     #[serde(default = "default_stable_s")]
     pub stable_s: f64,
-    /// Liveness: the process beats on `health/heartbeat` (`ms3l_runtime::heartbeat`); silent
-    /// this long (ms) once it has beaten, or this long past `ready`'s timeout before its first
-    /// beat, it counts as hung: SIGKILL, then its restart policy. `None`: not watched.
+    /// Liveness: the process beats on `health/heartbeat` (`ms3l_runtime::heartbeat`) from its
+    /// main loop; silent this long (ms) after its first beat it counts as hung: SIGKILL, then its
+    /// restart policy. Left out of the file, an ms3l process gets its kind's timeout
+    /// ([`default_heartbeat_ms`]); `0` in the file turns liveness off. After parsing, `None`
+    /// means not watched.
     #[serde(default)]
     pub heartbeat_ms: Option<u64>,
+    /// The longest (ms) a watched process may take from its (re)start to its first beat: start-up
+    /// (opening devices, loading networks, joining the domain) is not a hang. `None`: the launch's
+    /// ready timeout.
+    #[serde(default)]
+    pub startup_ms: Option<u64>,
     /// Readiness; `None`: ready once started.
     #[serde(default)]
     pub ready: Option<Ready>,
@@ -126,6 +135,24 @@ fn default_stable_s() -> f64 {
 /// The shortest heartbeat timeout a launch file may ask for: two beat periods, so one late wake-up
 /// of a loaded machine is not a hang.
 pub const MIN_HEARTBEAT_MS: u64 = 2 * ms3l_schemas::Heartbeat::PERIOD_MS;
+
+/// The heartbeat timeout (ms) of a process whose launch entry has no `heartbeat_ms`, by its
+/// command's file name: every ms3l process beats from its main loop, so none runs unwatched by
+/// default (a hung base driver would leave the Create 2 driving its last speed). `None` for any
+/// other command, which does not beat. The numbers: a driver's is a few of its loop's longest
+/// waits; the base driver's is its stop promise (the wheels at zero within a second, with the
+/// restart); the trainer's and the uplink's cover one long step of their work.
+pub fn default_heartbeat_ms(command: &str) -> Option<u64> {
+    let name = std::path::Path::new(command).file_name()?.to_str()?;
+    Some(match name {
+        "ms3l-base" => 300,
+        "ms3l-sim" | "ms3l-camera" | "ms3l-ultrasonic" | "ms3l-teleop" => 1000,
+        "ms3l-visualizer" => 2000,
+        "ms3l-inference" | "ms3l-recorder" | "ms3l-ros2" => 3000,
+        "ms3l-trainer" | "ms3l-uplink" => 120_000,
+        _ => return None,
+    })
+}
 
 /// `[launch]`.
 #[derive(Debug, Clone, PartialEq, serde::Deserialize)]
@@ -273,7 +300,7 @@ impl LaunchFile {
             line,
             why,
         };
-        let file: LaunchToml = toml::from_str(text).map_err(|e| {
+        let mut file: LaunchToml = toml::from_str(text).map_err(|e| {
             invalid(e.span().map_or(0, |s| line_of(text, s.start)), e.message().to_string())
         })?;
         if file.process.is_empty() {
@@ -315,12 +342,22 @@ impl LaunchFile {
                 ));
             }
             if let Some(ms) = p.heartbeat_ms
+                && ms != 0
                 && ms < MIN_HEARTBEAT_MS
             {
                 return Err(invalid(
                     line,
                     format!(
-                        "process {:?}: heartbeat_ms = {ms} is under {MIN_HEARTBEAT_MS} (two beat periods)",
+                        "process {:?}: heartbeat_ms = {ms} is under {MIN_HEARTBEAT_MS} (two beat periods; 0 turns liveness off)",
+                        p.name
+                    ),
+                ));
+            }
+            if p.startup_ms.is_some() && p.heartbeat_ms == Some(0) {
+                return Err(invalid(
+                    line,
+                    format!(
+                        "process {:?}: startup_ms is set but heartbeat_ms = 0 turns liveness off",
                         p.name
                     ),
                 ));
@@ -397,6 +434,13 @@ impl LaunchFile {
                 format!("`after` forms a cycle: {}", cycle.join(" → ")),
             )
         })?;
+        for p in &mut file.process {
+            p.heartbeat_ms = match p.heartbeat_ms {
+                Some(0) => None,
+                Some(ms) => Some(ms),
+                None => default_heartbeat_ms(&p.command),
+            };
+        }
         Ok(LaunchFile { launch: file.launch, processes: file.process, start_order })
     }
 }
@@ -573,10 +617,54 @@ after = ["inference"]
             (PriorityClass::Background, Restart::Always)
         );
         assert_eq!((trainer.backoff_ms, trainer.max_restarts), (100, 10));
-        assert_eq!((sim.stable_s, sim.heartbeat_ms), (60.0, None), "unwatched by default");
-        let watched = SIM.replace("max_restarts = 10", "max_restarts = 10\nheartbeat_ms = 30000");
+        assert_eq!(sim.stable_s, 60.0);
+        // Watched by default, each kind with its own timeout; start-up from the ready timeout.
+        let beats: Vec<_> = f.processes.iter().map(|p| (p.heartbeat_ms, p.startup_ms)).collect();
+        assert_eq!(beats, [(Some(3000), None), (Some(1000), None), (Some(120_000), None)]);
+        let watched = SIM.replace(
+            "max_restarts = 10",
+            "max_restarts = 10\nheartbeat_ms = 30000\nstartup_ms = 90000",
+        );
         let f = LaunchFile::parse(&watched, "sim.toml").unwrap();
-        assert_eq!(f.processes[2].heartbeat_ms, Some(30_000));
+        assert_eq!(
+            (f.processes[2].heartbeat_ms, f.processes[2].startup_ms),
+            (Some(30_000), Some(90_000))
+        );
+    }
+
+    #[test]
+    fn every_ms3l_process_is_watched_unless_heartbeat_ms_is_zero() {
+        let one = |command: &str, extra: &str| {
+            let text = format!(
+                "[launch]\nname = \"x\"\n[[process]]\nname = \"p\"\ncommand = \"{command}\"\n{extra}"
+            );
+            LaunchFile::parse(&text, "x.toml").map(|f| f.processes[0].heartbeat_ms)
+        };
+        // A robot set written without the key: the base driver is still caught when it hangs.
+        assert_eq!(one("ms3l-base", "").unwrap(), Some(300));
+        assert_eq!(one("/opt/ms3l/bin/ms3l-base", "").unwrap(), Some(300), "by file name");
+        for (command, ms) in [
+            ("ms3l-camera", 1000),
+            ("ms3l-ultrasonic", 1000),
+            ("ms3l-teleop", 1000),
+            ("ms3l-sim", 1000),
+            ("ms3l-visualizer", 2000),
+            ("ms3l-inference", 3000),
+            ("ms3l-recorder", 3000),
+            ("ms3l-ros2", 3000),
+            ("ms3l-trainer", 120_000),
+            ("ms3l-uplink", 120_000),
+        ] {
+            assert_eq!(one(command, "").unwrap(), Some(ms), "{command}");
+        }
+        assert_eq!(one("ms3l-base", "heartbeat_ms = 0").unwrap(), None, "0 turns it off");
+        assert_eq!(one("ms3l-base", "heartbeat_ms = 500").unwrap(), Some(500));
+        // Commands that do not beat are not watched unless asked.
+        assert_eq!(one("sh", "").unwrap(), None);
+        assert_eq!(one("ms3l", "").unwrap(), None);
+        assert_eq!(one("sh", "heartbeat_ms = 1000").unwrap(), Some(1000));
+        let e = one("ms3l-base", "heartbeat_ms = 0\nstartup_ms = 100").unwrap_err().to_string();
+        assert!(e.contains("line 3:") && e.contains("heartbeat_ms = 0 turns liveness off"), "{e}");
     }
 
     #[test]

@@ -6,9 +6,10 @@
 //! prefix's files removed.
 //!
 //! Liveness: a process with `heartbeat_ms` is watched on `health/heartbeat` (each beat carries its
-//! pid); one silent past its timeout is hung (stopped, deadlocked, stuck in a call): it gets
-//! SIGKILL and its restart policy, and the log says how long it was silent and how long it took
-//! to beat again. A process that ran `stable_s` counts as recovered and its restart count starts
+//! pid). Its first beat comes from its main loop, so until then it is starting and gets the
+//! start-up limit (`startup_ms`, default the ready timeout); from its first beat, one silent past
+//! its timeout is hung (stopped, deadlocked, stuck in a call): it gets SIGKILL and its restart
+//! policy, and the log says how long it was silent and how long it took to beat again. A process that ran `stable_s` counts as recovered and its restart count starts
 //! over.
 //!
 //! Priority classes: `background` is applied by the supervisor to the whole child (SCHED_IDLE, else
@@ -317,7 +318,7 @@ impl<'a> Supervisor<'a> {
             let status = child.wait();
             let _ = tx.send(Exited { index, generation, status });
         });
-        tracing::info!(process = %spec.name, pid, restarts, "started");
+        tracing::info!(process = %spec.name, pid, restarts, heartbeat_ms = spec.heartbeat_ms, "started");
         self.running[index] = Some(Running {
             pid,
             generation,
@@ -552,20 +553,33 @@ impl<'a> Supervisor<'a> {
             if !r.alive || r.killed_hung.is_some() {
                 continue;
             }
-            let timeout = Duration::from_millis(ms);
-            // Before its first beat a process is still starting: it gets the ready timeout too.
-            let silent_since =
-                r.last_beat.unwrap_or_else(|| r.started + self.options.ready_timeout);
-            let silent = now.saturating_duration_since(silent_since);
-            if silent <= timeout {
-                continue;
+            // Before its first beat a process is starting (its loop not reached yet): a slow
+            // start is not a hang, it gets the start-up limit; from its first beat, the timeout.
+            let silent = now.saturating_duration_since(r.last_beat.unwrap_or(r.started));
+            if r.last_beat.is_some() {
+                if silent <= Duration::from_millis(ms) {
+                    continue;
+                }
+                tracing::warn!(
+                    process = %spec.name,
+                    pid = r.pid,
+                    "no heartbeat for {} ms (timeout {ms} ms): hung; SIGKILL",
+                    silent.as_millis()
+                );
+            } else {
+                let startup =
+                    spec.startup_ms.map_or(self.options.ready_timeout, Duration::from_millis);
+                if silent <= startup {
+                    continue;
+                }
+                tracing::warn!(
+                    process = %spec.name,
+                    pid = r.pid,
+                    "no first heartbeat {} ms after its start (start-up limit {} ms): hung; SIGKILL",
+                    silent.as_millis(),
+                    startup.as_millis()
+                );
             }
-            tracing::warn!(
-                process = %spec.name,
-                pid = r.pid,
-                "no heartbeat for {} ms (timeout {ms} ms): hung; SIGKILL",
-                silent.as_millis()
-            );
             let _ = kill(Pid::from_raw(r.pid as i32), Signal::SIGKILL);
             r.killed_hung = Some((now, silent));
         }
@@ -616,5 +630,96 @@ impl<'a> Supervisor<'a> {
             Ok(_) => {}
             Err(e) => tracing::warn!("removing the launch's iceoryx2 files: {e}"),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const CHILD_TEST: &str = "supervisor::tests::beating_child";
+    const PLAN_ENV: &str = "MS3L_TEST_BEATER";
+
+    /// Not a test of its own: the child the tests below launch (this test binary run again with
+    /// `MS3L_TEST_BEATER=<start ms>,<beat ms>,<then>`). It joins the launch's domain as every ms3l
+    /// process does, spends `start ms` before its loop, beats from its loop for `beat ms`, then
+    /// exits 0 (`exit`) or stops beating while it stays alive (`hang`).
+    #[test]
+    fn beating_child() {
+        let Ok(plan) = std::env::var(PLAN_ENV) else { return };
+        let plan: Vec<&str> = plan.split(',').collect();
+        let ms = |i: usize| Duration::from_millis(plan[i].parse().unwrap());
+        let ipc = Ipc::new("beater").unwrap();
+        let mut pulse = crate::heartbeat::Pulse::start(&ipc).unwrap();
+        std::thread::sleep(ms(0));
+        let until = Instant::now() + ms(1);
+        while Instant::now() < until {
+            pulse.beat().unwrap();
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        if plan[2] == "hang" {
+            std::thread::sleep(Duration::from_secs(600));
+        }
+    }
+
+    /// Launches one beater under `keys` (it ends the launch) and returns how the launch ended
+    /// and how long it took.
+    fn launch_beater(tag: &str, plan: &str, keys: &str) -> (Result<(), SupervisorError>, Duration) {
+        let exe = std::env::current_exe().unwrap();
+        let text = format!(
+            "[launch]\nname = \"beater\"\n\n[[process]]\nname = \"beater\"\ncommand = {exe:?}\n\
+             args = [\"--exact\", \"{CHILD_TEST}\", \"--nocapture\"]\nenv = {{ {PLAN_ENV} = \"{plan}\" }}\n\
+             ends_launch = true\n{keys}\n",
+            exe = exe.display().to_string()
+        );
+        let file = LaunchFile::parse(&text, "beater.toml").unwrap();
+        let run_dir =
+            std::env::temp_dir().join(format!("ms3l-supervisor-{tag}-{}", std::process::id()));
+        let options = LaunchOptions {
+            run_dir: run_dir.clone(),
+            bin_dir: None,
+            ipc: IpcConfig::unique(&format!("sup_{tag}")).unwrap(),
+            ready_timeout: Duration::from_secs(30),
+        };
+        let started = Instant::now();
+        let result = Supervisor::new(&file, &text, options).unwrap().run();
+        let took = started.elapsed();
+        let _ = std::fs::remove_dir_all(run_dir);
+        (result, took)
+    }
+
+    #[test]
+    fn a_slow_start_is_not_a_hang() {
+        // 1.5 s from its start to its loop under a 300 ms heartbeat: starting, not hung.
+        let (result, took) = launch_beater("slow", "1500,1000,exit", "heartbeat_ms = 300");
+        assert!(result.is_ok(), "{:?}", result.map_err(|e| e.to_string()));
+        assert!(took >= Duration::from_millis(2500), "{took:?}");
+    }
+
+    #[test]
+    fn a_process_that_hangs_after_its_first_beat_is_killed_within_its_timeout() {
+        let (result, took) = launch_beater("hang", "0,500,hang", "heartbeat_ms = 300");
+        let Err(SupervisorError::Failed { status, .. }) = &result else {
+            panic!("not killed: {:?} after {took:?}", result.map_err(|e| e.to_string()));
+        };
+        let silent: u64 = status
+            .strip_prefix("killed as hung: no heartbeat for ")
+            .and_then(|s| s.strip_suffix(" ms"))
+            .and_then(|s| s.parse().ok())
+            .unwrap_or_else(|| panic!("{status}"));
+        // Past its timeout, and found within a look of the supervisor's after it.
+        assert!((300..=300 + 2 * TICK.as_millis() as u64).contains(&silent), "{status}");
+        assert!(took < Duration::from_secs(30), "{took:?}");
+    }
+
+    #[test]
+    fn a_process_that_never_reaches_its_loop_is_killed_after_its_start_up_limit() {
+        let (result, took) =
+            launch_beater("stuck", "600000,0,exit", "heartbeat_ms = 300\nstartup_ms = 1000");
+        let Err(SupervisorError::Failed { status, .. }) = &result else {
+            panic!("not killed: {:?} after {took:?}", result.map_err(|e| e.to_string()));
+        };
+        assert!(status.starts_with("killed as hung"), "{status}");
+        assert!(took >= Duration::from_millis(1000) && took < Duration::from_secs(20), "{took:?}");
     }
 }

@@ -219,8 +219,9 @@ fn a_hung_or_killed_base_driver_is_replaced_and_the_wheels_stop_within_a_second(
     let (frames, create2, sonar) = devices(&dir);
     let robot = Emulator::start("ms3l-create2-emu", &create2, &[]);
     let _sonar = Emulator::start("ms3l-ultrasonic-emu", &sonar, &[]);
-    // As launch/robot.toml: restarted at once, watched with a 300 ms heartbeat.
-    let base = "restart = \"on-failure\"\nbackoff_ms = 50\nheartbeat_ms = 300";
+    // As launch/robot.toml, restarted at once, but without `heartbeat_ms`, as a user may write
+    // it: the base driver is watched with its kind's 300 ms heartbeat all the same.
+    let base = "restart = \"on-failure\"\nbackoff_ms = 50";
     let mut set = Set::launch("base-faults", &robot_set(&frames, &sonar, &create2, base));
     let ipc = set.ipc("test-gamepad");
     set.wait_for::<RecorderStatus>(&ipc);
@@ -258,16 +259,23 @@ fn a_hung_or_killed_base_driver_is_replaced_and_the_wheels_stop_within_a_second(
         let restarted = set.pids("base");
         assert_eq!(restarted.len(), pids.len() + 1, "one restart per fault:\n{}", set.log());
         assert!(!crate::common::alive(pid), "the {fault} driver {pid} is still there");
+        if signal == Signal::SIGSTOP {
+            // The replacement is watched again: its first beat reaches the launcher (before the
+            // next fault, which may come before the launcher's next look at the beats).
+            let deadline = Instant::now() + Duration::from_secs(5);
+            while !set.log().contains("beating again") {
+                assert!(Instant::now() < deadline, "the new driver never beat:\n{}", set.log());
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        }
         measured.push((fault, latency));
     }
     let log = set.log();
-    assert!(log.contains("no heartbeat for") && log.contains("hung; SIGKILL"), "{log}");
-    assert!(log.contains("beating again"), "{log}");
+    assert!(log.contains("(timeout 300 ms): hung; SIGKILL"), "{log}");
     for (fault, latency) in &measured {
         println!("base driver {fault} → wheels at zero on the Create 2: {latency:?}");
-        // The requirement is 1 s; the bound leaves room for a loaded test machine, and still
-        // fails for a launcher that does not watch the heartbeat or backs off 500 ms.
-        assert!(*latency < Duration::from_secs(2), "{fault}: {latency:?}\n{log}");
+        // The promise: the wheels at zero within a second of the fault.
+        assert!(*latency < Duration::from_secs(1), "{fault}: {latency:?}\n{log}");
     }
     assert!(set.stop().success(), "{}", set.log());
 }

@@ -4,12 +4,13 @@
 //! rather than in the binary so tests can drive it (the allocation test counts what one turn
 //! allocates).
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use ms3l_ipc::topics::Delivery;
 use ms3l_ipc::{Ipc, monotonic_ns};
 use ms3l_learn::policy::Policy;
 use ms3l_policy::control::{Controller, Observation};
+use ms3l_runtime::heartbeat::Pulse;
 use ms3l_runtime::inputs::{FrameInputs, Inputs, MaxAges, next_mode};
 use ms3l_runtime::join::Missing;
 use ms3l_runtime::logging::error_chain;
@@ -69,7 +70,21 @@ struct Loop {
     no_depth: Vec<f32>,
     depth_missing: u64,
     depth_wait: Duration,
+    /// The process's heartbeat, beaten by every turn and inside the turn's longer waits.
+    pulse: Option<Pulse>,
 }
+
+impl Loop {
+    fn beat(&mut self) -> Result<()> {
+        if let Some(pulse) = self.pulse.as_mut() {
+            pulse.beat()?;
+        }
+        Ok(())
+    }
+}
+
+/// The longest an episode's start waits for an announced model to finish loading.
+const MODEL_WAIT: Duration = Duration::from_secs(10);
 
 /// The loop: its ports, its state and the controller.
 pub struct ControlLoop<C: CameraSource> {
@@ -112,6 +127,7 @@ impl<C: CameraSource> ControlLoop<C> {
                 no_depth: Vec::new(),
                 depth_missing: 0,
                 depth_wait: settings.depth_wait,
+                pulse: None,
             },
             pacer: FramePacer::new(settings.spin),
             frames: 0,
@@ -130,6 +146,18 @@ impl<C: CameraSource> ControlLoop<C> {
             dropped_frames: self.camera.dropped(),
             depth_missing: self.state.depth_missing,
         }
+    }
+
+    /// The loop beats `pulse` on every turn (see [`ControlLoop::beat`]) and while a turn waits
+    /// longer than a beat period.
+    pub fn with_pulse(mut self, pulse: Pulse) -> Self {
+        self.state.pulse = Some(pulse);
+        self
+    }
+
+    /// Beats the heartbeat given by [`ControlLoop::with_pulse`], if any.
+    pub fn beat(&mut self) -> Result<()> {
+        self.state.beat()
     }
 
     /// One turn: waits for the next frame (at most [`FRAME_WAIT`] when no busy-poll window is
@@ -239,8 +267,14 @@ fn drain_side_topics(topics: &Topics, state: &mut Loop) -> Result<()> {
         if c.command().ok() == Some(RunCommand::EpisodeStart) && state.loader.pending() > 0 {
             // Between episodes nothing is real-time: let the announced networks finish loading,
             // so the episode's first frame already runs them.
-            if let Some(loaded) = state.loader.wait_timeout(Duration::from_secs(10)) {
-                swap_in(state, loaded);
+            // In slices, beating between them: a slow load is not a hung loop.
+            let deadline = Instant::now() + MODEL_WAIT;
+            while state.loader.pending() > 0 && Instant::now() < deadline {
+                if let Some(loaded) = state.loader.wait_timeout(Pulse::max_wait()) {
+                    swap_in(state, loaded);
+                    break;
+                }
+                state.beat()?;
             }
         }
         match mode {

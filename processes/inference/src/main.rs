@@ -104,7 +104,7 @@ fn main() -> Result<()> {
         ),
     };
     let ipc = Ipc::new("inference").context("join the iceoryx2 domain")?;
-    let mut pulse = ms3l_runtime::heartbeat::Pulse::start(&ipc)?;
+    let pulse = ms3l_runtime::heartbeat::Pulse::start(&ipc)?;
     let mut controller = Controller::new(profile.control, args.mode, policy);
     warm_up(&mut controller)?;
     let loader = ModelLoader::spawn(device).context("starting the model loader")?;
@@ -130,11 +130,11 @@ fn main() -> Result<()> {
     let counts = match &args.camera_uds {
         None => {
             let camera = ShmCamera::new(&ipc)?;
-            run(ControlLoop::new(&ipc, camera, controller, loader, settings)?, &mut pulse)?
+            run(ControlLoop::new(&ipc, camera, controller, loader, settings)?.with_pulse(pulse))?
         }
         Some(dir) => match UdsCamera::connect(dir).context("the frame producer's sockets")? {
             Some(camera) => {
-                run(ControlLoop::new(&ipc, camera, controller, loader, settings)?, &mut pulse)?
+                run(ControlLoop::new(&ipc, camera, controller, loader, settings)?.with_pulse(pulse))?
             }
             None => return Ok(()),
         },
@@ -150,12 +150,9 @@ fn main() -> Result<()> {
 
 /// Turns the loop until shutdown is asked for; a turn waits at most `camera::FRAME_WAIT` for a
 /// frame, so the heartbeat keeps coming while the camera is silent.
-fn run<C: CameraSource>(
-    mut control: ControlLoop<C>,
-    pulse: &mut ms3l_runtime::heartbeat::Pulse,
-) -> Result<LoopCounts> {
+fn run<C: CameraSource>(mut control: ControlLoop<C>) -> Result<LoopCounts> {
     while !shutdown::requested() {
-        pulse.beat()?;
+        control.beat()?;
         control.turn()?;
     }
     Ok(control.counts())
