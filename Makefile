@@ -20,7 +20,7 @@ export VIRTUAL_ENV := $(VENV)
 export PATH := $(VENV)/bin:$(HOME)/.cargo/bin:$(PATH)
 export LIBTORCH_USE_PYTORCH := 1
 
-.PHONY: demo test fuzz faults soak build bootstrap deb venv ros2-venv fleet-venv lint check-links bench bench-ipc doctor experiment clean
+.PHONY: demo test stress fuzz faults soak build bootstrap deb venv ros2-venv fleet-venv lint check-links bench bench-ipc doctor experiment clean
 
 demo: build
 	scripts/demo.sh
@@ -30,6 +30,12 @@ test: build ros2-venv fleet-venv
 	cargo clippy $(CARGO_FLAGS) --all-targets -- -D warnings
 	cargo test $(CARGO_FLAGS)
 	scripts/check-links.sh target/release
+
+# The system suite STRESS_RUNS times back to back with two busy loops beside it, then a table of
+# passes per test (target/stress/table.md); fails if any test failed once (docs/reliability.md).
+STRESS_RUNS ?= 5
+stress: build ros2-venv fleet-venv
+	scripts/stress.sh $(STRESS_RUNS) 2
 
 # The property tests (bad bytes and files never panic; good data survives garbage) with far more
 # cases than `make test` runs (256 each): FUZZ_CASES=n to change.
