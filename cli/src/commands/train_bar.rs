@@ -12,7 +12,13 @@ pub fn run(job: &TrainJob) -> Result<TrainReport> {
     let mut on_status = |status: &TrainerStatus| bar.update(status);
     let mut hooks = Hooks { iteration: job.iteration, status: Some(&mut on_status), stop: None };
     let report = retrain::run(job, &mut hooks, |data| {
-        tracing::info!(nav = data.nav, record = data.record, lost = data.lost, "samples loaded")
+        tracing::info!(
+            nav = data.nav,
+            record = data.record,
+            lost = data.lost,
+            mean_label_val_mse = data.baseline_mse,
+            "samples loaded"
+        )
     })
     .with_context(|| format!("training into {}", job.out.display()));
     bar.finish();

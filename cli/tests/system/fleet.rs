@@ -170,13 +170,24 @@ fn two_robots_and_a_remote_trainer_learn_one_model_through_s3_and_zenoh() {
     let dir = crate::common::scratch("fleet", "two-robots");
     let work = dir.join("trainer");
     let trainer_toml = store_toml(&dir, &moto, "trainer", moto.port);
+    // The tiny preset's training with a split seed whose outcome was checked: its numbers are
+    // tiny's, but seed 0's validation split holds a block the 32 px net cannot predict, so on
+    // this data its validation MSE sat on the mean label's (0.0124-0.0130 against 0.0126) and
+    // the test passed or failed by the luck of one training. Seed 2's: 0.0009 against 0.0012
+    // after iteration 0, 0.0006 against 0.0012 after iteration 1. Only the trainer's numbers
+    // change; the robots run `tiny`.
+    let profile = dir.join("fleet-test.toml");
+    let tiny = include_str!("../../../profiles/tiny.toml");
+    assert!(tiny.contains("\nseed = 0\n"), "profiles/tiny.toml changed: check the seed");
+    std::fs::write(&profile, tiny.replace("\nseed = 0\n", "\nseed = 2\n")).unwrap();
     let trainer_log = std::fs::File::create(dir.join("trainer.log")).unwrap();
     let _trainer = Kill(
         Command::new(bin("ms3l-trainer"))
             .env_clear()
             .env("PATH", "/usr/bin:/bin")
             .env("RUST_LOG", "info")
-            .args(["--remote", "--preset", "tiny", "--device", "cpu", "--threads", "1"])
+            .args(["--remote", "--device", "cpu", "--threads", "1", "--preset"])
+            .arg(&profile)
             .args(["--robots", "a,b", "--every-s", "1"])
             .arg("--work")
             .arg(&work)
@@ -256,6 +267,14 @@ fn two_robots_and_a_remote_trainer_learn_one_model_through_s3_and_zenoh() {
     };
     let (d0, d1) = (decision(0), decision(1));
     eprintln!("decisions: {d0:?}\n{d1:?}");
+    // A training that learned nothing is the trainer doing its job, but this test's data and
+    // profile are chosen to learn: said as such, apart from a fault of the fleet.
+    assert!(
+        !d0.reason.contains("learned nothing"),
+        "the test's first training learned nothing (its data or profile no longer learns, not \
+         a fleet fault): {d0:?}\n{}",
+        trainer_log()
+    );
     // One model for the fleet, trained on both robots' data.
     assert_eq!((d0.version, d0.iteration, d0.rolled_out), (1, 0, true), "{d0:?}");
     assert_eq!(d0.robots, ["a", "b"]);
@@ -282,8 +301,16 @@ fn two_robots_and_a_remote_trainer_learn_one_model_through_s3_and_zenoh() {
         if d1.rolled_out {
             assert!(!t[1].failed && t[1].version == 2, "{t:?} vs {d1:?}");
         } else {
+            // Not rolled out, each case with its own reason: judged worse on the held-out
+            // episodes, or refused by the trainer as having learned nothing (no model made).
+            // Either way both robots go on with model 1.
             assert!(t[1].failed && t[1].version == 1, "{t:?} vs {d1:?}");
-            assert!(d1.reason.contains("worse") || d1.reason.contains("failed"), "{d1:?}");
+            if d1.reason.contains("learned nothing") {
+                assert_eq!((d1.version, d1.files.len()), (0, 0), "{d1:?}");
+            } else {
+                assert!(d1.reason.contains("worse"), "{d1:?}");
+                assert!(d1.version > 1 && !d1.files.is_empty(), "{d1:?}");
+            }
         }
         let seen = versions[k].get();
         assert!(seen.contains(&1), "robot {k} never decided with model 1: {seen:?}");
