@@ -496,8 +496,11 @@ fn heartbeat_ms(name: &str) -> u64 {
 /// trainer, driving the hallway: each process killed, then hung, one at a time.
 #[test]
 fn every_process_of_the_simulator_set_killed_or_hung_is_replaced_and_the_set_goes_on() {
+    // At normal priority: at SCHED_IDLE beside a lasting load (CI's other tests, `make stress`)
+    // its restart waits for idle CPU time, and the test would measure the machine, not the
+    // launcher's restart.
     let trainer = "[[process]]\nname = \"trainer\"\ncommand = \"ms3l-trainer\"\n\
-                   args = [\"--preset\", \"quick\"]\npriority = \"background\"\n\
+                   args = [\"--preset\", \"quick\", \"--priority\", \"normal\"]\n\
                    after = [\"sim\"]\nready = { topic = \"trainer/status\" }\n\
                    restart = \"on-failure\"\nbackoff_ms = 100\nheartbeat_ms = 2000\n";
     // The visualizer on a port of its own, so parallel tests do not collide; inference may be

@@ -468,7 +468,8 @@ fn sigterm_stops_the_trainer_between_two_batches_and_announces_nothing() {
     let mut trainer = Command::new(trainer_bin)
         .env("MS3L_IPC_PREFIX", &set.prefix)
         .env("RUST_LOG", "warn,ms3l_trainer=info")
-        .args(["--preset", "quick", "--device", "cpu", "--threads", "1", "--run-dir"])
+        .args(["--preset", "quick", "--device", "cpu", "--threads", "1", "--priority", "normal"])
+        .arg("--run-dir")
         .arg(set.run_dir())
         .stderr(Stdio::piped())
         .spawn()
@@ -507,9 +508,9 @@ fn sigterm_stops_the_trainer_between_two_batches_and_announces_nothing() {
     assert!(exit.success(), "{exit:?}");
     let mut log = String::new();
     trainer.stderr.take().unwrap().read_to_string(&mut log).unwrap();
-    // The trainer's own clock says how long the stop took and how long its slowest step was: at
-    // SCHED_IDLE on a machine busy with the other tests, a step can take longer than a second,
-    // and the bound is max(1 s, one step).
+    // The trainer's own clock says how long the stop took and how long its slowest step was: on
+    // a machine busy with the other tests a step can take longer than a second, and the promise
+    // is to stop between two batches: max(1 s, one step).
     let field = |name: &str| -> f64 {
         let line = log
             .lines()
@@ -741,10 +742,12 @@ backoff_ms = 100
 
 #[test]
 fn the_live_loop_scores_every_new_model_on_its_held_out_set_and_warm_starts_retraining() {
+    // At normal priority, as every trainer of a test that measures training: at SCHED_IDLE beside
+    // a lasting load it trains only when a core is idle.
     let trainer = r#"[[process]]
 name = "trainer"
 command = "ms3l-trainer"
-args = ["--preset", "quick", "--device", "cpu", "--threads", "1"]
+args = ["--preset", "quick", "--device", "cpu", "--threads", "1", "--priority", "normal"]
 after = ["sim"]
 ready = { topic = "trainer/status" }
 "#;

@@ -37,6 +37,11 @@ struct Args {
     /// cpu or auto (CUDA when present).
     #[arg(long, default_value = "auto")]
     device: DeviceChoice,
+    /// Scheduling class: `background` (SCHED_IDLE, else nice 19: only CPU time nothing else
+    /// wants, so it never slows the robot, and under a lasting load it does not train) or
+    /// `normal` (a training workstation, or a test that measures the training, not the load).
+    #[arg(long, default_value = "background", value_parser = background_or_normal)]
+    priority: priority::PriorityClass,
     /// Train off board: follow robots through S3-compatible storage and Zenoh (see `--robots`),
     /// not this machine's `run/control`.
     #[arg(long)]
@@ -98,14 +103,23 @@ fn remote(args: &Args, profile: Profile) -> Result<()> {
     Ok(())
 }
 
+/// `--priority`: a trainer is never real-time.
+fn background_or_normal(s: &str) -> Result<priority::PriorityClass, String> {
+    match s.parse()? {
+        priority::PriorityClass::Realtime => Err("the trainer is background or normal".into()),
+        class => Ok(class),
+    }
+}
+
 fn main() -> Result<()> {
     ms3l_runtime::logging::init();
     let args = Args::parse();
     shutdown::install();
     // Background before libtorch starts its threads, so they inherit SCHED_IDLE (the launcher
     // already did this for the whole process when it started us as `background`).
-    let outcome = priority::apply_to_current_thread(priority::PriorityClass::Background, 0);
-    outcome.log("trainer");
+    if args.priority == priority::PriorityClass::Background {
+        priority::apply_to_current_thread(args.priority, 0).log("trainer");
+    }
     let threads = args
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get() as i32));
