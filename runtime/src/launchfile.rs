@@ -141,10 +141,12 @@ pub const MIN_HEARTBEAT_MS: u64 = 2 * ms3l_schemas::Heartbeat::PERIOD_MS;
 /// default (a hung base driver would leave the Create 2 driving its last speed). `None` for any
 /// other command, which does not beat. The numbers: a driver's is a few of its loop's longest
 /// waits; the base driver's is its stop promise (the wheels at zero within a second, with the
-/// restart); the trainer's and the uplink's cover one long step of their work.
-pub fn default_heartbeat_ms(command: &str) -> Option<u64> {
+/// restart); the trainer's and the uplink's cover one long step of their work. The remote
+/// trainer (`ms3l-trainer --remote`) joins no shared-memory domain and does not beat.
+pub fn default_heartbeat_ms(command: &str, args: &[String]) -> Option<u64> {
     let name = std::path::Path::new(command).file_name()?.to_str()?;
     Some(match name {
+        "ms3l-trainer" if args.iter().any(|a| a == "--remote") => return None,
         "ms3l-base" => 300,
         "ms3l-sim" | "ms3l-camera" | "ms3l-ultrasonic" | "ms3l-teleop" => 1000,
         "ms3l-visualizer" => 2000,
@@ -438,7 +440,7 @@ impl LaunchFile {
             p.heartbeat_ms = match p.heartbeat_ms {
                 Some(0) => None,
                 Some(ms) => Some(ms),
-                None => default_heartbeat_ms(&p.command),
+                None => default_heartbeat_ms(&p.command, &p.args),
             };
         }
         Ok(LaunchFile { launch: file.launch, processes: file.process, start_order })
@@ -662,6 +664,7 @@ after = ["inference"]
         // Commands that do not beat are not watched unless asked.
         assert_eq!(one("sh", "").unwrap(), None);
         assert_eq!(one("ms3l", "").unwrap(), None);
+        assert_eq!(one("ms3l-trainer", "args = [\"--remote\"]").unwrap(), None, "off board");
         assert_eq!(one("sh", "heartbeat_ms = 1000").unwrap(), Some(1000));
         let e = one("ms3l-base", "heartbeat_ms = 0\nstartup_ms = 100").unwrap_err().to_string();
         assert!(e.contains("line 3:") && e.contains("heartbeat_ms = 0 turns liveness off"), "{e}");
