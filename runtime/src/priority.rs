@@ -160,6 +160,40 @@ pub fn enter_background() -> Background {
     }
 }
 
+/// SCHED_IDLE (else nice 19) for every thread of process `pid`, and so for every thread they
+/// start later: what a launcher does to a child once it has started up. The threads are listed
+/// twice, so one started while the first pass ran is not missed. Returns the threads moved.
+pub fn move_to_background(pid: u32) -> io::Result<usize> {
+    let tasks = std::path::PathBuf::from(format!("/proc/{pid}/task"));
+    let mut moved = std::collections::BTreeSet::new();
+    for _ in 0..2 {
+        for entry in std::fs::read_dir(&tasks)? {
+            let Some(tid) = entry?.file_name().to_str().and_then(|t| t.parse::<libc::pid_t>().ok())
+            else {
+                continue;
+            };
+            if moved.contains(&tid) {
+                continue;
+            }
+            let param = libc::sched_param { sched_priority: 0 };
+            // SAFETY: changes the scheduling of one thread of a process this user owns.
+            let idle = unsafe { libc::sched_setscheduler(tid, libc::SCHED_IDLE, &param) } == 0;
+            // SAFETY: sets one thread's nice value by its tid, as Linux allows.
+            if idle || unsafe { libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, 19) } == 0
+            {
+                moved.insert(tid);
+            } else {
+                let e = io::Error::last_os_error();
+                // A thread that ended between the listing and the call has nothing to move.
+                if e.raw_os_error() != Some(libc::ESRCH) {
+                    return Err(e);
+                }
+            }
+        }
+    }
+    Ok(moved.len())
+}
+
 /// Puts the calling thread in `class`. `fifo_priority` is used for `Realtime` (1–99).
 pub fn apply_to_current_thread(class: PriorityClass, fifo_priority: i32) -> Outcome {
     let fallback = match class {
@@ -217,6 +251,44 @@ mod tests {
             Some(why) => assert!(matches!(now, Scheduling::Other(19)), "{why}: {now:?}"),
         }
         assert_eq!(current_thread(), before, "only the thread that asked changed");
+    }
+
+    #[test]
+    fn a_process_moved_to_the_background_has_every_thread_idle_or_niced() {
+        // A child with four threads, started at normal priority.
+        let mut child = std::process::Command::new("python3")
+            .args([
+                "-c",
+                "import threading, time\n\
+                 [threading.Thread(target=time.sleep, args=(20,)).start() for _ in range(3)]\n\
+                 time.sleep(20)",
+            ])
+            .spawn()
+            .unwrap();
+        let tasks = std::path::PathBuf::from(format!("/proc/{}/task", child.id()));
+        let tids = || -> Vec<libc::pid_t> {
+            std::fs::read_dir(&tasks)
+                .unwrap()
+                .filter_map(|e| e.ok()?.file_name().to_str()?.parse().ok())
+                .collect()
+        };
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+        while tids().len() < 4 && std::time::Instant::now() < deadline {
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+        assert_eq!(tids().len(), 4);
+        // SAFETY: reads the scheduling of the child's threads.
+        let policy = |tid| unsafe { libc::sched_getscheduler(tid) };
+        assert!(tids().into_iter().all(|t| policy(t) == libc::SCHED_OTHER));
+        assert_eq!(move_to_background(child.id()).unwrap(), 4);
+        for tid in tids() {
+            // SAFETY: reads one thread's nice value.
+            let nice = unsafe { libc::getpriority(libc::PRIO_PROCESS, tid as libc::id_t) };
+            assert!(policy(tid) == libc::SCHED_IDLE || nice == 19, "thread {tid}");
+        }
+        let _ = child.kill();
+        let _ = child.wait();
+        assert!(move_to_background(child.id()).is_err(), "no such process any more");
     }
 
     #[test]

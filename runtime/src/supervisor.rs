@@ -13,8 +13,10 @@
 //! over.
 //!
 //! Priority classes: `background` is applied by the supervisor to the whole child (SCHED_IDLE, else
-//! nice 19, before `exec`); `realtime` is passed as `MS3L_PRIORITY_CLASS=realtime`, for the process
-//! to apply to its control thread only (its libtorch or worker threads must stay at normal priority).
+//! nice 19): a watched process from its first beat, every thread it has then and every one it
+//! starts later, so that its start-up is not starved by a lasting load; an unwatched one before
+//! `exec`. `realtime` is passed as `MS3L_PRIORITY_CLASS=realtime`, for the process to apply to its
+//! control thread only (its libtorch or worker threads must stay at normal priority).
 
 use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
@@ -196,6 +198,14 @@ struct Running {
     recovering_since: Option<Instant>,
 }
 
+/// A started process whose ready topic has not had its first sample yet.
+struct Starting {
+    index: usize,
+    topic: String,
+    probe: Box<dyn FirstSample>,
+    deadline: Instant,
+}
+
 /// What the supervisor does after a child's exit.
 enum AfterExit {
     /// Nothing (an old generation, or an end the policy accepts).
@@ -285,7 +295,9 @@ impl<'a> Supervisor<'a> {
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
-        if spec.priority == PriorityClass::Background {
+        // A watched background process starts at normal priority and goes idle at its first
+        // beat (`check_heartbeats`): its start-up is not starved by a lasting load, its work is.
+        if spec.priority == PriorityClass::Background && spec.heartbeat_ms.is_none() {
             // SAFETY: `enter_background` makes only system calls (no allocation, no locks), which
             // is what may run between fork and exec.
             unsafe {
@@ -332,8 +344,9 @@ impl<'a> Supervisor<'a> {
         Ok(())
     }
 
-    /// Starts process `index` and waits until it is ready.
-    fn start(&mut self, index: usize, ipc: &Ipc) -> Result<(), SupervisorError> {
+    /// Starts process `index`; when it has a ready topic, returns what waits for its first
+    /// sample (subscribed before the process starts, so the sample cannot be missed).
+    fn begin(&mut self, index: usize, ipc: &Ipc) -> Result<Option<Starting>, SupervisorError> {
         let spec = &self.file.processes[index];
         let name = spec.name.clone();
         let first_sample = match &spec.ready {
@@ -348,19 +361,45 @@ impl<'a> Supervisor<'a> {
             None => None,
         };
         self.spawn(index, 0)?;
-        let Some((topic, probe)) = first_sample else { return Ok(()) };
-        let deadline = Instant::now() + self.options.ready_timeout;
-        loop {
+        Ok(first_sample.map(|(topic, probe)| Starting {
+            index,
+            topic,
+            probe,
+            deadline: Instant::now() + self.options.ready_timeout,
+        }))
+    }
+
+    /// Waits until `done(ready)` holds, `ready[i]` turning true at process `i`'s first sample;
+    /// the processes of `starting` that are not ready yet are watched meanwhile (one that dies or
+    /// stays silent past the ready timeout fails the launch).
+    fn await_ready(
+        &mut self,
+        starting: &mut Vec<Starting>,
+        ready: &mut [bool],
+        done: impl Fn(&[bool]) -> bool,
+    ) -> Result<(), SupervisorError> {
+        while !done(ready) {
             // Wake at least every 100 ms to see a child that died or a stop request.
-            let arrived = probe.arrived(Duration::from_millis(100)).map_err(|source| {
-                SupervisorError::Probe { name: name.clone(), topic: topic.clone(), source }
-            })?;
-            if arrived {
-                tracing::info!(process = %name, topic, "ready");
-                return Ok(());
+            let slice = Duration::from_millis(100 / starting.len().max(1) as u64);
+            let mut k = 0;
+            while k < starting.len() {
+                let s = &starting[k];
+                let arrived = s.probe.arrived(slice).map_err(|source| SupervisorError::Probe {
+                    name: self.file.processes[s.index].name.clone(),
+                    topic: s.topic.clone(),
+                    source,
+                })?;
+                if arrived {
+                    let s = starting.swap_remove(k);
+                    tracing::info!(process = %self.file.processes[s.index].name, topic = s.topic, "ready");
+                    ready[s.index] = true;
+                } else {
+                    k += 1;
+                }
             }
             while let Ok(ev) = self.events.try_recv() {
-                if ev.index == index {
+                if let Some(s) = starting.iter().find(|s| s.index == ev.index) {
+                    let name = self.file.processes[s.index].name.clone();
                     self.mark_exited(&ev);
                     let status = ev.status.map_or_else(|e| e.to_string(), describe);
                     return Err(SupervisorError::DiedStarting { name, status });
@@ -372,14 +411,45 @@ impl<'a> Supervisor<'a> {
             if ms3l_ipc::shutdown::requested() {
                 return Ok(());
             }
-            if Instant::now() > deadline {
+            if let Some(s) = starting.iter().find(|s| Instant::now() > s.deadline) {
                 return Err(SupervisorError::NotReady {
-                    name,
+                    name: self.file.processes[s.index].name.clone(),
                     seconds: self.options.ready_timeout.as_secs_f64(),
-                    what: format!("no sample on {topic}"),
+                    what: format!("no sample on {}", s.topic),
                 });
             }
+            if starting.is_empty() {
+                // Nothing left to become ready: `done` cannot change any more.
+                return Ok(());
+            }
         }
+        Ok(())
+    }
+
+    /// Starts every process in start order, each once the processes it starts `after` are ready
+    /// (and no later: the others may still be starting), then waits until all are ready.
+    fn start_all(&mut self, ipc: &Ipc) -> Result<(), SupervisorError> {
+        let file = self.file;
+        let names: std::collections::HashMap<&str, usize> =
+            file.processes.iter().enumerate().map(|(i, p)| (p.name.as_str(), i)).collect();
+        let mut ready = vec![false; file.processes.len()];
+        let mut starting: Vec<Starting> = Vec::new();
+        for &index in &file.start_order {
+            let after: Vec<usize> = file.processes[index]
+                .after
+                .iter()
+                .filter_map(|n| names.get(n.as_str()).copied())
+                .collect();
+            self.await_ready(&mut starting, &mut ready, |r| after.iter().all(|&a| r[a]))?;
+            if ms3l_ipc::shutdown::requested() {
+                return Ok(());
+            }
+            match self.begin(index, ipc)? {
+                Some(s) => starting.push(s),
+                None => ready[index] = true,
+            }
+        }
+        self.await_ready(&mut starting, &mut ready, |_| false)
     }
 
     fn mark_exited(&mut self, ev: &Exited) {
@@ -410,16 +480,7 @@ impl<'a> Supervisor<'a> {
             }
         })?;
         self.beats = Some(beats);
-        let mut result = Ok(());
-        for &index in &self.file.start_order.clone() {
-            if ms3l_ipc::shutdown::requested() {
-                break;
-            }
-            if let Err(e) = self.start(index, &ipc) {
-                result = Err(e);
-                break;
-            }
-        }
+        let mut result = self.start_all(&ipc);
         if result.is_ok() {
             result = self.watch(&ipc);
         }
@@ -531,6 +592,17 @@ impl<'a> Supervisor<'a> {
                         r.as_mut().filter(|r| r.alive && r.pid == beat.pid).map(|r| (i, r))
                     });
                     let Some((index, r)) = found else { continue };
+                    let spec = &self.file.processes[index];
+                    if r.last_beat.is_none() && spec.priority == PriorityClass::Background {
+                        match crate::priority::move_to_background(r.pid) {
+                            Ok(threads) => {
+                                tracing::debug!(process = %spec.name, threads, "background from its first beat")
+                            }
+                            Err(e) => {
+                                tracing::warn!(process = %spec.name, "cannot move it to the background: {e}")
+                            }
+                        }
+                    }
                     r.last_beat = Some(now);
                     if let Some(since) = r.recovering_since.take() {
                         tracing::info!(
@@ -641,7 +713,7 @@ mod tests {
     const PLAN_ENV: &str = "MS3L_TEST_BEATER";
 
     /// Not a test of its own: the child the tests below launch (this test binary run again with
-    /// `MS3L_TEST_BEATER=<start ms>,<beat ms>,<then>`). It joins the launch's domain as every ms3l
+    /// `MS3L_TEST_BEATER=<start ms>,<beat ms>,<then>[,status]`). It joins the launch's domain as every ms3l
     /// process does, spends `start ms` before its loop, beats from its loop for `beat ms`, then
     /// exits 0 (`exit`) or stops beating while it stays alive (`hang`).
     #[test]
@@ -651,12 +723,20 @@ mod tests {
         let ms = |i: usize| Duration::from_millis(plan[i].parse().unwrap());
         let ipc = Ipc::new("beater").unwrap();
         let mut pulse = crate::heartbeat::Pulse::start(&ipc).unwrap();
+        // A fourth field `status`: one `trainer/status` sample on reaching the loop, to be ready by.
+        let status = (plan.get(3) == Some(&"status"))
+            .then(|| ipc.publisher::<ms3l_schemas::TrainerStatus>().unwrap());
+        println!("scheduling at start {:?}", crate::priority::current_thread());
         std::thread::sleep(ms(0));
+        if let Some(p) = &status {
+            p.publish_now(&bytemuck::Zeroable::zeroed()).unwrap();
+        }
         let until = Instant::now() + ms(1);
         while Instant::now() < until {
             pulse.beat().unwrap();
             std::thread::sleep(Duration::from_millis(10));
         }
+        println!("scheduling in the loop {:?}", crate::priority::current_thread());
         if plan[2] == "hang" {
             std::thread::sleep(Duration::from_secs(600));
         }
@@ -686,6 +766,63 @@ mod tests {
         let took = started.elapsed();
         let _ = std::fs::remove_dir_all(run_dir);
         (result, took)
+    }
+
+    #[test]
+    fn a_process_waits_for_those_it_is_after_and_for_no_other() {
+        // `slow` is ready at its first `trainer/status` sample, 1.5 s after its start. `free`
+        // comes after it in the file but names nothing: it starts at once. `follower` starts
+        // after `slow`: only once `slow` is ready. `slow` is a background process: at normal
+        // priority while it starts up, idle from its first beat.
+        let exe = std::env::current_exe().unwrap();
+        let run_dir =
+            std::env::temp_dir().join(format!("ms3l-supervisor-order-{}", std::process::id()));
+        std::fs::create_dir_all(&run_dir).unwrap();
+        let stamp = |name: &str| {
+            format!(
+                "[[process]]\nname = \"{name}\"\ncommand = \"sh\"\n\
+                 args = [\"-c\", \"date +%s%N > {}; exec sleep 60\"]\n",
+                run_dir.join(name).display()
+            )
+        };
+        let text = format!(
+            "[launch]\nname = \"order\"\n\n[[process]]\nname = \"slow\"\ncommand = {exe:?}\n\
+             args = [\"--exact\", \"{CHILD_TEST}\", \"--nocapture\"]\n\
+             env = {{ {PLAN_ENV} = \"1500,1500,exit,status\" }}\nready = {{ topic = \"trainer/status\" }}\n\
+             priority = \"background\"\nheartbeat_ms = 1000\nends_launch = true\n\n{}\n{}after = [\"slow\"]\n",
+            stamp("free"),
+            stamp("follower"),
+            exe = exe.display().to_string()
+        );
+        let file = LaunchFile::parse(&text, "order.toml").unwrap();
+        let options = LaunchOptions {
+            run_dir: run_dir.join("run"),
+            bin_dir: None,
+            ipc: IpcConfig::unique("sup_order").unwrap(),
+            ready_timeout: Duration::from_secs(30),
+        };
+        let epoch_ns = || {
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos()
+        };
+        let started = epoch_ns();
+        let result = Supervisor::new(&file, &text, options).unwrap().run();
+        assert!(result.is_ok(), "{:?}", result.map_err(|e| e.to_string()));
+        let at = |name: &str| {
+            let ns: u128 =
+                std::fs::read_to_string(run_dir.join(name)).unwrap().trim().parse().unwrap();
+            Duration::from_nanos((ns - started) as u64)
+        };
+        let (free, follower) = (at("free"), at("follower"));
+        let log = std::fs::read_to_string(run_dir.join("run/logs/slow.log")).unwrap();
+        let _ = std::fs::remove_dir_all(&run_dir);
+        assert!(log.contains("scheduling at start Other(0)"), "{log}");
+        assert!(
+            log.contains("scheduling in the loop Idle")
+                || log.contains("scheduling in the loop Other(19)"),
+            "{log}"
+        );
+        assert!(free < Duration::from_millis(1000), "free started {free:?} in");
+        assert!(follower >= Duration::from_millis(1500), "follower started {follower:?} in");
     }
 
     #[test]

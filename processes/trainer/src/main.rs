@@ -103,6 +103,18 @@ fn remote(args: &Args, profile: Profile) -> Result<()> {
     Ok(())
 }
 
+/// With `--priority background`, every thread of the trainer from now on at SCHED_IDLE (else
+/// nice 19), and so every thread libtorch starts later (the launcher does the same at the first
+/// beat of a `background` process).
+fn background(args: &Args) {
+    if args.priority == priority::PriorityClass::Background {
+        match priority::move_to_background(std::process::id()) {
+            Ok(threads) => tracing::debug!(threads, "trainer in the background"),
+            Err(e) => tracing::warn!("trainer: cannot move to the background: {e}"),
+        }
+    }
+}
+
 /// `--priority`: a trainer is never real-time.
 fn background_or_normal(s: &str) -> Result<priority::PriorityClass, String> {
     match s.parse()? {
@@ -115,11 +127,6 @@ fn main() -> Result<()> {
     ms3l_runtime::logging::init();
     let args = Args::parse();
     shutdown::install();
-    // Background before libtorch starts its threads, so they inherit SCHED_IDLE (the launcher
-    // already did this for the whole process when it started us as `background`).
-    if args.priority == priority::PriorityClass::Background {
-        priority::apply_to_current_thread(args.priority, 0).log("trainer");
-    }
     let threads = args
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get() as i32));
@@ -127,6 +134,7 @@ fn main() -> Result<()> {
     ms3l_learn::device::tune_allocator();
     let profile = Profile::load(&args.preset).context("loading the profile")?;
     if args.remote {
+        background(&args);
         return remote(&args, profile);
     }
     let root = match args
@@ -147,6 +155,9 @@ fn main() -> Result<()> {
     let mut pulse = ms3l_runtime::heartbeat::Pulse::start(&ipc)?;
     tracing::info!(prefix = ipc.config().prefix(), run = %root.display(), threads, "trainer up");
     status.publish_now(&TrainerStatus::default())?;
+    // Started up (libtorch, the profile, the topics) at normal priority, so a lasting load cannot
+    // hold the launch back; the training from here on runs in the background.
+    background(&args);
     // Read once, scored after every training.
     let heldout_set = ms3l_learn::heldout::HeldoutSet::new(layout.heldout_parts());
     let mut announced: Option<PathBuf> = None;
