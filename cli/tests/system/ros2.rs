@@ -47,6 +47,12 @@ fn client(name: &str, domain: u16, args: &[&str]) -> std::process::Child {
         .unwrap_or_else(|e| panic!("{}: {e} (make test builds .venv-ros2)", python().display()))
 }
 
+/// Whether `node` still runs; panics once `limit` has passed since `started`.
+fn running(node: &mut std::process::Child, started: Instant, limit: Duration) -> bool {
+    assert!(started.elapsed() < limit, "the ROS 2 node still runs after {limit:?}");
+    node.try_wait().unwrap().is_none()
+}
+
 fn finish(child: std::process::Child, what: &str) -> Value {
     let out = child.wait_with_output().unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -307,11 +313,13 @@ fn ros2_cmd_vel_drives_the_emulated_create2_and_stops_when_it_goes_stale_or_the_
     let started = Instant::now();
     let base_ns = ms3l_ipc::monotonic_ns();
     let ns = |at: Instant| base_ns + at.duration_since(started).as_nanos() as u64;
-    let node =
+    let mut node =
         client("listen.py", d, &["--seconds", "7", "--cmd-vel", "0.2", "0.5", "--cmd-vel-s", "5"]);
     let mut driven = Vec::new();
     let mut external = 0;
-    while started.elapsed() < Duration::from_secs(8) {
+    // Until the node is done: its 7 s count from its own start, after Python has loaded rclpy
+    // (seconds on a loaded machine), not from ours.
+    while running(&mut node, started, Duration::from_secs(60)) {
         while let Ok((at, line)) = robot.lines.try_recv() {
             if let Some(w) = crate::robot::drive_direct(&line) {
                 driven.push((ns(at), w));
@@ -352,11 +360,11 @@ fn ros2_cmd_vel_drives_the_emulated_create2_and_stops_when_it_goes_stale_or_the_
     // reaches inference (and the e-stop, held, keeps the robot still in the new mode too).
     let started = Instant::now();
     let args = ["--seconds", "6", "--cmd-vel", "0.2", "0.5", "--estop-at", "3"];
-    let node =
+    let mut node =
         client("listen.py", d, &[&args[..], &["--mode", "sensor", "--mode-at", "4"]].concat());
     let mut driven = Vec::new();
     let mut modes = Vec::new();
-    while started.elapsed() < Duration::from_secs(6) {
+    while running(&mut node, started, Duration::from_secs(60)) {
         while let Ok((at, line)) = robot.lines.try_recv() {
             if let Some(w) = crate::robot::drive_direct(&line) {
                 driven.push((ns(at), w));
