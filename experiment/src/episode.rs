@@ -137,29 +137,50 @@ pub struct TeacherCounts {
     pub frames: u64,
     /// Of those, frames where the planner turns (normalised |ω| ≥ `heldout::TURN_OMEGA`).
     pub planner_turns: u64,
-    /// Of those, frames where π_s's ω has the planner's sign.
+    /// Of those, frames where π_s turns the planner's way (an ω of zero turns no way).
     pub sign_agree: u64,
     /// Σ |ω_πs − ω_planner| over all the frames.
     pub abs_omega_error_sum: f64,
+    /// The rule `sign_agree` was counted with (`heldout::TURN_COUNTING`; 0 in older files).
+    #[serde(default)]
+    pub turn_counting: u8,
 }
 
 impl TeacherCounts {
     /// Adds one frame.
     pub fn add(&mut self, sensor_omega: f32, planner_omega: f32) {
+        if self.frames == 0 {
+            self.turn_counting = ms3l_learn::heldout::TURN_COUNTING;
+        }
         self.frames += 1;
         self.abs_omega_error_sum += f64::from((sensor_omega - planner_omega).abs());
         if planner_omega.abs() >= ms3l_learn::heldout::TURN_OMEGA {
             self.planner_turns += 1;
-            self.sign_agree += u64::from(sensor_omega.signum() == planner_omega.signum());
+            self.sign_agree += u64::from(ms3l_learn::heldout::turns_same_way(
+                f64::from(sensor_omega),
+                f64::from(planner_omega),
+            ));
         }
     }
 
     /// Adds `other`'s frames.
     pub fn merge(&mut self, other: &TeacherCounts) {
+        if other.frames > 0 {
+            self.turn_counting = if self.frames == 0 {
+                other.turn_counting
+            } else {
+                self.turn_counting.min(other.turn_counting)
+            };
+        }
         self.frames += other.frames;
         self.planner_turns += other.planner_turns;
         self.sign_agree += other.sign_agree;
         self.abs_omega_error_sum += other.abs_omega_error_sum;
+    }
+
+    /// Whether these frames were counted with an older turn-agreement rule.
+    pub fn counted_the_old_way(&self) -> bool {
+        self.frames > 0 && self.turn_counting < ms3l_learn::heldout::TURN_COUNTING
     }
 
     /// Where the planner turns, the fraction of frames π_s turns its way (NaN: it never turned).
@@ -563,6 +584,25 @@ mod tests {
     use super::*;
     use ms3l_formats::dataset::SampleSet;
     use ms3l_formats::sample::LabelSource;
+
+    #[test]
+    fn a_straight_teacher_agrees_with_no_planner_turn() {
+        // π_s driving straight while the planner turns left, then right, then turning the
+        // planner's way, then against it; a planner going straight is not a turn at all.
+        let mut t = TeacherCounts::default();
+        t.add(0.0, 0.25);
+        t.add(0.0, -0.25);
+        t.add(0.5, 0.125);
+        t.add(-0.5, 0.375);
+        t.add(0.0, 0.0);
+        assert_eq!((t.frames, t.planner_turns, t.sign_agree), (5, 4, 1));
+        assert_eq!(t.sign_agreement(), 0.25);
+        assert!(!t.counted_the_old_way());
+        let old =
+            TeacherCounts { frames: 3, planner_turns: 2, sign_agree: 2, ..Default::default() };
+        t.merge(&old);
+        assert!(t.counted_the_old_way(), "a merge with counts of the old rule is marked");
+    }
 
     fn hallway() -> Scene {
         ms3l_sim::scene::load(&ms3l_sim::scene::resolve("hallway").unwrap()).unwrap()

@@ -21,6 +21,21 @@ use ms3l_formats::sample::Action;
 /// smallest stick step (0.125), so its ordinary corrections count, not only its hard turns.
 pub const TURN_OMEGA: f32 = 0.1;
 
+/// Whether a command's ω turns the way a label's ω does. An ω of exactly zero drives straight and
+/// turns no way, so it agrees with no turn (comparing `signum`s would not do: `0.0.signum()` is
+/// 1, so driving straight would count as agreeing with every left turn).
+///
+/// Scores and counts carry the rule they were counted with ([`TURN_COUNTING`]), so a report
+/// built from steps stored by older code can say so.
+pub fn turns_same_way(omega: f64, label_omega: f64) -> bool {
+    omega * label_omega > 0.0
+}
+
+/// The turn-agreement rule scores and counts are made with: 1, [`turns_same_way`]. 0 (what files
+/// written before the field read as) compared `signum`s and counted driving straight as agreeing
+/// with every left turn.
+pub const TURN_COUNTING: u8 = 1;
+
 /// One network on one held-out set.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct HeldoutScore {
@@ -50,6 +65,9 @@ pub struct HeldoutScore {
     /// on right-turning labels (the one rate where only one way occurs; NaN without any turn).
     #[serde(deserialize_with = "ms3l_formats::json::f64_or_nan")]
     pub turn_sign_agreement: f64,
+    /// The rule `turn_sign_agreement` was counted with ([`TURN_COUNTING`]; 0 in older files).
+    #[serde(default)]
+    pub turn_counting: u8,
 }
 
 impl HeldoutScore {
@@ -71,7 +89,7 @@ impl HeldoutScore {
             if l[1].abs() >= f64::from(TURN_OMEGA) {
                 let way = usize::from(l[1] < 0.0);
                 turns[way] += 1;
-                agree[way] += usize::from(p[1].signum() == l[1].signum());
+                agree[way] += usize::from(turns_same_way(p[1], l[1]));
             }
         }
         let mean = |s: f64| if n == 0 { f64::NAN } else { s / n as f64 };
@@ -87,6 +105,7 @@ impl HeldoutScore {
             omega_skill: omega_mse / omega_baseline_mse,
             turn_frames: turns[0] + turns[1],
             turn_sign_agreement: balanced_rate(turns, agree),
+            turn_counting: TURN_COUNTING,
         }
     }
 
@@ -118,6 +137,7 @@ impl HeldoutScore {
             omega_skill: mean_finite(|p| p.omega_skill),
             turn_frames: parts.iter().map(|p| p.turn_frames).sum(),
             turn_sign_agreement: mean_finite(|p| p.turn_sign_agreement),
+            turn_counting: parts.iter().map(|p| p.turn_counting).min().unwrap_or(TURN_COUNTING),
         }
     }
 }
@@ -301,6 +321,19 @@ mod tests {
     }
 
     #[test]
+    fn driving_straight_agrees_with_no_turn() {
+        // A net that answers ω = 0 on every frame turns neither way: it agrees with none of the
+        // turns, left or right (a signum comparison would count every left turn as agreed).
+        let labels = [[0.5, 0.375], [0.5, 0.125], [0.5, -0.25]];
+        let straight = [[0.5, 0.0]; 3];
+        let s = HeldoutScore::from_predictions(&straight, &labels, [0.5, 0.0]);
+        assert_eq!(s.turn_frames, 3);
+        assert_eq!(s.turn_sign_agreement, 0.0);
+        assert!(!turns_same_way(0.0, 0.5) && !turns_same_way(-0.0, -0.5));
+        assert!(turns_same_way(0.01, 0.5) && turns_same_way(-0.2, -0.5));
+    }
+
+    #[test]
     fn a_net_that_always_turns_one_way_agrees_half_the_time() {
         // Nine left turns and one right turn: always turning left matches 90 % of the turning
         // labels, but only one of the two ways.
@@ -335,7 +368,8 @@ mod tests {
         let pooled_mse = (calm.mse * 100.0 + wide.mse * 50.0) / 150.0;
         assert!((all.mse - pooled_mse).abs() < 1e-12);
         assert_eq!(all.turn_frames, 50 + 50);
-        assert!((all.turn_sign_agreement - 0.75).abs() < 1e-12, "calm 1.0, wide 0.5: {all:?}");
+        // The wide part's straight predictions agree with none of its turns.
+        assert!((all.turn_sign_agreement - 0.5).abs() < 1e-12, "calm 1.0, wide 0.0: {all:?}");
     }
 
     #[test]

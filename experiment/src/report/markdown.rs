@@ -6,6 +6,12 @@ use std::path::PathBuf;
 use super::{EvalRow, PAPER_TABLE1, Results, m, pct};
 use crate::Outcome;
 
+/// Said beside a table whose turn agreement some stored step counted with the old rule.
+const OLD_TURN_COUNTING: &str = "**Counted the old way**: some of the steps behind this table were \
+    run by code that compared the signs of ω with `signum`, under which driving straight (ω = 0) \
+    agreed with every left turn; its agreement rates are too high wherever π_s or the net drove \
+    straight. Runs made since count ω = 0 as no turn.";
+
 pub(super) fn markdown(outcome: &Outcome, r: &Results, figures: &[PathBuf]) -> String {
     let cfg = &r.config;
     let mut s = String::new();
@@ -119,10 +125,15 @@ pub(super) fn markdown(outcome: &Outcome, r: &Results, figures: &[PathBuf]) -> S
              seeds), π_s's ω against the command of the simulator's operator on the same frame, \
              for the frames the recording rule kept (their labels are the new data) and those it \
              dropped. *Agreement*: where the planner turns (normalised |ω| ≥ {}), the share of \
-             frames where π_s turns the same way; |Δω|: the mean normalised difference. If the \
-             rule filters π_s's errors, the kept frames agree more than the dropped.\n",
+             frames where π_s turns the same way (π_s driving straight agrees with no turn); \
+             |Δω|: the mean normalised difference. If the rule filters π_s's errors, the kept \
+             frames agree more than the dropped.\n",
             ms3l_learn::heldout::TURN_OMEGA
         );
+        if r.teacher.iter().any(|x| x.kept.counted_the_old_way() || x.dropped.counted_the_old_way())
+        {
+            let _ = writeln!(s, "{OLD_TURN_COUNTING}\n");
+        }
         let _ = writeln!(
             s,
             "| line | π_s state | kept: frames | turns | agreement | \\|Δω\\| | dropped: frames | turns | agreement | \\|Δω\\| |"
@@ -200,6 +211,9 @@ pub(super) fn markdown(outcome: &Outcome, r: &Results, figures: &[PathBuf]) -> S
         crate::HELDOUT_SCENE,
         ms3l_learn::heldout::TURN_OMEGA
     );
+    if r.heldout.iter().any(|h| h.score.turn_counting < ms3l_learn::heldout::TURN_COUNTING) {
+        let _ = writeln!(s, "{OLD_TURN_COUNTING}\n");
+    }
     let _ = writeln!(s, "| line | iteration | skill | ω skill | turn sign agreement |");
     let _ = writeln!(s, "|---|---|---|---|---|");
     for x in &r.losses {
