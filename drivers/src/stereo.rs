@@ -36,10 +36,9 @@ impl SgbmParams {
     /// Defaults for a pair `width` pixels wide: 96 disparities at VGA (0.44 m nearest), scaled down
     /// with the width and rounded to a multiple of 16.
     pub fn for_width(width: u32) -> Self {
-        let scaled = (96.0 * width as f32 / 672.0 / 16.0).ceil() as i32 * 16;
         Self {
-            num_disparities: scaled.max(16),
-            block_size: 5,
+            num_disparities: zed::sgbm_num_disparities(width) as i32,
+            block_size: zed::SGBM_BLOCK_SIZE as i32,
             uniqueness_ratio: 10,
             speckle_window: 100,
             speckle_range: 2,

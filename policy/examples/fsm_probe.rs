@@ -1,5 +1,6 @@
 //! Sensor-policy state histograms on the expert's drive, with and without the floor mask:
-//! `cargo run --release -p ms3l-policy --example fsm_probe -- SCENE SECONDS model|sgbm`.
+//! `cargo run --release -p ms3l-policy --example fsm_probe -- SCENE SECONDS model|sgbm [PRESET]`
+//! (PRESET: `code`, the default, `code-valid` or `paper`).
 
 // A developer tool on fixed inputs: a failed unwrap is a bug to see at once, with its location.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
@@ -24,7 +25,8 @@ fn main() {
     };
     let mut sim = ms3l_sim::Sim::new(scene, config).unwrap();
     let mask = FloorMask::zed(mount, w, h);
-    let p = SensorPolicyParams::code();
+    let preset = args.get(4).map(String::as_str).unwrap_or("code");
+    let p = SensorPolicyParams::preset(preset).expect("a sensor-policy preset");
     let mut rgb = vec![0u8; w * h * 3];
     let mut depth = vec![0f32; w * h];
     let mut hist: std::collections::BTreeMap<String, [u32; 4]> = Default::default();

@@ -8,10 +8,13 @@
 //! Two presets: `paper` (the text of §III: mean depth of the middle part under 0.8 m means avoid,
 //! statistics over the whole map) and `code` (the authors' `depth_control.py`, see
 //! github.com/JunhongXu/tx1-neural-navigation: per-part statistics, fraction of pixels within 1.5 m, turn
-//! rate proportional to that fraction, 0.3/0.2 fractions, 70 % valid, 30 cm sonar).
+//! rate proportional to that fraction, 0.3/0.2 fractions, 70 % valid, 30 cm sonar), and
+//! `code-valid`: the code's rule on the pixels a stereo matcher can match at all, its sides
+//! compared by mean depth (see [`Windows::MatchableMeans`]).
 //! Actions are normalised (v/0.5 m/s, ω/4.25 rad/s) and clipped to [-1, 1].
 
 use ms3l_schemas::limits::normalised::{OMEGA_SCALE_RADPS, V_SCALE_MPS};
+use ms3l_schemas::limits::zed;
 
 /// How the depth statistics are taken and the avoidance decided.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -24,11 +27,28 @@ pub enum Rules {
     Code,
 }
 
+/// Which pixels the three windows cover, and how the two sides are compared.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Windows {
+    /// The authors' code: the whole map in thirds (`x·3/width`), the sides compared by the sums
+    /// of their kept depths, so a side with fewer measured pixels counts as more cluttered.
+    WholeMapSums,
+    /// Only the region a semi-global stereo matcher can match (the shipped matcher's
+    /// parameters for the map's width: its unmatched left band and half-block edges left out),
+    /// split into a left and a right third of equal width and the middle between; the sides
+    /// compared by the mean of their kept depths (a side with none kept has no room), ties by
+    /// the near fractions. Symmetric by construction: a mirrored map (and swapped sonars) gives
+    /// the mirrored command exactly; a scene that is its own mirror gives ω = 0.
+    MatchableMeans,
+}
+
 /// The thresholds and speeds of π_s; `paper()` and `code()` are the two presets.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SensorPolicyParams {
     /// Which statistics and avoidance rule apply.
     pub rules: Rules,
+    /// Which pixels the windows cover and how the sides are compared.
+    pub windows: Windows,
     /// Depth under which a pixel (code) or the middle mean (paper) counts as an obstacle (m).
     pub near_m: f32,
     /// Code: fraction of near pixels in the middle part that triggers avoidance.
@@ -54,6 +74,7 @@ impl SensorPolicyParams {
     pub const fn paper() -> Self {
         Self {
             rules: Rules::Paper,
+            windows: Windows::WholeMapSums,
             near_m: 0.8,
             centre_fraction: 0.3,
             side_fraction: 0.2,
@@ -71,11 +92,21 @@ impl SensorPolicyParams {
         Self { rules: Rules::Code, near_m: 1.5, ..Self::paper() }
     }
 
-    /// The preset called `"paper"` or `"code"`; `None` for any other name.
+    /// The `code-valid` preset: `code` on the pixels the stereo matcher can match, its sides
+    /// compared by mean depth ([`Windows::MatchableMeans`]).
+    pub const fn code_valid() -> Self {
+        Self { windows: Windows::MatchableMeans, ..Self::code() }
+    }
+
+    /// The preset names [`Self::preset`] knows.
+    pub const PRESETS: [&'static str; 3] = ["paper", "code", "code-valid"];
+
+    /// The preset called `"paper"`, `"code"` or `"code-valid"`; `None` for any other name.
     pub fn preset(name: &str) -> Option<Self> {
         match name {
             "paper" => Some(Self::paper()),
             "code" => Some(Self::code()),
+            "code-valid" => Some(Self::code_valid()),
             _ => None,
         }
     }
@@ -120,6 +151,10 @@ impl Moments {
         self.n += 1;
         self.sum += d as f64;
         self.sum_sq += (d as f64) * (d as f64);
+    }
+    /// Both together; `a.plus(b)` equals `b.plus(a)` bit for bit (float addition commutes).
+    fn plus(self, other: Self) -> Self {
+        Self { n: self.n + other.n, sum: self.sum + other.sum, sum_sq: self.sum_sq + other.sum_sq }
     }
     fn mean_sigma(&self) -> (f32, f32) {
         if self.n == 0 {
@@ -201,6 +236,106 @@ impl FloorMask {
     }
 }
 
+/// A side of the robot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Side {
+    Left,
+    Right,
+}
+
+/// The side with more room (larger mean depth), then the one with fewer near pixels; `None`
+/// when both tie, so a symmetric scene has no side.
+fn roomier_side(room: [f32; 2], near: [f32; 2]) -> Option<Side> {
+    use std::cmp::Ordering::*;
+    match room[0].total_cmp(&room[1]).then(near[1].total_cmp(&near[0])) {
+        Greater => Some(Side::Left),
+        Less => Some(Side::Right),
+        Equal => None,
+    }
+}
+
+/// Columns `start..start + len` of a row, visited in rising or falling order.
+#[derive(Debug, Clone, Copy, Default)]
+struct Run {
+    start: usize,
+    len: usize,
+    falling: bool,
+}
+
+/// Which rows and columns each of the three windows covers, as up to three runs per window.
+/// Each run is summed on its own and a window is `(run 0 + run 1) + run 2`: with the right
+/// window's run the left one's mirror and the middle's two halves mirrors of each other, a
+/// mirrored map sums the same numbers in the same order, so its statistics are bit-identical.
+struct WindowLayout {
+    rows: std::ops::Range<usize>,
+    runs: [[Run; 3]; 3],
+}
+
+impl WindowLayout {
+    fn new(windows: Windows, width: usize, height: usize) -> Self {
+        let rising = |start: usize, end: usize| Run { start, len: end - start, falling: false };
+        let falling = |start: usize, end: usize| Run { start, len: end - start, falling: true };
+        let none = Run::default();
+        match windows {
+            Windows::WholeMapSums => {
+                let part = |x: usize| (x * 3 / width.max(1)).min(2);
+                let bounds = |p: usize| {
+                    let start = (0..width).find(|&x| part(x) == p).unwrap_or(width);
+                    let end = (start..width).find(|&x| part(x) != p).unwrap_or(width);
+                    rising(start, end)
+                };
+                Self {
+                    rows: 0..height,
+                    runs: [0, 1, 2].map(|p| [bounds(p), none, none]),
+                }
+            }
+            Windows::MatchableMeans => {
+                let r = zed::sgbm_valid_region(
+                    width as u32,
+                    height as u32,
+                    zed::sgbm_num_disparities(width as u32),
+                    zed::SGBM_BLOCK_SIZE,
+                );
+                let side = (r.x1 - r.x0) / 3;
+                let (m0, m1) = (r.x0 + side, r.x1 - side);
+                let half = (m1 - m0) / 2;
+                Self {
+                    rows: r.y0..r.y1,
+                    runs: [
+                        [rising(r.x0, m0), none, none],
+                        [rising(m0, m0 + half), falling(m1 - half, m1), rising(m0 + half, m1 - half)],
+                        [falling(m1, r.x1), none, none],
+                    ],
+                }
+            }
+        }
+    }
+
+    /// Pixels the windows cover.
+    fn area(&self) -> usize {
+        let cols: usize = self.runs.iter().flatten().map(|r| r.len).sum();
+        cols * self.rows.len()
+    }
+
+    /// Calls `f(window, run, depth)` for each covered pixel of `row`, in each run's order.
+    fn visit(&self, row: &[f32], mut f: impl FnMut(usize, usize, f32)) {
+        for (p, runs) in self.runs.iter().enumerate() {
+            for (r, run) in runs.iter().enumerate() {
+                let cols = &row[run.start..run.start + run.len];
+                if run.falling {
+                    cols.iter().rev().for_each(|&d| f(p, r, d));
+                } else {
+                    cols.iter().for_each(|&d| f(p, r, d));
+                }
+            }
+        }
+    }
+
+    fn combine(runs: [Moments; 3]) -> Moments {
+        runs[0].plus(runs[1]).plus(runs[2])
+    }
+}
+
 /// Decides on one observation. `depth` is row-major `width`×`height` metres (NaN/±∞ invalid);
 /// a sonar reading of `None` is "no echo" (nothing within range).
 pub fn decide(
@@ -225,44 +360,52 @@ pub fn decide_masked(
     sonar_left_m: Option<f32>,
     sonar_right_m: Option<f32>,
 ) -> SensorDecision {
-    let part = |x: usize| (x * 3 / width.max(1)).min(2);
+    let layout = WindowLayout::new(params.windows, width, height);
     let on_floor = |v: usize, d: f32| floor.is_some_and(|f| f.is_floor(v, d));
-    // Pass 1: moments of the valid depths, per part and overall.
-    let mut parts = [Moments::default(); 3];
-    let mut whole = Moments::default();
+    let rows = || depth.chunks_exact(width.max(1)).take(height).enumerate();
+    // Pass 1: moments of the valid depths, per run of each window, and over all in visiting order.
+    let mut runs = [[Moments::default(); 3]; 3];
+    let mut visited = Moments::default();
     let mut floor_n = [0u64; 3];
-    for (v, row) in depth.chunks_exact(width.max(1)).take(height).enumerate() {
-        for (x, &d) in row.iter().enumerate() {
+    for (v, row) in rows().filter(|(v, _)| layout.rows.contains(v)) {
+        layout.visit(row, |p, r, d| {
             if d.is_finite() {
                 if on_floor(v, d) {
-                    floor_n[part(x)] += 1;
-                    continue;
+                    floor_n[p] += 1;
+                } else {
+                    runs[p][r].add(d);
+                    visited.add(d);
                 }
-                parts[part(x)].add(d);
-                whole.add(d);
             }
-        }
+        });
     }
+    let parts = runs.map(WindowLayout::combine);
+    let whole = match params.windows {
+        // Row-major over the whole map, as the authors' code sums it.
+        Windows::WholeMapSums => visited,
+        // Sides first, so a mirrored map sums the same numbers in the same order.
+        Windows::MatchableMeans => parts[0].plus(parts[2]).plus(parts[1]),
+    };
     let windows: [(f32, f32); 3] = match params.rules {
         Rules::Paper => [whole.mean_sigma(); 3],
         Rules::Code => [parts[0].mean_sigma(), parts[1].mean_sigma(), parts[2].mean_sigma()],
     };
     // Pass 2: keep values within 2σ of the mean; count near ones.
-    let mut kept = [Moments::default(); 3];
+    let mut kept_runs = [[Moments::default(); 3]; 3];
     let mut near = [0u64; 3];
-    for (v, row) in depth.chunks_exact(width.max(1)).take(height).enumerate() {
-        for (x, &d) in row.iter().enumerate() {
-            let p = part(x);
+    for (v, row) in rows().filter(|(v, _)| layout.rows.contains(v)) {
+        layout.visit(row, |p, r, d| {
             let (mean, sigma) = windows[p];
             if d.is_finite() && !on_floor(v, d) && (d - mean).abs() <= 2.0 * sigma {
-                kept[p].add(d);
+                kept_runs[p][r].add(d);
                 if d <= params.near_m {
                     near[p] += 1;
                 }
             }
-        }
+        });
     }
-    let total = (width * height).max(1) as f32;
+    let kept = kept_runs.map(WindowLayout::combine);
+    let total = layout.area().max(1) as f32;
     let kept_n: u64 = kept.iter().map(|m| m.n).sum::<u64>() + floor_n.iter().sum::<u64>();
     let valid_fraction = kept_n as f32 / total;
     let mean_m = [kept[0].mean_sigma().0, kept[1].mean_sigma().0, kept[2].mean_sigma().0];
@@ -318,10 +461,19 @@ pub fn decide_masked(
             if middle.is_finite() && middle < params.near_m {
                 // Turn towards the side with more room (a side without data counts as open).
                 let room = |m: f32| if m.is_finite() { m } else { f32::INFINITY };
-                let (state, omega) = if room(mean_m[0]) >= room(mean_m[2]) {
-                    (SensorState::DepthTurnLeft, params.turn_radps)
-                } else {
-                    (SensorState::DepthTurnRight, -params.turn_radps)
+                let (state, omega) = match params.windows {
+                    Windows::WholeMapSums if room(mean_m[0]) >= room(mean_m[2]) => {
+                        (SensorState::DepthTurnLeft, params.turn_radps)
+                    }
+                    Windows::WholeMapSums => (SensorState::DepthTurnRight, -params.turn_radps),
+                    Windows::MatchableMeans => match roomier_side(
+                        [room(mean_m[0]), room(mean_m[2])],
+                        [near_fraction[0], near_fraction[2]],
+                    ) {
+                        Some(Side::Left) => (SensorState::DepthTurnLeft, params.turn_radps),
+                        Some(Side::Right) => (SensorState::DepthTurnRight, -params.turn_radps),
+                        None => (SensorState::DepthForward, 0.0),
+                    },
                 };
                 return finish(
                     normalise(params.cruise_mps, omega),
@@ -342,11 +494,27 @@ pub fn decide_masked(
                 near_fraction[0] > params.side_fraction || near_fraction[2] > params.side_fraction;
             if middle || side {
                 let reason = if middle { SensorReason::MiddleNear } else { SensorReason::SideNear };
-                // Less total depth on the left means the left is more cluttered: turn right.
-                let (state, omega) = if kept[0].sum < kept[2].sum {
-                    (SensorState::DepthTurnRight, -params.turn_radps * near_fraction[0])
-                } else {
-                    (SensorState::DepthTurnLeft, params.turn_radps * near_fraction[2])
+                let towards = match params.windows {
+                    // Less total depth on the left means the left is more cluttered: turn right.
+                    Windows::WholeMapSums if kept[0].sum < kept[2].sum => Some(Side::Right),
+                    Windows::WholeMapSums => Some(Side::Left),
+                    // A side without kept depth has no room known.
+                    Windows::MatchableMeans => {
+                        let room = |m: f32| if m.is_finite() { m } else { 0.0 };
+                        roomier_side(
+                            [room(mean_m[0]), room(mean_m[2])],
+                            [near_fraction[0], near_fraction[2]],
+                        )
+                    }
+                };
+                let (state, omega) = match towards {
+                    Some(Side::Right) => {
+                        (SensorState::DepthTurnRight, -params.turn_radps * near_fraction[0])
+                    }
+                    Some(Side::Left) => {
+                        (SensorState::DepthTurnLeft, params.turn_radps * near_fraction[2])
+                    }
+                    None => (SensorState::DepthForward, 0.0),
                 };
                 return finish(normalise(params.cruise_mps, omega), state, reason);
             }
@@ -500,6 +668,131 @@ mod tests {
         assert_eq!(d.state, SensorState::SonarBackUp);
     }
 
+    /// A splitmix64 stream: the random maps are the same on every run.
+    struct Stream(u64);
+    impl Stream {
+        fn next(&mut self) -> u64 {
+            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = self.0;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^ (z >> 31)
+        }
+        /// Uniform in [lo, hi).
+        fn uniform(&mut self, lo: f32, hi: f32) -> f32 {
+            lo + (hi - lo) * (self.next() >> 40) as f32 / (1u64 << 24) as f32
+        }
+        fn below(&mut self, n: usize) -> usize {
+            (self.next() % n as u64) as usize
+        }
+    }
+
+    fn mirrored_state(s: SensorState) -> SensorState {
+        match s {
+            SensorState::DepthTurnLeft => SensorState::DepthTurnRight,
+            SensorState::DepthTurnRight => SensorState::DepthTurnLeft,
+            SensorState::SonarTurnLeft => SensorState::SonarTurnRight,
+            SensorState::SonarTurnRight => SensorState::SonarTurnLeft,
+            other => other,
+        }
+    }
+
+    #[test]
+    fn code_valid_gives_the_mirrored_command_on_a_mirrored_map() {
+        let p = SensorPolicyParams::code_valid();
+        let mut rng = Stream(7);
+        let mut seen = std::collections::BTreeMap::<String, usize>::new();
+        for case in 0..1000 {
+            let (w, h) = [(84, 47), (128, 72), (97, 40), (336, 188)][case % 4];
+            let r = zed::sgbm_valid_region(
+                w as u32,
+                h as u32,
+                zed::sgbm_num_disparities(w as u32),
+                zed::SGBM_BLOCK_SIZE,
+            );
+            // A far background, a few boxes at random depths, holes where matching failed.
+            let mut depth: Vec<f32> = (0..w * h).map(|_| rng.uniform(1.0, 6.0)).collect();
+            for _ in 0..rng.below(5) {
+                let (bx, by) = (rng.below(w), rng.below(h));
+                let (bw, bh) = (1 + rng.below(w / 2), 1 + rng.below(h));
+                let z = rng.uniform(0.5, 3.0);
+                for y in by..(by + bh).min(h) {
+                    for x in bx..(bx + bw).min(w) {
+                        depth[y * w + x] = z + rng.uniform(0.0, 0.05);
+                    }
+                }
+            }
+            let holes = rng.uniform(0.0, 0.6);
+            for d in depth.iter_mut() {
+                if rng.uniform(0.0, 1.0) < holes {
+                    *d = f32::NAN;
+                }
+            }
+            // The mirror inside the matchable region; outside it, anything at all.
+            let mut mirror: Vec<f32> = (0..w * h).map(|_| rng.uniform(0.0, 9.0)).collect();
+            for y in r.y0..r.y1 {
+                for x in r.x0..r.x1 {
+                    mirror[y * w + x] = depth[y * w + (r.x0 + r.x1 - 1 - x)];
+                }
+            }
+            let sonar = |rng: &mut Stream| match rng.below(3) {
+                0 => None,
+                _ => Some(rng.uniform(0.1, 1.0)),
+            };
+            let (l, rr) = (sonar(&mut rng), sonar(&mut rng));
+            let floor = (case % 3 == 0).then(|| FloorMask::zed(CameraMount::CREATE2_ZED, w, h));
+            let a = decide_masked(&p, floor.as_ref(), &depth, w, h, l, rr);
+            let b = decide_masked(&p, floor.as_ref(), &mirror, w, h, rr, l);
+            let bits = |m: [f32; 3]| m.map(f32::to_bits);
+            let flip = |m: [f32; 3]| [m[2], m[1], m[0]];
+            assert_eq!(
+                (b.v.to_bits(), b.omega, b.state, b.reason, b.valid_fraction.to_bits()),
+                (a.v.to_bits(), -a.omega, mirrored_state(a.state), a.reason, a.valid_fraction.to_bits()),
+                "case {case} ({w}×{h}): {a:?} against {b:?}"
+            );
+            assert_eq!(bits(b.mean_m), bits(flip(a.mean_m)), "case {case}");
+            assert_eq!(bits(b.near_fraction), bits(flip(a.near_fraction)), "case {case}");
+            *seen.entry(format!("{:?}", a.state)).or_default() += 1;
+        }
+        // Every branch was tried: both depth turns, straight on, and the sonar states.
+        for state in ["DepthTurnLeft", "DepthTurnRight", "DepthForward", "SonarForward"] {
+            assert!(seen.get(state).is_some_and(|&n| n >= 20), "{state}: {seen:?}");
+        }
+        let sonar_turns = seen.get("SonarTurnLeft").unwrap_or(&0) + seen.get("SonarTurnRight").unwrap_or(&0);
+        assert!(sonar_turns >= 20, "{seen:?}");
+    }
+
+    #[test]
+    fn the_matchers_blind_band_biases_code_to_the_right_and_not_code_valid() {
+        // A corridor the same on both sides (walls 1 m off, open ahead), seen through a matcher
+        // that matches nothing in its left band: the authors' sums call the left emptier of depth
+        // and turn right; the matchable region is symmetric and has no side to prefer.
+        let (w, h) = (336, 188);
+        let r = zed::sgbm_valid_region(w as u32, h as u32, zed::sgbm_num_disparities(w as u32), 5);
+        let centre = (r.x0 + r.x1) as f32 / 2.0;
+        let depth: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                let inside = (r.x0..r.x1).contains(&x) && (r.y0..r.y1).contains(&y);
+                let off = ((x as f32 + 0.5 - centre).abs() / (r.x1 - r.x0) as f32 * 2.0).min(1.0);
+                if !inside { f32::NAN } else if off > 0.6 { 1.0 } else { 4.0 }
+            })
+            .collect();
+        let code = decide(&SensorPolicyParams::code(), &depth, w, h, None, None);
+        assert_eq!(code.state, SensorState::DepthTurnRight, "{code:?}");
+        assert!(code.omega < 0.0);
+        let valid = decide(&SensorPolicyParams::code_valid(), &depth, w, h, None, None);
+        assert_eq!((valid.state, valid.omega), (SensorState::DepthForward, 0.0), "{valid:?}");
+        assert_eq!(valid.reason, SensorReason::SideNear);
+        assert_eq!(valid.near_fraction[0], valid.near_fraction[2]);
+        // Shifted towards the left wall by a few columns, it turns away from it: right.
+        let nearer_left: Vec<f32> = (0..w * h)
+            .map(|i| if i % w == r.x0 + 70 { 1.0 } else { depth[i] })
+            .collect();
+        let d = decide(&SensorPolicyParams::code_valid(), &nearer_left, w, h, None, None);
+        assert_eq!(d.state, SensorState::DepthTurnRight, "{d:?}");
+    }
+
     #[test]
     fn presets_by_name() {
         assert_eq!(SensorPolicyParams::preset("paper").unwrap().near_m, 0.8);
@@ -507,6 +800,10 @@ mod tests {
         assert_eq!((code.near_m, code.centre_fraction, code.side_fraction), (1.5, 0.3, 0.2));
         assert_eq!((code.min_valid_fraction, code.sonar_near_m), (0.7, 0.3));
         assert!(SensorPolicyParams::preset("quick").is_none());
+        for name in SensorPolicyParams::PRESETS {
+            assert!(SensorPolicyParams::preset(name).is_some(), "{name}");
+        }
+        assert_eq!(SensorPolicyParams::preset("code-valid").unwrap().windows, Windows::MatchableMeans);
     }
 
     /// Optical-axis depth a level camera `h` up sees on row `v` of a ZED map `w`×`h_px`: the

@@ -131,6 +131,60 @@ pub mod zed {
     pub fn fx_for_width(width: u32) -> f32 {
         FX_VGA_PX * width as f32 / 672.0
     }
+
+    /// The stereo matcher's matching block (px, odd) at every size.
+    pub const SGBM_BLOCK_SIZE: u32 = 5;
+
+    /// The stereo matcher's disparity range for a pair `width` px wide: 96 at VGA (0.44 m
+    /// nearest), scaled with the width, rounded up to a multiple of 16, at least 16.
+    pub fn sgbm_num_disparities(width: u32) -> u32 {
+        ((96.0 * width as f32 / 672.0 / 16.0).ceil() as u32 * 16).max(16)
+    }
+
+    /// Where a semi-global matcher (OpenCV's StereoSGBM, minimum disparity 0) can find a match
+    /// at all in a `width`×`height` left image: columns `x0..x1`, rows `y0..y1` (OpenCV's
+    /// valid disparity ROI). The left `num_disparities − 1` columns have no partner in the right
+    /// image, and half a block at every edge has no full window; the ZED's own depth has no
+    /// such band, so a rule that counts it as missing depth sees the left side as emptier than
+    /// it is. Empty (`x0 == x1`) when the image is narrower than the band.
+    pub fn sgbm_valid_region(
+        width: u32,
+        height: u32,
+        num_disparities: u32,
+        block_size: u32,
+    ) -> ValidRegion {
+        let half = block_size / 2;
+        let x1 = width.saturating_sub(half);
+        let y1 = height.saturating_sub(half);
+        let x0 = (num_disparities.saturating_sub(1) + half).min(x1);
+        let y0 = half.min(y1);
+        ValidRegion { x0: x0 as usize, x1: x1 as usize, y0: y0 as usize, y1: y1 as usize }
+    }
+
+    /// A rectangle of a depth map: columns `x0..x1`, rows `y0..y1`.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub struct ValidRegion {
+        /// First column inside.
+        pub x0: usize,
+        /// One past the last column inside.
+        pub x1: usize,
+        /// First row inside.
+        pub y0: usize,
+        /// One past the last row inside.
+        pub y1: usize,
+    }
+
+    impl ValidRegion {
+        /// The whole of a `width`×`height` map.
+        pub const fn whole(width: usize, height: usize) -> Self {
+            Self { x0: 0, x1: width, y0: 0, y1: height }
+        }
+
+        /// Pixels inside.
+        pub const fn area(&self) -> usize {
+            (self.x1 - self.x0) * (self.y1 - self.y0)
+        }
+    }
 }
 
 /// Normalised command range used by every policy: v ∈ [-1, 1] maps to ±0.5 m/s, ω to ±4.25 rad/s.
@@ -175,5 +229,14 @@ mod tests {
         let hd = zed::fx_for_width(1280);
         assert!((hd - zed::Mode::Hd720.fx_px()).abs() / zed::Mode::Hd720.fx_px() < 0.05, "{hd}");
         assert!((zed::fx_for_width(128) - 66.67).abs() < 0.01);
+        // The matcher's band: 96 disparities at VGA, 48 at 336 px, never under 16.
+        assert_eq!(zed::sgbm_num_disparities(672), 96);
+        assert_eq!(zed::sgbm_num_disparities(336), 48);
+        assert_eq!(zed::sgbm_num_disparities(64), 16);
+        let r = zed::sgbm_valid_region(336, 188, 48, 5);
+        assert_eq!((r.x0, r.x1, r.y0, r.y1), (49, 334, 2, 186));
+        assert_eq!(r.area(), 285 * 184);
+        let none = zed::sgbm_valid_region(20, 10, 48, 5);
+        assert_eq!((none.x0, none.x1, none.area()), (18, 18, 0));
     }
 }

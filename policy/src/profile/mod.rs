@@ -27,7 +27,7 @@ pub const BUILTIN: [(&str, &str); 6] = [
 #[derive(Debug, Clone, PartialEq, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 struct ControlSection {
-    /// Sensor-policy preset: `paper` or `code`.
+    /// Sensor-policy preset: `paper`, `code` or `code-valid`.
     sensor: String,
     beta: f32,
     /// Count the floor (from the camera's mount) as open space in π_s (default true).
@@ -61,7 +61,7 @@ pub struct Profile {
     /// The control rule: `[control]` with the sensor preset resolved, the deviation's γ and τ
     /// from `[train]`, and `[recovery]`.
     pub control: ControlConfig,
-    /// The sensor-policy preset's name (`paper` or `code`).
+    /// The sensor-policy preset's name (`paper`, `code` or `code-valid`).
     pub sensor_preset: String,
     /// The schedule of `ms3l experiment` (`[experiment]`; absent: the paper's).
     pub experiment: ExperimentConfig,
@@ -116,8 +116,9 @@ impl Profile {
         let invalid = |why: String| ProfileError::Invalid { path: origin.into(), why };
         let Some(sensor) = SensorPolicyParams::preset(&control.sensor) else {
             return Err(invalid(format!(
-                "control.sensor {:?} is not paper or code",
-                control.sensor
+                "control.sensor {:?} is not one of {}",
+                control.sensor,
+                SensorPolicyParams::PRESETS.join(", ")
             )));
         };
         let t = &train;
@@ -275,7 +276,11 @@ mod tests {
         let e = Profile::parse(&bad, "mine.toml", "mine").unwrap_err().to_string();
         assert!(e.contains("multiple of 16"), "{e}");
         let bad = good.replace("sensor = \"code\"", "sensor = \"lidar\"");
-        assert!(Profile::parse(&bad, "m.toml", "m").unwrap_err().to_string().contains("lidar"));
+        let e = Profile::parse(&bad, "m.toml", "m").unwrap_err().to_string();
+        assert!(e.contains("lidar") && e.contains("code-valid"), "{e}");
+        let valid = good.replace("sensor = \"code\"", "sensor = \"code-valid\"");
+        let p = Profile::parse(&valid, "m.toml", "m").unwrap();
+        assert_eq!((p.control.sensor, p.sensor_preset.as_str()), (SensorPolicyParams::code_valid(), "code-valid"));
         let bad = good.replace("max_phase_frames = 45", "max_phase_frames = 0");
         assert!(Profile::parse(&bad, "m.toml", "m").unwrap_err().to_string().contains("recovery"));
         let bad = good.replace("tau = 0.0005", "tau = nan");
