@@ -37,6 +37,9 @@ pub enum DepthMode {
     Model,
     /// StereoSGBM on the rendered left/right pair, as the camera driver does it (slow, real).
     Sgbm,
+    /// The renderer's own depth within the ZED's range, without noise, holes or wrong matches:
+    /// no sensor gives it, so it measures what a rule on depth could do at best.
+    Exact,
 }
 
 impl std::str::FromStr for DepthMode {
@@ -45,7 +48,8 @@ impl std::str::FromStr for DepthMode {
         match s {
             "model" => Ok(DepthMode::Model),
             "sgbm" => Ok(DepthMode::Sgbm),
-            other => Err(format!("unknown depth mode {other:?} (model | sgbm)")),
+            "exact" => Ok(DepthMode::Exact),
+            other => Err(format!("unknown depth mode {other:?} (model | sgbm | exact)")),
         }
     }
 }
@@ -56,6 +60,16 @@ pub const SIGMA_DISPARITY_PX: f32 = 0.25;
 pub const OUTLIER_FRACTION: f32 = 0.002;
 /// Holes come in blobs of this many pixels square, like SGBM's.
 const HOLE_BLOCK_PX: u32 = 8;
+
+/// Applies the `exact` depth mode to the true depth in place: what the ZED cannot range (nothing
+/// there, nearer than it sees, farther than it reaches) is invalid, the rest is left exact.
+pub fn apply_exact(materials: &[u8], depth: &mut [f32]) {
+    for (d, &m) in depth.iter_mut().zip(materials) {
+        if m == SURFACE_NONE || !(zed::MIN_DEPTH_M..=zed::MAX_DEPTH_M).contains(d) {
+            *d = f32::NAN;
+        }
+    }
+}
 
 /// Applies the `model` depth mode to the true depth in place.
 pub fn apply_model(

@@ -118,6 +118,7 @@ struct Span {
 pub const SURFACE_NONE: u8 = 255;
 
 /// The renderer keeps every buffer between frames: rendering allocates nothing.
+#[derive(Clone)]
 pub struct Renderer {
     camera: CameraModel,
     rays: Vec<PixelRay>,
@@ -599,6 +600,7 @@ fn texture(surface: Surface, id: u32, u: f32, v: f32) -> [f32; 3] {
 }
 
 /// Illumination over the floor plan: ambient plus ceiling lights, on a 0.25 m grid.
+#[derive(Clone)]
 struct LightMap {
     origin: Vec2,
     inv_cell: f32,

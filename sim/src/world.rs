@@ -5,7 +5,7 @@ use ms3l_schemas::limits::{create2, normalised, sonar as sonar_limits};
 use ms3l_schemas::{BaseState, Header, OiMode, SimTruth, TeleopCmd, UltrasonicRanges};
 
 use crate::base::{Base, BaseParams, MovingObstacle, Twist};
-use crate::depth::{DepthMode, SgbmDepth, apply_model};
+use crate::depth::{DepthMode, SgbmDepth, apply_exact, apply_model};
 use crate::expert::{Expert, ExpertView};
 use crate::geometry::{Shape, Vec2};
 use crate::operator::{OperatorModel, Sight, judged_solids};
@@ -190,7 +190,7 @@ impl Sim {
         let renderer = Renderer::new(camera, &scene);
         let sgbm = match config.depth_mode {
             DepthMode::Sgbm => Some(SgbmDepth::new(&camera)?),
-            DepthMode::Model => None,
+            DepthMode::Model | DepthMode::Exact => None,
         };
         let mut sonar = SonarParams::new(scene.robot.sonar_height_m);
         sonar.crosstalk = config.sonar_crosstalk;
@@ -252,6 +252,64 @@ impl Sim {
         })
     }
 
+    /// A second episode in exactly this state (world, people, operator, every random stream),
+    /// which from here on goes its own way: what-if drives from one moment, each with another
+    /// driver. Stepped with the same commands, the fork renders, senses and moves bit for bit
+    /// as this one does. Only the stereo matcher is built anew (it keeps no state between
+    /// frames).
+    pub fn fork(&self) -> Result<Self, SimError> {
+        let sgbm = match self.sgbm {
+            Some(_) => Some(SgbmDepth::new(&self.camera)?),
+            None => None,
+        };
+        Ok(Self {
+            scene: self.scene.clone(),
+            config: self.config.clone(),
+            base: self.base.clone(),
+            crowd: self.crowd.clone(),
+            expert: self.expert.clone(),
+            expert_cmd: self.expert_cmd,
+            camera: self.camera,
+            renderer: self.renderer.clone(),
+            sgbm,
+            sonar: self.sonar,
+            solids2d: self.solids2d.clone(),
+            reflectors: self.reflectors.clone(),
+            rng_base: self.rng_base.clone(),
+            rng_crowd: self.rng_crowd.clone(),
+            rng_sonar: self.rng_sonar.clone(),
+            time_ns: self.time_ns,
+            frame: self.frame,
+            next_sonar_ns: self.next_sonar_ns,
+            fresh_sonar: self.fresh_sonar,
+            last_sonar: self.last_sonar,
+            first_collision: self.first_collision,
+            at_cap: self.at_cap,
+            route: self.route.clone(),
+            route_start_m: self.route_start_m,
+            right: self.right.clone(),
+            right_frame: self.right_frame,
+            bodies: self.bodies.clone(),
+            movers: self.movers.clone(),
+            people_view: self.people_view.clone(),
+            people_seen: self.people_seen.clone(),
+            sight: self.sight.clone(),
+            occluders: self.occluders.clone(),
+            solids_judged: self.solids_judged.clone(),
+        })
+    }
+
+    /// Makes the depth map the robot sees from now on by `mode` (a fork that asks what a rule
+    /// would do on other depth). The depth mode touches nothing else in the world.
+    pub fn set_depth_mode(&mut self, mode: DepthMode) -> Result<(), SimError> {
+        self.sgbm = match mode {
+            DepthMode::Sgbm => Some(SgbmDepth::new(&self.camera)?),
+            DepthMode::Model | DepthMode::Exact => None,
+        };
+        self.config.depth_mode = mode;
+        Ok(())
+    }
+
     /// The camera's intrinsics and mounting (the image size of `render`'s buffers).
     pub fn camera(&self) -> &CameraModel {
         &self.camera
@@ -303,6 +361,9 @@ impl Sim {
             self.render_right();
         }
         match &mut self.sgbm {
+            None if self.config.depth_mode == DepthMode::Exact => {
+                apply_exact(&self.renderer.materials, depth)
+            }
             None => apply_model(
                 &self.camera,
                 &self.renderer.materials,

@@ -40,6 +40,63 @@ fn same_seed_and_commands_give_identical_frames_and_trajectory() {
     assert!(a.0 != c.0, "another seed, another world");
 }
 
+/// What one frame of an episode shows and where the robot is, as bits.
+fn frame_record(sim: &mut Sim, w: usize, h: usize) -> (Vec<u8>, Vec<u32>, String) {
+    let mut left = vec![0u8; w * h * 3];
+    let mut depth = vec![0f32; w * h];
+    sim.render(&mut left, &mut depth).unwrap();
+    let state = format!(
+        "{:?} {:?} {:?} {:?} {:?}",
+        sim.truth(),
+        sim.base_state(),
+        sim.last_sonar_ranges(),
+        sim.expert_command(),
+        sim.metrics()
+    );
+    (left, depth.iter().map(|d| d.to_bits()).collect(), state)
+}
+
+#[test]
+fn a_fork_goes_on_bit_for_bit_as_the_episode_and_then_its_own_way() {
+    // The operator drives the busy hallway (people, sonar noise, its own delayed decisions);
+    // a fork after 3 s, driven by the same operator, shows exactly what the episode shows for
+    // the next 2 s, and driving the fork otherwise leaves the episode untouched.
+    for depth_mode in [DepthMode::Model, DepthMode::Sgbm] {
+        let (w, h) = (96, 54);
+        let config = SimConfig { seed: 5, width: w as u32, height: h as u32, depth_mode, ..SimConfig::default() };
+        let (branch_at, after) = (90, 60);
+        let mut reference = Sim::new(load("hallway-busy"), config.clone()).unwrap();
+        let mut recorded = Vec::new();
+        for _ in 0..branch_at + after {
+            recorded.push(frame_record(&mut reference, w, h));
+            let cmd = reference.expert_twist();
+            reference.step(cmd);
+        }
+        let mut episode = Sim::new(load("hallway-busy"), config).unwrap();
+        for k in 0..branch_at {
+            // Rendered as the reference was, in case a frame leaves anything behind.
+            assert!(frame_record(&mut episode, w, h) == recorded[k]);
+            let cmd = episode.expert_twist();
+            episode.step(cmd);
+        }
+        let mut fork = episode.fork().unwrap();
+        let mut other = episode.fork().unwrap();
+        for k in branch_at..branch_at + after {
+            assert!(frame_record(&mut fork, w, h) == recorded[k], "{depth_mode:?}: the fork at frame {k}");
+            let cmd = fork.expert_twist();
+            fork.step(cmd);
+            // Another fork spins on the spot meanwhile.
+            frame_record(&mut other, w, h);
+            other.step(Twist::new(0.0, 1.5));
+            assert!(frame_record(&mut episode, w, h) == recorded[k], "{depth_mode:?}: the episode at frame {k}");
+            let cmd = episode.expert_twist();
+            episode.step(cmd);
+        }
+        let (a, b) = (other.truth(), episode.truth());
+        assert!((a.theta_rad - b.theta_rad).abs() > 0.5, "the spinning fork went its own way");
+    }
+}
+
 #[test]
 fn the_oracle_drives_the_hallway_without_collisions() {
     // The privileged planner (every person's true state, perfect judgement): ≥ 200 s of 250 s

@@ -80,6 +80,28 @@ fn model_depth_has_noise_holes_and_limits() {
 }
 
 #[test]
+fn exact_depth_is_the_truth_within_the_zeds_range() {
+    // Plain paint 3 m ahead: the noise model leaves most of it without depth, the exact mode
+    // every pixel of it, at the truth; nearer than 0.5 m it is invalid as on the ZED.
+    let wall = |distance: f32| {
+        let scene = scene::wall_ahead("paint", distance).unwrap();
+        let config = SimConfig { depth_mode: DepthMode::Exact, ..SimConfig::default() };
+        let mut sim = Sim::new(scene, config).unwrap();
+        let cam = *sim.camera();
+        let (mut left, mut depth) = (vec![0u8; cam.pixels() * 3], vec![0f32; cam.pixels()]);
+        sim.render(&mut left, &mut depth).unwrap();
+        let row = cam.height as usize / 2;
+        (0..cam.width as usize).map(|u| depth[row * cam.width as usize + u]).collect::<Vec<f32>>()
+    };
+    let far = wall(3.0);
+    assert!(far.iter().all(|d| d.is_finite()), "{far:?}");
+    // The wall is 2.9 m from the eyes; the row's depth along the optical axis is constant.
+    assert!(far.iter().all(|d| (d - 2.9).abs() < 0.01), "{far:?}");
+    assert!(wall(0.45).iter().all(|d| d.is_nan()));
+    assert_eq!("exact".parse::<DepthMode>(), Ok(DepthMode::Exact));
+}
+
+#[test]
 fn renderer_depth_matches_a_rotated_wall() {
     // A wall at 45°: depth along the optical axis follows the plane x + y = 3.
     let scene = scene::from_str(
