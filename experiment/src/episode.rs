@@ -19,7 +19,7 @@ use ms3l_policy::control::{ControlConfig, ControlError, Controller, Observation}
 use ms3l_policy::sensor_policy::CameraMount;
 
 /// How to run an episode.
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub struct EpisodeOptions {
     /// Episode seed.
     pub seed: u64,
@@ -326,6 +326,9 @@ pub enum EpisodeError {
     /// The dataset could not be written.
     #[error("recording")]
     Dataset(#[from] DatasetError),
+    /// The net to drive could not be loaded.
+    #[error("loading the net")]
+    Checkpoint(#[from] ms3l_learn::checkpoint::CheckpointError),
 }
 
 /// The modes in which the (simulated) operator holds the dead-man: it drives or it labels.
@@ -333,12 +336,8 @@ pub fn operator_drives(mode: ControlMode) -> bool {
     matches!(mode, ControlMode::Teleop | ControlMode::Dagger)
 }
 
-/// Runs one episode with `policy` (required by the network modes).
-pub fn run(
-    scene: Scene,
-    policy: Option<Policy>,
-    opts: &EpisodeOptions,
-) -> Result<EpisodeResult, EpisodeError> {
+/// The simulator's set-up for an episode of `opts`.
+pub fn sim_config(opts: &EpisodeOptions) -> SimConfig {
     let (width, height) = opts.camera;
     let mut config = SimConfig {
         seed: opts.seed,
@@ -349,6 +348,32 @@ pub fn run(
         ..SimConfig::default()
     };
     config.base.omega_noise_radps = opts.omega_noise_radps;
+    config
+}
+
+/// Runs one episode with `policy` (required by the network modes).
+pub fn run(
+    scene: Scene,
+    policy: Option<Policy>,
+    opts: &EpisodeOptions,
+) -> Result<EpisodeResult, EpisodeError> {
+    let sim = Sim::new(scene, sim_config(opts))?;
+    drive(sim, policy, opts, |_, _| Ok(()))
+}
+
+/// Drives `sim` from where it stands for `opts.seconds` (its seed, camera, depth mode and noise
+/// are the simulator's own; the rest of `opts` applies), with a fresh control step.
+/// `before_frame(k, &sim)` hears of each frame `k` before it is rendered, and may stop the
+/// episode with an error. A fork of a running episode is driven on exactly as the episode would
+/// be, so what-if drives from one moment need nothing else.
+pub fn drive(
+    mut sim: Sim,
+    policy: Option<Policy>,
+    opts: &EpisodeOptions,
+    mut before_frame: impl FnMut(u64, &Sim) -> Result<(), EpisodeError>,
+) -> Result<EpisodeResult, EpisodeError> {
+    let (width, height) = (sim.camera().width, sim.camera().height);
+    let scene = &sim.scene;
     let mut control = opts.control;
     if opts.random_subset.is_some() {
         // Only the drawn frames are recorded, never the head's.
@@ -361,7 +386,6 @@ pub fn run(
             tilt_rad: scene.robot.camera_tilt_rad,
         });
     }
-    let mut sim = Sim::new(scene, config)?;
     let mut controller = Controller::new(control, opts.mode, policy);
     let side = controller.input_side();
     let mut writer = match &opts.record {
@@ -383,7 +407,8 @@ pub fn run(
     let n = sim.camera().pixels();
     let (mut left, mut depth) = (vec![0u8; n * 3], vec![0f32; n]);
     let mut small_depth = vec![0f32; side * side];
-    let mut sonar = (None, None);
+    // A fork goes on with the last reading its episode had; a new episode's first frame has one.
+    let mut sonar = if sim.frame() == 0 { (None, None) } else { sim.last_sonar_ranges() };
     // The random subset's size already counts the crash frames MS3L recorded.
     let crash_rule = control.crash_frames
         && opts.mode == ControlMode::SelfSupervised
@@ -409,6 +434,7 @@ pub fn run(
     // it elsewhere leaves every command, and so the whole episode, as it was.
     let depth_on_demand = opts.record.is_none();
     for frame in 0..total_frames {
+        before_frame(frame, &sim)?;
         let sensor_runs = !depth_on_demand || controller.sensor_matters(&sim.base_state());
         sim.render_view(&mut left, &mut depth)?;
         if sensor_runs {

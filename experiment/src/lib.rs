@@ -20,6 +20,7 @@
 
 pub mod episode;
 pub mod eval;
+pub mod probe;
 pub mod report;
 
 mod figures;

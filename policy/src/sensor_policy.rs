@@ -284,10 +284,7 @@ impl WindowLayout {
                     let end = (start..width).find(|&x| part(x) != p).unwrap_or(width);
                     rising(start, end)
                 };
-                Self {
-                    rows: 0..height,
-                    runs: [0, 1, 2].map(|p| [bounds(p), none, none]),
-                }
+                Self { rows: 0..height, runs: [0, 1, 2].map(|p| [bounds(p), none, none]) }
             }
             Windows::MatchableMeans => {
                 let r = zed::sgbm_valid_region(
@@ -303,7 +300,11 @@ impl WindowLayout {
                     rows: r.y0..r.y1,
                     runs: [
                         [rising(r.x0, m0), none, none],
-                        [rising(m0, m0 + half), falling(m1 - half, m1), rising(m0 + half, m1 - half)],
+                        [
+                            rising(m0, m0 + half),
+                            falling(m1 - half, m1),
+                            rising(m0 + half, m1 - half),
+                        ],
                         [falling(m1, r.x1), none, none],
                     ],
                 }
@@ -747,7 +748,13 @@ mod tests {
             let flip = |m: [f32; 3]| [m[2], m[1], m[0]];
             assert_eq!(
                 (b.v.to_bits(), b.omega, b.state, b.reason, b.valid_fraction.to_bits()),
-                (a.v.to_bits(), -a.omega, mirrored_state(a.state), a.reason, a.valid_fraction.to_bits()),
+                (
+                    a.v.to_bits(),
+                    -a.omega,
+                    mirrored_state(a.state),
+                    a.reason,
+                    a.valid_fraction.to_bits()
+                ),
                 "case {case} ({w}×{h}): {a:?} against {b:?}"
             );
             assert_eq!(bits(b.mean_m), bits(flip(a.mean_m)), "case {case}");
@@ -758,7 +765,8 @@ mod tests {
         for state in ["DepthTurnLeft", "DepthTurnRight", "DepthForward", "SonarForward"] {
             assert!(seen.get(state).is_some_and(|&n| n >= 20), "{state}: {seen:?}");
         }
-        let sonar_turns = seen.get("SonarTurnLeft").unwrap_or(&0) + seen.get("SonarTurnRight").unwrap_or(&0);
+        let sonar_turns =
+            seen.get("SonarTurnLeft").unwrap_or(&0) + seen.get("SonarTurnRight").unwrap_or(&0);
         assert!(sonar_turns >= 20, "{seen:?}");
     }
 
@@ -775,7 +783,13 @@ mod tests {
                 let (x, y) = (i % w, i / w);
                 let inside = (r.x0..r.x1).contains(&x) && (r.y0..r.y1).contains(&y);
                 let off = ((x as f32 + 0.5 - centre).abs() / (r.x1 - r.x0) as f32 * 2.0).min(1.0);
-                if !inside { f32::NAN } else if off > 0.6 { 1.0 } else { 4.0 }
+                if !inside {
+                    f32::NAN
+                } else if off > 0.6 {
+                    1.0
+                } else {
+                    4.0
+                }
             })
             .collect();
         let code = decide(&SensorPolicyParams::code(), &depth, w, h, None, None);
@@ -786,9 +800,8 @@ mod tests {
         assert_eq!(valid.reason, SensorReason::SideNear);
         assert_eq!(valid.near_fraction[0], valid.near_fraction[2]);
         // Shifted towards the left wall by a few columns, it turns away from it: right.
-        let nearer_left: Vec<f32> = (0..w * h)
-            .map(|i| if i % w == r.x0 + 70 { 1.0 } else { depth[i] })
-            .collect();
+        let nearer_left: Vec<f32> =
+            (0..w * h).map(|i| if i % w == r.x0 + 70 { 1.0 } else { depth[i] }).collect();
         let d = decide(&SensorPolicyParams::code_valid(), &nearer_left, w, h, None, None);
         assert_eq!(d.state, SensorState::DepthTurnRight, "{d:?}");
     }
@@ -803,7 +816,10 @@ mod tests {
         for name in SensorPolicyParams::PRESETS {
             assert!(SensorPolicyParams::preset(name).is_some(), "{name}");
         }
-        assert_eq!(SensorPolicyParams::preset("code-valid").unwrap().windows, Windows::MatchableMeans);
+        assert_eq!(
+            SensorPolicyParams::preset("code-valid").unwrap().windows,
+            Windows::MatchableMeans
+        );
     }
 
     /// Optical-axis depth a level camera `h` up sees on row `v` of a ZED map `w`×`h_px`: the

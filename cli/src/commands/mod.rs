@@ -7,6 +7,7 @@ pub mod experiment;
 pub mod export;
 pub mod ipc;
 pub mod launch;
+pub mod probe;
 pub mod sim;
 pub mod train;
 mod train_bar;
@@ -56,6 +57,11 @@ enum Command {
     /// The whole MS3L protocol in the simulator (demonstration, self-supervised iterations,
     /// DAgger, β study, comparison) with its report; resumable.
     Experiment(experiment::Args),
+    /// Probes of the learning system: `teacher` branches the net's drives into π_s variants.
+    Probe {
+        #[command(subcommand)]
+        what: probe::Command,
+    },
     /// Checks shared memory, iceoryx2, libtorch, OpenCV, serial ports and real-time priority.
     Doctor(doctor::Args),
     /// Starts, supervises and stops a process set from a launch file.
@@ -80,6 +86,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Command::Train(args) => train::run(args),
         Command::Eval(args) => eval::run(args),
         Command::Experiment(args) => experiment::run(args),
+        Command::Probe { what } => probe::run(what),
         Command::Doctor(args) => doctor::run(args),
         Command::Launch(args) => launch::run(args),
         Command::Protocol(args) => protocol::run(args),

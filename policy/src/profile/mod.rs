@@ -280,7 +280,10 @@ mod tests {
         assert!(e.contains("lidar") && e.contains("code-valid"), "{e}");
         let valid = good.replace("sensor = \"code\"", "sensor = \"code-valid\"");
         let p = Profile::parse(&valid, "m.toml", "m").unwrap();
-        assert_eq!((p.control.sensor, p.sensor_preset.as_str()), (SensorPolicyParams::code_valid(), "code-valid"));
+        assert_eq!(
+            (p.control.sensor, p.sensor_preset.as_str()),
+            (SensorPolicyParams::code_valid(), "code-valid")
+        );
         let bad = good.replace("max_phase_frames = 45", "max_phase_frames = 0");
         assert!(Profile::parse(&bad, "m.toml", "m").unwrap_err().to_string().contains("recovery"));
         let bad = good.replace("tau = 0.0005", "tau = nan");

@@ -63,7 +63,13 @@ fn a_fork_goes_on_bit_for_bit_as_the_episode_and_then_its_own_way() {
     // the next 2 s, and driving the fork otherwise leaves the episode untouched.
     for depth_mode in [DepthMode::Model, DepthMode::Sgbm] {
         let (w, h) = (96, 54);
-        let config = SimConfig { seed: 5, width: w as u32, height: h as u32, depth_mode, ..SimConfig::default() };
+        let config = SimConfig {
+            seed: 5,
+            width: w as u32,
+            height: h as u32,
+            depth_mode,
+            ..SimConfig::default()
+        };
         let (branch_at, after) = (90, 60);
         let mut reference = Sim::new(load("hallway-busy"), config.clone()).unwrap();
         let mut recorded = Vec::new();
@@ -82,13 +88,19 @@ fn a_fork_goes_on_bit_for_bit_as_the_episode_and_then_its_own_way() {
         let mut fork = episode.fork().unwrap();
         let mut other = episode.fork().unwrap();
         for k in branch_at..branch_at + after {
-            assert!(frame_record(&mut fork, w, h) == recorded[k], "{depth_mode:?}: the fork at frame {k}");
+            assert!(
+                frame_record(&mut fork, w, h) == recorded[k],
+                "{depth_mode:?}: the fork at frame {k}"
+            );
             let cmd = fork.expert_twist();
             fork.step(cmd);
             // Another fork spins on the spot meanwhile.
             frame_record(&mut other, w, h);
             other.step(Twist::new(0.0, 1.5));
-            assert!(frame_record(&mut episode, w, h) == recorded[k], "{depth_mode:?}: the episode at frame {k}");
+            assert!(
+                frame_record(&mut episode, w, h) == recorded[k],
+                "{depth_mode:?}: the episode at frame {k}"
+            );
             let cmd = episode.expert_twist();
             episode.step(cmd);
         }
