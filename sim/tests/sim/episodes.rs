@@ -79,17 +79,17 @@ fn a_fork_goes_on_bit_for_bit_as_the_episode_and_then_its_own_way() {
             reference.step(cmd);
         }
         let mut episode = Sim::new(load("hallway-busy"), config).unwrap();
-        for k in 0..branch_at {
+        for expected in &recorded[..branch_at] {
             // Rendered as the reference was, in case a frame leaves anything behind.
-            assert!(frame_record(&mut episode, w, h) == recorded[k]);
+            assert!(frame_record(&mut episode, w, h) == *expected);
             let cmd = episode.expert_twist();
             episode.step(cmd);
         }
         let mut fork = episode.fork().unwrap();
         let mut other = episode.fork().unwrap();
-        for k in branch_at..branch_at + after {
+        for (k, expected) in recorded.iter().enumerate().skip(branch_at) {
             assert!(
-                frame_record(&mut fork, w, h) == recorded[k],
+                frame_record(&mut fork, w, h) == *expected,
                 "{depth_mode:?}: the fork at frame {k}"
             );
             let cmd = fork.expert_twist();
@@ -98,7 +98,7 @@ fn a_fork_goes_on_bit_for_bit_as_the_episode_and_then_its_own_way() {
             frame_record(&mut other, w, h);
             other.step(Twist::new(0.0, 1.5));
             assert!(
-                frame_record(&mut episode, w, h) == recorded[k],
+                frame_record(&mut episode, w, h) == *expected,
                 "{depth_mode:?}: the episode at frame {k}"
             );
             let cmd = episode.expert_twist();
