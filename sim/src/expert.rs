@@ -17,8 +17,13 @@ use ms3l_schemas::limits::{create2, normalised};
 use crate::base::{BODY_HEIGHT_M, wheel_speeds};
 use crate::geometry::{Shape, Vec2, wrap_angle};
 
-/// Stick resolution the expert uses (a human does not hold a stick to 1/127).
-pub const STICK_STEP: f32 = 0.125;
+/// Stick resolution the expert holds: a gamepad's whole range in 1/32 steps, finer than a person
+/// repeats a position but as fine as π_s's turns are told apart in the labels.
+pub const STICK_STEP: f32 = 1.0 / 32.0;
+/// The first, coarse search over the sticks (the choice is then refined around its best).
+const COARSE_STEP: f32 = 0.125;
+/// The refinement looks this many fine steps either side of the coarse choice, on each stick.
+const REFINE_STEPS: i32 = 3;
 /// Reaction delay (s): ~100 ms of video link and ~200 ms of a person.
 pub const REACTION_S: f32 = 0.3;
 /// Score a centred turn stick is worth: a person leaves the stick at zero on a straight unless a
@@ -201,48 +206,68 @@ impl Expert {
             .collect();
         let clearance_now =
             clearance(view.position, 0.0, &near, view.people) + self.clearance_bias_m;
+        // The score of holding (v_n, ω_n) for the horizon; `None` when it would hit something.
+        let score_of = |v_n: f32, w_n: f32| -> Option<f32> {
+            let (l, r) =
+                wheel_speeds(v_n * normalised::V_SCALE_MPS, w_n * normalised::OMEGA_SCALE_RADPS);
+            let v = (l + r) / 2.0;
+            let w = (r - l) / create2::WHEEL_BASE_M;
+            let dt = HORIZON_S / ROLLOUT_STEPS as f32;
+            let (mut p, mut yaw) = (view.position, view.yaw);
+            let mut min_clear = f32::MAX;
+            for k in 1..=ROLLOUT_STEPS {
+                yaw += w * dt;
+                p = p + Vec2::from_angle(yaw) * (v * dt);
+                min_clear = min_clear.min(clearance(p, k as f32 * dt, &near, view.people));
+            }
+            let min_clear = min_clear + self.clearance_bias_m;
+            if min_clear < 0.03 && min_clear < clearance_now {
+                return None; // would hit something (unless already wedged: then allow escaping)
+            }
+            // Progress is measured along the planner's obstacle-free path, so going around a
+            // chair counts as progress and facing it head-on does not.
+            let end_cost = field_at(p);
+            let progress = if start_cost.is_finite() && end_cost.is_finite() {
+                start_cost - end_cost
+            } else {
+                (target - view.position).length() - (target - p).length()
+            };
+            let heading_err = wrap_angle(
+                grid.descent_angle(&self.field, p).unwrap_or((target - p).angle()) - yaw,
+            )
+            .abs();
+            Some(
+                2.0 * progress - 0.15 * heading_err + 0.8 * min_clear.min(0.4) - 0.02 * w_n.abs()
+                    + if w_n == 0.0 { CENTRE_HABIT } else { 0.0 }
+                    - if v_n < 0.0 { 0.3 } else { 0.0 },
+            )
+        };
         let mut best = (f32::NEG_INFINITY, 0.0f32, 0.0f32);
-        let steps = (1.0 / STICK_STEP) as i32;
-        for vi in -1..=steps {
-            let v_n = vi as f32 * STICK_STEP;
-            for wi in -steps..=steps {
-                let w_n = wi as f32 * STICK_STEP;
-                let (l, r) = wheel_speeds(
-                    v_n * normalised::V_SCALE_MPS,
-                    w_n * normalised::OMEGA_SCALE_RADPS,
-                );
-                let v = (l + r) / 2.0;
-                let w = (r - l) / create2::WHEEL_BASE_M;
-                let dt = HORIZON_S / ROLLOUT_STEPS as f32;
-                let (mut p, mut yaw) = (view.position, view.yaw);
-                let mut min_clear = f32::MAX;
-                for k in 1..=ROLLOUT_STEPS {
-                    yaw += w * dt;
-                    p = p + Vec2::from_angle(yaw) * (v * dt);
-                    min_clear = min_clear.min(clearance(p, k as f32 * dt, &near, view.people));
-                }
-                let min_clear = min_clear + self.clearance_bias_m;
-                if min_clear < 0.03 && min_clear < clearance_now {
-                    continue; // would hit something (unless already wedged: then allow escaping)
-                }
-                // Progress is measured along the planner's obstacle-free path, so going around
-                // a chair counts as progress and facing it head-on does not.
-                let end_cost = field_at(p);
-                let progress = if start_cost.is_finite() && end_cost.is_finite() {
-                    start_cost - end_cost
-                } else {
-                    (target - view.position).length() - (target - p).length()
-                };
-                let heading_err = wrap_angle(
-                    grid.descent_angle(&self.field, p).unwrap_or((target - p).angle()) - yaw,
-                )
-                .abs();
-                let score = 2.0 * progress - 0.15 * heading_err + 0.8 * min_clear.min(0.4)
-                    - 0.02 * w_n.abs()
-                    + if wi == 0 { CENTRE_HABIT } else { 0.0 }
-                    - if vi < 0 { 0.3 } else { 0.0 };
-                if score > best.0 {
-                    best = (score, v_n, w_n);
+        let consider = |v_n: f32, w_n: f32, best: &mut (f32, f32, f32)| {
+            if let Some(score) = score_of(v_n, w_n)
+                && score > best.0
+            {
+                *best = (score, v_n, w_n);
+            }
+        };
+        // Coarse first: the whole range in 1/8 steps (backwards only slowly) ...
+        let coarse = (1.0 / COARSE_STEP) as i32;
+        for vi in -1..=coarse {
+            for wi in -coarse..=coarse {
+                consider(vi as f32 * COARSE_STEP, wi as f32 * COARSE_STEP, &mut best);
+            }
+        }
+        // ... then the fine steps around the coarse choice, within the same range.
+        if best.0 > f32::NEG_INFINITY {
+            let (v0, w0) = (best.1, best.2);
+            for dv in -REFINE_STEPS..=REFINE_STEPS {
+                for dw in -REFINE_STEPS..=REFINE_STEPS {
+                    let v_n = v0 + dv as f32 * STICK_STEP;
+                    let w_n = w0 + dw as f32 * STICK_STEP;
+                    if (dv, dw) != (0, 0) && (-COARSE_STEP..=1.0).contains(&v_n) && w_n.abs() <= 1.0
+                    {
+                        consider(v_n, w_n, &mut best);
+                    }
                 }
             }
         }

@@ -208,16 +208,26 @@ fn the_operator_leaves_the_turn_stick_centred_on_straights() {
     let mut sim =
         Sim::new(load("hallway"), SimConfig { width: 16, height: 16, ..SimConfig::default() })
             .unwrap();
-    let (mut frames, mut centred) = (0u32, 0u32);
+    let (mut frames, mut centred, mut fine) = (0u32, 0u32, 0u32);
     for _ in 0..30 * 120 {
         let cmd = sim.expert_command();
         frames += 1;
         centred += u32::from(cmd.angular == 0.0);
+        // Off the coarse 1/8 grid: the stick held between its eighths.
+        fine += u32::from((cmd.angular * 8.0).fract() != 0.0);
+        let step = ms3l_sim::expert::STICK_STEP;
+        assert_eq!((cmd.angular / step).fract(), 0.0, "{cmd:?} is not on the stick's steps");
         sim.step(sim.expert_twist());
     }
     let share = centred as f32 / frames as f32;
-    eprintln!("turn stick centred on {:.1} % of 3600 frames", 100.0 * share);
+    let fine_share = fine as f32 / frames as f32;
+    eprintln!(
+        "turn stick centred on {:.1} %, between eighths on {:.1} % of 3600 frames",
+        100.0 * share,
+        100.0 * fine_share
+    );
     assert!(share > 0.5, "{share}");
+    assert!(fine_share > 0.05, "the operator uses the stick's fine steps: {fine_share}");
 }
 
 #[test]
