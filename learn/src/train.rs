@@ -17,6 +17,8 @@ use crate::batch::Batches;
 use crate::optim::Adam;
 use crate::policy::Policy;
 use ms3l_formats::dataset::SampleSet;
+use ms3l_formats::sample::LabelSource;
+use ms3l_policy::config::SOURCE_BALANCE_RATIO;
 pub use ms3l_policy::config::TrainConfig;
 use ms3l_policy::objectives::{DeviationParams, deviation};
 
@@ -60,6 +62,9 @@ pub struct TrainReport {
     /// split: the data's frames are these plus the trained and the validation samples.
     #[serde(default)]
     pub nav_idle_dropped: usize,
+    /// The weight each π_s sample had in π_θn's loss (`balance_sources`; `None`: every sample 1).
+    #[serde(default)]
+    pub nav_sensor_weight: Option<f64>,
     /// π_θn, one entry per epoch run.
     pub nav: Vec<EpochStats>,
     /// Recording samples trained on.
@@ -143,6 +148,8 @@ pub struct NetworkTraining {
     pub train_samples: usize,
     /// Samples held out for validation.
     pub val_samples: usize,
+    /// The weight of a π_s sample in the loss (`balance_sources` applied), else `None`.
+    pub sensor_weight: Option<f64>,
 }
 
 /// What training the recording head produced, with its labels' statistics.
@@ -288,6 +295,59 @@ pub fn nav_loss(pred: &Tensor, target: &Tensor, forward_weight: f64) -> Tensor {
     mse + (v - 1.0).square().mean(Kind::Float) * forward_weight
 }
 
+/// [`nav_loss`] with a weight per sample (`weights` [B]): each sample's terms scaled by its
+/// weight, summed and divided by B, so a sample of weight 1 counts as in [`nav_loss`].
+pub fn weighted_nav_loss(
+    pred: &Tensor,
+    target: &Tensor,
+    forward_weight: f64,
+    weights: &Tensor,
+) -> Tensor {
+    let per_sample = (pred - target).square().mean_dim([1i64].as_slice(), false, Kind::Float);
+    let per_sample = if forward_weight == 0.0 {
+        per_sample
+    } else {
+        per_sample + (pred.select(1, 0) - 1.0).square() * forward_weight
+    };
+    (per_sample * weights).mean(Kind::Float)
+}
+
+/// The weight of a π_s sample under `balance_sources`: var(operator) / var(π_s) of the labels
+/// of `indices` (total variance of (v, ω)), when π_s's exceeds the operator's more than
+/// [`SOURCE_BALANCE_RATIO`] times; `None` otherwise (or with fewer than two samples of a source).
+pub fn sensor_weight(set: &SampleSet, indices: &[i64]) -> Option<f64> {
+    let spread = |source: LabelSource| -> Option<f64> {
+        let labels: Vec<[f32; 2]> = indices
+            .iter()
+            .map(|&i| i as usize)
+            .filter(|&i| set.sources[i] == source)
+            .map(|i| set.labels[i])
+            .collect();
+        if labels.len() < 2 {
+            return None;
+        }
+        let n = labels.len() as f64;
+        let mut total = 0.0;
+        for d in 0..2 {
+            let mean = labels.iter().map(|l| f64::from(l[d])).sum::<f64>() / n;
+            total += labels.iter().map(|l| (f64::from(l[d]) - mean).powi(2)).sum::<f64>() / n;
+        }
+        Some(total)
+    };
+    let (human, sensor) = (spread(LabelSource::Human)?, spread(LabelSource::Sensor)?);
+    (human > 0.0 && sensor > SOURCE_BALANCE_RATIO * human).then(|| human / sensor)
+}
+
+/// Per-sample loss weights of `set` (π_s's samples at `sensor`, the rest 1) on `device`.
+fn weights_of(set: &SampleSet, sensor: f64, device: Device) -> Tensor {
+    let w: Vec<f32> = set
+        .sources
+        .iter()
+        .map(|s| if *s == LabelSource::Sensor { sensor as f32 } else { 1.0 })
+        .collect();
+    Tensor::from_slice(&w).to_device(device)
+}
+
 /// Early stopping: keeps the weights of the best validation epoch, says when `patience` epochs
 /// brought nothing better, puts those weights back at the end and marks the epoch kept.
 struct EarlyStop {
@@ -401,6 +461,7 @@ fn nav_val_loss(
     data: &Batches,
     indices: &[i64],
     batch: i64,
+    weights: Option<&Tensor>,
 ) -> Result<f64, TrainError> {
     if indices.is_empty() {
         return Ok(f64::NAN);
@@ -409,9 +470,17 @@ fn nav_val_loss(
     let mut sum = 0.0;
     tch::no_grad(|| -> Result<(), TrainError> {
         for chunk in batches_of(indices, batch) {
-            let (x, y) = data.get(&Tensor::from_slice(chunk).to_device(dev))?;
+            let idx = Tensor::from_slice(chunk).to_device(dev);
+            let (x, y) = data.get(&idx)?;
             let pred = policy.nav.forward_t(&x, false).0;
-            sum += f64::try_from(pred.f_mse_loss(&y, Reduction::Sum)?)? / 2.0;
+            sum += match weights {
+                None => f64::try_from(pred.f_mse_loss(&y, Reduction::Sum)?)? / 2.0,
+                Some(w) => {
+                    let per_sample =
+                        (&pred - &y).square().mean_dim([1i64].as_slice(), false, Kind::Float);
+                    f64::try_from((per_sample * w.index_select(0, &idx)).sum(Kind::Float))?
+                }
+            };
         }
         Ok(())
     })?;
@@ -441,6 +510,11 @@ pub fn train_nav(
     let dev = policy.device();
     let data = Batches::new(set, dev)?;
     let (mut train, val) = split(set, cfg.val_fraction, cfg.seed);
+    let sensor_weight = if cfg.balance_sources { sensor_weight(set, &train) } else { None };
+    let weights = sensor_weight.map(|w| weights_of(set, w, dev));
+    if let Some(w) = sensor_weight {
+        tracing::info!(weight = w, "π_s's labels spread more than the operator's: weighed down");
+    }
     let mut rng = Rng(cfg.draw_seed());
     let mut opt = Adam::new(&policy.nav_vs, cfg.nav_lr, cfg.weight_decay)?;
     let steps = train.len().div_ceil(cfg.batch as usize) as u64;
@@ -451,12 +525,18 @@ pub fn train_nav(
         rng.shuffle(&mut train);
         let (mut sum, mut n) = (0.0, 0usize);
         for (k, chunk) in batches_of(&train, cfg.batch).enumerate() {
-            let (x, y) = data.get(&Tensor::from_slice(chunk).to_device(dev))?;
+            let idx = Tensor::from_slice(chunk).to_device(dev);
+            let (x, y) = data.get(&idx)?;
             let (x, y) = mirror(&x, &y, cfg.mirror_fraction);
             let x = shift(&x, cfg.shift_px)?;
             let x = augment(&x, cfg.augment_fraction);
             let pred = policy.nav.forward_t(&x, true).0;
-            let loss = nav_loss(&pred, &y, cfg.forward_weight);
+            let loss = match &weights {
+                None => nav_loss(&pred, &y, cfg.forward_weight),
+                Some(w) => {
+                    weighted_nav_loss(&pred, &y, cfg.forward_weight, &w.index_select(0, &idx))
+                }
+            };
             opt.backward_step(&loss)?;
             if let Some(a) = average.as_mut() {
                 a.update(&policy.nav_vs);
@@ -481,7 +561,7 @@ pub fn train_nav(
         if let Some(a) = average.as_mut() {
             a.swap(&policy.nav_vs);
         }
-        let val_loss = nav_val_loss(policy, &data, &val, cfg.batch.max(64))?;
+        let val_loss = nav_val_loss(policy, &data, &val, cfg.batch.max(64), weights.as_ref())?;
         stats.push(EpochStats {
             epoch,
             train_loss: sum / n.max(1) as f64,
@@ -504,7 +584,7 @@ pub fn train_nav(
         a.swap(&policy.nav_vs);
     }
     early.finish(&policy.nav_vs, &mut stats);
-    Ok(NetworkTraining { stats, train_samples: train.len(), val_samples: val.len() })
+    Ok(NetworkTraining { stats, train_samples: train.len(), val_samples: val.len(), sensor_weight })
 }
 
 /// τ as the `q`-quantile of the deviations `e` (linear interpolation; `None` for no data): ε = 1
@@ -650,7 +730,12 @@ pub fn train_record(
         Vec::new()
     };
     Ok(RecordTraining {
-        network: NetworkTraining { stats, train_samples: train.len(), val_samples: val.len() },
+        network: NetworkTraining {
+            stats,
+            train_samples: train.len(),
+            val_samples: val.len(),
+            sensor_weight: None,
+        },
         epsilon_rate,
         tau,
         chance_accuracy: chance,
@@ -674,6 +759,7 @@ pub fn train(
         nav_train_samples: nav.train_samples,
         nav_val_samples: nav.val_samples,
         nav_idle_dropped: 0, // the caller knows what it left out
+        nav_sensor_weight: nav.sensor_weight,
         nav: nav.stats,
         record_train_samples: record.network.train_samples,
         record_val_samples: record.network.val_samples,
@@ -688,8 +774,56 @@ pub fn train(
 
 #[cfg(test)]
 mod tests {
-    use super::{mirror, quantile_tau, shift};
+    use super::{mirror, nav_loss, quantile_tau, sensor_weight, shift, weighted_nav_loss};
+    use ms3l_formats::dataset::SampleSet;
+    use ms3l_formats::sample::LabelSource;
     use tch::{Kind, Tensor};
+
+    #[test]
+    fn pi_s_samples_are_weighed_down_by_their_spread_only_past_the_ratio() {
+        // The operator: ω 0 or 0.125 (v 1); π_s: ω ±0.5. Spreads 0.0039 and 0.25: 64×.
+        let mut set = SampleSet::default();
+        for k in 0..40 {
+            let (label, source) = if k % 4 == 3 {
+                ([1.0, if k % 8 == 3 { 0.5 } else { -0.5 }], LabelSource::Sensor)
+            } else {
+                ([1.0, if k % 2 == 0 { 0.0 } else { 0.125 }], LabelSource::Human)
+            };
+            set.labels.push(label);
+            set.sources.push(source);
+        }
+        let all: Vec<i64> = (0..40).collect();
+        let w = sensor_weight(&set, &all).unwrap();
+        // Human ω: 0 on 20, 0.125 on 10 of 30 → variance (1/3)(2/3)·0.125².
+        let human = (1.0 / 3.0) * (2.0 / 3.0) * 0.125f64.powi(2);
+        assert!((w - human / 0.25).abs() < 1e-9, "{w}");
+        // π_s turning at ±0.1: 0.01 against 0.0035 is under 4×: no weighting.
+        for (l, s) in set.labels.iter_mut().zip(&set.sources) {
+            if *s == LabelSource::Sensor {
+                l[1] = l[1].signum() * 0.1;
+            }
+        }
+        assert_eq!(sensor_weight(&set, &all), None);
+        // One source alone: nothing to balance.
+        let humans: Vec<i64> = all.iter().copied().filter(|i| i % 4 != 3).collect();
+        assert_eq!(sensor_weight(&set, &humans), None);
+    }
+
+    #[test]
+    fn a_weight_of_one_is_the_plain_loss_and_weights_scale_each_sample() {
+        let pred = Tensor::from_slice(&[0.5f32, 0.1, 0.9, -0.3]).view([2, 2]);
+        let target = Tensor::from_slice(&[1.0f32, 0.0, 1.0, 0.5]).view([2, 2]);
+        for fw in [0.0, 0.4] {
+            let plain = f64::try_from(nav_loss(&pred, &target, fw)).unwrap();
+            let ones = Tensor::from_slice(&[1.0f32, 1.0]);
+            let same = f64::try_from(weighted_nav_loss(&pred, &target, fw, &ones)).unwrap();
+            assert!((plain - same).abs() < 1e-6, "{plain} {same}");
+        }
+        // Sample 0: (0.25 + 0.01) / 2 = 0.13; sample 1: (0.01 + 0.64) / 2 = 0.325.
+        let w = Tensor::from_slice(&[1.0f32, 0.1]);
+        let got = f64::try_from(weighted_nav_loss(&pred, &target, 0.0, &w)).unwrap();
+        assert!((got - (0.13 + 0.0325) / 2.0).abs() < 1e-6, "{got}");
+    }
 
     #[test]
     fn shifting_moves_each_sample_by_at_most_max_pixels() {

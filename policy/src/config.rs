@@ -47,6 +47,9 @@ pub struct ControlConfig {
 /// Frames before a bump that the crash-frame rule records.
 pub const CRASH_FRAMES: usize = 8;
 
+/// The spread ratio of π_s's labels to the operator's above which `balance_sources` weighs them.
+pub const SOURCE_BALANCE_RATIO: f64 = 4.0;
+
 /// The training numbers of one profile (`[train]`).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -101,6 +104,13 @@ pub struct TrainConfig {
     /// shift, the edges repeated (0: none).
     #[serde(default)]
     pub shift_px: i64,
+    /// Weigh each sample of π_θn's loss by its label source when the sources' labels differ in
+    /// spread: where π_s's labels vary more than [`SOURCE_BALANCE_RATIO`] times the operator's
+    /// (total variance of (v, ω) over the training data), each π_s sample counts
+    /// var(operator) / var(π_s), so each source weighs in by its share of the samples and not
+    /// by the spread of its labels. Below the ratio, or with one source only: every sample 1.
+    #[serde(default)]
+    pub balance_sources: bool,
     /// γ of the deviation e = γ‖π_n − π_h‖² + (1 − γ)‖π_n − π_s‖².
     pub gamma: f32,
     /// ε = [e > τ].
