@@ -10,6 +10,7 @@
 //! written down before the probe ran (`docs/teacher-probe.md`).
 
 use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 
 use ms3l_learn::policy::Policy;
 use ms3l_policy::sensor_policy::SensorPolicyParams;
@@ -174,6 +175,55 @@ pub fn probe_trial(
     })
 }
 
+/// Why the probe stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum ProbeError {
+    /// A drive or a branch failed.
+    #[error(transparent)]
+    Episode(#[from] EpisodeError),
+    /// A stored trial or the net's files could not be read or written.
+    #[error("{path}")]
+    Store {
+        /// The file.
+        path: PathBuf,
+        /// What failed.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A stored trial is not a probe trial.
+    #[error("{path}: not a stored probe trial")]
+    Stored {
+        /// The file.
+        path: PathBuf,
+        /// What the parser said.
+        #[source]
+        source: serde_json::Error,
+    },
+}
+
+/// The name a trial's result is stored under: the task, the net, the trial seed, and a digest of
+/// everything that decides its outcome (the net's files, the drive, the variants, the protocol).
+fn trial_key(
+    job: &ProbeJob,
+    variants: &[TeacherVariant],
+    opts: &ProbeOptions,
+) -> Result<String, ProbeError> {
+    let mut text = format!("{:?}|{:?}|{:?}|{:?}", job.episode, variants, opts, job.scene);
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&job.model)
+        .map_err(|source| ProbeError::Store { path: job.model.clone(), source })?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file())
+        .collect();
+    files.sort();
+    for f in files {
+        let digest = ms3l_formats::digest::sha256_file(&f)
+            .map_err(|source| ProbeError::Store { path: f.clone(), source })?;
+        text.push_str(&format!("|{:?}={digest}", f.file_name()));
+    }
+    let digest = ms3l_formats::digest::sha256_hex(text.as_bytes());
+    Ok(format!("{}-net{}-{}-{}", job.task, job.net_seed, job.episode.seed, &digest[..12]))
+}
+
 /// The probe of one task: every trial of every net.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TaskProbe {
@@ -205,19 +255,39 @@ pub fn probe_all(
     variants: &[TeacherVariant],
     opts: &ProbeOptions,
     workers: usize,
+    store: Option<&Path>,
     on_trial: &(dyn Fn(&ProbeJob, &ProbeTrial) + Sync),
-) -> Result<Vec<TaskProbe>, EpisodeError> {
+) -> Result<Vec<TaskProbe>, ProbeError> {
     let next = std::sync::atomic::AtomicUsize::new(0);
     let mut done: Vec<Option<ProbeTrial>> = vec![None; jobs.len()];
+    // A trial probed before with the same net, trial and protocol is read back, not driven again.
+    let mut keys = Vec::with_capacity(jobs.len());
+    for (i, job) in jobs.iter().enumerate() {
+        let key = trial_key(job, variants, opts)?;
+        if let Some(dir) = store {
+            let path = dir.join(format!("{key}.json"));
+            if path.is_file() {
+                let text = std::fs::read_to_string(&path)
+                    .map_err(|source| ProbeError::Store { path: path.clone(), source })?;
+                let trial: ProbeTrial = serde_json::from_str(&text)
+                    .map_err(|source| ProbeError::Stored { path: path.clone(), source })?;
+                on_trial(job, &trial);
+                done[i] = Some(trial);
+            }
+        }
+        keys.push(key);
+    }
+    let todo: Vec<usize> = (0..jobs.len()).filter(|&i| done[i].is_none()).collect();
     let outcome = std::thread::scope(|s| {
         let (tx, rx) = std::sync::mpsc::channel();
-        for _ in 0..workers.clamp(1, jobs.len().max(1)) {
-            let (tx, next) = (tx.clone(), &next);
+        for _ in 0..workers.clamp(1, todo.len().max(1)) {
+            let (tx, next, todo) = (tx.clone(), &next, &todo);
             s.spawn(move || {
                 tch::set_num_threads(1);
                 loop {
-                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    let Some(job) = jobs.get(i) else { break };
+                    let n = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    let Some(&i) = todo.get(n) else { break };
+                    let job = &jobs[i];
                     let net = || -> Result<Policy, EpisodeError> {
                         Ok(Policy::load(&job.model, tch::Device::Cpu)?.0)
                     };
@@ -230,13 +300,24 @@ pub fn probe_all(
         }
         drop(tx);
         for (i, r) in rx {
-            match r {
+            let saved = r.map_err(ProbeError::from).and_then(|t| {
+                if let Some(dir) = store {
+                    let path = dir.join(format!("{}.json", keys[i]));
+                    let text = serde_json::to_string(&t)
+                        .map_err(|source| ProbeError::Stored { path: path.clone(), source })?;
+                    std::fs::create_dir_all(dir)
+                        .and_then(|()| std::fs::write(&path, text))
+                        .map_err(|source| ProbeError::Store { path, source })?;
+                }
+                Ok(t)
+            });
+            match saved {
                 Ok(t) => {
                     on_trial(&jobs[i], &t);
                     done[i] = Some(t);
                 }
                 Err(e) => {
-                    next.store(jobs.len(), std::sync::atomic::Ordering::Relaxed);
+                    next.store(todo.len(), std::sync::atomic::Ordering::Relaxed);
                     return Err(e);
                 }
             }

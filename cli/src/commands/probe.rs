@@ -14,7 +14,8 @@ use ms3l_schemas::ControlMode;
 #[derive(clap::Subcommand)]
 pub enum Command {
     /// Branches the net's drives before each collision into π_s variants, the net and the
-    /// operator; writes `probe.json` and `table.md` into `--out`.
+    /// operator; writes `probe.json` and `table.md` into `--out`, and each trial as it finishes
+    /// into `--out/trials/` (a probe run again reads those back instead of driving them).
     Teacher(TeacherArgs),
 }
 
@@ -116,8 +117,11 @@ fn teacher(args: TeacherArgs) -> Result<ExitCode> {
         ));
         bar.inc(1);
     };
-    let probed = probe_all(&jobs, &variants, &ProbeOptions::default(), workers, &on_trial)
-        .context("probing")?;
+    // Each trial is stored as it finishes, so a stopped probe resumes where it was.
+    let store = args.out.join("trials");
+    let probed =
+        probe_all(&jobs, &variants, &ProbeOptions::default(), workers, Some(&store), &on_trial)
+            .context("probing")?;
     bar.finish();
     let json = args.out.join("probe.json");
     std::fs::write(&json, serde_json::to_string_pretty(&probed)?)
