@@ -53,6 +53,9 @@ pub struct EpisodeOptions {
     /// frames drawn at random (seeded by the episode seed) among the frames the network drives,
     /// labelled by π_s as the head's frames are. `None`: the mode's own rule.
     pub random_subset: Option<u64>,
+    /// The head-selected, operator-labelled control: the recording head chooses the frames as in
+    /// MS3L, but each is labelled with the operator's sticks (as DAgger labels), not π_s's.
+    pub operator_labels: bool,
 }
 
 /// The frames a random subset of `count` records out of `frames`: `count` distinct indices drawn
@@ -409,10 +412,12 @@ pub fn drive(
     let mut small_depth = vec![0f32; side * side];
     // A fork goes on with the last reading its episode had; a new episode's first frame has one.
     let mut sonar = if sim.frame() == 0 { (None, None) } else { sim.last_sonar_ranges() };
-    // The random subset's size already counts the crash frames MS3L recorded.
+    // The random subset's size already counts the crash frames MS3L recorded; the operator's
+    // labels have no crash frames (π_s's ω is what a crash frame carries).
     let crash_rule = control.crash_frames
         && opts.mode == ControlMode::SelfSupervised
-        && opts.random_subset.is_none();
+        && opts.random_subset.is_none()
+        && !opts.operator_labels;
     let mut crash_ring = CrashRing::new();
     let total_frames = (opts.seconds * 30.0).round() as u64;
     let random_mask = opts.random_subset.map(|n| random_frames(total_frames, n, opts.seed));
@@ -489,8 +494,20 @@ pub fn drive(
             stats.p_record_histogram[bin_of(p, 0.0, 1.0, P_RECORD_BINS)] += 1;
             stats.p_record_max = stats.p_record_max.max(f64::from(p));
         }
+        if opts.operator_labels
+            && let Some((_, source)) = out.record.as_mut()
+            && *source == LabelSource::Sensor
+        {
+            out.record = Some(([teleop.linear, teleop.angular], LabelSource::Human));
+        }
         let stamp_ns = sim.time_ns();
-        let record = out.sample_record(frame, stamp_ns, sonar);
+        let mut record = out.sample_record(frame, stamp_ns, sonar);
+        if opts.operator_labels
+            && let Some(r) = record.as_mut()
+        {
+            // The operator labelled it (unseen by the control step, as a DAgger label).
+            r.human = Some(r.label);
+        }
         let recorded = record.is_some();
         let nav_drove = out.command.source().is_ok_and(|s| s == CommandSource::Nav);
         if nav_drove && opts.mode == ControlMode::SelfSupervised {
@@ -650,6 +667,7 @@ mod tests {
             iteration: 0,
             stop_at_first_collision: false,
             random_subset: None,
+            operator_labels: false,
         }
     }
 
@@ -683,6 +701,44 @@ mod tests {
         assert!(set.sources.iter().all(|s| *s == LabelSource::Sensor));
         assert!(set.human.iter().all(Option::is_none), "a human command leaked into the data");
         std::fs::remove_dir_all(dir).unwrap();
+    }
+
+    #[test]
+    fn operator_labels_keep_the_heads_frames_and_take_the_operators_sticks() {
+        // The same net, seed and β: the head keeps the same frames, driving is unchanged, and
+        // only the labels differ: π_s's in MS3L, the operator's in the control line.
+        let base = std::env::temp_dir().join(format!("ms3l-episode-op-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&base);
+        let mut sets = Vec::new();
+        for operator_labels in [false, true] {
+            let dir = base.join(operator_labels.to_string());
+            tch::manual_seed(3);
+            let policy = Policy::new(ms3l_learn::nets::Arch::Code, 64, tch::Device::Cpu);
+            let mut opts = EpisodeOptions {
+                record: Some(dir.clone()),
+                operator_labels,
+                ..options(ControlMode::SelfSupervised, 4.0)
+            };
+            opts.control.beta = 0.0;
+            let r = run(hallway(), Some(policy), &opts).unwrap();
+            assert!(r.recorded > 30, "{r:?}");
+            sets.push((r, SampleSet::load(std::slice::from_ref(&dir), 64).unwrap()));
+        }
+        let ((ms3l, sensor), (control, operator)) = (&sets[0], &sets[1]);
+        assert_eq!(ms3l.recorded, control.recorded);
+        assert_eq!(ms3l.metrics.travelled_m, control.metrics.travelled_m);
+        assert_eq!(sensor.images, operator.images, "the same frames");
+        assert!(sensor.sources.iter().all(|s| *s == LabelSource::Sensor));
+        assert!(operator.sources.iter().all(|s| *s == LabelSource::Human));
+        assert_eq!(sensor.sensor, operator.sensor, "π_s's action is still stored beside");
+        for (label, human) in operator.labels.iter().zip(&operator.human) {
+            assert_eq!(Some(*label), *human);
+        }
+        assert_ne!(sensor.labels, operator.labels);
+        // The operator's sticks move in its steps, π_s's commands do not.
+        let step = ms3l_sim::expert::STICK_STEP;
+        assert!(operator.labels.iter().all(|l| (l[1] / step).fract() == 0.0));
+        std::fs::remove_dir_all(base).unwrap();
     }
 
     #[test]

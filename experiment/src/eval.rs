@@ -247,6 +247,7 @@ pub fn evaluate(
             iteration: 0,
             stop_at_first_collision: !opts.to_cap,
             random_subset: None,
+            operator_labels: false,
         };
         let net = match driver {
             Driver::Network(dir) => Some(Policy::load(dir, device)?.0),

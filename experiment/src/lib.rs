@@ -264,6 +264,9 @@ pub enum Line {
     /// Control: every iteration adds as many self-supervised frames as MS3L recorded in it,
     /// drawn at random from the frames its own net drives, labelled by π_s.
     RandomSubset,
+    /// Control: the frames the recording head chooses as MS3L's, each labelled by the operator
+    /// (as DAgger labels them) instead of π_s: it separates the choice of frames from the labels.
+    HeadOperator,
 }
 
 impl Line {
@@ -275,12 +278,17 @@ impl Line {
             Line::Beta(b) => format!("beta-{b}"),
             Line::NoNewData => "no-new-data".into(),
             Line::RandomSubset => "random-subset".into(),
+            Line::HeadOperator => "head-operator".into(),
         }
     }
 
     /// The control lines a run with `cfg` carries beside MS3L.
     pub fn controls(cfg: &ExperimentConfig) -> Vec<Line> {
-        if cfg.controls { vec![Line::NoNewData, Line::RandomSubset] } else { vec![] }
+        if cfg.controls {
+            vec![Line::NoNewData, Line::RandomSubset, Line::HeadOperator]
+        } else {
+            vec![]
+        }
     }
 }
 

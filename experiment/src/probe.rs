@@ -621,6 +621,7 @@ mod tests {
             iteration: 0,
             stop_at_first_collision: true,
             random_subset: None,
+            operator_labels: false,
         };
         let variants = TeacherVariant::declared();
         // The first of a few random nets that drives into the furniture within the 20 s.

@@ -119,6 +119,7 @@ impl Runner<'_> {
             iteration: 0,
             stop_at_first_collision: false,
             random_subset: None,
+            operator_labels: false,
         }
     }
 
@@ -138,6 +139,7 @@ impl Runner<'_> {
         beta: f32,
         scenes: &[String],
         random_subset: Option<&[u64]>,
+        operator_labels: bool,
     ) -> Result<StepOutput, ExperimentError> {
         // A step that did not finish may have left part of its dataset: start it afresh.
         remove_dir(&dataset)?;
@@ -158,6 +160,7 @@ impl Runner<'_> {
             opts.iteration = iteration;
             opts.control.beta = beta;
             opts.random_subset = random_subset.map(|counts| counts.get(j).copied().unwrap_or(0));
+            opts.operator_labels = operator_labels;
             let policy = match model {
                 None => None,
                 Some(dir) => Some(
@@ -345,6 +348,7 @@ impl Runner<'_> {
                     beta,
                     &scenes,
                     None,
+                    false,
                 )
             })?;
         }
@@ -394,7 +398,7 @@ impl Runner<'_> {
             if part == Part::Episode && i > 0 && line != Line::NoNewData {
                 let step = name(format!("{prefix}/iter-{i}"));
                 let (mode, beta) = match line {
-                    Line::Ms3l | Line::RandomSubset | Line::NoNewData => {
+                    Line::Ms3l | Line::RandomSubset | Line::NoNewData | Line::HeadOperator => {
                         (ControlMode::SelfSupervised, main_beta)
                     }
                     Line::Beta(b) => (ControlMode::SelfSupervised, b),
@@ -427,6 +431,7 @@ impl Runner<'_> {
                         beta,
                         &cfg.scenes,
                         random.as_deref(),
+                        line == Line::HeadOperator,
                     )
                 })?;
             }
@@ -485,6 +490,7 @@ impl Runner<'_> {
                             main_beta,
                             &cfg.scenes,
                             None,
+                            false,
                         )
                     })?;
                     if reverse {

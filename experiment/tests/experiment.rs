@@ -56,7 +56,7 @@ fn the_tiny_experiment_runs_resumes_and_reports() {
     let _ = std::fs::remove_dir_all(&out);
     let opts = options(&out, Some(9));
     let steps = plan(&opts.profile.experiment, opts.profile.control.beta, 0);
-    assert_eq!(steps.len(), 69, "{steps:?}");
+    assert_eq!(steps.len(), 81, "{steps:?}");
 
     // Interrupted after 9 steps.
     let mut names = vec![];
@@ -79,13 +79,13 @@ fn the_tiny_experiment_runs_resumes_and_reports() {
         }
     })
     .unwrap();
-    assert_eq!(outcome.steps.len(), 69);
-    assert_eq!(outcome.fresh, 69 - 9);
+    assert_eq!(outcome.steps.len(), 81);
+    assert_eq!(outcome.fresh, 81 - 9);
     assert_eq!(reused.iter().filter(|r| r.1).count(), 9);
     assert!(reused[..9].iter().all(|r| r.1) && reused[9..].iter().all(|r| !r.1));
     assert_eq!(reused.iter().map(|r| r.0.clone()).collect::<Vec<_>>(), steps);
     let after = step_files(&out);
-    assert_eq!(after.len(), 69);
+    assert_eq!(after.len(), 81);
     for (path, bytes) in &stored {
         let now = after.iter().find(|(p, _)| p == path).unwrap();
         assert_eq!(&now.1, bytes, "{} changed on resume", path.display());
@@ -140,8 +140,8 @@ fn the_tiny_experiment_runs_resumes_and_reports() {
             < 1e-12
     );
     assert_eq!(results.comparison.len(), 12);
-    // MS3L, DAgger and the two control lines, iterations 0–4; one seed, so one sample each.
-    assert_eq!(results.per_iteration.len(), 20);
+    // MS3L, DAgger and the three control lines, iterations 0–4; one seed, so one sample each.
+    assert_eq!(results.per_iteration.len(), 25);
     assert!(results.per_iteration.iter().all(|e| e.seed_distances.len() == 1));
     for e in results.per_iteration.iter().chain(&results.comparison) {
         let mean = e.distances.iter().sum::<f64>() / e.distances.len() as f64;
@@ -269,6 +269,19 @@ fn the_tiny_experiment_runs_resumes_and_reports() {
     assert!(random_total > 0, "the random subset recorded nothing");
     assert!(md.contains("no-new-data") && md.contains("random-subset"));
     assert!(results.claims.iter().any(|c| c.here.contains("random-subset")));
+
+    // Head-selected, operator-labelled: its first iteration drives MS3L's net on MS3L's seeds,
+    // so the head keeps the same frames; every label is the operator's.
+    let (ms3l, head) = (episodes("seed-0/ms3l/iter-1"), episodes("seed-0/head-operator/iter-1"));
+    assert_eq!(head.recorded, ms3l.recorded);
+    for i in 1..=4 {
+        let dir = out.join(format!("seed-0/head-operator/datasets/dn-{i:04}"));
+        if let Ok(set) = SampleSet::load(std::slice::from_ref(&dir), 32) {
+            assert!(set.sources.iter().all(|s| *s == LabelSource::Human), "iteration {i}");
+        }
+    }
+    assert!(md.contains("head-operator"));
+    assert!(results.claims.iter().any(|c| c.here.contains("head-operator")));
 
     // The teacher: every frame MS3L's net drove in its iterations, split by what was kept.
     let ms3l_kept: u64 = (1..=4)

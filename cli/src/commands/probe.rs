@@ -93,6 +93,7 @@ fn teacher(args: TeacherArgs) -> Result<ExitCode> {
                         iteration: 0,
                         stop_at_first_collision: true,
                         random_subset: None,
+                        operator_labels: false,
                     },
                 });
             }

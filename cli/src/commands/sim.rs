@@ -209,6 +209,7 @@ pub fn run(what: Command) -> Result<ExitCode> {
                 iteration,
                 stop_at_first_collision: false,
                 random_subset: None,
+                operator_labels: false,
             };
             let result = ms3l_experiment::episode::run(scene, policy, &opts)?;
             println!("{}", serde_json::to_string(&result)?);

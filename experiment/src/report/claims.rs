@@ -92,6 +92,11 @@ pub(super) fn claims(r: &Results) -> Vec<Claim> {
                 "The recording head selects better than chance: MS3L beats as many self-supervised frames drawn at random",
                 "implied: the recording policy keeps the frames worth learning from",
             ),
+            (
+                "head-operator",
+                "π_s's labels teach more than the operator's on the same selection: MS3L beats the frames its head selects labelled by the operator (a diagnostic of which carries the result, the selection or the labels)",
+                "not measured (the paper's premise is that π_s's labels may stand in for a human's)",
+            ),
         ] {
             if let Some(other) = it(control, k) {
                 let (text, verdict) = verdict_greater(&last.seed_distances, &other.seed_distances);
