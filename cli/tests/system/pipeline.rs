@@ -743,14 +743,18 @@ backoff_ms = 100
 #[test]
 fn the_live_loop_scores_every_new_model_on_its_held_out_set_and_warm_starts_retraining() {
     // At normal priority, as every trainer of a test that measures training: at SCHED_IDLE beside
-    // a lasting load it trains only when a core is idle.
-    let trainer = r#"[[process]]
+    // a lasting load it trains only when a core is idle. `quick` with the warm start (the lever
+    // `warm`: `quick` retrains from fresh weights, as the paper does).
+    let warm = concat!(env!("CARGO_MANIFEST_DIR"), "/../profiles/levers/warm.toml");
+    let trainer = format!(
+        r#"[[process]]
 name = "trainer"
 command = "ms3l-trainer"
-args = ["--preset", "quick", "--device", "cpu", "--threads", "1", "--priority", "normal"]
+args = ["--preset", "{warm}", "--device", "cpu", "--threads", "1", "--priority", "normal"]
 after = ["sim"]
-ready = { topic = "trainer/status" }
-"#;
+ready = {{ topic = "trainer/status" }}
+"#
+    );
     let (mut set, ipc) = teleop_set("heldout", &format!("{RECORDER}\n{trainer}"));
     set.wait_for::<TrainerStatus>(&ipc);
     let layout = ms3l_policy::protocol::RunLayout::new(set.run_dir());
@@ -796,7 +800,7 @@ ready = { topic = "trainer/status" }
         .count();
     assert_eq!(printed, 2, "{lines:#?}");
     // The retraining after the self-supervised iteration started from model 1, as the
-    // experiment's do (the quick preset's retrain_epochs).
+    // experiment's do with the warm lever's retrain_epochs.
     let log = set.log();
     assert!(
         log.lines().any(|l| l.contains("warm start") && l.contains("model-0001")),
