@@ -8,9 +8,9 @@ use std::path::PathBuf;
 use ms3l_schemas::ControlMode;
 use ms3l_sim::base::PAPER_OMEGA_NOISE_RADPS;
 use ms3l_sim::world::EPISODE_CAP_S;
-use ms3l_sim::{DepthMode, Direction, Scene};
+use ms3l_sim::{DepthMode, Direction, OperatorModel, Scene, Sim};
 
-use crate::episode::{EpisodeError, EpisodeOptions, EpisodeResult, run};
+use crate::episode::{EpisodeError, EpisodeOptions, EpisodeResult, drive, sim_config};
 use ms3l_learn::policy::Policy;
 use ms3l_policy::config::ControlConfig;
 
@@ -195,6 +195,9 @@ pub struct EvalOptions {
     /// Trials run at once, each on one thread with one libtorch intra-op thread (0: one per
     /// core). The numbers do not depend on it: every trial runs single-threaded either way.
     pub jobs: usize,
+    /// What the operator knows when it drives a task: `Camera` (the default), as the paper's
+    /// operators, who drove the test tasks by the robot's first-person view.
+    pub operator: OperatorModel,
 }
 
 impl EvalOptions {
@@ -209,6 +212,7 @@ impl EvalOptions {
             control,
             to_cap: false,
             jobs: 0,
+            operator: OperatorModel::Camera,
         }
     }
 
@@ -253,7 +257,12 @@ pub fn evaluate(
             Driver::Network(dir) => Some(Policy::load(dir, device)?.0),
             _ => None,
         };
-        Ok(run(scene.clone(), net, &episode)?)
+        let mut config = sim_config(&episode);
+        if matches!(driver, Driver::Operator) {
+            config.operator = opts.operator;
+        }
+        let sim = Sim::new(scene.clone(), config).map_err(EpisodeError::from)?;
+        Ok(drive(sim, net, &episode, |_, _| Ok(()))?)
     };
     let mut done: Vec<Option<EpisodeResult>> = vec![None; opts.trials as usize];
     let next = std::sync::atomic::AtomicU32::new(0);

@@ -290,6 +290,7 @@ impl Runner<'_> {
             control: self.options.profile.control,
             to_cap: self.cfg.eval_to_cap,
             jobs: 0,
+            operator: ms3l_sim::OperatorModel::Camera,
         };
         let device = ms3l_learn::device::pick(self.options.device)
             .map_err(|why| ExperimentError::Config(format!("choosing the device: {why}")))?;

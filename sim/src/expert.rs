@@ -97,6 +97,12 @@ impl Expert {
         }
     }
 
+    /// The solids the expert knows of changed (an operator learning the building as it
+    /// drives): its planner's grid is built again from the next view.
+    pub fn map_changed(&mut self) {
+        self.grid = None;
+    }
+
     /// Advances the expert's clock by `dt`; returns the stick state the operator holds now.
     pub fn step(&mut self, dt: f32, view: &ExpertView) -> TeleopCmd {
         self.time += dt;

@@ -16,6 +16,18 @@ pub enum OperatorModel {
     Human,
     /// Every person's true state, perfect judgement (an oracle for tests).
     Oracle,
+    /// As `Human`, and the building too only as the camera showed it: a wall or a piece of
+    /// furniture is known once it has been in the field of view and line of sight (within
+    /// [`SIGHT_RANGE_M`]) or bumped into, and then remembered. Only the route (the task) is
+    /// known beforehand. The paper's operators drove the test tasks by the first-person view.
+    Camera,
+}
+
+impl OperatorModel {
+    /// The operator knows every wall and piece of furniture from the start.
+    pub fn knows_the_building(self) -> bool {
+        self != OperatorModel::Camera
+    }
 }
 
 /// Half the ZED's horizontal field of view (85° at HD720, 87° at VGA).
@@ -96,7 +108,7 @@ impl Sight {
     /// A fresh operator; `rng` draws its misjudgements.
     pub fn new(model: OperatorModel, mut rng: Rng) -> Self {
         let clearance_bias_m = match model {
-            OperatorModel::Human => rng.normal() * CLEARANCE_ERROR_M,
+            OperatorModel::Human | OperatorModel::Camera => rng.normal() * CLEARANCE_ERROR_M,
             OperatorModel::Oracle => 0.0,
         };
         Self { model, memory: Vec::new(), clearance_bias_m, rng }
@@ -120,6 +132,35 @@ impl Sight {
         }
         let dir = to * (1.0 / range);
         !occluders.iter().any(|s| s.ray(eye, dir).is_some_and(|h| h.t_in >= 0.0 && h.t_in < range))
+    }
+
+    /// Whether any part of `shape` is in view of a camera at `eye` looking along `yaw`: its
+    /// nearest point, its centre, or (a wall) a point every 0.5 m along it, with no occluder
+    /// in between (the shape itself, when it occludes, does not hide its own surface).
+    pub fn shape_in_view(eye: Vec2, yaw: f32, shape: &Shape, occluders: &[Shape]) -> bool {
+        let visible = |target: Vec2| {
+            let to = target - eye;
+            let range = to.length();
+            if !(1e-3..=SIGHT_RANGE_M).contains(&range)
+                || wrap_angle(to.angle() - yaw).abs() > HALF_FOV_RAD
+            {
+                return false;
+            }
+            let dir = to * (1.0 / range);
+            !occluders
+                .iter()
+                .any(|s| s.ray(eye, dir).is_some_and(|h| h.t_in >= 0.0 && h.t_in < range - 0.05))
+        };
+        match *shape {
+            Shape::Segment { a, b } => {
+                let n = ((b - a).length() / 0.5).ceil().max(1.0) as usize;
+                (0..=n).any(|k| visible(a + (b - a) * (k as f32 / n as f32)))
+                    || visible(shape.closest(eye).0)
+            }
+            Shape::Rect { c, .. } | Shape::Circle { c, .. } => {
+                visible(shape.closest(eye).0) || visible(c)
+            }
+        }
     }
 
     /// Updates the picture at time `t` (s) and writes into `out` the people the operator
@@ -174,6 +215,23 @@ impl Sight {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_shape_is_seen_in_the_view_unless_a_wall_hides_it() {
+        let eye = Vec2::new(0.0, 0.0);
+        let wall = Shape::Segment { a: Vec2::new(3.0, -2.0), b: Vec2::new(3.0, 2.0) };
+        let chair = Shape::Circle { c: Vec2::new(5.0, 0.0), r: 0.2 };
+        let behind = Shape::Circle { c: Vec2::new(-3.0, 0.0), r: 0.2 };
+        // A long wall mostly outside the view is seen by the part inside it.
+        let side_wall = Shape::Segment { a: Vec2::new(-5.0, 1.0), b: Vec2::new(8.0, 1.0) };
+        let occluders = [wall];
+        assert!(Sight::shape_in_view(eye, 0.0, &wall, &occluders), "its own surface");
+        assert!(!Sight::shape_in_view(eye, 0.0, &chair, &occluders), "hidden by the wall");
+        assert!(Sight::shape_in_view(eye, 0.0, &chair, &[]));
+        assert!(!Sight::shape_in_view(eye, 0.0, &behind, &[]), "behind the camera");
+        assert!(Sight::shape_in_view(eye, 0.0, &side_wall, &[]));
+        assert!(!Sight::shape_in_view(eye, std::f32::consts::PI, &chair, &[]));
+    }
+
     use super::*;
 
     #[test]

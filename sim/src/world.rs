@@ -167,6 +167,10 @@ pub struct Sim {
     occluders: Vec<Shape>,
     /// The static solids where the operator believes them to be.
     solids_judged: Vec<(Shape, f32)>,
+    /// Which of them the operator knows of (all, unless it knows only what the camera showed).
+    solids_known: Vec<bool>,
+    /// The known ones, as the operator's planner gets them (`OperatorModel::Camera` only).
+    solids_view: Vec<(Shape, f32)>,
 }
 
 impl Sim {
@@ -242,6 +246,8 @@ impl Sim {
             people_seen: Vec::new(),
             sight,
             occluders,
+            solids_known: vec![config.operator.knows_the_building(); solids_judged.len()],
+            solids_view: Vec::new(),
             solids_judged,
             scene,
             config,
@@ -296,7 +302,47 @@ impl Sim {
             sight: self.sight.clone(),
             occluders: self.occluders.clone(),
             solids_judged: self.solids_judged.clone(),
+            solids_known: self.solids_known.clone(),
+            solids_view: self.solids_view.clone(),
         })
+    }
+
+    /// How many of the scene's static solids the operator knows of, and how many there are.
+    pub fn operator_knows(&self) -> (usize, usize) {
+        (self.solids_known.iter().filter(|k| **k).count(), self.solids_known.len())
+    }
+
+    /// The operator who knows only what the camera showed looks (every third frame, 10 Hz) and
+    /// remembers the solids now in view or touched; true when it learnt of one.
+    fn learn_the_building(&mut self, eye: Vec2) -> bool {
+        let (position, in_contact) = (self.base.position, self.base.in_contact);
+        let look = self.frame % 3 == 1; // the first step looks
+        let mut learnt = false;
+        for (i, (judged, _)) in self.solids_judged.iter().enumerate() {
+            if self.solids_known[i] {
+                continue;
+            }
+            let touched =
+                in_contact && judged.closest(position).1 < create2::FOOTPRINT_RADIUS_M + 0.3;
+            if touched
+                || (look && Sight::shape_in_view(eye, self.base.yaw, judged, &self.occluders))
+            {
+                self.solids_known[i] = true;
+                learnt = true;
+            }
+        }
+        // A bump also moves a known solid to where it really is: the view follows the judged.
+        if learnt || in_contact {
+            self.solids_view.clear();
+            self.solids_view.extend(
+                self.solids_judged
+                    .iter()
+                    .zip(&self.solids_known)
+                    .filter(|(_, k)| **k)
+                    .map(|(s, _)| *s),
+            );
+        }
+        learnt
     }
 
     /// Makes the depth map the robot sees from now on by `mode` (a fork that asks what a rule
@@ -465,10 +511,17 @@ impl Sim {
             &self.occluders,
             &mut self.people_seen,
         );
+        if !self.config.operator.knows_the_building() && self.learn_the_building(eye) {
+            self.expert.map_changed();
+        }
         let view = ExpertView {
             position: self.base.position,
             yaw: self.base.yaw,
-            solids: &self.solids_judged,
+            solids: if self.config.operator.knows_the_building() {
+                &self.solids_judged
+            } else {
+                &self.solids_view
+            },
             people: &self.people_seen,
         };
         self.expert_cmd = self.expert.step(dt, &view);

@@ -254,3 +254,24 @@ fn progress_along_the_route_follows_the_operator_and_ignores_circling() {
     assert!(m.travelled_m > 5.0, "{m:?}");
     assert!(m.progress_to_first_collision_m.unwrap().abs() < 0.5, "{m:?}");
 }
+
+#[test]
+fn an_operator_by_the_camera_learns_the_building_as_it_drives_and_still_drives() {
+    // The comparison's operator knows the walls and the furniture only once the camera has shown
+    // them; the demonstration's knows the building from the start.
+    let config = |operator| SimConfig { width: 16, height: 16, operator, ..SimConfig::default() };
+    let knows = Sim::new(load("classroom"), config(OperatorModel::Human)).unwrap();
+    let (all, total) = knows.operator_knows();
+    assert_eq!(all, total);
+    let mut sim = Sim::new(load("classroom"), config(OperatorModel::Camera)).unwrap();
+    sim.step(sim.expert_twist());
+    let (first, _) = sim.operator_knows();
+    assert!(first > 0 && first < total, "after one look: {first} of {total}");
+    for _ in 0..30 * 30 {
+        sim.step(sim.expert_twist());
+    }
+    let (later, _) = sim.operator_knows();
+    assert!(later > first, "it learns as it drives: {first} → {later} of {total}");
+    let m = sim.metrics();
+    assert!(m.travelled_m > 5.0, "it still drives: {m:?}");
+}
