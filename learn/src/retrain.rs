@@ -182,7 +182,8 @@ pub fn run(
     let mut attempts = 0;
     let (policy, mut report) = loop {
         attempts += 1;
-        let cfg = TrainConfig { attempt: attempts - 1, ..cfg.clone() };
+        let cfg =
+            TrainConfig { attempt: attempts - 1, warm_start: job.init.is_some(), ..cfg.clone() };
         tch::manual_seed(cfg.draw_seed() as i64);
         let mut policy = Policy::new(cfg.arch, cfg.input, device);
         if let Some(init) = &job.init {

@@ -387,6 +387,12 @@ impl EarlyStop {
         let kept = match &self.saved {
             Some(saved) => {
                 restore(vs, saved);
+                if self.best.1 == 0 {
+                    tracing::info!(
+                        "{}: no epoch beat the warm start's weights; kept them",
+                        self.what
+                    );
+                }
                 Some(self.best.1)
             }
             None => stats.last().map(|e| e.epoch),
@@ -520,6 +526,10 @@ pub fn train_nav(
     let steps = train.len().div_ceil(cfg.batch as usize) as u64;
     let mut stats = Vec::new();
     let mut early = EarlyStop::new("nav", cfg.patience, !val.is_empty());
+    if cfg.warm_start && early.patience.is_some() {
+        let start = nav_val_loss(policy, &data, &val, cfg.batch.max(64), weights.as_ref())?;
+        early.stop_after(0, start, &policy.nav_vs);
+    }
     let mut average = WeightAverage::new(&policy.nav_vs, cfg.weight_average);
     for epoch in 1..=cfg.epochs {
         rng.shuffle(&mut train);

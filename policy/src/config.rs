@@ -134,6 +134,11 @@ pub struct TrainConfig {
     /// measured on the same held-out frames. Set by the job, never by a profile.
     #[serde(skip)]
     pub attempt: u32,
+    /// π_θn starts from a trained net's weights (a warm start): early stopping then counts those
+    /// weights as epoch 0, so a retraining never ends worse on validation than where it started.
+    /// Set by the job, never by a profile.
+    #[serde(skip)]
+    pub warm_start: bool,
 }
 
 impl TrainConfig {

@@ -257,6 +257,22 @@ fn warm_start_and_checkpoints_carry_the_weights() {
         stats[0].train_loss,
         cold_first
     );
+    // A warm start that more training only makes worse (a learning rate far too high) ends
+    // with the weights it started from: early stopping counts them as epoch 0.
+    let mut spoilt = Policy::new(Arch::Code, SIDE as i64, Device::Cpu);
+    spoilt.load_weights(&dir).unwrap();
+    let harsh = TrainConfig {
+        epochs: 2,
+        nav_lr: 10.0,
+        val_fraction: 0.5,
+        patience: Some(4),
+        warm_start: true,
+        ..cfg.clone()
+    };
+    let trained = train::train_nav(&mut spoilt, &data, &harsh, &mut Hooks::default()).unwrap();
+    assert!(trained.stats.iter().all(|e| !e.kept), "no epoch is kept: {:?}", trained.stats);
+    let (c, _) = spoilt.act(&x);
+    assert!(c.allclose(&a, 0.0, 0.0, false), "the warm start's weights are back");
     // A head from another run next to this net is refused, and the caller keeps its policy.
     let sidecar = dir.join("record.json");
     let text =
