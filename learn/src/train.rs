@@ -28,7 +28,7 @@ pub const VAL_BLOCK: usize = 30;
 /// One epoch of one network.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct EpochStats {
-    /// Epoch number, counted from 1.
+    /// Epoch number, counted from 1 (0: a warm start's weights before any training).
     pub epoch: u32,
     /// Mean training loss over the epoch's batches (imitation loss for π_θn, BCE for π_θr).
     #[serde(deserialize_with = "ms3l_formats::json::f64_or_nan")]
@@ -527,8 +527,11 @@ pub fn train_nav(
     let mut stats = Vec::new();
     let mut early = EarlyStop::new("nav", cfg.patience, !val.is_empty());
     if cfg.warm_start && early.patience.is_some() {
-        let start = nav_val_loss(policy, &data, &val, cfg.batch.max(64), weights.as_ref())?;
-        early.stop_after(0, start, &policy.nav_vs);
+        // Epoch 0: the warm start's weights, both losses in evaluation mode.
+        let val_loss = nav_val_loss(policy, &data, &val, cfg.batch.max(64), weights.as_ref())?;
+        let train_loss = nav_val_loss(policy, &data, &train, cfg.batch.max(64), weights.as_ref())?;
+        stats.push(EpochStats { epoch: 0, train_loss, val_loss, val_accuracy: None, kept: false });
+        early.stop_after(0, val_loss, &policy.nav_vs);
     }
     let mut average = WeightAverage::new(&policy.nav_vs, cfg.weight_average);
     for epoch in 1..=cfg.epochs {

@@ -174,12 +174,23 @@ fn two_robots_and_a_remote_trainer_learn_one_model_through_s3_and_zenoh() {
     // tiny's, but seed 0's validation split holds a block the 32 px net cannot predict, so on
     // this data its validation MSE sat on the mean label's (0.0124-0.0130 against 0.0126) and
     // the test passed or failed by the luck of one training. Seed 2's: 0.0009 against 0.0012
-    // after iteration 0, 0.0006 against 0.0012 after iteration 1. Only the trainer's numbers
-    // change; the robots run `tiny`.
+    // after iteration 0, 0.0006 against 0.0012 after iteration 1. Since the operator holds its
+    // sticks in 1/32 steps its labels spread less and 2 epochs learned nothing on split seeds 2,
+    // 3 and 4 (0.0011 / 0.0010 / 0.0013 against 0.0010 / 0.0009 / 0.0011); 8 epochs learn on
+    // seeds 2 and 3 (0.00076 and 0.00087 after iteration 0). Only the trainer's numbers change;
+    // the robots run `tiny`.
     let profile = dir.join("fleet-test.toml");
     let tiny = include_str!("../../../profiles/tiny.toml");
-    assert!(tiny.contains("\nseed = 0\n"), "profiles/tiny.toml changed: check the seed");
-    std::fs::write(&profile, tiny.replace("\nseed = 0\n", "\nseed = 2\n")).unwrap();
+    assert!(
+        tiny.contains("\nseed = 0\n") && tiny.contains("\nepochs = 2\n"),
+        "profiles/tiny.toml changed: check the seed and the epochs"
+    );
+    // MS3L_FLEET_SPLIT_SEED measures another seed (how the one above was chosen).
+    let split_seed = std::env::var("MS3L_FLEET_SPLIT_SEED").unwrap_or_else(|_| "2".into());
+    let seeded = tiny
+        .replace("\nseed = 0\n", &format!("\nseed = {split_seed}\n"))
+        .replace("\nepochs = 2\n", "\nepochs = 8\n");
+    std::fs::write(&profile, seeded).unwrap();
     let trainer_log = std::fs::File::create(dir.join("trainer.log")).unwrap();
     let _trainer = Kill(
         Command::new(bin("ms3l-trainer"))

@@ -270,7 +270,8 @@ fn warm_start_and_checkpoints_carry_the_weights() {
         ..cfg.clone()
     };
     let trained = train::train_nav(&mut spoilt, &data, &harsh, &mut Hooks::default()).unwrap();
-    assert!(trained.stats.iter().all(|e| !e.kept), "no epoch is kept: {:?}", trained.stats);
+    let kept: Vec<u32> = trained.stats.iter().filter(|e| e.kept).map(|e| e.epoch).collect();
+    assert_eq!(kept, [0], "the start is kept: {:?}", trained.stats);
     let (c, _) = spoilt.act(&x);
     assert!(c.allclose(&a, 0.0, 0.0, false), "the warm start's weights are back");
     // A head from another run next to this net is refused, and the caller keeps its policy.
