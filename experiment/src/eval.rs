@@ -322,7 +322,7 @@ pub fn evaluate(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     #[test]
@@ -387,7 +387,8 @@ mod tests {
         std::fs::remove_dir_all(dir).unwrap();
     }
 
-    fn meta() -> ms3l_learn::checkpoint::CheckpointMeta {
+    /// The sidecar of a random `quick` net saved by a test.
+    pub(crate) fn meta() -> ms3l_learn::checkpoint::CheckpointMeta {
         ms3l_learn::checkpoint::CheckpointMeta {
             format: ms3l_learn::checkpoint::FORMAT_VERSION,
             network: "navigation".into(),

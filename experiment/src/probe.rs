@@ -590,17 +590,7 @@ mod tests {
         // A net of random weights in the classroom, with the model's depth at a small size.
         let dir = std::env::temp_dir().join(format!("ms3l-probe-model-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
-        let meta = ms3l_learn::checkpoint::CheckpointMeta {
-            format: ms3l_learn::checkpoint::FORMAT_VERSION,
-            network: "navigation".into(),
-            architecture: ms3l_learn::nets::Arch::Code,
-            preset: "quick".into(),
-            input_size: 64,
-            iteration: 0,
-            datasets: vec![],
-            validation_losses: Default::default(),
-            record_ranks: vec![],
-        };
+        let meta = crate::eval::tests::meta();
         let net = || -> Result<Policy, EpisodeError> {
             Ok(Policy::load(&dir, tch::Device::Cpu).unwrap().0)
         };

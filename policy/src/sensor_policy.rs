@@ -669,23 +669,10 @@ mod tests {
         assert_eq!(d.state, SensorState::SonarBackUp);
     }
 
-    /// A splitmix64 stream: the random maps are the same on every run.
-    struct Stream(u64);
-    impl Stream {
-        fn next(&mut self) -> u64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
-        }
-        /// Uniform in [lo, hi).
-        fn uniform(&mut self, lo: f32, hi: f32) -> f32 {
-            lo + (hi - lo) * (self.next() >> 40) as f32 / (1u64 << 24) as f32
-        }
-        fn below(&mut self, n: usize) -> usize {
-            (self.next() % n as u64) as usize
-        }
+    /// An index below `n` from the simulator's seeded stream: the random maps are the same on
+    /// every run.
+    fn below(rng: &mut ms3l_sim::rng::Rng, n: usize) -> usize {
+        (rng.next_u64() % n as u64) as usize
     }
 
     fn mirrored_state(s: SensorState) -> SensorState {
@@ -701,7 +688,7 @@ mod tests {
     #[test]
     fn code_valid_gives_the_mirrored_command_on_a_mirrored_map() {
         let p = SensorPolicyParams::code_valid();
-        let mut rng = Stream(7);
+        let mut rng = ms3l_sim::rng::Rng::new(7);
         let mut seen = std::collections::BTreeMap::<String, usize>::new();
         for case in 0..1000 {
             let (w, h) = [(84, 47), (128, 72), (97, 40), (336, 188)][case % 4];
@@ -712,33 +699,33 @@ mod tests {
                 zed::SGBM_BLOCK_SIZE,
             );
             // A far background, a few boxes at random depths, holes where matching failed.
-            let mut depth: Vec<f32> = (0..w * h).map(|_| rng.uniform(1.0, 6.0)).collect();
-            for _ in 0..rng.below(5) {
-                let (bx, by) = (rng.below(w), rng.below(h));
-                let (bw, bh) = (1 + rng.below(w / 2), 1 + rng.below(h));
-                let z = rng.uniform(0.5, 3.0);
+            let mut depth: Vec<f32> = (0..w * h).map(|_| rng.range(1.0, 6.0)).collect();
+            for _ in 0..below(&mut rng, 5) {
+                let (bx, by) = (below(&mut rng, w), below(&mut rng, h));
+                let (bw, bh) = (1 + below(&mut rng, w / 2), 1 + below(&mut rng, h));
+                let z = rng.range(0.5, 3.0);
                 for y in by..(by + bh).min(h) {
                     for x in bx..(bx + bw).min(w) {
-                        depth[y * w + x] = z + rng.uniform(0.0, 0.05);
+                        depth[y * w + x] = z + rng.range(0.0, 0.05);
                     }
                 }
             }
-            let holes = rng.uniform(0.0, 0.6);
+            let holes = rng.range(0.0, 0.6);
             for d in depth.iter_mut() {
-                if rng.uniform(0.0, 1.0) < holes {
+                if rng.uniform() < holes {
                     *d = f32::NAN;
                 }
             }
             // The mirror inside the matchable region; outside it, anything at all.
-            let mut mirror: Vec<f32> = (0..w * h).map(|_| rng.uniform(0.0, 9.0)).collect();
+            let mut mirror: Vec<f32> = (0..w * h).map(|_| rng.range(0.0, 9.0)).collect();
             for y in r.y0..r.y1 {
                 for x in r.x0..r.x1 {
                     mirror[y * w + x] = depth[y * w + (r.x0 + r.x1 - 1 - x)];
                 }
             }
-            let sonar = |rng: &mut Stream| match rng.below(3) {
+            let sonar = |rng: &mut ms3l_sim::rng::Rng| match below(rng, 3) {
                 0 => None,
-                _ => Some(rng.uniform(0.1, 1.0)),
+                _ => Some(rng.range(0.1, 1.0)),
             };
             let (l, rr) = (sonar(&mut rng), sonar(&mut rng));
             let floor = (case % 3 == 0).then(|| FloorMask::zed(CameraMount::CREATE2_ZED, w, h));
