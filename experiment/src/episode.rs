@@ -494,18 +494,15 @@ pub fn drive(
             stats.p_record_histogram[bin_of(p, 0.0, 1.0, P_RECORD_BINS)] += 1;
             stats.p_record_max = stats.p_record_max.max(f64::from(p));
         }
-        if opts.operator_labels
-            && let Some((_, source)) = out.record.as_mut()
-            && *source == LabelSource::Sensor
-        {
-            out.record = Some(([teleop.linear, teleop.angular], LabelSource::Human));
-        }
         let stamp_ns = sim.time_ns();
         let mut record = out.sample_record(frame, stamp_ns, sonar);
         if opts.operator_labels
             && let Some(r) = record.as_mut()
+            && r.label_source == LabelSource::Sensor
         {
-            // The operator labelled it (unseen by the control step, as a DAgger label).
+            // The operator labels the head's frame (unseen by the control step, as DAgger's).
+            r.label = [teleop.linear, teleop.angular];
+            r.label_source = LabelSource::Human;
             r.human = Some(r.label);
         }
         let recorded = record.is_some();

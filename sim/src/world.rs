@@ -173,6 +173,11 @@ pub struct Sim {
     solids_view: Vec<(Shape, f32)>,
 }
 
+/// A bump at `p` teaches the operator where a solid this close really is, and that it is there.
+fn touched_by_bump(solid: &Shape, p: Vec2) -> bool {
+    solid.closest(p).1 < create2::FOOTPRINT_RADIUS_M + 0.3
+}
+
 impl Sim {
     /// Sets the episode up at the scene's first start pose for `config.direction`, with the
     /// first sonar reading taken.
@@ -322,8 +327,7 @@ impl Sim {
             if self.solids_known[i] {
                 continue;
             }
-            let touched =
-                in_contact && judged.closest(position).1 < create2::FOOTPRINT_RADIUS_M + 0.3;
+            let touched = in_contact && touched_by_bump(judged, position);
             if touched
                 || (look && Sight::shape_in_view(eye, self.base.yaw, judged, &self.occluders))
             {
@@ -497,7 +501,7 @@ impl Sim {
             // A bump teaches the operator where the furniture it touched really is.
             let p = self.base.position;
             for (judged, truth) in self.solids_judged.iter_mut().zip(&self.solids2d) {
-                if truth.0.closest(p).1 < create2::FOOTPRINT_RADIUS_M + 0.3 {
+                if touched_by_bump(&truth.0, p) {
                     *judged = *truth;
                 }
             }
