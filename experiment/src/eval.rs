@@ -7,6 +7,7 @@ use std::path::PathBuf;
 
 use ms3l_schemas::ControlMode;
 use ms3l_sim::base::PAPER_OMEGA_NOISE_RADPS;
+use ms3l_sim::scene::StartPose;
 use ms3l_sim::world::EPISODE_CAP_S;
 use ms3l_sim::{DepthMode, Direction, OperatorModel, Scene, Sim};
 
@@ -103,6 +104,29 @@ pub enum EvalError {
     /// The checkpoint could not be loaded.
     #[error("loading the model")]
     Checkpoint(#[from] ms3l_learn::checkpoint::CheckpointError),
+    /// The scene's route has no room for the start poses asked for.
+    #[error("scene {scene}: no room along the route for {per_direction} start poses each way")]
+    NoStarts {
+        /// The scene.
+        scene: String,
+        /// Start poses asked for per direction.
+        per_direction: usize,
+    },
+}
+
+/// The start pose of each trial of `opts` in `scene`: `None` for the scene's own start.
+pub fn trial_starts(
+    scene: &Scene,
+    opts: &EvalOptions,
+) -> Result<Vec<Option<StartPose>>, EvalError> {
+    if opts.start_poses == 0 {
+        return Ok(vec![None; opts.trials as usize]);
+    }
+    let starts = scene.spread_starts(opts.start_poses).ok_or_else(|| EvalError::NoStarts {
+        scene: scene.name.clone(),
+        per_direction: opts.start_poses,
+    })?;
+    Ok((0..opts.trials as usize).map(|k| Some(starts[k % starts.len()])).collect())
 }
 
 /// Mean, spread and 95 % confidence interval of one metric over the trials.
@@ -198,6 +222,10 @@ pub struct EvalOptions {
     /// What the operator knows when it drives a task: `Camera` (the default), as the paper's
     /// operators, who drove the test tasks by the robot's first-person view.
     pub operator: OperatorModel,
+    /// Start poses per route direction ([`Scene::spread_starts`]): trial k starts from pose
+    /// k mod their number (the normal direction's first, then the reverse's), so a task's trials
+    /// cover its whole loop both ways. 0: every trial from the scene's own normal start.
+    pub start_poses: usize,
 }
 
 impl EvalOptions {
@@ -213,6 +241,7 @@ impl EvalOptions {
             to_cap: false,
             jobs: 0,
             operator: OperatorModel::Camera,
+            start_poses: 0,
         }
     }
 
@@ -235,12 +264,14 @@ pub fn evaluate(
     opts: &EvalOptions,
     mut on_trial: impl FnMut(u32, &EpisodeResult),
 ) -> Result<TaskReport, EvalError> {
+    let starts = trial_starts(scene, opts)?;
     let trial = |k: u32| -> Result<EpisodeResult, EvalError> {
+        let start = starts[k as usize];
         let episode = EpisodeOptions {
             seed: opts.first_seed + k as u64,
             seconds: opts.seconds,
             omega_noise_radps: task.omega_noise_radps(),
-            direction: Direction::Normal,
+            direction: start.map_or(Direction::Normal, |s| s.direction),
             mode: driver.mode(),
             camera: opts.camera,
             depth_mode: opts.depth_mode,
@@ -258,6 +289,7 @@ pub fn evaluate(
             _ => None,
         };
         let mut config = sim_config(&episode);
+        config.start = start;
         if matches!(driver, Driver::Operator) {
             config.operator = opts.operator;
         }
@@ -400,6 +432,43 @@ pub(crate) mod tests {
             validation_losses: Default::default(),
             record_ranks: vec![],
         }
+    }
+
+    #[test]
+    fn trials_from_every_start_pose_cut_at_their_first_collision_measure_the_full_trials() {
+        // Eight trials, one from each start pose of the classroom (four each way), where π_s
+        // bumps into furniture within seconds.
+        let cut = EvalOptions { start_poses: 4, ..quick_opts(8, 20.0) };
+        let full = EvalOptions { to_cap: true, ..cut.clone() };
+        let scene = scene(Task::Classroom);
+        let starts = trial_starts(&scene, &cut).unwrap();
+        let poses = scene.spread_starts(4).unwrap();
+        assert_eq!(starts, poses.iter().copied().map(Some).collect::<Vec<_>>());
+        let run = |o: &EvalOptions| {
+            evaluate(Task::Classroom, &scene, &Driver::Sensor, tch::Device::Cpu, o, |_, _| {})
+                .unwrap()
+        };
+        let (full, cut) = (run(&full), run(&cut));
+        let mut collided = 0;
+        for (f, c) in full.trials.iter().zip(&cut.trials) {
+            assert_eq!(
+                f.metrics.distance_to_first_collision_m,
+                c.metrics.distance_to_first_collision_m
+            );
+            assert_eq!(
+                f.metrics.progress_to_first_collision_m,
+                c.metrics.progress_to_first_collision_m
+            );
+            assert_eq!(f.metrics.time_to_first_collision_s, c.metrics.time_to_first_collision_s);
+            collided += usize::from(f.metrics.collisions > 0);
+        }
+        assert!(collided >= 4, "{collided} of 8 collided");
+        // The starts differ, so the trials do: not one start repeated eight times.
+        let mut distances: Vec<u64> =
+            cut.trials.iter().map(|t| t.metrics.distance_to_first_collision_m.to_bits()).collect();
+        distances.sort_unstable();
+        distances.dedup();
+        assert!(distances.len() >= 6, "{distances:?}");
     }
 
     #[test]

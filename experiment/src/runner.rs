@@ -291,6 +291,7 @@ impl Runner<'_> {
             to_cap: self.cfg.eval_to_cap,
             jobs: 0,
             operator: ms3l_sim::OperatorModel::Camera,
+            start_poses: self.cfg.start_poses,
         };
         let device = ms3l_learn::device::pick(self.options.device)
             .map_err(|why| ExperimentError::Config(format!("choosing the device: {why}")))?;

@@ -97,6 +97,12 @@ impl Expert {
         }
     }
 
+    /// The expert begins on route segment `segment` (a start part-way along the route).
+    pub fn starting_on(mut self, segment: usize) -> Self {
+        self.segment = segment.min(self.segments().saturating_sub(1));
+        self
+    }
+
     /// The solids the expert knows of changed (an operator learning the building as it
     /// drives): its planner's grid is built again from the next view.
     pub fn map_changed(&mut self) {

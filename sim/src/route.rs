@@ -78,10 +78,92 @@ impl RouteProgress {
         self.progress_m
     }
 
+    /// Progress counted from the route's first waypoint, the robot starting on `segment`
+    /// (where a start pose part-way along the route lies): the segments before it are passed.
+    pub fn starting_on(route: Vec<Vec2>, closed: bool, segment: usize) -> Self {
+        let mut r = Self::new(route, closed);
+        let n = r.segments();
+        if n > 0 {
+            let segment = segment.min(n - 1);
+            for i in 0..segment {
+                let (a, b) = r.seg(i);
+                r.before_m += f64::from((b - a).length());
+            }
+            r.passed = segment;
+        }
+        r
+    }
+
     /// Progress so far (m).
     pub fn progress_m(&self) -> f64 {
         self.progress_m
     }
+}
+
+/// The segment of `route` (a loop when `closed`) a robot at `p` heading `yaw_rad` is on: the
+/// nearest, and of segments as near (within 1 cm: a corner), the one it faces along.
+pub fn segment_at(route: &[Vec2], closed: bool, p: Vec2, yaw_rad: f32) -> usize {
+    let n = if closed { route.len() } else { route.len().saturating_sub(1) };
+    let heading = Vec2::from_angle(yaw_rad);
+    let mut best: Option<(usize, f32, f32)> = None;
+    for i in 0..n {
+        let (a, b) = (route[i], route[(i + 1) % route.len()]);
+        let d = Shape::Segment { a, b }.closest(p).1;
+        let along = (b - a).normalized().dot(heading);
+        let better = match best {
+            None => true,
+            Some((_, bd, ba)) => d < bd - 0.01 || (d < bd + 0.01 && along > ba),
+        };
+        if better {
+            best = Some((i, d, along));
+        }
+    }
+    best.map_or(0, |(i, _, _)| i)
+}
+
+/// A point on the route and the way along it there.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RoutePoint {
+    /// On the route (m).
+    pub position: Vec2,
+    /// Along the route's segment (rad, CCW from +x).
+    pub yaw_rad: f32,
+    /// The segment it lies on.
+    pub segment: usize,
+    /// Distance along the route from its first waypoint (m).
+    pub along_m: f32,
+}
+
+/// The point `along_m` along `route` (wrapping round a loop; clamped to an open route's ends).
+pub fn point_along(route: &[Vec2], closed: bool, along_m: f32) -> Option<RoutePoint> {
+    let n = if closed { route.len() } else { route.len().saturating_sub(1) };
+    let total: f32 = (0..n).map(|i| (route[(i + 1) % route.len()] - route[i]).length()).sum();
+    if n == 0 || total <= 0.0 {
+        return None;
+    }
+    let mut left = if closed { along_m.rem_euclid(total) } else { along_m.clamp(0.0, total) };
+    let at = left;
+    for i in 0..n {
+        let (a, b) = (route[i], route[(i + 1) % route.len()]);
+        let len = (b - a).length();
+        if left <= len || i + 1 == n {
+            let e = (b - a).normalized();
+            return Some(RoutePoint {
+                position: a + e * left.min(len),
+                yaw_rad: e.angle(),
+                segment: i,
+                along_m: at,
+            });
+        }
+        left -= len;
+    }
+    None
+}
+
+/// The route's length (m), round the loop when `closed`.
+pub fn route_length(route: &[Vec2], closed: bool) -> f32 {
+    let n = if closed { route.len() } else { route.len().saturating_sub(1) };
+    (0..n).map(|i| (route[(i + 1) % route.len()] - route[i]).length()).sum()
 }
 
 #[cfg(test)]

@@ -13,7 +13,7 @@ use crate::pedestrians::{Crowd, RADIUS_M};
 use crate::render::{CameraModel, DynamicBody, Renderer};
 use crate::rng::Rng;
 use crate::route::RouteProgress;
-use crate::scene::{Direction, Material, Scene};
+use crate::scene::{Direction, Material, Scene, StartPose};
 use crate::sonar::{Reflector, SonarParams, measure};
 
 /// 30 frames per second.
@@ -44,6 +44,9 @@ pub struct SimConfig {
     pub stereo: bool,
     /// What the simulated operator knows of the people: the camera's view (`Human`) or all.
     pub operator: OperatorModel,
+    /// Where the episode starts: `None` for the scene's first start pose for `direction`; a
+    /// pose of its own (one of [`Scene::spread_starts`]) must start that direction.
+    pub start: Option<StartPose>,
 }
 
 impl Default for SimConfig {
@@ -58,6 +61,7 @@ impl Default for SimConfig {
             sonar_crosstalk: 0.0,
             stereo: false,
             operator: OperatorModel::Human,
+            start: None,
         }
     }
 }
@@ -183,10 +187,29 @@ impl Sim {
     /// first sonar reading taken.
     pub fn new(scene: Scene, config: SimConfig) -> Result<Self, SimError> {
         check_routes(&scene)?;
-        let start = scene.start_for(config.direction).ok_or_else(|| SimError::NoStart {
-            scene: scene.name.clone(),
-            direction: config.direction,
-        })?;
+        let start = match config.start {
+            Some(s) if s.direction == config.direction => s,
+            Some(s) => {
+                return Err(SimError::InvalidScene {
+                    scene: scene.name.clone(),
+                    problem: format!(
+                        "a start pose for the {:?} direction given to an episode driving {:?}",
+                        s.direction, config.direction
+                    ),
+                });
+            }
+            None => scene.start_for(config.direction).ok_or_else(|| SimError::NoStart {
+                scene: scene.name.clone(),
+                direction: config.direction,
+            })?,
+        };
+        // The operator and the progress count both begin on the segment the start lies on.
+        let start_segment = crate::route::segment_at(
+            &scene.route_for(config.direction),
+            scene.route_closed,
+            start.position,
+            start.yaw_rad,
+        );
         let mut rng = Rng::new(config.seed);
         let rng_crowd_init = &mut rng.fork(1);
         let crowd = Crowd::new(&scene.pedestrians, start.position, 2.0, rng_crowd_init);
@@ -211,14 +234,19 @@ impl Sim {
             scene.route_for(config.direction),
             scene.route_closed,
             sight.clearance_bias_m(),
-        );
+        )
+        .starting_on(start_segment);
         let occluders = scene
             .solids
             .iter()
             .filter(|s| s.z1 > OCCLUDER_MIN_HEIGHT_M && s.surface.material != Material::Glass)
             .map(|s| s.shape)
             .collect();
-        let mut route = RouteProgress::new(scene.route_for(config.direction), scene.route_closed);
+        let mut route = RouteProgress::starting_on(
+            scene.route_for(config.direction),
+            scene.route_closed,
+            start_segment,
+        );
         let route_start_m = route.update(start.position);
         Ok(Self {
             route,

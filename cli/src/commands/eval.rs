@@ -34,6 +34,10 @@ pub struct Args {
     /// Trials at once, each single-threaded (0: one per core); the numbers do not depend on it.
     #[arg(long, default_value_t = 0)]
     pub jobs: usize,
+    /// Start poses per route direction, spread along the loop: trial k starts from pose k mod
+    /// their number (0: every trial from the scene's own start).
+    #[arg(long, default_value_t = 0)]
+    pub start_poses: usize,
     /// Profile for π_s and the recovery.
     #[arg(long, default_value = "code")]
     pub preset: String,
@@ -66,6 +70,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
         seconds: args.seconds,
         to_cap: args.to_cap,
         jobs: args.jobs,
+        start_poses: args.start_poses,
         ..EvalOptions::new(control, args.trials)
     };
     let tasks = if args.task.is_empty() { Task::ALL.to_vec() } else { args.task.clone() };

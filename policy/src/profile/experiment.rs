@@ -53,6 +53,11 @@ pub struct ExperimentConfig {
     /// subset of its own net's frames, as many as MS3L recorded, labelled by π_s).
     #[serde(default = "yes")]
     pub controls: bool,
+    /// Start poses per route direction for every evaluation (after each iteration and in the
+    /// comparison): the trials cycle through them, spread along the loop both ways. 0: every
+    /// trial from the scene's own start (one start pose per task).
+    #[serde(default)]
+    pub start_poses: usize,
 }
 
 fn yes() -> bool {
@@ -80,6 +85,7 @@ impl Default for ExperimentConfig {
             dagger: true,
             eval_to_cap: false,
             controls: true,
+            start_poses: 0,
         }
     }
 }

@@ -190,6 +190,17 @@ pub struct StartPose {
     pub direction: Direction,
 }
 
+/// A spread start pose's room: the robot's footprint radius (m) ...
+const START_FOOTPRINT_M: f32 = ms3l_schemas::limits::create2::FOOTPRINT_RADIUS_M;
+/// ... clear of every solid by this much (m) ...
+const START_CLEARANCE_M: f32 = 0.1;
+/// ... with this much of its segment ahead (m), so a start does not face a corner's wall.
+const START_AHEAD_M: f32 = 2.0;
+/// A start without room moves on along the route by this (m) ...
+const START_STEP_M: f32 = 0.25;
+/// ... at most this far (m).
+const START_SEARCH_M: f32 = 4.0;
+
 /// Where the sensors sit on the robot.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RobotMount {
@@ -251,6 +262,53 @@ impl Scene {
     /// The first start pose for `direction`.
     pub fn start_for(&self, direction: Direction) -> Option<StartPose> {
         self.starts.iter().copied().find(|s| s.direction == direction)
+    }
+
+    /// `per_direction` start poses in each direction, spread evenly along the route from where
+    /// the scene's own start for that direction lies (so the first is that start, moved onto
+    /// the route), each heading along its segment. A pose too near the end of its segment (it
+    /// would face the corner's wall at once) or too near a solid for the robot's footprint moves
+    /// on along the route in 0.25 m steps; `None` when one finds no room within 4 m.
+    pub fn spread_starts(&self, per_direction: usize) -> Option<Vec<StartPose>> {
+        let mut out = Vec::with_capacity(2 * per_direction);
+        for direction in [Direction::Normal, Direction::Reverse] {
+            let Some(own) = self.start_for(direction) else { continue };
+            let route = self.route_for(direction);
+            let total = crate::route::route_length(&route, self.route_closed);
+            let seg =
+                crate::route::segment_at(&route, self.route_closed, own.position, own.yaw_rad);
+            let mut progress =
+                crate::route::RouteProgress::starting_on(route.clone(), self.route_closed, seg);
+            let first = progress.update(own.position) as f32;
+            for k in 0..per_direction {
+                let mut along = first + total * k as f32 / per_direction as f32;
+                let found = loop {
+                    let p = crate::route::point_along(&route, self.route_closed, along)?;
+                    if self.start_has_room(&route, p) {
+                        break p;
+                    }
+                    along += START_STEP_M;
+                    if along > first + total * k as f32 / per_direction as f32 + START_SEARCH_M {
+                        return None;
+                    }
+                };
+                out.push(StartPose { position: found.position, yaw_rad: found.yaw_rad, direction });
+            }
+        }
+        Some(out)
+    }
+
+    /// Whether a start at `p` leaves the robot room: its footprint clear of every solid it
+    /// could hit by `START_CLEARANCE_M`, and `START_AHEAD_M` of its segment still ahead.
+    fn start_has_room(&self, route: &[Vec2], p: crate::route::RoutePoint) -> bool {
+        let end = route[(p.segment + 1) % route.len()];
+        let ahead = (end - p.position).length();
+        let clear = self
+            .solids
+            .iter()
+            .filter(|s| s.z0 < crate::base::BODY_HEIGHT_M)
+            .all(|s| s.shape.closest(p.position).1 >= START_FOOTPRINT_M + START_CLEARANCE_M);
+        ahead >= START_AHEAD_M && clear
     }
 
     /// Axis-aligned bounds of all solids and routes.

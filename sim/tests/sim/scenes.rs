@@ -75,3 +75,79 @@ fn errors_name_the_file_line_and_field() {
     std::fs::remove_dir_all(dir).unwrap();
     assert!(scene::resolve("no-such-scene").is_err());
 }
+
+#[test]
+fn spread_start_poses_are_free_inside_the_scene_and_spread_both_ways() {
+    let footprint = ms3l_schemas::limits::create2::FOOTPRINT_RADIUS_M;
+    for name in ["hallway", "hallway-busy", "classroom", "atrium"] {
+        let s = shipped(name);
+        let starts = s.spread_starts(4).unwrap_or_else(|| panic!("{name}: no room for a start"));
+        assert_eq!(starts.len(), 8, "{name}");
+        let (lo, hi) = s.bounds();
+        for (i, p) in starts.iter().enumerate() {
+            let inside =
+                (lo.x..=hi.x).contains(&p.position.x) && (lo.y..=hi.y).contains(&p.position.y);
+            assert!(inside, "{name} start {i} at {:?} outside {lo:?}–{hi:?}", p.position);
+            for solid in s.solids.iter().filter(|b| b.z0 < ms3l_sim::base::BODY_HEIGHT_M) {
+                let d = solid.shape.closest(p.position).1;
+                assert!(
+                    d >= footprint + 0.1 - 1e-4,
+                    "{name} start {i} {:?}: {d} m from a solid",
+                    p.position
+                );
+            }
+        }
+        for direction in [Direction::Normal, Direction::Reverse] {
+            let mine: Vec<_> = starts.iter().filter(|p| p.direction == direction).collect();
+            assert_eq!(mine.len(), 4, "{name} {direction:?}");
+            for (i, a) in mine.iter().enumerate() {
+                for b in &mine[i + 1..] {
+                    let apart = (a.position - b.position).length();
+                    assert!(apart > 2.0, "{name} {direction:?}: two starts {apart} m apart");
+                }
+            }
+        }
+        // The first normal start is the scene's own (it lies on the route already).
+        let own = s.start_for(Direction::Normal).unwrap();
+        assert!((starts[0].position - own.position).length() < 1e-3, "{name}: {:?}", starts[0]);
+        assert!((starts[0].yaw_rad - own.yaw_rad).abs() < 1e-3, "{name}");
+    }
+}
+
+#[test]
+fn the_operator_drives_on_along_the_route_from_every_spread_start() {
+    // A start part-way along the route begins the operator and the progress count on the
+    // segment it lies on: the operator drives on along the route from there, not back to the
+    // first waypoint.
+    // Without the two people, so that nothing but the route decides where it goes.
+    let mut s = shipped("hallway");
+    s.pedestrians.clear();
+    for (i, start) in s.spread_starts(4).unwrap().into_iter().enumerate() {
+        let config = ms3l_sim::SimConfig {
+            seed: 7,
+            width: 16,
+            height: 16,
+            direction: start.direction,
+            operator: ms3l_sim::OperatorModel::Oracle,
+            start: Some(start),
+            ..ms3l_sim::SimConfig::default()
+        };
+        let mut sim = ms3l_sim::Sim::new(s.clone(), config).unwrap();
+        assert!((sim.base.position - start.position).length() < 1e-4, "start {i}");
+        for _ in 0..(20 * 30) {
+            let cmd = sim.expert_twist();
+            sim.step(cmd);
+        }
+        let m = sim.metrics();
+        let progress = m.progress_to_first_collision_m.unwrap();
+        assert_eq!(m.collisions, 0, "start {i}: {m:?}");
+        assert!(progress > 0.8 * m.travelled_m && m.travelled_m > 6.0, "start {i}: {m:?}");
+    }
+    // A pose for the other direction is refused.
+    let mut wrong = s.spread_starts(1).unwrap()[1];
+    wrong.direction = Direction::Reverse;
+    let config =
+        ms3l_sim::SimConfig { start: Some(wrong), width: 16, height: 16, ..Default::default() };
+    let e = ms3l_sim::Sim::new(s, config).err().unwrap().to_string();
+    assert!(e.contains("start pose for the Reverse direction"), "{e}");
+}
