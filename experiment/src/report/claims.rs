@@ -1,14 +1,17 @@
 //! The reproduction, claim by claim: each of the paper's findings against ours, with a verdict
-//! from the 95 % Welch interval of the difference. The samples are seeds (each seed's mean over
-//! its trials): trials of one seed share its trained nets and say nothing of training noise.
+//! from the 95 % interval of the difference. The samples are seeds (each seed's mean over its
+//! trials, start poses pooled): trials of one seed share its trained nets and say nothing of
+//! training noise. Every line of a seed shares its demonstration, pre-training, evaluation seeds
+//! and start poses, so two lines' seeds pair: the interval is Student's t over the per-seed
+//! differences (Welch's over the two lists only where they do not pair).
 
-use super::{BetaRow, Claim, EvalRow, Results, m, pct, welch};
+use super::{BetaRow, Claim, EvalRow, Results, m, paired, pct, welch};
 use crate::eval::Task;
 
 /// Compares a − b: `reproduces` when the interval of the difference lies on the claimed side,
 /// `does not reproduce` when it lies on the other, else `inconclusive`.
 fn verdict_greater(a: &[f64], b: &[f64]) -> (String, &'static str) {
-    let (d, lo, hi) = welch(a, b);
+    let (d, lo, hi) = paired(a, b).unwrap_or_else(|| welch(a, b));
     let verdict = if lo > 0.0 {
         "reproduces"
     } else if hi < 0.0 {
@@ -125,7 +128,7 @@ pub(super) fn claims(r: &Results) -> Vec<Claim> {
     };
     let (before, after) = (unseen(0), unseen(k));
     if !before.is_empty() && !after.is_empty() {
-        let (d, lo, hi) = welch(&before, &after);
+        let (d, lo, hi) = paired(&before, &after).unwrap_or_else(|| welch(&before, &after));
         let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
         c.push(claim(
             "The self-supervised iterations carry over to a scene no training used: π_θn's held-out skill ratio there falls (lower is better)",
@@ -304,6 +307,44 @@ mod tests {
     fn beta_verdict(r: &Results) -> String {
         let c = claims(r);
         c.into_iter().find(|c| c.claim.starts_with("Distance falls as β")).unwrap().verdict
+    }
+
+    #[test]
+    fn intervals_pair_the_seeds_as_a_hand_computation_does() {
+        // The committed run's hallway after iteration 4, MS3L against no-new-data, per seed.
+        let r = paper_cpu();
+        let row =
+            |who: &str| r.per_iteration.iter().find(|e| e.who == who && e.iteration == 4).unwrap();
+        let (a, b) = (&row("ms3l").seed_distances, &row("no-new-data").seed_distances);
+        assert_eq!(a.len(), 3);
+        // By hand: the three differences, their mean and sample sd, t(2) = 4.303.
+        let d: Vec<f64> = a.iter().zip(b).map(|(x, y)| x - y).collect();
+        let mean = (d[0] + d[1] + d[2]) / 3.0;
+        let sd = (d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / 2.0).sqrt();
+        let half = 4.303 * sd / 3f64.sqrt();
+        let (pd, lo, hi) = paired(a, b).unwrap();
+        assert!((pd - mean).abs() < 1e-9 && (lo - (mean - half)).abs() < 1e-3, "{lo} {hi}");
+        assert!((hi - (mean + half)).abs() < 1e-3);
+        // Welch by hand on the same lists.
+        let var = |v: &[f64]| {
+            let m = v.iter().sum::<f64>() / v.len() as f64;
+            v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64
+        };
+        let (va, vb) = (var(a) / 3.0, var(b) / 3.0);
+        let df = (va + vb).powi(2) / (va.powi(2) / 2.0 + vb.powi(2) / 2.0);
+        let (wd, wlo, _) = welch(a, b);
+        let t = super::super::t975(df.floor() as usize);
+        assert!((wd - mean).abs() < 1e-9);
+        assert!((wlo - (mean - t * (va + vb).sqrt())).abs() < 1e-6);
+        // The claim quotes the paired interval.
+        let text = claims(&r)
+            .into_iter()
+            .find(|c| c.claim.starts_with("The gain comes from the self-supervised data"))
+            .unwrap()
+            .here;
+        assert!(text.contains(&format!("[{:+.1}, {:+.1}]", mean - half, mean + half)), "{text}");
+        // Lists that do not pair fall back to Welch.
+        assert!(paired(&a[..2], b).is_none());
     }
 
     #[test]

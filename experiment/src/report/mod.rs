@@ -310,6 +310,22 @@ pub fn welch(a: &[f64], b: &[f64]) -> (f64, f64, f64) {
     (diff, diff - half, diff + half)
 }
 
+/// Mean difference a − b with its paired 95 % interval: Student's t over the per-sample
+/// differences `a[i] − b[i]` (the samples are seeds, and `a[i]`, `b[i]` share seed i's
+/// demonstration, pre-training and evaluation seeds and start poses). `None` when the two do
+/// not pair (different lengths).
+pub fn paired(a: &[f64], b: &[f64]) -> Option<(f64, f64, f64)> {
+    if a.len() != b.len() {
+        return None;
+    }
+    let d: Vec<f64> = a.iter().zip(b).map(|(x, y)| x - y).collect();
+    let s = Summary::of(&d);
+    if d.len() < 2 {
+        return Some((s.mean, f64::NEG_INFINITY, f64::INFINITY));
+    }
+    Some((s.mean, s.mean - s.ci95, s.mean + s.ci95))
+}
+
 /// Collects the results from the stored steps.
 pub fn results(outcome: &Outcome) -> Results {
     let o = &outcome.options;
