@@ -312,6 +312,33 @@ pub struct EpisodeResult {
     pub episode: Option<EpisodeEntry>,
     /// The policies' statistics.
     pub stats: EpisodeStats,
+    /// Where an evaluation trial started, when not from the scene's own start.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start: Option<TrialStart>,
+}
+
+/// A start pose as the results name it.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrialStart {
+    /// Position on the floor plan (m).
+    pub x_m: f32,
+    /// Position on the floor plan (m).
+    pub y_m: f32,
+    /// Heading (degrees, CCW from +x).
+    pub yaw_deg: f32,
+    /// Which way round the route (`normal` or `reverse`).
+    pub reverse: bool,
+}
+
+impl From<ms3l_sim::scene::StartPose> for TrialStart {
+    fn from(s: ms3l_sim::scene::StartPose) -> Self {
+        Self {
+            x_m: s.position.x,
+            y_m: s.position.y,
+            yaw_deg: s.yaw_rad.to_degrees(),
+            reverse: s.direction == Direction::Reverse,
+        }
+    }
 }
 
 /// An episode that could not be run to its end.
@@ -433,6 +460,7 @@ pub fn drive(
         executed: Default::default(),
         episode: None,
         stats: EpisodeStats::new(),
+        start: None,
     };
     // Stereo matching is most of a frame's cost; an episode that records nothing needs π_s's
     // depth only where π_s can change the command (`Controller::sensor_matters`), and skipping

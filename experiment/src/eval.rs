@@ -294,7 +294,9 @@ pub fn evaluate(
             config.operator = opts.operator;
         }
         let sim = Sim::new(scene.clone(), config).map_err(EpisodeError::from)?;
-        Ok(drive(sim, net, &episode, |_, _| Ok(()))?)
+        let mut result = drive(sim, net, &episode, |_, _| Ok(()))?;
+        result.start = start.map(Into::into);
+        Ok(result)
     };
     let mut done: Vec<Option<EpisodeResult>> = vec![None; opts.trials as usize];
     let next = std::sync::atomic::AtomicU32::new(0);
@@ -463,6 +465,10 @@ pub(crate) mod tests {
             collided += usize::from(f.metrics.collisions > 0);
         }
         assert!(collided >= 4, "{collided} of 8 collided");
+        // Each trial names its start in the results.
+        for (t, pose) in cut.trials.iter().zip(&poses) {
+            assert_eq!(t.start, Some(crate::episode::TrialStart::from(*pose)));
+        }
         // The starts differ, so the trials do: not one start repeated eight times.
         let mut distances: Vec<u64> =
             cut.trials.iter().map(|t| t.metrics.distance_to_first_collision_m.to_bits()).collect();
