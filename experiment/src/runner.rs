@@ -197,9 +197,13 @@ impl Runner<'_> {
         out: PathBuf,
         init: Option<PathBuf>,
         iteration: u32,
+        seed: u32,
     ) -> Result<StepOutput, ExperimentError> {
         remove_dir(&out)?;
         let mut config = self.options.profile.train.clone();
+        if self.cfg.train_seed_per_iteration {
+            config.seed = config.seed.wrapping_add(1000 * u64::from(seed) + u64::from(iteration));
+        }
         let init = match (self.cfg.retrain_epochs, init) {
             (Some(epochs), Some(init)) => {
                 // The head trains its full `record_epochs`: it is cheap (stored fc5 features) and
@@ -449,7 +453,7 @@ impl Runner<'_> {
                 let step = name(format!("{prefix}/train-{i}"));
                 let st = step.clone();
                 let out = trained.clone();
-                r.step(store, steps, step, |r| r.train(&st, data, record_data, out, init, i))?;
+                r.step(store, steps, step, |r| r.train(&st, data, record_data, out, init, i, s))?;
             }
             if part == Part::Eval {
                 let step = name(format!("{prefix}/eval-{i}"));

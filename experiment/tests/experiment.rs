@@ -14,9 +14,11 @@ use ms3l_formats::sample::LabelSource;
 use ms3l_policy::profile::Profile;
 
 fn options(out: &Path, stop_after: Option<usize>) -> ExperimentOptions {
+    let mut profile = Profile::builtin("tiny").unwrap();
+    profile.experiment.train_seed_per_iteration = true;
     ExperimentOptions {
         preset: "tiny".into(),
-        profile: Profile::builtin("tiny").unwrap(),
+        profile,
         out: out.to_path_buf(),
         seeds: 1,
         device: ms3l_learn::device::DeviceChoice::Cpu,
@@ -238,6 +240,24 @@ fn the_tiny_experiment_runs_resumes_and_reports() {
         assert!(outcome.get(&format!("seed-0/no-new-data/iter-{i}")).is_none());
         assert_eq!(nav_samples(&format!("seed-0/no-new-data/train-{i}")), demo);
     }
+    // Each iteration draws its own training seed, the same in every line: no-new-data's
+    // retraining is another draw on D_n⁰, not a copy of the pre-trained net.
+    let train_seed = |line: &str, model: u32| {
+        let path = out.join(format!("seed-0/{line}/models/model-{model:04}/report.json"));
+        let report: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        report["config"]["seed"].as_u64().unwrap()
+    };
+    assert_eq!(train_seed("ms3l", 1), 0);
+    for i in 1..=4u32 {
+        assert_eq!(train_seed("ms3l", i + 1), u64::from(i));
+        assert_eq!(train_seed("no-new-data", i + 1), u64::from(i));
+    }
+    let weights = |line: &str, model: u32| {
+        std::fs::read(out.join(format!("seed-0/{line}/models/model-{model:04}/nav.safetensors")))
+            .unwrap()
+    };
+    assert_ne!(weights("no-new-data", 2), weights("ms3l", 1));
     // Random subset: as many frames per scene as MS3L recorded there, short only by frames the
     // net did not drive (a drawn frame passes to the next it drives), all labelled by π_s.
     let episodes = |step: &str| match outcome.get(step) {
@@ -337,8 +357,11 @@ fn the_tiny_experiment_runs_resumes_and_reports() {
     // Pre-training only: the steps up to π_θn⁰'s evaluation, and a report of what ran.
     let pre = out.with_extension("pretrain");
     let _ = std::fs::remove_dir_all(&pre);
-    let only = run(&ExperimentOptions { pretrain_only: true, ..options(&pre, None) }, &mut |_| {})
-        .unwrap();
+    // It runs under a protocol version, with start poses spread both ways round the routes.
+    let mut pre_options = ExperimentOptions { pretrain_only: true, ..options(&pre, None) };
+    pre_options.profile.experiment.protocol = Some("test-1".into());
+    pre_options.profile.experiment.start_poses = 1;
+    let only = run(&pre_options, &mut |_| {}).unwrap();
     let names: Vec<&str> = only.steps.iter().map(|s| s.name.as_str()).collect();
     assert_eq!(names, steps[..ms3l_experiment::pretrain_steps(&steps)].to_vec());
     assert_eq!(names.last(), Some(&"seed-0/ms3l/eval-0"));
@@ -347,7 +370,11 @@ fn the_tiny_experiment_runs_resumes_and_reports() {
         serde_json::from_str(&std::fs::read_to_string(pre.join("results.json")).unwrap()).unwrap();
     assert!(pre_results["losses"][0]["heldout_skill"].as_f64().is_some_and(f64::is_finite));
     assert!(pre_results["table1"]["ms3l"][1].is_null());
-    assert!(pre.join("report.md").is_file());
+    assert_eq!(pre_results["config"]["protocol"], "test-1");
+    assert_eq!(pre_results["config"]["start_poses"], 1);
+    let report = std::fs::read_to_string(pre.join("report.md")).unwrap();
+    assert!(report.contains("version test-1 of the pre-registered protocol"), "{report}");
+    assert!(report.contains("2 start poses, 1 each way"), "{report}");
     std::fs::remove_dir_all(&pre).unwrap();
 
     // Another run's settings in the same folder are refused, naming what differs.

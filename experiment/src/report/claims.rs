@@ -22,8 +22,44 @@ fn verdict_greater(a: &[f64], b: &[f64]) -> (String, &'static str) {
     (format!("difference {d:+.1} m, 95 % CI [{lo:+.1}, {hi:+.1}]"), verdict)
 }
 
+/// What a claim about driving compares: under a protocol, its endpoint, the progress along the
+/// route to the first collision; otherwise the paper's odometer distance to it.
+#[derive(Clone, Copy)]
+struct Endpoint {
+    progress: bool,
+}
+
+impl Endpoint {
+    fn of(r: &Results) -> Self {
+        Self { progress: r.config.protocol.is_some() }
+    }
+
+    /// Per-seed samples of `e` (the distance where progress was not measured).
+    fn samples(self, e: &EvalRow) -> &[f64] {
+        if self.progress && !e.seed_progress.is_empty() {
+            &e.seed_progress
+        } else {
+            &e.seed_distances
+        }
+    }
+
+    /// Mean ± interval of `e`, as the report prints it.
+    fn shown(self, e: &EvalRow) -> String {
+        match (&e.progress_m, self.progress && !e.seed_progress.is_empty()) {
+            (Some(p), true) => m(p),
+            _ => m(&e.distance_m),
+        }
+    }
+
+    /// Names what is compared, for the claim's text.
+    fn what(self) -> &'static str {
+        if self.progress { "progress along the route to the first collision" } else { "distance" }
+    }
+}
+
 pub(super) fn claims(r: &Results) -> Vec<Claim> {
     let mut c = vec![];
+    let ep = Endpoint::of(r);
     let claim = |claim: &str, paper: &str, here: String, verdict: &str| Claim {
         claim: claim.into(),
         paper: paper.into(),
@@ -70,14 +106,15 @@ pub(super) fn claims(r: &Results) -> Vec<Claim> {
     let it = |who: &str, i: u32| r.per_iteration.iter().find(|e| e.who == who && e.iteration == i);
     let k = r.config.iterations;
     if let (Some(first), Some(last)) = (it("ms3l", 0), it("ms3l", k)) {
-        let (text, verdict) = verdict_greater(&last.seed_distances, &first.seed_distances);
+        let (text, verdict) = verdict_greater(ep.samples(last), ep.samples(first));
         c.push(claim(
             "Self-supervised iterations improve π_θn: distance to collision grows to its best at the last iteration (Fig. 4b)",
             "no gain in the first two iterations, then a linear increase; no collision in 250 s at the last",
             format!(
-                "hallway, iteration 0: {} m, iteration {k}: {} m; {text}",
-                m(&first.distance_m),
-                m(&last.distance_m)
+                "hallway ({}), iteration 0: {} m, iteration {k}: {} m; {text}",
+                ep.what(),
+                ep.shown(first),
+                ep.shown(last)
             ),
             verdict,
         ));
@@ -102,14 +139,15 @@ pub(super) fn claims(r: &Results) -> Vec<Claim> {
             ),
         ] {
             if let Some(other) = it(control, k) {
-                let (text, verdict) = verdict_greater(&last.seed_distances, &other.seed_distances);
+                let (text, verdict) = verdict_greater(ep.samples(last), ep.samples(other));
                 c.push(claim(
                     claim_text,
                     paper,
                     format!(
-                        "hallway, iteration {k}: MS3L {} m, {control} {} m; {text}",
-                        m(&last.distance_m),
-                        m(&other.distance_m)
+                        "hallway ({}), iteration {k}: MS3L {} m, {control} {} m; {text}",
+                        ep.what(),
+                        ep.shown(last),
+                        ep.shown(other)
                     ),
                     verdict,
                 ));
@@ -184,12 +222,10 @@ pub(super) fn claims(r: &Results) -> Vec<Claim> {
         let monotone =
             rows.windows(2).all(|w| w[0].eval.distance_m.mean >= w[1].eval.distance_m.mean);
         let (Some(top), Some(bottom)) = (rows.first(), rows.last()) else { return c };
-        let (text, v) = verdict_greater(&top.eval.seed_distances, &bottom.eval.seed_distances);
+        let (text, v) = verdict_greater(ep.samples(&top.eval), ep.samples(&bottom.eval));
         let listed = rows
             .iter()
-            .map(|b| {
-                format!("β {}: {} m ({} kept)", b.beta, m(&b.eval.distance_m), pct(b.fraction))
-            })
+            .map(|b| format!("β {}: {} m ({} kept)", b.beta, ep.shown(&b.eval), pct(b.fraction)))
             .collect::<Vec<_>>()
             .join("; ");
         // As every claim: judged by the interval. Means out of order with overlapping intervals
@@ -214,7 +250,7 @@ pub(super) fn claims(r: &Results) -> Vec<Claim> {
         Task::ALL
             .iter()
             .filter_map(|&t| Some((t, cmp(a, t)?, cmp(b, t)?)))
-            .map(|(t, x, y)| (t, verdict_greater(&x.seed_distances, &y.seed_distances), x, y))
+            .map(|(t, x, y)| (t, verdict_greater(ep.samples(x), ep.samples(y)), x, y))
             .collect::<Vec<_>>()
     };
     let all_of = |rows: &[(Task, (String, &str), &EvalRow, &EvalRow)]| {
@@ -230,10 +266,11 @@ pub(super) fn claims(r: &Results) -> Vec<Claim> {
         rows.iter()
             .map(|(t, (text, _), x, y)| {
                 format!(
-                    "{}: {} against {} m ({text})",
+                    "{} ({}): {} against {} m ({text})",
                     t.name(),
-                    m(&x.distance_m),
-                    m(&y.distance_m)
+                    ep.what(),
+                    ep.shown(x),
+                    ep.shown(y)
                 )
             })
             .collect::<Vec<_>>()
@@ -345,6 +382,31 @@ mod tests {
         assert!(text.contains(&format!("[{:+.1}, {:+.1}]", mean - half, mean + half)), "{text}");
         // Lists that do not pair fall back to Welch.
         assert!(paired(&a[..2], b).is_none());
+    }
+
+    #[test]
+    fn under_a_protocol_claims_judge_progress_along_the_route() {
+        let mut r = paper_cpu();
+        let gain = |r: &Results| {
+            claims(r)
+                .into_iter()
+                .find(|c| c.claim.starts_with("The gain comes from the self-supervised data"))
+                .unwrap()
+        };
+        let set = |r: &mut Results, who: &str, v: Vec<f64>| {
+            let row = r.per_iteration.iter_mut().find(|e| e.who == who && e.iteration == 4);
+            row.unwrap().seed_progress = v;
+        };
+        set(&mut r, "ms3l", vec![20.0, 21.0, 22.5]);
+        set(&mut r, "no-new-data", vec![10.0, 10.5, 11.0]);
+        // Without a protocol: the odometer's distances, inconclusive as committed.
+        assert_eq!(gain(&r).verdict, "inconclusive");
+        r.config.protocol = Some("1".into());
+        let c = gain(&r);
+        assert_eq!(c.verdict, "reproduces", "{}", c.here);
+        assert!(c.here.contains("progress along the route"), "{}", c.here);
+        let (d, lo, hi) = paired(&[20.0, 21.0, 22.5], &[10.0, 10.5, 11.0]).unwrap();
+        assert!(c.here.contains(&format!("difference {d:+.1} m, 95 % CI [{lo:+.1}, {hi:+.1}]")));
     }
 
     #[test]

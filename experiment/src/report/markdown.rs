@@ -40,6 +40,22 @@ pub(super) fn markdown(outcome: &Outcome, r: &Results, figures: &[PathBuf]) -> S
         outcome.fresh,
         outcome.steps.len(),
     );
+    if let Some(version) = &cfg.protocol {
+        let _ = writeln!(
+            s,
+            "Follows version {version} of the pre-registered protocol ([`docs/protocol.md`]\
+             (../protocol.md)), committed before this run.\n"
+        );
+    }
+    if cfg.start_poses > 0 {
+        let _ = writeln!(
+            s,
+            "Every evaluation cycles its trials through {} start poses, {} each way round the \
+             route.\n",
+            2 * cfg.start_poses,
+            cfg.start_poses
+        );
+    }
     let _ = writeln!(
         s,
         "Ran on commit {}.\n",

@@ -158,6 +158,10 @@ pub struct EvalRow {
     /// Each seed's mean distance to the first collision: the samples of the intervals.
     #[serde(default)]
     pub seed_distances: Vec<f64>,
+    /// Each seed's mean progress along the route to the first collision (empty when a trial
+    /// was stored before it was measured): the samples under a protocol, whose endpoint it is.
+    #[serde(default)]
+    pub seed_progress: Vec<f64>,
     /// Trials whose first collision was with a person (the nearest person's centre within
     /// [`PERSON_CONTACT_M`] of the robot's); the others hit the scene.
     #[serde(default)]
@@ -284,6 +288,11 @@ fn pooled(reports: &[&TaskReport], who: &str, iteration: u32) -> EvalRow {
         trials: trials.len(),
         distances: trials.iter().map(|t| t.metrics.distance_to_first_collision_m).collect(),
         seed_distances: over_seeds(|r| r.metrics.distance_to_first_collision_m),
+        seed_progress: if trials.iter().all(|t| t.metrics.progress_to_first_collision_m.is_some()) {
+            over_seeds(|r| r.metrics.progress_to_first_collision_m.unwrap_or(f64::NAN))
+        } else {
+            vec![]
+        },
         first_collision_with_person: trials
             .iter()
             .filter_map(|t| t.stats.collisions_at.first())

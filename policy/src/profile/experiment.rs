@@ -58,6 +58,16 @@ pub struct ExperimentConfig {
     /// trial from the scene's own start (one start pose per task).
     #[serde(default)]
     pub start_poses: usize,
+    /// Each seed and iteration trains from its own draw (initial weights, shuffles, validation
+    /// split): `train.seed + 1000·seed + iteration`, shared by every line's iteration, so two
+    /// lines of a seed differ at an iteration by their data alone, and the seeds are independent
+    /// nets. Off: every training draws from `train.seed` (the seeds' nets differ by their data).
+    #[serde(default)]
+    pub train_seed_per_iteration: bool,
+    /// The version of the pre-registered protocol (`docs/protocol.md`) this schedule follows,
+    /// named in the report and `results.json`; `None` outside one.
+    #[serde(default)]
+    pub protocol: Option<String>,
 }
 
 fn yes() -> bool {
@@ -86,6 +96,8 @@ impl Default for ExperimentConfig {
             eval_to_cap: false,
             controls: true,
             start_poses: 0,
+            train_seed_per_iteration: false,
+            protocol: None,
         }
     }
 }
