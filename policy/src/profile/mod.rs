@@ -348,6 +348,29 @@ mod tests {
     }
 
     #[test]
+    fn protocol_profiles_are_their_presets_with_the_protocols_evaluation() {
+        // `profiles/protocol-1/P.toml` is the builtin `P` with the evaluation and training draws
+        // docs/protocol.md fixes, and nothing else.
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../profiles/protocol-1");
+        for name in ["quick", "paper-cpu"] {
+            let path = dir.join(format!("{name}.toml"));
+            let p = Profile::load(path.to_str().unwrap()).unwrap();
+            let base = Profile::builtin(name).unwrap();
+            assert_eq!(p.control, base.control, "{name}");
+            assert_eq!(p.train, base.train, "{name}");
+            let expected = ExperimentConfig {
+                iteration_trials: 16,
+                trials: 16,
+                start_poses: 4,
+                train_seed_per_iteration: true,
+                protocol: Some("1".into()),
+                ..base.experiment.clone()
+            };
+            assert_eq!(p.experiment, expected, "{name}");
+        }
+    }
+
+    #[test]
     fn the_experiment_schedules_are_the_papers_or_say_how_they_differ() {
         // `paper` and `code` have no [experiment]: the paper's schedule.
         for name in ["paper", "code"] {
