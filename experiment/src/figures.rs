@@ -294,7 +294,7 @@ pub(super) fn draw_all(outcome: &Outcome, r: &Results) -> Result<Vec<PathBuf>, E
         lines.push("dagger");
     }
     if r.config.controls {
-        lines.extend(["no-new-data", "random-subset"]);
+        lines.extend(["no-new-data", "random-subset", "head-operator"]);
     }
 
     // Fig. 4a: validation losses per iteration.

@@ -54,6 +54,18 @@ pub(super) struct Runner<'a> {
     pub(super) heldout: ms3l_learn::heldout::HeldoutSet,
 }
 
+/// What one training reads and writes.
+struct TrainInputs {
+    /// π_θn's datasets.
+    data: Vec<PathBuf>,
+    /// π_θr's datasets.
+    record_data: Vec<PathBuf>,
+    /// The model folder written.
+    out: PathBuf,
+    /// The networks a warm start begins from.
+    init: Option<PathBuf>,
+}
+
 impl Runner<'_> {
     fn scene(&self, name: &str) -> &Scene {
         // Every name used was loaded by `load_scenes`.
@@ -192,13 +204,11 @@ impl Runner<'_> {
     fn train(
         &mut self,
         step: &str,
-        data: Vec<PathBuf>,
-        record_data: Vec<PathBuf>,
-        out: PathBuf,
-        init: Option<PathBuf>,
+        inputs: TrainInputs,
         iteration: u32,
         seed: u32,
     ) -> Result<StepOutput, ExperimentError> {
+        let TrainInputs { data, record_data, out, init } = inputs;
         remove_dir(&out)?;
         let mut config = self.options.profile.train.clone();
         if self.cfg.train_seed_per_iteration {
@@ -453,7 +463,8 @@ impl Runner<'_> {
                 let step = name(format!("{prefix}/train-{i}"));
                 let st = step.clone();
                 let out = trained.clone();
-                r.step(store, steps, step, |r| r.train(&st, data, record_data, out, init, i, s))?;
+                let inputs = TrainInputs { data, record_data, out, init };
+                r.step(store, steps, step, |r| r.train(&st, inputs, i, s))?;
             }
             if part == Part::Eval {
                 let step = name(format!("{prefix}/eval-{i}"));
