@@ -4,7 +4,7 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use super::{ExperimentError, ExperimentOptions, StepOutput};
+use super::{ExperimentConfig, ExperimentError, ExperimentOptions, StepOutput};
 
 /// A finished step as stored.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
@@ -82,6 +82,24 @@ fn settings(options: &ExperimentOptions) -> serde_json::Value {
     })
 }
 
+/// Stored settings with the defaults of fields added since they were stored: a folder from
+/// before a setting existed resumes when its run is what that setting's default does.
+fn with_defaults(stored: &serde_json::Value) -> serde_json::Value {
+    fn normalised<T: serde::Serialize + serde::de::DeserializeOwned>(
+        v: &serde_json::Value,
+    ) -> Option<serde_json::Value> {
+        serde_json::from_value::<T>(v.clone()).ok().and_then(|t| serde_json::to_value(t).ok())
+    }
+    let mut out = stored.clone();
+    if let Some(e) = normalised::<ExperimentConfig>(&stored["experiment"]) {
+        out["experiment"] = e;
+    }
+    if let Some(t) = normalised::<ms3l_policy::config::TrainConfig>(&stored["train"]) {
+        out["train"] = t;
+    }
+    out
+}
+
 /// The first key path at which `a` and `b` differ.
 fn first_difference(a: &serde_json::Value, b: &serde_json::Value, at: String) -> Option<String> {
     match (a, b) {
@@ -109,7 +127,11 @@ impl Store {
             Ok(text) => {
                 let stored: serde_json::Value =
                     serde_json::from_str(&text).map_err(|e| file_error(&path, e))?;
-                let what = first_difference(&stored["settings"], &wanted, "settings".into());
+                let what = first_difference(
+                    &with_defaults(&stored["settings"]),
+                    &wanted,
+                    "settings".into(),
+                );
                 if let Some(what) = what {
                     return Err(ExperimentError::OtherRun { path, what });
                 }

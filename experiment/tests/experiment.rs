@@ -347,6 +347,15 @@ fn the_tiny_experiment_runs_resumes_and_reports() {
         assert!(set.sources.iter().all(|s| *s == LabelSource::Human));
     }
 
+    // A folder stored before a setting existed resumes when the setting has its default: the
+    // stored config without `protocol` and `start_poses`, as an older run wrote it.
+    let config_path = out.join("config.json");
+    let mut config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&config_path).unwrap()).unwrap();
+    let experiment = config["settings"]["experiment"].as_object_mut().unwrap();
+    assert!(experiment.remove("protocol").is_some() && experiment.remove("start_poses").is_some());
+    std::fs::write(&config_path, serde_json::to_string_pretty(&config).unwrap()).unwrap();
+
     // Run again: nothing to do, the same numbers.
     let before = std::fs::read_to_string(out.join("results.json")).unwrap();
     let again = run(&options(&out, None), &mut |_| {}).unwrap();
