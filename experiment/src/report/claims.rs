@@ -331,6 +331,40 @@ pub(super) fn claims(r: &Results) -> Vec<Claim> {
     c
 }
 
+/// Under a protocol, its primary endpoint as a report section: MS3L − no-new-data in progress
+/// along the route in the hallway after the last iteration, each seed's mean over its trials,
+/// paired over seeds. `None` outside a protocol or before both lines' last evaluation exists.
+pub(super) fn primary_endpoint(r: &Results) -> Option<String> {
+    let version = r.config.protocol.as_ref()?;
+    let k = r.config.iterations;
+    let row = |who: &str| r.per_iteration.iter().find(|e| e.who == who && e.iteration == k);
+    let (a, b) = (&row("ms3l")?.seed_progress, &row("no-new-data")?.seed_progress);
+    let (d, lo, hi) = paired(a, b).filter(|_| !a.is_empty())?;
+    let verdict = if lo > 0.0 {
+        "reproduces"
+    } else if hi < 0.0 {
+        "does not reproduce"
+    } else {
+        "inconclusive"
+    };
+    let mut s = format!(
+        "## The primary endpoint (protocol version {version})\n\nMS3L − no-new-data: progress along \
+         the route to the first collision in the hallway after iteration {k} (m), each seed's mean \
+         over its trials (start poses pooled); the interval is Student's t over the per-seed \
+         differences.\n\n| seed | MS3L | no-new-data | difference |\n|---|---|---|---|\n"
+    );
+    for (i, (x, y)) in a.iter().zip(b).enumerate() {
+        s += &format!("| {i} | {x:.2} | {y:.2} | {:+.2} |\n", x - y);
+    }
+    s += &format!(
+        "\nMean difference **{d:+.2} m**, 95 % CI [{lo:+.2}, {hi:+.2}] (half-width {:.2} m, {} \
+         seeds): **{verdict}**.\n",
+        (hi - lo) / 2.0,
+        a.len()
+    );
+    Some(s)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -407,6 +441,23 @@ mod tests {
         assert!(c.here.contains("progress along the route"), "{}", c.here);
         let (d, lo, hi) = paired(&[20.0, 21.0, 22.5], &[10.0, 10.5, 11.0]).unwrap();
         assert!(c.here.contains(&format!("difference {d:+.1} m, 95 % CI [{lo:+.1}, {hi:+.1}]")));
+    }
+
+    #[test]
+    fn the_primary_endpoint_is_reported_per_seed_and_paired_under_a_protocol() {
+        let mut r = paper_cpu();
+        assert!(primary_endpoint(&r).is_none(), "no protocol, no primary endpoint");
+        r.config.protocol = Some("1".into());
+        for (who, v) in [("ms3l", [5.0, 6.0, 8.0]), ("no-new-data", [4.0, 4.5, 7.0])] {
+            let row = r.per_iteration.iter_mut().find(|e| e.who == who && e.iteration == 4);
+            row.unwrap().seed_progress = v.to_vec();
+        }
+        let s = primary_endpoint(&r).unwrap();
+        assert!(s.contains("protocol version 1"), "{s}");
+        assert!(s.contains("| 1 | 6.00 | 4.50 | +1.50 |"), "{s}");
+        let (d, lo, hi) = paired(&[5.0, 6.0, 8.0], &[4.0, 4.5, 7.0]).unwrap();
+        assert!(s.contains(&format!("**{d:+.2} m**, 95 % CI [{lo:+.2}, {hi:+.2}]")), "{s}");
+        assert!(s.contains("**inconclusive**") == (lo <= 0.0 && hi >= 0.0), "{s}");
     }
 
     #[test]

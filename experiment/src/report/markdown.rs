@@ -353,7 +353,10 @@ pub(super) fn markdown(outcome: &Outcome, r: &Results, figures: &[PathBuf]) -> S
         let _ = writeln!(s, "| {who} | {scene} | {total} | {} |", cells.join(" | "));
     }
 
-    // Claims.
+    // The protocol's primary endpoint, then the claims.
+    if let Some(primary) = super::claims::primary_endpoint(r) {
+        let _ = writeln!(s, "\n{primary}");
+    }
     let _ = writeln!(s, "\n## What reproduces\n");
     let _ = writeln!(
         s,
