@@ -317,14 +317,19 @@ mod tests {
         let changes = |name: &str| -> Vec<(String, String)> {
             let path = dir.join(format!("{name}.toml"));
             let lever = Profile::load(path.to_str().unwrap()).unwrap();
-            assert_eq!(lever.control, quick.control, "{}", path.display());
-            as_table(&lever)
-                .into_iter()
-                .filter(|(k, v)| {
-                    k != "train.preset"
-                        && base.iter().find(|(b, _)| b == k).map(|(_, w)| w) != Some(v)
-                })
-                .collect()
+            // Of the control rule only the crash frames may be a lever's change.
+            let mut control = lever.control;
+            let mut changed = vec![];
+            if control.crash_frames != quick.control.crash_frames {
+                changed
+                    .push(("control.crash_frames".to_string(), control.crash_frames.to_string()));
+                control.crash_frames = quick.control.crash_frames;
+            }
+            assert_eq!(control, quick.control, "{}", path.display());
+            changed.extend(as_table(&lever).into_iter().filter(|(k, v)| {
+                k != "train.preset" && base.iter().find(|(b, _)| b == k).map(|(_, w)| w) != Some(v)
+            }));
+            changed
         };
         let (mut single, mut combined) = (0, 0);
         for entry in std::fs::read_dir(&dir).unwrap() {
