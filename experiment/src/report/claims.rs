@@ -8,17 +8,22 @@
 use super::{BetaRow, Claim, EvalRow, Results, m, paired, pct, welch};
 use crate::eval::Task;
 
-/// Compares a − b: `reproduces` when the interval of the difference lies on the claimed side,
-/// `does not reproduce` when it lies on the other, else `inconclusive`.
-fn verdict_greater(a: &[f64], b: &[f64]) -> (String, &'static str) {
-    let (d, lo, hi) = paired(a, b).unwrap_or_else(|| welch(a, b));
-    let verdict = if lo > 0.0 {
+/// The verdict on an interval of a difference whose claimed side is above 0.
+fn verdict_of(lo: f64, hi: f64) -> &'static str {
+    if lo > 0.0 {
         "reproduces"
     } else if hi < 0.0 {
         "does not reproduce"
     } else {
         "inconclusive"
-    };
+    }
+}
+
+/// Compares a − b: `reproduces` when the interval of the difference lies on the claimed side,
+/// `does not reproduce` when it lies on the other, else `inconclusive`.
+fn verdict_greater(a: &[f64], b: &[f64]) -> (String, &'static str) {
+    let (d, lo, hi) = paired(a, b).unwrap_or_else(|| welch(a, b));
+    let verdict = verdict_of(lo, hi);
     (format!("difference {d:+.1} m, 95 % CI [{lo:+.1}, {hi:+.1}]"), verdict)
 }
 
@@ -176,13 +181,7 @@ pub(super) fn claims(r: &Results) -> Vec<Claim> {
                 mean(&before),
                 mean(&after)
             ),
-            if lo > 0.0 {
-                "reproduces"
-            } else if hi < 0.0 {
-                "does not reproduce"
-            } else {
-                "inconclusive"
-            },
+            verdict_of(lo, hi),
         ));
     }
     // 4. ω of the self-supervised data is spread.
@@ -340,13 +339,7 @@ pub(super) fn primary_endpoint(r: &Results) -> Option<String> {
     let row = |who: &str| r.per_iteration.iter().find(|e| e.who == who && e.iteration == k);
     let (a, b) = (&row("ms3l")?.seed_progress, &row("no-new-data")?.seed_progress);
     let (d, lo, hi) = paired(a, b).filter(|_| !a.is_empty())?;
-    let verdict = if lo > 0.0 {
-        "reproduces"
-    } else if hi < 0.0 {
-        "does not reproduce"
-    } else {
-        "inconclusive"
-    };
+    let verdict = verdict_of(lo, hi);
     let mut s = format!(
         "## The primary endpoint (protocol version {version})\n\nMS3L − no-new-data: progress along \
          the route to the first collision in the hallway after iteration {k} (m), each seed's mean \
